@@ -1,0 +1,9 @@
+"""lerobot-lhi: parallax-based imitation learning with human intervention, as a LeRobot plugin.
+
+Importing the package registers, and does nothing else:
+- the gymnasium id ``lerobot_lhi/WireInsertion-v0``;
+- ``--env.type=wire_insertion`` for lerobot-eval;
+- ``--policy.type=lhi`` for lerobot-train / lerobot-eval.
+"""
+
+__version__ = "0.1.0"
