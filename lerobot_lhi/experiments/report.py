@@ -1,0 +1,273 @@
+"""The paper's Tables 1-4 and Fig. 13 from evaluation outputs: numbers with Wilson intervals, plots, plain verdicts.
+
+Everything here is a pure function of what the pipeline measured (``EvalResult`` per variant × lighting ×
+threshold, classifier predictions on the LHI test split); nothing is simulated or trained here.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+# The paper's own figures (k, n), beside which ours are printed.
+PAPER = {
+    "table1": {"baseline": (27, 36), "proposed": (30, 36)},
+    "table2": {"baseline": 82.6, "proposed": 85.5},
+    "table3": {"baseline+sub": (31, 36), "proposed+sub": (35, 36)},
+    "table4": {
+        "proposed": {"sunny": (19, 36), "cloudy": (22, 36), "night": (18, 36)},
+        "proposed+ref": {"sunny": (29, 36), "cloudy": (31, 36), "night": (33, 36)},
+        "proposed+ref+sub": {"sunny": (35, 36), "cloudy": (35, 36), "night": (34, 36)},
+    },
+}
+TABLE4_LIGHTING = ("sunny", "cloudy", "night")
+FAILURES = ("outside_hole", "wire_bent", "timeout", "unstable")
+
+
+@dataclass
+class EvalResult:
+    """One lerobot-eval run: a variant under one lighting preset (and threshold, for models with sub-modules)."""
+
+    variant: str
+    lighting: str
+    successes: list[bool]
+    threshold: float | None = None
+    # per episode: the failure reason the env reported (None on success) and how many pull-backs happened
+    failures: list[str | None] = field(default_factory=list)
+    pullbacks: list[int] = field(default_factory=list)
+
+    @property
+    def k(self) -> int:
+        return int(sum(bool(s) for s in self.successes))
+
+    @property
+    def n(self) -> int:
+        return len(self.successes)
+
+
+def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval for a binomial proportion (95 % by default); (0, 1) when n = 0."""
+    if n == 0:
+        return 0.0, 1.0
+    if not 0 <= k <= n:
+        raise ValueError(f"successes k={k} must lie in [0, n={n}]")
+    p = k / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def rate(k: int, n: int) -> dict:
+    lo, hi = wilson_interval(k, n)
+    return {"k": k, "n": n, "pct": 100.0 * k / n if n else float("nan"), "ci95": [100.0 * lo, 100.0 * hi]}
+
+
+def fmt_rate(r: dict) -> str:
+    if not r["n"]:
+        return "–"
+    return f"{r['pct']:.1f} % ({r['k']}/{r['n']}, 95 % CI {r['ci95'][0]:.0f}–{r['ci95'][1]:.0f})"
+
+
+def best_over_thresholds(results: list[EvalResult], variant: str, lighting: str) -> EvalResult | None:
+    """The paper reports the best of its threshold sweep (§4.5); ties go to the lower threshold."""
+    runs = [r for r in results if r.variant == variant and r.lighting == lighting]
+    if not runs:
+        return None
+    return max(runs, key=lambda r: (r.k / max(r.n, 1), -(r.threshold or 0.0)))
+
+
+def breakdown(r: EvalResult) -> dict:
+    """Failure causes and recovery counts of one run (the paper's §4.5 narrative, counted)."""
+    counts = {name: 0 for name in FAILURES}
+    for reason in r.failures:
+        if reason is not None:
+            counts[reason] = counts.get(reason, 0) + 1
+    fired = sum(1 for p in r.pullbacks if p > 0)
+    recovered = sum(1 for p, s in zip(r.pullbacks, r.successes) if p > 0 and s)
+    return {"failures": counts, "recovery_fired": fired, "recovery_then_success": recovered}
+
+
+def _verdict(ours_hi: dict, ours_lo: dict, hi_name: str, lo_name: str) -> str:
+    """Does the paper's ordering hi_name > lo_name hold here, and is the gap beyond the intervals' overlap?"""
+    if not ours_hi["n"] or not ours_lo["n"]:
+        return f"Not measured here: {hi_name} vs {lo_name}."
+    if ours_hi["pct"] > ours_lo["pct"]:
+        sig = "and the 95 % intervals do not overlap" if ours_hi["ci95"][0] > ours_lo["ci95"][1] else (
+            "but the 95 % intervals overlap, so this sample cannot tell them apart")
+        return f"The paper's ordering holds: {hi_name} {ours_hi['pct']:.1f} % > {lo_name} {ours_lo['pct']:.1f} %, {sig}."
+    if ours_hi["pct"] == ours_lo["pct"]:
+        return f"The paper's ordering does not show here: {hi_name} and {lo_name} tie at {ours_hi['pct']:.1f} %."
+    return (f"The paper's ordering does NOT hold here: {hi_name} {ours_hi['pct']:.1f} % < "
+            f"{lo_name} {ours_lo['pct']:.1f} %.")
+
+
+def build_tables(results: list[EvalResult], classifier: dict[str, dict] | None = None,
+                 peers: tuple[str, ...] = ()) -> dict:
+    """All four tables (ours beside the paper's), the peers' rows and per-run breakdowns, as plain data."""
+    classifier = classifier or {}
+
+    def row(variant: str, lighting: str, best: bool = False) -> dict:
+        r = best_over_thresholds(results, variant, lighting) if best else next(
+            (x for x in results if x.variant == variant and x.lighting == lighting), None)
+        out = rate(r.k, r.n) if r else rate(0, 0)
+        out["threshold"] = r.threshold if r else None
+        if r:
+            out.update(breakdown(r))
+        return out
+
+    t1 = {v: {"ours": row(v, "curtain"), "paper": rate(*PAPER["table1"][v])} for v in ("baseline", "proposed")}
+    t2 = {v: {"ours": classifier.get(v, {}), "paper_accuracy_pct": PAPER["table2"][v]} for v in ("baseline", "proposed")}
+    t3 = {v: {"ours": row(v, "curtain", best=True), "paper": rate(*PAPER["table3"][v])}
+          for v in ("baseline+sub", "proposed+sub")}
+    t4 = {v: {light: {"ours": row(v, light, best=v.endswith("+sub")), "paper": rate(*PAPER["table4"][v][light])}
+              for light in TABLE4_LIGHTING} for v in PAPER["table4"]}
+    lightings = ("curtain", *TABLE4_LIGHTING)
+    peer_rows = {p: {light: row(p, light) for light in lightings if any(
+        r.variant == p and r.lighting == light for r in results)} for p in peers}
+
+    def pooled(variant: str, best: bool) -> dict:
+        k = n = 0
+        for light in TABLE4_LIGHTING:
+            r = t4[variant][light]["ours"]
+            k, n = k + r["k"], n + r["n"]
+        return rate(k, n)
+
+    t4_pooled = {v: pooled(v, v.endswith("+sub")) for v in PAPER["table4"]}
+    acc = {v: t2[v]["ours"].get("accuracy_pct") for v in t2}
+    verdicts = {
+        "table1": _verdict(t1["proposed"]["ours"], t1["baseline"]["ours"], "CNN²", "the baseline CNN"),
+        "table2": (f"Not measured here." if None in acc.values() else
+                   (f"The paper's ordering holds: LSTM classifier {acc['proposed']:.1f} % > one-frame {acc['baseline']:.1f} %."
+                    if acc["proposed"] > acc["baseline"] else
+                    f"The paper's ordering does NOT hold here: LSTM classifier {acc['proposed']:.1f} % ≤ one-frame "
+                    f"{acc['baseline']:.1f} %.")),
+        "table3": _verdict(t3["proposed+sub"]["ours"], t3["baseline+sub"]["ours"], "CNN² + LSTM sub-modules",
+                           "the baseline with sub-modules"),
+        "table4": " ".join([
+            _verdict(t4_pooled["proposed+ref"], t4_pooled["proposed"], "no-wire images", "without them"),
+            _verdict(t4_pooled["proposed+ref+sub"], t4_pooled["proposed+ref"], "with sub-modules", "without them"),
+        ]),
+    }
+    return {"table1": t1, "table2": t2, "table3": t3, "table4": t4, "table4_pooled": t4_pooled,
+            "peers": peer_rows, "verdicts": verdicts}
+
+
+def render_markdown(tables: dict, header: str = "") -> str:
+    L = [header] if header else []
+    L += ["## Table 1 — success without sub-modules (curtain)", "",
+          "| policy | ours | paper |", "|---|---|---|"]
+    names = {"baseline": "Baseline (6-layer CNN)", "proposed": "Proposed (CNN²)", "baseline+sub": "Baseline + sub-modules",
+             "proposed+sub": "Proposed + sub-modules (LSTM)", "proposed+ref": "Proposed + (L⁻¹, R⁻¹)",
+             "proposed+ref+sub": "Proposed + (L⁻¹, R⁻¹) + sub-modules"}
+    for v, r in tables["table1"].items():
+        L.append(f"| {names[v]} | {fmt_rate(r['ours'])} | {fmt_rate(r['paper'])} |")
+    L += ["", tables["verdicts"]["table1"], "",
+          "## Table 2 — recovery-classifier accuracy on the LHI test split (threshold 0.5)", "",
+          "| classifier | ours | paper |", "|---|---|---|"]
+    for v, r in tables["table2"].items():
+        o = r["ours"]
+        ours = f"{o['accuracy_pct']:.1f} % ({o['correct']}/{o['n']} frames)" if o else "–"
+        L.append(f"| {'one-frame (baseline)' if v == 'baseline' else 'LSTM (proposed)'} | {ours} | {r['paper_accuracy_pct']:.1f} % |")
+    L += ["", tables["verdicts"]["table2"], "",
+          "## Table 3 — success with sub-modules (curtain; best of the threshold sweep, as the paper reports)", "",
+          "| policy | best threshold | ours | paper |", "|---|---|---|---|"]
+    for v, r in tables["table3"].items():
+        L.append(f"| {names[v]} | {r['ours']['threshold']} | {fmt_rate(r['ours'])} | {fmt_rate(r['paper'])} |")
+    L += ["", tables["verdicts"]["table3"], "",
+          "## Table 4 — lighting × no-wire images × sub-modules", "",
+          "| policy | lighting | ours | paper |", "|---|---|---|---|"]
+    for v, by_light in tables["table4"].items():
+        for light, r in by_light.items():
+            L.append(f"| {names[v]} | {light} | {fmt_rate(r['ours'])} | {fmt_rate(r['paper'])} |")
+    L += ["", tables["verdicts"]["table4"], ""]
+    if tables["peers"]:
+        L += ["## LeRobot peers on the same seeds", "", "| policy | lighting | success |", "|---|---|---|"]
+        for p, by_light in tables["peers"].items():
+            for light, r in by_light.items():
+                L.append(f"| {p} | {light} | {fmt_rate(r)} |")
+        L.append("")
+    L += ["## Failure breakdown", "",
+          "| table | policy | lighting | outside hole | bent | timeout | unstable | recovery fired | recovered → success |",
+          "|---|---|---|---|---|---|---|---|---|"]
+    for tname, rows in _breakdown_rows(tables):
+        for label, light, r in rows:
+            if "failures" in r:
+                f = r["failures"]
+                L.append(f"| {tname} | {label} | {light} | {f.get('outside_hole', 0)} | {f.get('wire_bent', 0)} | "
+                         f"{f.get('timeout', 0)} | {f.get('unstable', 0)} | {r['recovery_fired']} | {r['recovery_then_success']} |")
+    return "\n".join(L) + "\n"
+
+
+def _breakdown_rows(tables: dict):
+    yield "1", [(v, "curtain", r["ours"]) for v, r in tables["table1"].items()]
+    yield "3", [(v, "curtain", r["ours"]) for v, r in tables["table3"].items()]
+    yield "4", [(v, light, r["ours"]) for v, by in tables["table4"].items() for light, r in by.items()]
+    yield "peers", [(p, light, r) for p, by in tables["peers"].items() for light, r in by.items()]
+
+
+def write_results(tables: dict, results: list[EvalResult], out_dir: Path, header: str = "") -> tuple[Path, Path]:
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    md = out_dir / "results.md"
+    md.write_text(render_markdown(tables, header))
+    js = out_dir / "results.json"
+    js.write_text(json.dumps({"tables": tables, "runs": [asdict(r) for r in results]}, indent=2))
+    return md, js
+
+
+def plot_success(tables: dict, path: Path) -> Path:
+    """A bar chart of every success rate in the tables, ours beside the paper's, with Wilson error bars."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    bars = [(f"T1 {v}", r["ours"], r["paper"]) for v, r in tables["table1"].items()]
+    bars += [(f"T3 {v}", r["ours"], r["paper"]) for v, r in tables["table3"].items()]
+    bars += [(f"T4 {v} {light}", r["ours"], r["paper"]) for v, by in tables["table4"].items() for light, r in by.items()]
+    bars += [(f"{p} {light}", r, None) for p, by in tables["peers"].items() for light, r in by.items()]
+    fig, ax = plt.subplots(figsize=(max(8, 0.55 * len(bars)), 4.5))
+    xs = range(len(bars))
+    ours = [b[1]["pct"] if b[1]["n"] else 0 for b in bars]
+    err = [[max(0, o - b[1]["ci95"][0]) for o, b in zip(ours, bars)], [max(0, b[1]["ci95"][1] - o) for o, b in zip(ours, bars)]]
+    ax.bar([x - 0.2 for x in xs], ours, width=0.4, yerr=err, capsize=2, label="ours (sim, 95 % Wilson CI)")
+    ax.bar([x + 0.2 for x in xs], [b[2]["pct"] if b[2] else 0 for b in bars], width=0.4, label="paper (real robot)", alpha=0.6)
+    ax.set_xticks(list(xs), [b[0] for b in bars], rotation=60, ha="right", fontsize=7)
+    ax.set_ylabel("success %")
+    ax.set_ylim(0, 105)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_fig13(labels: list[float], probabilities: dict[str, list[float]], path: Path,
+               episode_starts: list[int] | None = None) -> Path:
+    """The paper's Fig. 13: each classifier's recovery probability vs the ground-truth label over consecutive test frames."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(10, 3.2))
+    xs = list(range(len(labels)))
+    ax.plot(xs, labels, color="black", lw=1.2, label="ground truth (1 = recovery)")
+    markers = {"baseline": "s", "proposed": "x"}
+    for name, probs in probabilities.items():
+        ax.plot(xs, probs, marker=markers.get(name, "."), ms=3, lw=0.7,
+                label={"baseline": "one-frame classifier (baseline)", "proposed": "LSTM classifier (proposed)"}.get(name, name))
+    for s in episode_starts or []:
+        ax.axvline(s, color="grey", lw=0.4, ls=":")
+    ax.axhline(0.5, color="red", lw=0.5, ls="--")
+    ax.set_xlabel("test frame (consecutive, episodes in order)")
+    ax.set_ylabel("recovery probability")
+    ax.set_ylim(-0.05, 1.05)
+    ax.legend(fontsize=7, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)

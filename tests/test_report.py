@@ -1,0 +1,75 @@
+import json
+
+import pytest
+
+from lerobot_lhi.experiments.report import (
+    EvalResult, best_over_thresholds, build_tables, plot_fig13, plot_success, wilson_interval, write_results,
+)
+
+
+@pytest.mark.parametrize("k,n,lo,hi", [(8, 10, 0.4902, 0.9433), (0, 10, 0.0, 0.2775), (10, 10, 0.7225, 1.0)])
+def test_wilson_matches_closed_form_values(k, n, lo, hi):
+    got = wilson_interval(k, n)
+    assert got == pytest.approx((lo, hi), abs=5e-4)
+
+
+def test_wilson_rejects_impossible_counts():
+    with pytest.raises(ValueError, match="k=11"):
+        wilson_interval(11, 10)
+
+
+def _run(variant, lighting, k, n, threshold=None, failure="outside_hole", pullbacks=0):
+    return EvalResult(variant, lighting, [True] * k + [False] * (n - k), threshold,
+                      failures=[None] * k + [failure] * (n - k), pullbacks=[pullbacks] * n)
+
+
+def _known_results():
+    res = [_run("baseline", "curtain", 6, 10), _run("proposed", "curtain", 9, 10, failure="wire_bent")]
+    res += [_run("baseline+sub", "curtain", k, 10, t) for t, k in ((0.5, 5), (0.6, 7), (0.7, 7), (0.8, 4))]
+    res += [_run("proposed+sub", "curtain", k, 10, t, pullbacks=1) for t, k in ((0.5, 9), (0.6, 10), (0.7, 10), (0.8, 8))]
+    for light, (a, b, c) in {"sunny": (5, 8, 9), "cloudy": (6, 8, 10), "night": (4, 9, 9)}.items():
+        res += [_run("proposed", light, a, 10), _run("proposed+ref", light, b, 10),
+                _run("proposed+ref+sub", light, c, 10, 0.5)]
+    res.append(_run("act", "curtain", 3, 10, failure="timeout"))
+    return res
+
+
+def test_tables_from_known_eval_results(tmp_path):
+    res = _known_results()
+    clf = {"baseline": {"accuracy_pct": 80.0, "correct": 80, "n": 100},
+           "proposed": {"accuracy_pct": 90.0, "correct": 90, "n": 100}}
+    t = build_tables(res, clf, peers=("act",))
+    assert t["table1"]["proposed"]["ours"]["k"] == 9 and t["table1"]["baseline"]["ours"]["n"] == 10
+    assert t["table1"]["proposed"]["ours"]["ci95"] == pytest.approx([59.6, 98.2], abs=0.1)
+    # best of the sweep, lowest threshold on ties
+    assert t["table3"]["baseline+sub"]["ours"]["threshold"] == 0.6
+    assert t["table3"]["proposed+sub"]["ours"]["k"] == 10
+    assert t["table4"]["proposed+ref"]["night"]["ours"]["k"] == 9
+    assert t["table4_pooled"]["proposed"]["k"] == 15 and t["table4_pooled"]["proposed"]["n"] == 30
+    assert t["table1"]["baseline"]["paper"]["k"] == 27
+    assert t["peers"]["act"]["curtain"]["failures"]["timeout"] == 7
+    assert t["table3"]["proposed+sub"]["ours"]["recovery_fired"] == 10
+    assert "holds" in t["verdicts"]["table1"] and "overlap" in t["verdicts"]["table1"]
+    assert "holds" in t["verdicts"]["table2"]
+    md, js = write_results(t, res, tmp_path)
+    text = md.read_text()
+    assert "90.0 % (9/10, 95 % CI 60–98)" in text and "75.0 % (27/36" in text
+    assert json.loads(js.read_text())["tables"]["table1"]["proposed"]["ours"]["k"] == 9
+    assert plot_success(t, tmp_path / "s.png").stat().st_size > 1000
+
+
+def test_verdict_says_when_ordering_fails():
+    res = [_run("baseline", "curtain", 9, 10), _run("proposed", "curtain", 5, 10)]
+    t = build_tables(res)
+    assert "does NOT hold" in t["verdicts"]["table1"]
+    assert t["verdicts"]["table2"] == "Not measured here."
+
+
+def test_best_over_thresholds_missing_variant_is_none():
+    assert best_over_thresholds([], "proposed", "curtain") is None
+
+
+def test_fig13_plot(tmp_path):
+    p = plot_fig13([0, 0, 1, 1, 0], {"baseline": [0.1, 0.6, 0.7, 0.4, 0.2], "proposed": [0, 0.1, 0.9, 0.8, 0.1]},
+                   tmp_path / "f.png", episode_starts=[0, 3])
+    assert p.stat().st_size > 1000
