@@ -7,3 +7,4 @@ Importing the package registers, and does nothing else:
 """
 
 __version__ = "0.1.0"
+from lerobot_lhi.policy import configuration_lhi  # noqa: F401

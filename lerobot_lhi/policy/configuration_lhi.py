@@ -1,0 +1,209 @@
+"""Configuration of the LHI policy (``--policy.type=lhi``).
+
+The paper's model ("Parallax-based Imitation Learning with Human Intervention", §3.2, Fig. 2-4, 16): a shared
+feature extractor (baseline 6-layer CNN or CNN²) on the stereo pair (optionally concatenated with no-wire reference
+images), an insertion module, and three sub-modules (recovery module, recovery classifier - one-frame or LSTM over
+the last 5/10 frames - and recovery-step predictor). It is trained in two stages (``stage``):
+
+* ``stage="insertion"`` (paper §4.3): extractor + insertion module, RMSE on ``action`` over the c=0 frames.
+* ``stage="recovery"`` (paper §4.4): start from a stage-1 checkpoint (``--policy.path=...``); extractor and
+  insertion module are frozen; the sub-modules are trained with
+  ``w_r RMSE(v_rec)|c=1 + w_c BCE(p, c) (pos_weight = N_neg/N_pos) + w_k RMSE(k/k_scale)|c=1``.
+
+Inference is Algorithm 3 (see ``LHIPolicy.select_action``).
+
+Normalisation is done inside the model with fixed constants, never with dataset statistics: pixels enter in [0, 1]
+and actions are divided by ``v_max``. The stage-1 (manual) and stage-2 (LHI) sets have different action statistics,
+and lerobot-train replaces the normaliser's stats with the new dataset's on ``--policy.path``; with dataset-stat
+normalisation the frozen insertion module's outputs would be unnormalised with the wrong stats after stage 2.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from lerobot.configs import NormalizationMode, PreTrainedConfig
+from lerobot.optim import AdamConfig
+
+# Feature names of the team's dataset schema (CONTRACT.md "Dataset schema"); policy/ knows only these strings.
+LEFT = "observation.images.left"
+RIGHT = "observation.images.right"
+LEFT_REF = "observation.images.left_ref"
+RIGHT_REF = "observation.images.right_ref"
+STATE = "observation.state"
+ACTION = "action"
+INTERVENTION = "observation.intervention"
+RECOVERY_STEPS = "observation.recovery_steps"
+# label / analysis columns named observation.* (they survive lerobot-train's preprocessor); never policy inputs
+LABEL_KEYS = (
+    INTERVENTION,
+    RECOVERY_STEPS,
+    "observation.executed_action",
+    "observation.policy_action",
+    "observation.noise_angles",
+)
+
+STAGES = ("insertion", "recovery")
+EXTRACTORS = ("cnn", "cnn2")
+CLASSIFIERS = ("frame", "lstm")
+
+
+@PreTrainedConfig.register_subclass("lhi")
+@dataclass
+class LHIConfig(PreTrainedConfig):
+    """Configuration for :class:`~lerobot_lhi.policy.modeling_lhi.LHIPolicy`.
+
+    Args:
+        stage: "insertion" (stage 1) or "recovery" (stage 2: freeze extractor + insertion module, train sub-modules).
+        extractor: "cnn" (baseline 6-layer CNN on channel-concatenated stereo) or "cnn2" (CNN²).
+        classifier: "frame" (baseline one-frame classifier) or "lstm" (proposed, over the last ``lstm_window``).
+        lstm_window: T, the number of frames the LSTM classifier sees (paper: 5 in §4.4, 10 in §4.6).
+        use_reference_images: concatenate the no-wire reference images (L^-1, R^-1) to the current ones (§4.6).
+        use_submodules: run Algorithm 3 with the sub-modules at inference. None = auto (True iff stage="recovery"),
+            so a stage-1 checkpoint is evaluated "without sub-modules" (Tables 1 and 4 first rows).
+        recovery_threshold: c_th of Algorithm 3 (``--policy.recovery_threshold=0.7`` in lerobot-eval).
+        min_recovery_steps: [OURS] when the classifier fires, k = max(min_recovery_steps, round(k_hat)).
+        lstm_require_full_window: [OURS] if True the LSTM classifier cannot fire until T frames are in its
+            history (MODEL_SPEC §2.4 variant); default False = partial windows, exactly as trained.
+        v_max: action scale in mm/s (actions are regressed as action / v_max); CONTRACT: v_max = 20 mm/s.
+        recovery_steps_scale: the step predictor regresses k / recovery_steps_scale.
+        stage2_feature_cache: stage 2 only. The extractor is frozen, so its features are computed once for every
+            frame of the training dataset (at the first forward) and the LSTM windows are gathered from that cache by
+            the batch's ``index``: the data loader then reads single frames instead of T-frame windows (which are
+            data-bound at ~60-100 items/s, BUDGET.md). False = classic ``observation_delta_indices`` windows.
+    """
+
+    # --- the paper's switches
+    stage: str = "insertion"
+    extractor: str = "cnn2"
+    classifier: str = "lstm"
+    lstm_window: int = 5
+    use_reference_images: bool = False
+    use_submodules: bool | None = None
+
+    # --- Algorithm 3
+    recovery_threshold: float = 0.5
+    min_recovery_steps: int = 1
+    lstm_require_full_window: bool = False
+
+    n_obs_steps: int = 1
+
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            "VISUAL": NormalizationMode.IDENTITY,
+            "STATE": NormalizationMode.IDENTITY,
+            "ACTION": NormalizationMode.IDENTITY,
+        }
+    )
+
+    # --- architecture (MODEL_SPEC §1.7, §1.8, §2.1)
+    feature_dim: int = 256
+    cnn2_channels: tuple[int, ...] = (12, 24, 40)
+    cnn2_kernel: int = 5
+    cnn2_strides: tuple[int, ...] = (2, 2, 1)
+    cnn2_head_channels: tuple[int, ...] = (128, 64, 16)
+    cnn2_scales: tuple[int, ...] = (1, 3, 5)
+    cnn2_diff_every_layer: bool = True
+    cnn2_merge: str = "concat"
+    cnn2_batchnorm: bool = False
+    cnn_channels: tuple[int, ...] = (32, 32, 64, 64, 128, 128)
+    cnn_kernels: tuple[int, ...] = (5, 3, 3, 3, 3, 3)
+    cnn_strides: tuple[int, ...] = (2, 1, 2, 1, 2, 1)
+    cnn_pool: str = "flatten"
+    action_hidden_dim: int = 128
+    classifier_hidden_dim: int = 64
+    lstm_hidden_dim: int = 128
+    step_hidden_dim: int = 64
+    image_offset: float = 0.5  # pixels enter as x - image_offset
+
+    # --- scales / losses
+    v_max: float = 20.0
+    recovery_steps_scale: float = 20.0
+    recovery_loss_weight: float = 1.0
+    classifier_loss_weight: float = 1.0
+    step_loss_weight: float = 1.0
+    pos_weight: float | None = None  # None: N_neg / N_pos from the dataset stats of observation.intervention
+    max_pos_weight: float = 50.0
+
+    # --- stage-2 data path
+    stage2_feature_cache: bool = True
+    cache_video_backend: str = "pyav"
+    cache_batch_size: int = 128
+
+    # --- training presets (Adam as in the paper; lrs measured, see benchmarks/bench_policy.py --lr-sweep)
+    optimizer_lr: float = 1e-3
+    optimizer_lr_recovery: float = 1e-3
+    optimizer_weight_decay: float = 0.0
+    optimizer_grad_clip_norm: float = 10.0
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.stage not in STAGES:
+            raise ValueError(f"stage must be one of {STAGES}, got {self.stage!r}")
+        if self.extractor not in EXTRACTORS:
+            raise ValueError(f"extractor must be one of {EXTRACTORS}, got {self.extractor!r}")
+        if self.classifier not in CLASSIFIERS:
+            raise ValueError(f"classifier must be one of {CLASSIFIERS}, got {self.classifier!r}")
+        if self.lstm_window < 1:
+            raise ValueError(f"lstm_window must be >= 1, got {self.lstm_window}")
+        if self.n_obs_steps != 1:
+            raise ValueError("LHI keeps its own frame history: n_obs_steps must be 1 (use lstm_window)")
+
+    @property
+    def submodules_enabled(self) -> bool:
+        return self.stage == "recovery" if self.use_submodules is None else bool(self.use_submodules)
+
+    @property
+    def image_keys(self) -> tuple[str, ...]:
+        return (LEFT, RIGHT, LEFT_REF, RIGHT_REF) if self.use_reference_images else (LEFT, RIGHT)
+
+    @property
+    def uses_delta_window(self) -> bool:
+        return self.stage == "recovery" and self.classifier == "lstm" and not self.stage2_feature_cache
+
+    def get_optimizer_preset(self) -> AdamConfig:
+        lr = self.optimizer_lr if self.stage == "insertion" else self.optimizer_lr_recovery
+        return AdamConfig(lr=lr, weight_decay=self.optimizer_weight_decay, grad_clip_norm=self.optimizer_grad_clip_norm)
+
+    def get_scheduler_preset(self) -> None:
+        return None
+
+    def validate_features(self, dataset_features: dict | None = None) -> None:
+        """Fail early, naming the missing key. Called by the policy's ``__init__`` (lerobot does not call it).
+
+        ``dataset_features`` (the training dataset's ``meta.features``) when training: the cameras must be in the
+        dataset and, in stage 2, the labels too. Without it (lerobot-eval) the cameras must be in input_features.
+        Label columns and unused reference cameras are removed from ``input_features`` (they are not inputs).
+        """
+        feats = self.input_features or {}
+        for key in self.image_keys:
+            present = key in dataset_features if dataset_features is not None else key in feats
+            if not present:
+                hint = " (use_reference_images=True needs the no-wire reference images)" if "ref" in key else ""
+                raise ValueError(f"LHI policy: required feature '{key}' is missing from the "
+                                 f"{'dataset' if dataset_features is not None else 'input features'}{hint}.")
+        if self.stage == "recovery" and dataset_features is not None:
+            for key in (INTERVENTION, RECOVERY_STEPS, ACTION):
+                if key not in dataset_features:
+                    raise ValueError(f"LHI policy stage='recovery' needs the label column '{key}' in the dataset "
+                                     "(record it in LHI mode).")
+        if self.stage == "insertion" and dataset_features is not None and ACTION not in dataset_features:
+            raise ValueError(f"LHI policy stage='insertion' needs '{ACTION}' in the dataset.")
+        if self.input_features:
+            for key in LABEL_KEYS:
+                self.input_features.pop(key, None)
+            if not self.use_reference_images:
+                for key in (LEFT_REF, RIGHT_REF):
+                    self.input_features.pop(key, None)
+
+    @property
+    def observation_delta_indices(self) -> list[int] | None:
+        return list(range(1 - self.lstm_window, 1)) if self.uses_delta_window else None
+
+    @property
+    def action_delta_indices(self) -> None:
+        return None
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None

@@ -1,0 +1,357 @@
+"""LHI policy: the paper's model as a LeRobot policy (``--policy.type=lhi``).
+
+Training (``forward``) follows the paper's two stages (see :mod:`configuration_lhi`); inference
+(``select_action``) is the paper's Algorithm 3:
+
+    o_ins, o_rec, o_label, o_step <- pi(L_t, R_t)
+    o <- o_ins
+    if o_label > c_th and k = 0:  k <- o_step
+    if k > 0:  Initialize LSTM;  o <- o_rec;  k <- k - 1
+
+The per-step classifier probability and k are exposed for Fig. 13-style plots: ``policy.last_info`` (the latest
+step, tensors of shape (B,)) and ``policy.step_history`` (one dict of python lists per step since ``reset()``).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from typing import Any
+
+import torch
+import torch.nn.functional as F  # noqa: N812
+from torch import Tensor, nn
+
+from lerobot.policies.pretrained import PreTrainedPolicy
+
+from .configuration_lhi import (
+    ACTION,
+    INTERVENTION,
+    LEFT,
+    LEFT_REF,
+    RECOVERY_STEPS,
+    RIGHT,
+    RIGHT_REF,
+    LHIConfig,
+)
+from .extractors import CNN2, BaselineCNN
+from .heads import LSTMClassifier, MLPHead, window_valid_mask
+
+logger = logging.getLogger(__name__)
+
+
+def _masked_rmse(pred: Tensor, target: Tensor, mask: Tensor) -> Tensor:
+    """RMSE over the rows where mask is 1 (0 if there are none). pred/target (B, D), mask (B,)."""
+    m = mask.to(pred.dtype).unsqueeze(-1)
+    n = m.sum() * pred.shape[-1]
+    if n.item() == 0:
+        return pred.sum() * 0.0
+    return torch.sqrt(((pred - target) ** 2 * m).sum() / n + 1e-8)
+
+
+class LHIPolicy(PreTrainedPolicy):
+    """Feature extractor (CNN or CNN²) + insertion module + sub-modules (recovery, classifier, step predictor)."""
+
+    config_class = LHIConfig
+    name = "lhi"
+
+    def __init__(self, config: LHIConfig, dataset_stats: dict[str, dict[str, Tensor]] | None = None,
+                 dataset_meta: Any | None = None, **kwargs):
+        super().__init__(config)
+        config.validate_features(dataset_meta.features if dataset_meta is not None else None)
+        self.config = config
+        self._dataset_meta = dataset_meta
+
+        shape = self._image_shape()
+        in_ch = shape[0] * (2 if config.use_reference_images else 1)
+        size = tuple(shape[1:])
+        if config.extractor == "cnn2":
+            self.extractor = CNN2(in_ch, size, config.cnn2_channels, config.cnn2_kernel, config.cnn2_strides,
+                                  config.cnn2_head_channels, config.cnn2_scales, config.cnn2_diff_every_layer,
+                                  config.cnn2_merge, config.cnn2_batchnorm, config.feature_dim)
+        else:
+            self.extractor = BaselineCNN(in_ch, size, config.cnn_channels, config.cnn_kernels, config.cnn_strides,
+                                         True, config.cnn_pool, config.feature_dim)
+        d = config.feature_dim
+        self.insertion = MLPHead(d, config.action_hidden_dim, 3)
+        self.recovery = MLPHead(d, config.action_hidden_dim, 3)
+        # both classifiers always exist (tiny), so stage-2 may pick either from any stage-1 checkpoint
+        self.frame_classifier = MLPHead(d, config.classifier_hidden_dim, 1)
+        self.lstm_classifier = LSTMClassifier(d, config.lstm_hidden_dim)
+        self.step_predictor = MLPHead(d, config.step_hidden_dim, 1, out_act="softplus")
+
+        self.pos_weight = self._resolve_pos_weight(dataset_stats)
+        self._cache: dict[str, Tensor] | None = None
+        self._cache_checked = False
+        if config.stage == "recovery":
+            self._freeze_stage1()
+        self.reset()
+
+    # ------------------------------------------------------------------ setup helpers
+    def _image_shape(self) -> tuple[int, int, int]:
+        feats = self.config.input_features or {}
+        if LEFT in feats:
+            return tuple(feats[LEFT].shape)
+        meta = self._dataset_meta
+        if meta is not None and LEFT in meta.features:
+            h, w, c = meta.features[LEFT]["shape"]
+            return (c, h, w)
+        raise ValueError(f"LHI policy: required feature '{LEFT}' is missing from the input features.")
+
+    def _resolve_pos_weight(self, stats: dict | None) -> float:
+        if self.config.pos_weight is not None:
+            return float(self.config.pos_weight)
+        p = None
+        if stats and INTERVENTION in stats and "mean" in stats[INTERVENTION]:
+            p = float(torch.as_tensor(stats[INTERVENTION]["mean"]).flatten()[0])
+        if p is None or p <= 0:
+            return 1.0
+        return float(min(max((1 - p) / p, 1.0), self.config.max_pos_weight))
+
+    def _freeze_stage1(self) -> None:
+        for mod in (self.extractor, self.insertion):
+            for prm in mod.parameters():
+                prm.requires_grad_(False)
+            mod.eval()
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        if self.config.stage == "recovery":  # frozen modules stay in eval mode (BatchNorm statistics)
+            self.extractor.eval()
+            self.insertion.eval()
+        return self
+
+    def get_optim_params(self):
+        return [p for p in self.parameters() if p.requires_grad] if self.config.stage == "recovery" else \
+            [*self.extractor.parameters(), *self.insertion.parameters()]
+
+    def reset(self) -> None:
+        """Clear Algorithm 3's state (k, the LSTM history) and the per-step info history."""
+        self._k: Tensor | None = None
+        self._hist: Tensor | None = None
+        self._hist_valid: Tensor | None = None
+        self.last_info: dict[str, Tensor] = {}
+        self.step_history: list[dict[str, list]] = []
+
+    # ------------------------------------------------------------------ features
+    def _eye_inputs(self, batch: dict[str, Tensor], t: int | None = None) -> tuple[Tensor, Tensor]:
+        """Left/right inputs (B', C, H, W) in the model's scale. Windowed (B,T,C,H,W) images are flattened to B*T
+        (t=None) or indexed at window position t."""
+
+        def get(key: str) -> Tensor:
+            if key not in batch:
+                raise KeyError(f"LHI policy: required feature '{key}' is missing from the batch.")
+            x = batch[key]
+            if x.dtype == torch.uint8:
+                x = x.float() / 255.0
+            if x.ndim == 5:
+                x = x[:, t] if t is not None else x.flatten(0, 1)
+            return x - self.config.image_offset
+
+        x_l, x_r = get(LEFT), get(RIGHT)
+        if self.config.use_reference_images:
+            x_l = torch.cat([x_l, get(LEFT_REF)], 1)
+            x_r = torch.cat([x_r, get(RIGHT_REF)], 1)
+        return x_l, x_r
+
+    def features(self, batch: dict[str, Tensor], t: int | None = None) -> Tensor:
+        return self.extractor(*self._eye_inputs(batch, t))
+
+    # ------------------------------------------------------------------ stage-2 feature cache
+    @torch.no_grad()
+    def build_feature_cache(self, dataset=None, root=None, repo_id: str | None = None) -> None:
+        """Compute the frozen extractor's feature of every frame of a LeRobotDataset (by absolute ``index``),
+        plus each frame's episode index and intervention label, for the stage-2 window gathering."""
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+        if dataset is None:
+            meta = self._dataset_meta
+            root = root if root is not None else meta.root
+            repo_id = repo_id if repo_id is not None else meta.repo_id
+            dataset = LeRobotDataset(repo_id, root=root, video_backend=self.config.cache_video_backend)
+        hf = dataset.hf_dataset
+        cols = hf.with_format(None).select_columns(["index", "episode_index", INTERVENTION])
+        idx = torch.as_tensor(cols["index"], dtype=torch.long)
+        n = int(idx.max()) + 1
+        ep = torch.full((n,), -1, dtype=torch.long)
+        ep[idx] = torch.as_tensor(cols["episode_index"], dtype=torch.long)
+        y = torch.zeros(n)
+        y[idx] = torch.as_tensor(cols[INTERVENTION], dtype=torch.float32).flatten()
+        feats = torch.zeros(n, self.config.feature_dim)
+        was_training = self.extractor.training
+        self.extractor.eval()
+        dev = next(self.parameters()).device
+        keys = [k for k in self.config.image_keys]
+        loader = torch.utils.data.DataLoader(dataset, batch_size=self.config.cache_batch_size, shuffle=False,
+                                             num_workers=0)
+        for b in loader:
+            bb = {k: b[k].to(dev) for k in keys}
+            feats[b["index"].long()] = self.features(bb).float().cpu()
+        self.extractor.train(was_training)
+        self._cache = {"feats": feats.to(dev), "ep": ep.to(dev), "y": y.to(dev)}
+        self._cache_checked = False
+        logger.info("LHI stage-2 feature cache: %d frames", len(idx))
+
+    def _cached_window(self, index: Tensor) -> tuple[Tensor, Tensor]:
+        c = self._cache
+        t = self.config.lstm_window
+        idx = index.long().view(-1, 1) + torch.arange(1 - t, 1, device=index.device).view(1, -1)  # (B, T)
+        inb = (idx >= 0) & (idx < c["ep"].shape[0])
+        idc = idx.clamp(0, c["ep"].shape[0] - 1)
+        not_pad = inb & (c["ep"][idc] == c["ep"][idc[:, -1:]])
+        valid = window_valid_mask(not_pad, c["y"][idc])
+        return c["feats"][idc], valid
+
+    # ------------------------------------------------------------------ training
+    def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
+        if self.config.stage == "insertion":
+            return self._forward_insertion(batch, reduction)
+        return self._forward_recovery(batch, reduction)
+
+    @staticmethod
+    def _last(x: Tensor) -> Tensor:
+        """Label of the current frame: (B,), (B,1) or windowed (B,T,1) -> (B,)."""
+        if x.ndim == 3:
+            x = x[:, -1]
+        return x.reshape(x.shape[0], -1)[:, 0].float()
+
+    def _action_target(self, batch) -> Tensor:
+        a = batch[ACTION]
+        if a.ndim == 3:
+            a = a[:, 0]
+        return a.float() / self.config.v_max
+
+    def _forward_insertion(self, batch, reduction):
+        f = self.features(batch)
+        v = self.insertion(f)
+        target = self._action_target(batch)
+        if INTERVENTION in batch:
+            mask = (self._last(batch[INTERVENTION]) < 0.5).float()
+        else:
+            mask = torch.ones(v.shape[0], device=v.device)
+        if reduction == "none":
+            return ((v - target) ** 2).mean(-1) * mask, {}
+        loss = _masked_rmse(v, target, mask)
+        return loss, {"rmse_ins": loss.item(), "rmse_ins_mm_s": loss.item() * self.config.v_max}
+
+    def _forward_recovery(self, batch, reduction):
+        cfg = self.config
+        for key in (INTERVENTION, RECOVERY_STEPS):
+            if key not in batch:
+                raise KeyError(f"LHI policy stage='recovery': label '{key}' did not reach forward() "
+                               "(is the dataset recorded in LHI mode?)")
+        y = self._last(batch[INTERVENTION])
+        k = self._last(batch[RECOVERY_STEPS])
+        windowed = batch[LEFT].ndim == 5
+        use_cache = cfg.classifier == "lstm" and not windowed and "index" in batch
+        if use_cache and self._cache is None:
+            if self._dataset_meta is None:
+                raise RuntimeError("LHI stage 2 with stage2_feature_cache needs the dataset: build it with "
+                                   "policy.build_feature_cache(dataset) or train through lerobot-train.")
+            self.build_feature_cache()
+        with torch.no_grad():
+            if use_cache:
+                seq, valid = self._cached_window(batch["index"])
+                f = seq[:, -1]
+                if not self._cache_checked:  # the cache must describe this very dataset
+                    live = self.features(batch)
+                    if not torch.allclose(live, f, atol=1e-4, rtol=1e-3):
+                        raise RuntimeError("LHI feature cache does not match the batch images (different dataset, "
+                                           "or image transforms on?): set --policy.stage2_feature_cache=false")
+                    self._cache_checked = True
+            elif windowed:
+                b, t = batch[LEFT].shape[:2]
+                seq = self.features(batch).view(b, t, -1)
+                f = seq[:, -1]
+                pad = batch.get(LEFT + "_is_pad")
+                not_pad = ~pad.bool() if pad is not None else torch.ones(b, t, dtype=torch.bool, device=f.device)
+                lab = batch[INTERVENTION]
+                valid = window_valid_mask(not_pad, lab.reshape(b, t, -1)[..., 0] if lab.ndim >= 2 and
+                                          lab.shape[1] == t else None)
+            else:
+                f = self.features(batch)
+                seq, valid = f.unsqueeze(1), torch.ones(f.shape[0], 1, dtype=torch.bool, device=f.device)
+            v_ins = self.insertion(f)
+        logit = self.lstm_classifier(seq, valid) if cfg.classifier == "lstm" else self.frame_classifier(f)[:, 0]
+        v_rec = self.recovery(f)
+        k_hat = self.step_predictor(f)[:, 0]
+        target = self._action_target(batch)
+        pos = (y > 0.5).float()
+        pw = torch.tensor(self.pos_weight, device=logit.device)
+        bce_each = F.binary_cross_entropy_with_logits(logit, pos, pos_weight=pw, reduction="none")
+        k_t = k / cfg.recovery_steps_scale
+        if reduction == "none":
+            per = (cfg.recovery_loss_weight * ((v_rec - target) ** 2).mean(-1) * pos
+                   + cfg.classifier_loss_weight * bce_each + cfg.step_loss_weight * (k_hat - k_t) ** 2 * pos)
+            return per, {}
+        rmse_rec = _masked_rmse(v_rec, target, pos)
+        rmse_k = _masked_rmse(k_hat.unsqueeze(-1), k_t.unsqueeze(-1), pos)
+        bce = bce_each.mean()
+        loss = cfg.recovery_loss_weight * rmse_rec + cfg.classifier_loss_weight * bce + cfg.step_loss_weight * rmse_k
+        with torch.no_grad():
+            acc = ((logit > math.log(cfg.recovery_threshold / (1 - cfg.recovery_threshold))).float() == pos).float()
+            rmse_ins = _masked_rmse(v_ins, target, 1 - pos)
+        return loss, {
+            "bce": bce.item(), "rmse_rec": rmse_rec.item(), "rmse_k": rmse_k.item(), "acc": acc.mean().item(),
+            "frac_rec": pos.mean().item(), "rmse_ins": rmse_ins.item(), "labels_seen": 1.0,
+        }
+
+    # ------------------------------------------------------------------ inference (Algorithm 3)
+    @torch.no_grad()
+    def heads(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
+        """All four outputs for the current frame, without touching the loop state (one-frame classifier only;
+        the LSTM probability needs the history kept by select_action)."""
+        f = self.features(batch)
+        return {"feature": f, "o_ins": self.insertion(f), "o_rec": self.recovery(f),
+                "p_frame": torch.sigmoid(self.frame_classifier(f)[:, 0]),
+                "o_step": self.step_predictor(f)[:, 0] * self.config.recovery_steps_scale}
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        """Stateless: the insertion module's action as a chunk of length 1, (B, 1, 3), in mm/s."""
+        return (self.heads(batch)["o_ins"] * self.config.v_max).clamp(-self.config.v_max, self.config.v_max)[:, None]
+
+    def _classifier_prob(self, f: Tensor) -> Tensor:
+        cfg = self.config
+        if cfg.classifier == "frame":
+            return torch.sigmoid(self.frame_classifier(f)[:, 0])
+        self._hist = torch.roll(self._hist, -1, 1)
+        self._hist[:, -1] = f
+        self._hist_valid = torch.roll(self._hist_valid, -1, 1)
+        self._hist_valid[:, -1] = True
+        p = torch.sigmoid(self.lstm_classifier(self._hist, self._hist_valid))
+        if cfg.lstm_require_full_window:
+            p = torch.where(self._hist_valid.all(1), p, torch.zeros_like(p))
+        return p
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        """Algorithm 3 (one control step): returns the action (B, 3) in mm/s."""
+        cfg = self.config
+        f = self.features(batch)
+        b = f.shape[0]
+        if self._k is None or self._k.shape[0] != b:
+            self._k = torch.zeros(b, dtype=torch.long, device=f.device)
+            self._hist = f.new_zeros(b, cfg.lstm_window, f.shape[1])
+            self._hist_valid = torch.zeros(b, cfg.lstm_window, dtype=torch.bool, device=f.device)
+        o = self.insertion(f)  # o^t <- o^t_ins
+        if cfg.submodules_enabled:
+            p = self._classifier_prob(f)
+            o_step = self.step_predictor(f)[:, 0] * cfg.recovery_steps_scale
+            trigger = (p > cfg.recovery_threshold) & (self._k == 0)  # if o_label > c_th and k = 0
+            k_new = torch.clamp(torch.round(o_step), min=cfg.min_recovery_steps).long()
+            self._k = torch.where(trigger, k_new, self._k)  # k <- o_step
+            k_at_decision = self._k.clone()
+            rec = self._k > 0  # if k > 0
+            self._hist_valid[rec] = False  # Initialize LSTM (zero state, empty window)
+            o = torch.where(rec.unsqueeze(-1), self.recovery(f), o)  # o^t <- o^t_rec
+            self._k = self._k - rec.long()  # k <- k - 1
+        else:
+            p = torch.zeros(b, device=f.device)
+            o_step = torch.zeros(b, device=f.device)
+            trigger = rec = torch.zeros(b, dtype=torch.bool, device=f.device)
+            k_at_decision = torch.zeros(b, dtype=torch.long, device=f.device)
+        self.last_info = {"p": p, "k": k_at_decision, "k_left": self._k.clone(), "o_step": o_step,
+                          "triggered": trigger, "recovery": rec}
+        self.step_history.append({key: val.tolist() for key, val in self.last_info.items()})
+        return (o * cfg.v_max).clamp(-cfg.v_max, cfg.v_max)
