@@ -46,13 +46,19 @@ import numpy as np
 class NoiseConfig:
     """Parameters of the two triangular angle processes α (yaw) and β (pitch). See the module docstring."""
 
+    # Master switch: false → α = β = 0, M = I everywhere.
     enable: bool = True
+    # Probability that an episode carries noise at all (drawn once per episode).
     episode_probability: float = 0.5
+    # Per-control-step probability that an event starts while idle.
     p_occurrence: float = 0.06
+    # Event amplitude |A| ~ U(min, max), degrees, random sign.
     amplitude_min_deg: float = 5.0
     amplitude_max_deg: float = 20.0
+    # Event length L ~ U{min..max}, control steps (triangle 0 → A at L/2 → 0 at L).
     length_min: int = 6
     length_max: int = 16
+    # Idle steps after an event before the next one may start.
     refractory: int = 6
 
     def __post_init__(self) -> None:

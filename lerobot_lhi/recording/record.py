@@ -1,0 +1,319 @@
+"""`lerobot-lhi record`: manual (Algorithm 1) or LHI (Algorithm 2) demonstrations into a LeRobotDataset v3.
+
+    lerobot-lhi record --mode=manual --dataset.repo_id=local/lhi_manual --dataset.root=data/manual --episodes=80
+    lerobot-lhi record --mode=lhi --policy.path=outputs/train/weak/checkpoints/last/pretrained_model \\
+        --dataset.repo_id=local/lhi_lhi --dataset.root=data/lhi --episodes=40 --seed=50000
+    lerobot-lhi record ... --resume=true          # append episodes to an existing dataset (after a crash, too)
+    lerobot-lhi record ... --operator=human --teleop.type=keyboard_ee    # a person (needs a display)
+
+Episode i of the dataset (counting resumed ones) is recorded with seed ``--seed + i``: same seed, same episode.
+Python entry points: :func:`record` (a :class:`RecordConfig`) and :func:`main` (the CLI).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import sys
+import time
+from collections import Counter
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import draccus
+
+from lerobot_lhi.operators.noise import NoiseConfig, RotationNoise
+from lerobot_lhi.recording import features as F
+from lerobot_lhi.recording.writer import DatasetRecorder, RecordingError
+
+try:  # register LeRobot's Cartesian-delta teleoperators as --teleop.type choices
+    from lerobot.teleoperators.config import TeleoperatorConfig
+    from lerobot.teleoperators.gamepad import configuration_gamepad  # noqa: F401
+    from lerobot.teleoperators.keyboard import configuration_keyboard  # noqa: F401
+except ImportError:  # pragma: no cover
+    TeleoperatorConfig = None  # type: ignore[assignment,misc]
+
+logger = logging.getLogger(__name__)
+
+ENV_ID = "lerobot_lhi/WireInsertion-v0"
+
+
+@dataclass
+class DatasetOptions:
+    # Dataset id (also the Hub repo id when pushing).
+    repo_id: str = "local/wire_insertion"
+    # Local folder; must not exist unless --resume=true. Default: $HF_LEROBOT_HOME/<repo_id>.
+    root: str | None = None
+    # "video" (streaming AV1, faster to record, see benchmarks/bench_record.py) or "image" (PNG in parquet,
+    # faster to read for training).
+    storage: str = "video"
+    # Video codec (lerobot's default libsvtav1 when unset); only with storage=video.
+    vcodec: str | None = None
+    # Encode video while recording instead of after each episode (faster).
+    streaming_encoding: bool = True
+    # Threads writing PNGs asynchronously (0 = in the recording loop).
+    image_writer_threads: int = 0
+    # Publish to the Hugging Face Hub at the end (LeRobot's push_to_hub + our card).
+    push_to_hub: bool = False
+    private: bool = False
+    tags: list[str] = field(default_factory=list)
+    license: str = "apache-2.0"
+
+
+@dataclass
+class EnvOptions:
+    # Policy/dataset image resolution (rendered at render_size, then area-downsampled).
+    image_size: int = 64
+    # curtain | sunny | cloudy | night | mixed (a preset per episode).
+    lighting: str = "curtain"
+    # Also record the no-wire reference images (observation.images.left_ref / right_ref).
+    reference_images: bool = True
+    # Extra WireInsertionEnv kwargs as JSON, e.g. '{"render_size": 128}'.
+    kwargs: str = "{}"
+
+
+@dataclass
+class PolicyOptions:
+    # LHI mode: the weak model, any LeRobot policy checkpoint folder (config.json + model.safetensors + processors).
+    path: str | None = None
+    device: str = "cpu"
+
+
+@dataclass
+class RecordConfig:
+    # manual (Algorithm 1: operator + triangular rotation noise) | lhi (Algorithm 2: weak policy + interventions).
+    mode: str = "manual"
+    dataset: DatasetOptions = field(default_factory=DatasetOptions)
+    env: EnvOptions = field(default_factory=EnvOptions)
+    policy: PolicyOptions = field(default_factory=PolicyOptions)
+    # Triangular rotation noise of manual mode (--noise.enable=false switches it off).
+    noise: NoiseConfig = field(default_factory=NoiseConfig)
+    # Episodes to record in this run.
+    episodes: int = 10
+    # Seed of dataset episode 0; episode i uses seed + i.
+    seed: int = 0
+    # Append to an existing --dataset.root (rolls back an interrupted save first).
+    resume: bool = False
+    # oracle (the scene's scripted operator, headless) | human (a LeRobot teleoperator, needs a display).
+    operator: str = "oracle"
+    # Manual mode: the oracle's human-like variant (imperfect, reacts to noise).
+    oracle_human_like: bool = True
+    # Human operator: a LeRobot teleoperator giving a Cartesian delta, e.g. --teleop.type=keyboard_ee | gamepad.
+    teleop: TeleoperatorConfig | None = None
+    # Human operator: tip speed in mm/s for a full-scale delta.
+    teleop_speed: float = 10.0
+    # Human operator: show the side-by-side stereo preview window.
+    preview: bool = True
+    # Write the end summary as JSON here too.
+    summary_path: str | None = None
+    # Show tqdm progress.
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("manual", "lhi"):
+            raise RecordingError(f"--mode must be manual or lhi, got {self.mode!r}")
+        if self.operator not in ("oracle", "human"):
+            raise RecordingError(f"--operator must be oracle or human, got {self.operator!r}")
+        if self.dataset.storage not in ("video", "image"):
+            raise RecordingError(f"--dataset.storage must be video or image, got {self.dataset.storage!r}")
+        if self.episodes < 0:
+            raise RecordingError(f"--episodes must be >= 0, got {self.episodes}")
+
+
+def dataset_root(cfg: RecordConfig) -> Path:
+    if cfg.dataset.root:
+        return Path(cfg.dataset.root)
+    from lerobot.utils.constants import HF_LEROBOT_HOME
+
+    return Path(HF_LEROBOT_HOME) / cfg.dataset.repo_id
+
+
+def make_env(cfg: RecordConfig):
+    import gymnasium as gym
+
+    import lerobot_lhi.env  # noqa: F401  (registers the gym id)
+
+    kwargs = dict(image_size=cfg.env.image_size, lighting=cfg.env.lighting,
+                  reference_images=cfg.env.reference_images, **json.loads(cfg.env.kwargs or "{}"))
+    return gym.make(ENV_ID, disable_env_checker=True, **kwargs)
+
+
+def env_fps(env) -> int:
+    meta = getattr(env.unwrapped, "metadata", {}) or {}
+    fps = meta.get("render_fps") or getattr(env.unwrapped, "control_hz", None) or 20
+    return int(round(fps))
+
+
+def make_operator(cfg: RecordConfig):
+    if cfg.operator == "human":
+        from lerobot_lhi.operators.teleop import make_teleop_operator, require_display
+
+        require_display()
+        if cfg.teleop is None:
+            raise RecordingError("--operator=human needs a teleoperator: --teleop.type=keyboard_ee (or gamepad, ...)")
+        return make_teleop_operator(cfg.teleop, speed_mm_s=cfg.teleop_speed, preview=cfg.preview)
+    from lerobot_lhi.operators.oracle import OracleOperator
+
+    if cfg.mode == "manual":
+        return OracleOperator(human_like=cfg.oracle_human_like)
+    return OracleOperator(watch=True)
+
+
+@dataclass
+class Summary:
+    mode: str
+    root: str
+    episodes: int = 0
+    frames: int = 0
+    dataset_episodes: int = 0
+    dataset_frames: int = 0
+    successes: int = 0
+    failures: dict = field(default_factory=dict)
+    episodes_outside_hole: int = 0
+    episodes_wire_bent: int = 0
+    interventions: int = 0
+    intervention_frames: int = 0
+    episodes_with_intervention: int = 0
+    noisy_episodes: int = 0
+    noise_events: int = 0
+    wall_s: float = 0.0
+    frames_per_s: float = 0.0
+    interrupted: bool = False
+
+    def add(self, r) -> None:
+        self.episodes += 1
+        self.frames += r.frames
+        self.successes += int(r.success)
+        self.episodes_outside_hole += int(r.outside_hole)
+        self.episodes_wire_bent += int(r.wire_bent)
+        self.interventions += r.interventions
+        self.intervention_frames += r.intervention_frames
+        self.episodes_with_intervention += int(r.interventions > 0)
+        self.noisy_episodes += int(r.noisy)
+        self.noise_events += r.noise_events
+        if not r.success:
+            key = r.failure or "none"
+            self.failures[key] = self.failures.get(key, 0) + 1
+
+    def text(self) -> str:
+        lines = [
+            f"recorded {self.episodes} {self.mode} episodes, {self.frames} frames in {self.wall_s:.1f} s "
+            f"({self.frames_per_s:.0f} frames/s) -> {self.root} (now {self.dataset_episodes} episodes, "
+            f"{self.dataset_frames} frames)" + ("  [interrupted]" if self.interrupted else ""),
+            f"  success {self.successes}/{self.episodes}; failures {self.failures or '{}'}; "
+            f"episodes with pattern 1 (outside hole) {self.episodes_outside_hole}, pattern 2 (bent) {self.episodes_wire_bent}",
+        ]
+        if self.mode == "lhi":
+            lines.append(f"  interventions {self.interventions} segments, {self.intervention_frames} recovery frames "
+                         f"({self.intervention_frames / max(1, self.frames):.1%}), in {self.episodes_with_intervention} episodes")
+        else:
+            lines.append(f"  noisy episodes {self.noisy_episodes}, triangular noise events {self.noise_events}")
+        return "\n".join(lines)
+
+
+def record(cfg: RecordConfig, command: str | None = None) -> Summary:
+    """Record ``cfg.episodes`` episodes; returns the summary. Raises RecordingError on bad input before writing.
+
+    ``command`` (the CLI line) is kept with the config in ``meta/lhi_recording.json`` for the dataset card.
+    """
+    root = dataset_root(cfg)
+    if root.exists() and not cfg.resume:
+        raise RecordingError(f"--dataset.root={root} already exists; pass --resume=true to append episodes to it, "
+                             "or choose a new --dataset.root (nothing was changed)")
+    if cfg.mode == "lhi" and not cfg.policy.path and cfg.operator == "oracle":
+        raise RecordingError("--mode=lhi needs the weak model: --policy.path=<LeRobot policy checkpoint folder>")
+    if cfg.operator == "human":
+        from lerobot_lhi.operators.teleop import require_display
+
+        require_display()
+    cams = F.camera_names(cfg.env.reference_images)
+    weak = None
+    if cfg.mode == "lhi":
+        from lerobot_lhi.recording.lhi import WeakPolicy
+
+        weak = WeakPolicy(cfg.policy.path, cfg.env.image_size, cams, device=cfg.policy.device)
+    operator = make_operator(cfg)
+    env = make_env(cfg)
+    import datasets
+
+    datasets.disable_progress_bars()
+    feats = F.dataset_features(cfg.env.image_size, cfg.env.reference_images, cfg.dataset.storage == "video")
+    rec = DatasetRecorder(cfg.dataset.repo_id, root, feats, env_fps(env), use_videos=cfg.dataset.storage == "video",
+                          resume=cfg.resume, streaming_encoding=cfg.dataset.streaming_encoding,
+                          image_writer_threads=cfg.dataset.image_writer_threads, vcodec=cfg.dataset.vcodec)
+    from lerobot_lhi.recording.hub import write_recording_meta
+
+    write_recording_meta(root, command or f"lerobot_lhi.recording.record.record({cfg.mode!r} mode)", cfg)
+    summary = Summary(mode=cfg.mode, root=str(root))
+    noise = RotationNoise(cfg.noise)
+    first = rec.num_episodes
+    t0 = time.perf_counter()
+    bar = None
+    if cfg.progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=cfg.episodes, unit="ep", desc=f"record {cfg.mode}", dynamic_ncols=True)
+    try:
+        for i in range(cfg.episodes):
+            seed = cfg.seed + first + i
+            if cfg.mode == "manual":
+                from lerobot_lhi.recording.manual import record_manual_episode
+
+                r = record_manual_episode(env, operator, noise, rec, seed, camera_names=cams)
+            else:
+                from lerobot_lhi.recording.lhi import record_lhi_episode
+
+                r = record_lhi_episode(env, operator, weak, rec, seed, camera_names=cams)
+            summary.add(r)
+            if bar is not None:
+                bar.update(1)
+                post = {"ok": f"{summary.successes}/{summary.episodes}", "frames": summary.frames}
+                if cfg.mode == "lhi":
+                    post["interv"] = summary.interventions
+                bar.set_postfix(post)
+    except KeyboardInterrupt:
+        summary.interrupted = True
+        logger.warning("interrupted: the episode in progress is discarded, the finished ones are kept")
+    finally:
+        if bar is not None:
+            bar.close()
+        rec.finalize()
+        env.close()
+        if hasattr(operator, "disconnect"):
+            operator.disconnect()
+    summary.wall_s = time.perf_counter() - t0
+    summary.frames_per_s = summary.frames / summary.wall_s if summary.wall_s > 0 else 0.0
+    summary.dataset_episodes, summary.dataset_frames = rec.num_episodes, rec.num_frames
+    if cfg.summary_path:
+        Path(cfg.summary_path).parent.mkdir(parents=True, exist_ok=True)
+        Path(cfg.summary_path).write_text(json.dumps(asdict(summary), indent=2))
+    if cfg.dataset.push_to_hub and not summary.interrupted:
+        from lerobot_lhi.recording.hub import push_dataset
+
+        push_dataset(root, cfg.dataset.repo_id, mode=cfg.mode, private=cfg.dataset.private,
+                     tags=cfg.dataset.tags, license=cfg.dataset.license, record_config=cfg)
+    return summary
+
+
+def main(argv: list[str] | None = None) -> Summary | None:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        args = sys.argv[1:] if argv is None else list(argv)
+        cfg = draccus.parse(RecordConfig, args=args)
+        summary = record(cfg, command=" ".join(["lerobot-lhi record", *args]))
+    except RecordingError as e:
+        sys.exit(f"lerobot-lhi record: error: {e}")
+    except Exception as e:  # noqa: BLE001
+        from lerobot_lhi.operators.teleop import NoDisplayError
+
+        if isinstance(e, NoDisplayError):
+            sys.exit(f"lerobot-lhi record: error: {e}")
+        raise
+    print(summary.text())
+    return summary
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,219 @@
+"""A crash-safe LeRobotDataset v3 writer: every saved episode is durable, a kill -9 loses at most the one in progress.
+
+LeRobot's writer keeps one parquet file open across episodes (its footer is written only by ``finalize()``), so a
+hard kill normally leaves an unreadable dataset. Here every episode is *committed*:
+
+1. files are capped at a tiny size (``data_files_size_in_mb`` / ``video_files_size_in_mb``), so each episode goes to
+   its own data parquet, episode-metadata parquet and per-camera video file (nothing is appended in place);
+2. after ``save_episode()`` the data and metadata parquet writers are closed (footers written), so every finished
+   episode is a complete, readable file;
+3. a journal (``<root>/.lhi_pending.json``: the previous ``info.json``/``stats.json`` and the list of files) is
+   written before the save and removed after the commit. :func:`repair` (run by ``--resume``) rolls back a save
+   that was interrupted half-way (restores info/stats, deletes the files that save created) and removes the
+   in-progress episode's temporary frames.
+
+A kill during an episode leaves the committed episodes loadable by plain ``LeRobotDataset(repo_id, root=root)``;
+a kill inside the (short) commit window needs :func:`repair` first, which ``lerobot-lhi record --resume=true``
+does before it appends.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from lerobot_lhi.recording.features import TASK, schema_signature
+
+logger = logging.getLogger(__name__)
+
+JOURNAL = ".lhi_pending.json"
+# one file per episode: any positive size below one episode's files forces a new file for every episode
+_TINY_MB = 1e-6
+
+
+class RecordingError(RuntimeError):
+    """A bad recording request (existing root, schema mismatch, ...). Raised before anything is written."""
+
+
+def _rel_files(root: Path) -> list[str]:
+    out = []
+    for dirpath, dirnames, filenames in os.walk(root):
+        rel_dir = Path(dirpath).relative_to(root)
+        if rel_dir.parts and (rel_dir.parts[0] == "images" or rel_dir.parts[0].startswith("tmp")):
+            dirnames[:] = []
+            continue
+        out += [str(rel_dir / f) for f in filenames if f != JOURNAL]
+    return sorted(out)
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def repair(root: str | Path) -> dict:
+    """Bring a dataset left by a killed recording back to its last committed episode. Idempotent.
+
+    Returns ``{"rolled_back": bool, "removed": [relative paths]}``.
+    """
+    root = Path(root)
+    removed: list[str] = []
+    rolled_back = False
+    journal = root / JOURNAL
+    if journal.exists():
+        try:
+            j = json.loads(journal.read_text())
+        except json.JSONDecodeError:  # killed while writing the journal itself: nothing was saved yet
+            j = None
+        if j is not None:
+            keep = set(j["files"])
+            for rel in _rel_files(root):
+                if rel in ("meta/info.json", "meta/stats.json"):
+                    continue
+                if rel not in keep:
+                    (root / rel).unlink()
+                    removed.append(rel)
+            _atomic_write(root / "meta/info.json", j["info"])
+            if j["stats"] is None:
+                (root / "meta/stats.json").unlink(missing_ok=True)
+            else:
+                _atomic_write(root / "meta/stats.json", j["stats"])
+            rolled_back = True
+        journal.unlink()
+    for p in list(root.glob("images")) + [p for p in root.glob("tmp*") if p.is_dir()]:
+        shutil.rmtree(p, ignore_errors=True)
+        removed.append(p.name + "/")
+    for p in root.rglob("*.tmp"):
+        p.unlink()
+    if rolled_back or removed:
+        logger.warning("repaired %s: rolled back an interrupted save=%s, removed %s", root, rolled_back, removed)
+    return {"rolled_back": rolled_back, "removed": removed}
+
+
+def check_resumable(root: Path, features: dict, fps: int) -> dict:
+    """Check an existing dataset matches the schema we would write; returns its info.json. Touches nothing."""
+    info_path = root / "meta" / "info.json"
+    if not info_path.exists():
+        raise RecordingError(f"--resume: {root} is not a LeRobot dataset (no meta/info.json); nothing to resume")
+    info = json.loads(info_path.read_text())
+    theirs, ours = schema_signature(info["features"]), schema_signature(features)
+    if theirs != ours:
+        diff = sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k))
+        raise RecordingError(
+            f"--resume: the dataset at {root} has a different schema than this recording would write; "
+            f"differing features: " + ", ".join(f"{k} (dataset {theirs.get(k)}, ours {ours.get(k)})" for k in diff)
+            + ". Use the same --image_size/--reference_images as the original recording, or a new --dataset.root."
+        )
+    if int(info["fps"]) != int(fps):
+        raise RecordingError(f"--resume: the dataset at {root} was recorded at {info['fps']} fps, this env runs at {fps}")
+    return info
+
+
+class DatasetRecorder:
+    """Owns one LeRobotDataset in write mode. ``add_frame`` during an episode, ``save_episode`` commits it."""
+
+    def __init__(
+        self,
+        repo_id: str,
+        root: str | Path,
+        features: dict,
+        fps: int,
+        use_videos: bool = True,
+        resume: bool = False,
+        streaming_encoding: bool = True,
+        image_writer_threads: int = 0,
+        vcodec: str | None = None,
+        robot_type: str = "wire_insertion_sim",
+    ):
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+        self.root = Path(root)
+        self.repo_id = repo_id
+        self.features = features
+        enc_kw = {"streaming_encoding": streaming_encoding, "image_writer_threads": image_writer_threads}
+        if vcodec:
+            from lerobot.configs.video import RGBEncoderConfig
+
+            enc_kw["rgb_encoder"] = RGBEncoderConfig(vcodec=vcodec)
+        if resume:
+            if not self.root.exists():
+                raise RecordingError(f"--resume: {self.root} does not exist; nothing to resume (drop --resume to create it)")
+            info = check_resumable(self.root, features, fps)
+            self.use_videos = any(ft["dtype"] == "video" for ft in info["features"].values())
+            if self.use_videos != use_videos:
+                logger.warning("--resume: keeping the dataset's own storage (%s)", "video" if self.use_videos else "image")
+            self.repair_report = repair(self.root)
+            if not self.use_videos:
+                enc_kw.pop("rgb_encoder", None)
+            self.ds = LeRobotDataset.resume(repo_id, root=self.root, **enc_kw)
+        else:
+            if self.root.exists():
+                raise RecordingError(
+                    f"--dataset.root={self.root} already exists; pass --resume=true to append episodes to it, "
+                    "or choose a new --dataset.root (nothing was changed)"
+                )
+            self.use_videos = use_videos
+            self.repair_report = None
+            self.ds = LeRobotDataset.create(
+                repo_id, fps=fps, features=features, root=self.root, robot_type=robot_type, use_videos=use_videos,
+                data_files_size_in_mb=_TINY_MB, video_files_size_in_mb=_TINY_MB, metadata_buffer_size=1, **enc_kw,
+            )
+        self.ds.meta._metadata_buffer_size = 1
+        self._finalized = False
+
+    @property
+    def num_episodes(self) -> int:
+        return self.ds.meta.total_episodes
+
+    @property
+    def num_frames(self) -> int:
+        return self.ds.meta.total_frames
+
+    def add_frame(self, frame: dict) -> None:
+        self.ds.add_frame({**frame, "task": TASK})
+
+    def set_episode_column(self, key: str, values) -> None:
+        """Overwrite a per-frame column of the episode in progress (labels known only at its end)."""
+        buf = self.ds.writer.episode_buffer
+        values = np.asarray(values)
+        if len(values) != buf["size"]:
+            raise ValueError(f"{key}: {len(values)} values for an episode of {buf['size']} frames")
+        dtype = np.dtype(self.features[key]["dtype"])
+        shape = tuple(self.features[key]["shape"])
+        buf[key] = [np.asarray(v, dtype=dtype).reshape(shape) for v in values]
+
+    def save_episode(self) -> None:
+        """Commit the episode in progress (see the module docstring)."""
+        meta_dir = self.root / "meta"
+        stats = meta_dir / "stats.json"
+        journal = {
+            "episode_index": self.num_episodes,
+            "info": (meta_dir / "info.json").read_text(),
+            "stats": stats.read_text() if stats.exists() else None,
+            "files": _rel_files(self.root),
+        }
+        _atomic_write(self.root / JOURNAL, json.dumps(journal))
+        self.ds.save_episode()
+        self.ds.writer.close_writer()  # data parquet footer
+        self.ds.meta._close_writer()  # episodes-metadata parquet footer
+        (self.root / JOURNAL).unlink()
+
+    def discard_episode(self) -> None:
+        if self.ds.has_pending_frames():
+            self.ds.clear_episode_buffer()
+
+    def finalize(self) -> None:
+        if self._finalized:
+            return
+        self.discard_episode()
+        self.ds.finalize()
+        self._finalized = True
