@@ -1,0 +1,185 @@
+"""WireInsertionEnv: the bundled MuJoCo wire-insertion scene as a gymnasium env (like gymnasium's MuJoCo envs).
+
+Units and control, defined here once:
+- action: the robot tip's linear velocity in **mm/s**, float32 (3,), world frame (+x = insertion direction, z up),
+  ``Box(-V_MAX_MM_S, V_MAX_MM_S)`` with V_MAX_MM_S = 20 mm/s; each component is clipped to that limit (faster
+  pushes make the 0.8 mm wire snap through the 1 mm face plate inside one physics step). A NaN/inf action raises
+  ``ValueError`` before anything reaches the physics. Converted to m/s once, in ``step``.
+- control at CONTROL_HZ = 20 Hz; each step integrates the velocity over SUBSTEPS = 50 physics steps of 1 ms.
+- observation: ``{"pixels": {"left", "right"[, "left_ref", "right_ref"]}, "agent_pos"}``; images HWC uint8
+  (image_size, image_size, 3) rendered at render_size and area-averaged down; ``agent_pos`` = the gripper (robot
+  tip) position in **mm**, float32 (3,), world frame with the origin at the hole centre. ``*_ref`` are the
+  no-wire reference images of paper §4.6, rendered once per episode (the scene is static within an episode).
+- an episode runs while the gripper's x < p_end (paper Algorithms 1-3); it then terminates, as a success iff the
+  wire tip is through the hole. Failure events (``outside_hole``, ``wire_bent``) are reported in ``info`` without
+  ending the episode, so recovery stays possible. A penetration / instability guard terminates with a named
+  ``info["failure"]``; after ``timeout_steps`` (default 200 = 10 s) it truncates with failure "timeout". The gym id
+  is registered with the same ``max_episode_steps`` (a TimeLimit, which lerobot-eval needs); gym.make consumes that
+  kwarg, so pass ``timeout_steps`` too when you change it (the lerobot EnvConfig does).
+- reward: 1.0 on the successful last step, else 0.
+
+``reset(seed=..., options=...)`` draws every random quantity from the seeded generator (scene/world.py lists the
+ranges). ``options`` may pin any of them for tests and demos: ``theta_deg``, ``grasp_offset_mm`` (y, z),
+``start_mm`` (gripper x, y, z), ``lighting``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from lerobot_lhi.scene.cameras import StereoCamera
+from lerobot_lhi.scene.world import LIGHTING_CHOICES, EpisodeParams, SceneState, WireWorld
+
+TASK = "insert the wire into the screw terminal hole"
+V_MAX_MM_S = 20.0
+CONTROL_HZ = 20
+SUBSTEPS = 50  # x 1 ms physics = 1 / CONTROL_HZ
+MAX_EPISODE_STEPS = 200
+POS_BOUND_MM = 200.0
+
+
+class WireInsertionEnv(gym.Env):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ}
+    task = TASK
+    task_description = TASK
+
+    def __init__(
+        self,
+        image_size: int = 64,
+        render_size: int = 128,
+        lighting: str = "curtain",
+        reference_images: bool = True,
+        render_mode: str | None = "rgb_array",
+        render_images: bool = True,
+        timeout_steps: int = MAX_EPISODE_STEPS,
+    ):
+        """``render_images=False`` skips all rendering (pixels are zeros): for physics-only benchmarks and oracles."""
+        if lighting not in LIGHTING_CHOICES:
+            raise ValueError(f"lighting={lighting!r}: expected one of {LIGHTING_CHOICES}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode={render_mode!r}: only 'rgb_array' is supported")
+        self.image_size, self.render_size = image_size, render_size
+        self.lighting, self.reference_images = lighting, reference_images
+        self.render_mode, self.render_images = render_mode, render_images
+        self.timeout_steps = timeout_steps
+        self.world = WireWorld(substeps=SUBSTEPS)
+        self.camera = StereoCamera(self.world.model, image_size, render_size) if render_images else None
+        img = spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
+        names = ["left", "right"] + (["left_ref", "right_ref"] if reference_images else [])
+        self.observation_space = spaces.Dict({
+            "pixels": spaces.Dict({n: img for n in names}),
+            "agent_pos": spaces.Box(-POS_BOUND_MM, POS_BOUND_MM, (3,), np.float32),
+        })
+        self.action_space = spaces.Box(-V_MAX_MM_S, V_MAX_MM_S, (3,), np.float32)
+        self._refs: dict[str, np.ndarray] = {}
+        self._full_pair: tuple[np.ndarray, np.ndarray] | None = None
+        self._done = False
+
+    # --- gym API ---------------------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = dict(options or {})
+        lighting = options.pop("lighting", self.lighting)
+        params = EpisodeParams.sample(self.np_random, lighting)
+        params = _override(params, options)
+        self.world.reset(params)
+        self._done = False
+        self._refs = {}
+        if self.camera is not None and self.reference_images:
+            left, right = self.camera.render_pair(self.world.data, wire=False)
+            self._refs = {"left_ref": left, "right_ref": right}
+        return self._obs(), self._info(failure=None, success=False)
+
+    def step(self, action):
+        v = validate_action(action)
+        self.world.step(v * 1e-3)  # mm/s -> m/s, the one unit conversion
+        guard = self.world.monitor.guard
+        success, failure = False, None
+        terminated = truncated = False
+        if guard:
+            terminated, failure = True, guard
+        elif self.world.reached_end():
+            terminated = True
+            failure = self.world.final_failure()
+            success = failure is None
+        elif self.world.n_steps >= self.timeout_steps:
+            truncated, failure = True, "timeout"
+        self._done = terminated or truncated
+        reward = 1.0 if success else 0.0
+        return self._obs(), reward, terminated, truncated, self._info(failure, success)
+
+    def render(self):
+        """Side-by-side stereo frame (render_size x 2*render_size), what the paper's operator saw in the HMD."""
+        if self.camera is None:
+            return np.zeros((self.render_size, 2 * self.render_size, 3), np.uint8)
+        if self._full_pair is None:
+            self._full_pair = self.camera.render_pair(self.world.data, size=self.render_size)
+        return np.concatenate(self._full_pair, axis=1)
+
+    def close(self):
+        if self.camera is not None:
+            self.camera.close()
+            self.camera = None
+
+    # --- ours ------------------------------------------------------------------------------------------------
+    def scene_state(self) -> SceneState:
+        """Privileged state (true hole pose, wire tip, flags) for scripted operators; never for policies."""
+        return self.world.state()
+
+    def reference_pair(self) -> tuple[np.ndarray, np.ndarray] | None:
+        return (self._refs["left_ref"], self._refs["right_ref"]) if self._refs else None
+
+    def _obs(self) -> dict:
+        self._full_pair = None
+        if self.camera is not None:
+            # render once at render_size; keep it for render() and area-average it down for the observation
+            self._full_pair = self.camera.render_pair(self.world.data, size=self.render_size)
+            left, right = (self.camera.downsample(img) for img in self._full_pair)
+        else:
+            left = right = np.zeros((self.image_size, self.image_size, 3), np.uint8)
+        pixels = {"left": left, "right": right}
+        if self.reference_images:
+            # copies: gymnasium requires fresh arrays per observation (callers may keep or modify them)
+            blank = np.zeros_like(left)
+            pixels["left_ref"] = self._refs.get("left_ref", blank).copy()
+            pixels["right_ref"] = self._refs.get("right_ref", blank).copy()
+        return {"pixels": pixels, "agent_pos": (self.world.gripper_pos() * 1e3).astype(np.float32)}
+
+    def _info(self, failure: str | None, success: bool) -> dict:
+        mon = self.world.monitor
+        return {
+            "is_success": bool(success),
+            "outside_hole": bool(mon.outside_hole),
+            "wire_bent": bool(mon.wire_bent),
+            "ever_outside_hole": bool(mon.ever_outside_hole),
+            "ever_wire_bent": bool(mon.ever_wire_bent),
+            "failure": failure,
+            "lighting": self.world.params.lighting,
+        }
+
+
+def validate_action(action) -> np.ndarray:
+    """(3,) finite velocity in mm/s, clipped to +-V_MAX_MM_S; anything else raises ValueError."""
+    v = np.asarray(action, dtype=np.float64)
+    if v.shape != (3,):
+        raise ValueError(f"action must have shape (3,) (tip velocity in mm/s), got shape {v.shape}")
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"action contains NaN or inf: {v.tolist()} (tip velocity in mm/s); refusing to step")
+    return np.clip(v, -V_MAX_MM_S, V_MAX_MM_S)
+
+
+def _override(params: EpisodeParams, options: dict) -> EpisodeParams:
+    changes = {}
+    if "theta_deg" in options:
+        changes["theta"] = float(np.radians(options.pop("theta_deg")))
+    if "grasp_offset_mm" in options:
+        changes["grasp_offset"] = np.asarray(options.pop("grasp_offset_mm"), float) * 1e-3
+    if "start_mm" in options:
+        changes["start"] = np.asarray(options.pop("start_mm"), float) * 1e-3
+    if options:
+        raise ValueError(f"unknown reset options {sorted(options)}; known: theta_deg, grasp_offset_mm, start_mm, lighting")
+    return dataclasses.replace(params, **changes)

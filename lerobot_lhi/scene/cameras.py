@@ -1,0 +1,89 @@
+"""The stereo rig (a ZED mini: 63 mm baseline) and its cropped region of interest, rendered offscreen.
+
+The paper crops both camera images around the hole (§3.3). A crop of a pinhole image is exactly a pinhole camera
+with a shifted principal point, so both cameras keep parallel optical axes (true stereo parallax) and each gets the
+principal-point shift that centres the hole in its own crop.
+
+Default rig: 220 mm from the hole, front-left-above, a 36 mm ROI centred 7 mm in front of the hole (it holds the
+whole approach: start tips are <= 14 mm in front and <= 8 mm to the side). f = 782 px at 128 px, close to a
+ZED mini's 720p focal length, so a 128 px ROI is about native resolution. The 0.8 mm wire is then ~2.8 px wide at
+128 px and ~1.4 px at 64 px: images are rendered at ``render_size`` (128) and area-averaged down to ``image_size``
+(64 default), which keeps the wire visible without aliasing (rendering 64 px directly drops wire pixels).
+"""
+
+from __future__ import annotations
+
+import cv2
+import mujoco
+import numpy as np
+
+BASELINE_M = 0.063
+RIG_DISTANCE_M = 0.22
+# direction from the hole to the rig centre: in front (-x), to the left (-y, where the yawed face turns to), above
+RIG_DIRECTION = np.array([-0.60, -0.55, 0.58])
+RIG_TARGET = np.array([-0.007, 0.0, -0.0015])  # centre of both crops
+ROI_M = 0.036  # width of the cropped field of view at the target (hole and the approach in front of it)
+WIRE_GROUP = 2  # flex group of the wire in the MJCF; hidden for the no-wire reference images
+
+
+def _look_frame(forward: np.ndarray) -> np.ndarray:
+    """Rotation matrix whose columns are the camera axes x (right), y (up), z (backward) in world coordinates."""
+    f = forward / np.linalg.norm(forward)
+    right = np.cross(f, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, f)
+    return np.stack([right, up, -f], axis=1)
+
+
+def configure_stereo_rig(model: mujoco.MjModel, target: np.ndarray | None = None) -> None:
+    """Place the "left"/"right" cameras (parallel axes, 63 mm apart) and centre ``target`` in both crops."""
+    target = RIG_TARGET if target is None else np.asarray(target, float)
+    d = RIG_DIRECTION / np.linalg.norm(RIG_DIRECTION)
+    centre = target + RIG_DISTANCE_M * d
+    rot = _look_frame(-d)
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, rot.flatten())
+    for name, side in (("left", -1.0), ("right", 1.0)):
+        cam = model.camera(name)
+        pos = centre + side * 0.5 * BASELINE_M * rot[:, 0]
+        cam.pos[:] = pos
+        cam.quat[:] = quat
+        # focal length from the ROI: sensor width spans ROI_M at RIG_DISTANCE_M
+        sensor = model.cam_sensorsize[cam.id]
+        focal = sensor[0] * RIG_DISTANCE_M / ROI_M
+        p_cam = rot.T @ (target - pos)  # target in camera coordinates (z < 0 in front)
+        depth = -p_cam[2]
+        # principal point (from the sensor centre, length units) = where the target projects
+        model.cam_intrinsic[cam.id] = [focal, focal, focal * p_cam[0] / depth, focal * p_cam[1] / depth]
+
+
+class StereoCamera:
+    """Renders the stereo pair (and the no-wire pair) as HWC uint8 at ``image_size``."""
+
+    def __init__(self, model: mujoco.MjModel, image_size: int = 64, render_size: int = 128):
+        if image_size > render_size:
+            raise ValueError(f"image_size={image_size} must be <= render_size={render_size}")
+        self.image_size, self.render_size = image_size, render_size
+        self._renderer = mujoco.Renderer(model, height=render_size, width=render_size)
+        self._with_wire = mujoco.MjvOption()
+        self._no_wire = mujoco.MjvOption()
+        self._no_wire.flexgroup[WIRE_GROUP] = 0
+
+    def downsample(self, img: np.ndarray, size: int | None = None) -> np.ndarray:
+        size = self.image_size if size is None else size
+        if img.shape[0] == size:
+            return img
+        return cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)
+
+    def _frame(self, data: mujoco.MjData, camera: str, option: mujoco.MjvOption, size: int) -> np.ndarray:
+        self._renderer.update_scene(data, camera=camera, scene_option=option)
+        return self.downsample(self._renderer.render(), size)
+
+    def render_pair(self, data: mujoco.MjData, wire: bool = True, size: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(left, right) images; ``wire=False`` hides the wire (the paper's L^-1, R^-1 reference images)."""
+        option = self._with_wire if wire else self._no_wire
+        size = self.image_size if size is None else size
+        return self._frame(data, "left", option, size), self._frame(data, "right", option, size)
+
+    def close(self) -> None:
+        self._renderer.close()
