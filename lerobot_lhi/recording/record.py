@@ -69,6 +69,8 @@ class EnvOptions:
     lighting: str = "curtain"
     # Also record the no-wire reference images (observation.images.left_ref / right_ref).
     reference_images: bool = True
+    # Truncate episodes after this many control steps (default: the registered 200 = 10 s).
+    max_episode_steps: int | None = None
     # Extra WireInsertionEnv kwargs as JSON, e.g. '{"render_size": 128}'.
     kwargs: str = "{}"
 
@@ -99,6 +101,9 @@ class RecordConfig:
     operator: str = "oracle"
     # Manual mode: the oracle's human-like variant (imperfect, reacts to noise).
     oracle_human_like: bool = True
+    # LHI with the oracle: when it presses the button. failure (once the wire passed outside the hole or bent:
+    # the paper's "falls into errors like Fig. 5") | imminent (its early warning) | mixed (one per episode).
+    lhi_trigger: str = "failure"
     # Human operator: a LeRobot teleoperator giving a Cartesian delta, e.g. --teleop.type=keyboard_ee | gamepad.
     teleop: TeleoperatorConfig | None = None
     # Human operator: tip speed in mm/s for a full-scale delta.
@@ -136,6 +141,8 @@ def make_env(cfg: RecordConfig):
 
     kwargs = dict(image_size=cfg.env.image_size, lighting=cfg.env.lighting,
                   reference_images=cfg.env.reference_images, **json.loads(cfg.env.kwargs or "{}"))
+    if cfg.env.max_episode_steps:
+        kwargs["max_episode_steps"] = cfg.env.max_episode_steps
     return gym.make(ENV_ID, disable_env_checker=True, **kwargs)
 
 
@@ -153,11 +160,13 @@ def make_operator(cfg: RecordConfig):
         if cfg.teleop is None:
             raise RecordingError("--operator=human needs a teleoperator: --teleop.type=keyboard_ee (or gamepad, ...)")
         return make_teleop_operator(cfg.teleop, speed_mm_s=cfg.teleop_speed, preview=cfg.preview)
-    from lerobot_lhi.operators.oracle import OracleOperator
-
     if cfg.mode == "manual":
+        from lerobot_lhi.operators.oracle import OracleOperator
+
         return OracleOperator(human_like=cfg.oracle_human_like)
-    return OracleOperator(watch=True)
+    from lerobot_lhi.recording.lhi import WatchOracle
+
+    return WatchOracle(cfg.lhi_trigger)
 
 
 @dataclass
@@ -221,7 +230,7 @@ def record(cfg: RecordConfig, command: str | None = None) -> Summary:
     if root.exists() and not cfg.resume:
         raise RecordingError(f"--dataset.root={root} already exists; pass --resume=true to append episodes to it, "
                              "or choose a new --dataset.root (nothing was changed)")
-    if cfg.mode == "lhi" and not cfg.policy.path and cfg.operator == "oracle":
+    if cfg.mode == "lhi" and not cfg.policy.path:
         raise RecordingError("--mode=lhi needs the weak model: --policy.path=<LeRobot policy checkpoint folder>")
     if cfg.operator == "human":
         from lerobot_lhi.operators.teleop import require_display

@@ -1,0 +1,223 @@
+"""Algorithm 2 (LHI, semi-autonomous mode): a weak policy drives; the operator's button takes over and labels.
+
+Per control step t (paper Alg. 2 lines 7-19): the stereo pair; the operator's command ``v_t`` and button ``b_t``;
+the weak model's insertion action ``o_ins = π_weak(L_t, R_t)`` (computed at every step); if ``b_t`` the robot
+executes ``v_t`` and the frame is labelled ``c_t = 1`` (recovery), otherwise it executes ``o_ins`` with
+``c_t = 0``. Stored: ``action = v_t`` (the operator's command: its recovery action while pressed, its insertion
+command otherwise), ``observation.executed_action``, ``observation.policy_action = o_ins``,
+``observation.intervention = c_t`` / ``intervention`` and, at the end of the episode (line 23),
+``observation.recovery_steps`` (labels.py: steps remaining in each intervention segment).
+
+The weak model is any LeRobot policy checkpoint (``--policy.path``): loaded with lerobot's ``make_policy`` and
+``make_pre_post_processors`` exactly as ``lerobot-eval`` does, and fed observations converted by
+``lerobot.envs.utils.preprocess_observation`` (pixels.<cam> → observation.images.<cam>, agent_pos →
+observation.state, HWC uint8 → CHW float in [0, 1], batch of 1).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from lerobot_lhi.recording import features as F
+from lerobot_lhi.recording.labels import intervention_segments, recovery_steps
+from lerobot_lhi.recording.manual import EpisodeResult, _clip, _track, make_frame
+from lerobot_lhi.recording.writer import RecordingError
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class _EnvFeatures:
+    """The two attributes of an EnvConfig that ``lerobot.envs.utils.env_to_policy_features`` reads."""
+
+    features: dict
+    features_map: dict
+
+
+def env_policy_features(image_size: int, camera_names: tuple[str, ...]) -> _EnvFeatures:
+    """What the scene gives a policy, in LeRobot's env-feature form (visual shapes HWC, as EnvConfigs declare)."""
+    from lerobot.configs.types import FeatureType, PolicyFeature
+
+    feats = {F.IMAGE_PREFIX + c: PolicyFeature(type=FeatureType.VISUAL, shape=(image_size, image_size, 3))
+             for c in camera_names}
+    feats[F.STATE] = PolicyFeature(type=FeatureType.STATE, shape=(3,))
+    feats[F.ACTION] = PolicyFeature(type=FeatureType.ACTION, shape=(3,))
+    return _EnvFeatures(features=feats, features_map={k: k for k in feats})
+
+
+def check_policy_inputs(input_features: dict, output_features: dict, image_size: int,
+                        camera_names: tuple[str, ...], path: str) -> None:
+    """Raise :class:`RecordingError` naming every policy input the scene cannot provide (or with a wrong shape)."""
+    provided = {F.IMAGE_PREFIX + c: (3, image_size, image_size) for c in camera_names}
+    provided[F.STATE] = (3,)
+    problems = []
+    for key, ft in input_features.items():
+        if key in F.LABEL_KEYS:
+            continue  # label columns a policy may have kept in its config; never fed at inference
+        shape = tuple(ft.shape)
+        if key not in provided:
+            problems.append(f"{key} {shape} is not produced by the scene (it gives: {', '.join(sorted(provided))})")
+        elif shape != provided[key]:
+            problems.append(f"{key} expects shape {shape}, the scene gives {provided[key]}")
+    for key, ft in output_features.items():
+        if key == F.ACTION and tuple(ft.shape) != (3,):
+            problems.append(f"{key} has shape {tuple(ft.shape)}, the scene takes a 3-D tip velocity (mm/s)")
+    if problems:
+        raise RecordingError(
+            f"--policy.path={path}: the weak policy's inputs do not match the scene "
+            f"(--image_size={image_size}, cameras {list(camera_names)}): " + "; ".join(problems)
+        )
+
+
+class WeakPolicy:
+    """``o_ins = π_weak(obs)`` for one env: a LeRobot checkpoint plus its pre/post-processors."""
+
+    def __init__(self, path: str | Path, image_size: int, camera_names: tuple[str, ...], device: str = "cpu"):
+        from lerobot.configs.policies import PreTrainedConfig
+        from lerobot.policies import make_policy, make_pre_post_processors
+
+        import lerobot_lhi  # noqa: F401  (registers --policy.type=lhi for checkpoints of our own policy)
+
+        path = str(path)
+        if not (Path(path) / "config.json").exists():
+            raise RecordingError(f"--policy.path={path}: no config.json there (expected a LeRobot policy checkpoint)")
+        cfg = PreTrainedConfig.from_pretrained(path)
+        cfg.pretrained_path = Path(path)
+        cfg.device = device
+        check_policy_inputs(cfg.input_features, cfg.output_features, image_size, camera_names, path)
+        self.policy = make_policy(cfg, env_cfg=env_policy_features(image_size, camera_names))
+        self.policy.eval()
+        self.preprocessor, self.postprocessor = make_pre_post_processors(
+            policy_cfg=cfg, pretrained_path=path, preprocessor_overrides={"device_processor": {"device": device}})
+        self.input_keys = set(cfg.input_features)
+        self.path = path
+
+    def reset(self) -> None:
+        self.policy.reset()
+
+    def __call__(self, obs: dict) -> np.ndarray:
+        import torch
+        from lerobot.envs.utils import preprocess_observation
+
+        batch = preprocess_observation(obs)
+        batch = {k: v for k, v in batch.items() if k in self.input_keys}
+        batch["task"] = [F.TASK]
+        batch = self.preprocessor(batch)
+        with torch.inference_mode():
+            action = self.policy.select_action(batch)
+        action = self.postprocessor(action)
+        return action.to("cpu").numpy().reshape(-1)[:3].astype(np.float32)
+
+
+LHI_TRIGGERS = ("failure", "imminent", "mixed")
+# OracleOperator overrides that make it press only once a failure pattern has happened (paper §3.4: "if the weak
+# model falls into errors like Fig. 5, the operator intervenes"): no early warning by distance, bend or force.
+_FAILURE_ONLY = {"warn_distance": -1e9, "warn_bend_deg": 90.0, "warn_force": 1e9}
+
+
+class WatchOracle:
+    """The scene's oracle in watch mode with a choice of *when* it presses the intervention button.
+
+    ``failure``: when a failure pattern has happened (wire outside the hole, or bent on the face); ``imminent``:
+    the oracle's own early warning (near the face and off the hole's line, or early bending / face force);
+    ``mixed``: one of the two per episode, drawn from the episode seed. Operator protocol; ``trigger_used`` tells
+    which one the current episode uses.
+    """
+
+    def __init__(self, trigger: str = "failure", **oracle_kwargs):
+        from lerobot_lhi.operators.oracle import OracleOperator
+
+        if trigger not in LHI_TRIGGERS:
+            raise RecordingError(f"--lhi_trigger must be one of {LHI_TRIGGERS}, got {trigger!r}")
+        self.trigger = trigger
+        self._ops = {"failure": OracleOperator(watch=True, **{**_FAILURE_ONLY, **oracle_kwargs}),
+                     "imminent": OracleOperator(watch=True, **oracle_kwargs)}
+        self.trigger_used = "failure" if trigger == "mixed" else trigger
+
+    def reset(self, seed: int | None = None) -> None:
+        if self.trigger == "mixed":
+            rng = np.random.default_rng(np.random.SeedSequence([int(seed or 0), 2]))
+            self.trigger_used = "failure" if rng.random() < 0.5 else "imminent"
+        self._ops[self.trigger_used].reset(seed)
+
+    def act(self, observation, state):
+        return self._ops[self.trigger_used].act(observation, state)
+
+
+def record_lhi_episode(env, operator, weak_policy, recorder, seed: int,
+                       camera_names: tuple[str, ...] = F.CAMERAS + F.REF_CAMERAS, on_step=None) -> EpisodeResult:
+    """Record one Algorithm-2 episode (``recorder=None`` only runs it) and commit it; same seed → same episode."""
+    obs, info = env.reset(seed=int(seed))
+    operator.reset(seed=int(seed))
+    weak_policy.reset()
+    result = EpisodeResult(seed=int(seed))
+    labels = []
+    while True:
+        cmd = operator.act(obs, env.unwrapped.scene_state())
+        v = _clip(env, np.asarray(cmd.velocity, dtype=np.float32).reshape(3))
+        o_ins = _clip(env, weak_policy(obs))
+        c = bool(cmd.intervention)
+        v_exec = v if c else o_ins
+        next_obs, reward, terminated, truncated, info = env.step(v_exec)
+        done = bool(terminated or truncated)
+        success = bool(info.get("is_success", False)) and done
+        _track(result, info)
+        if recorder is not None:
+            recorder.add_frame(make_frame(
+                obs, action=v, executed=v_exec, policy_action=o_ins, angles=(0.0, 0.0), c=c,
+                reward=1.0 if success else 0.0, done=done, success=success, camera_names=camera_names))
+        labels.append(c)
+        result.frames += 1
+        if on_step is not None:
+            on_step()
+        obs = next_obs
+        if done:
+            break
+    result.success = bool(info.get("is_success", False))
+    result.failure = info.get("failure")
+    result.interventions = len(intervention_segments(labels))
+    result.intervention_frames = int(sum(labels))
+    if hasattr(operator, "trigger_used"):
+        result.extra["trigger"] = operator.trigger_used
+    if recorder is not None:
+        recorder.set_episode_column(F.RECOVERY_STEPS, recovery_steps(labels).reshape(-1, 1))
+        recorder.save_episode()
+    return result
+
+
+def save_untrained_act(path: str | Path, image_size: int, camera_names: tuple[str, ...] = F.CAMERAS,
+                       stats: dict | None = None, seed: int = 0, chunk_size: int = 10) -> Path:
+    """Save a tiny, untrained LeRobot ACT checkpoint (config, weights, pre/post-processors) usable as a weak model.
+
+    For tests, demos and benchmarks: with ``stats`` from a manual set (``LeRobotDatasetMetadata.stats``) its
+    actions come out near the dataset's mean command (a roughly straight, unaimed push), so the oracle has
+    failures to recover from. No download: the ResNet-18 backbone is randomly initialised.
+    """
+    import torch
+    from lerobot.configs.types import FeatureType, PolicyFeature
+    from lerobot.policies import make_pre_post_processors
+    from lerobot.policies.act.configuration_act import ACTConfig
+    from lerobot.policies.act.modeling_act import ACTPolicy
+
+    torch.manual_seed(seed)
+    inputs = {F.IMAGE_PREFIX + c: PolicyFeature(type=FeatureType.VISUAL, shape=(3, image_size, image_size))
+              for c in camera_names}
+    inputs[F.STATE] = PolicyFeature(type=FeatureType.STATE, shape=(3,))
+    cfg = ACTConfig(input_features=inputs, output_features={F.ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(3,))},
+                    pretrained_backbone_weights=None, dim_model=32, n_heads=2, dim_feedforward=64,
+                    n_encoder_layers=1, n_decoder_layers=1, use_vae=False, chunk_size=chunk_size,
+                    n_action_steps=chunk_size, device="cpu", push_to_hub=False)
+    policy = ACTPolicy(cfg)
+    if stats is not None:
+        stats = {k: {s: np.asarray(v) for s, v in st.items()} for k, st in stats.items()
+                 if k in inputs or k == F.ACTION}
+    pre, post = make_pre_post_processors(cfg, dataset_stats=stats)
+    path = Path(path)
+    policy.save_pretrained(path)
+    pre.save_pretrained(path)
+    post.save_pretrained(path)
+    return path
