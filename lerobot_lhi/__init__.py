@@ -8,3 +8,4 @@ Importing the package registers, and does nothing else:
 
 __version__ = "0.1.0"
 from lerobot_lhi.policy import configuration_lhi  # noqa: F401
+from lerobot_lhi.env import lerobot_env  # noqa: F401  (gym id + --env.type=wire_insertion)

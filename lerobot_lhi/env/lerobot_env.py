@@ -1,0 +1,61 @@
+"""``--env.type=wire_insertion`` for lerobot-eval / lerobot-train's in-training eval (LEROBOT_PLUGIN.md §4).
+
+The features map the env's observation keys to LeRobot's names: ``pixels/<cam>`` -> ``observation.images.<cam>``
+(left, right, and left_ref, right_ref when ``reference_images``), ``agent_pos`` -> ``observation.state``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from lerobot.configs import FeatureType, PolicyFeature
+from lerobot.envs.configs import EnvConfig
+from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
+
+from lerobot_lhi.env.gym_env import CONTROL_HZ, MAX_EPISODE_STEPS
+
+CAMERAS = ("left", "right")
+REF_CAMERAS = ("left_ref", "right_ref")
+
+
+@EnvConfig.register_subclass("wire_insertion")
+@dataclass
+class WireInsertionEnvConfig(EnvConfig):
+    task: str | None = "WireInsertion-v0"
+    fps: int = CONTROL_HZ
+    episode_length: int = MAX_EPISODE_STEPS
+    image_size: int = 64
+    render_size: int = 128
+    # curtain | sunny | cloudy | night | mixed (paper §4.3-4.6)
+    lighting: str = "curtain"
+    # also observe the no-wire reference images L^-1, R^-1 (paper §4.6)
+    reference_images: bool = True
+    render_mode: str = "rgb_array"
+    features: dict[str, PolicyFeature] = field(default_factory=dict)
+    features_map: dict[str, str] = field(default_factory=dict)
+
+    def __post_init__(self):
+        cams = CAMERAS + (REF_CAMERAS if self.reference_images else ())
+        img = PolicyFeature(type=FeatureType.VISUAL, shape=(self.image_size, self.image_size, 3))
+        self.features = {
+            ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(3,)),
+            "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(3,)),
+            **{f"pixels/{c}": img for c in cams},
+        }
+        self.features_map = {ACTION: ACTION, "agent_pos": OBS_STATE, **{f"pixels/{c}": f"{OBS_IMAGES}.{c}" for c in cams}}
+
+    @property
+    def package_name(self) -> str:
+        return "lerobot_lhi"
+
+    @property
+    def gym_kwargs(self) -> dict:
+        return {
+            "max_episode_steps": self.episode_length,
+            "timeout_steps": self.episode_length,
+            "image_size": self.image_size,
+            "render_size": self.render_size,
+            "lighting": self.lighting,
+            "reference_images": self.reference_images,
+            "render_mode": self.render_mode,
+        }
