@@ -1,0 +1,112 @@
+"""Crash safety: kill -9 during recording loses at most the episode in progress; an interrupted save is rolled
+back by repair / --resume; --resume appends."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+
+from lerobot_lhi.recording.record import DatasetOptions, EnvOptions, RecordConfig, record
+from lerobot_lhi.recording.writer import JOURNAL, repair
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _env():
+    return {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "HF_HUB_OFFLINE": "1",
+            "OMP_NUM_THREADS": "1"}
+
+
+def _episodes(root):
+    try:
+        return json.loads((Path(root) / "meta" / "info.json").read_text())["total_episodes"]
+    except (FileNotFoundError, json.JSONDecodeError):
+        return 0
+
+
+def _load(root):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    return LeRobotDataset("local/crash", root=root, video_backend="pyav")
+
+
+def _cfg(root, episodes, resume=False):
+    return RecordConfig(mode="manual", episodes=episodes, progress=False, resume=resume, env=EnvOptions(image_size=32),
+                        dataset=DatasetOptions(repo_id="local/crash", root=str(root), storage="video"))
+
+
+def test_kill_9_during_recording_keeps_finished_episodes_then_resume(tmp_path):
+    root = tmp_path / "ds"
+    cmd = [sys.executable, "-m", "lerobot_lhi.cli", "record", "--mode=manual", "--episodes=200",
+           "--dataset.repo_id=local/crash", f"--dataset.root={root}", "--env.image_size=32", "--progress=false"]
+    proc = subprocess.Popen(cmd, cwd=REPO, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 90
+        while time.time() < deadline and not (_episodes(root) >= 2 and not (root / JOURNAL).exists()):
+            assert proc.poll() is None, "recorder exited early"
+            time.sleep(0.02)
+        time.sleep(0.15)  # well inside the next episode
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    if (root / JOURNAL).exists():  # the kill hit a commit window: roll it back (what --resume does first)
+        repair(root)
+    n = _episodes(root)
+    assert n >= 2
+    ds = _load(root)  # loads without any repair step
+    assert ds.meta.total_episodes == n and len(ds) == ds.meta.total_frames
+    ds[len(ds) - 1]  # the last committed episode's video decodes
+    s = record(_cfg(root, 1, resume=True))
+    assert s.dataset_episodes == n + 1
+    ds = _load(root)
+    assert ds.meta.total_episodes == n + 1 and len(ds) == ds.meta.total_frames
+    assert not list(root.glob("tmp*")) and not (root / "images").exists()
+
+
+CRASH_IN_SAVE = textwrap.dedent("""
+    import os, sys
+    from lerobot_lhi.recording import writer as W
+    from lerobot_lhi.recording.record import DatasetOptions, EnvOptions, RecordConfig, record
+    orig, calls = W.DatasetRecorder.save_episode, [0]
+    def save(self):
+        calls[0] += 1
+        if calls[0] == 3:  # die after LeRobot wrote episode 2's files but before they are committed
+            real, n = self.ds.writer.close_writer, [0]
+            def close():  # LeRobot's own call (switching files) passes; ours (the commit) dies
+                n[0] += 1
+                if n[0] == 2:
+                    os._exit(9)
+                real()
+            self.ds.writer.close_writer = close
+        orig(self)
+    W.DatasetRecorder.save_episode = save
+    record(RecordConfig(mode="manual", episodes=5, progress=False, env=EnvOptions(image_size=32),
+                        dataset=DatasetOptions(repo_id="local/crash", root=sys.argv[1], storage=sys.argv[2])))
+""")
+
+
+def test_kill_inside_a_save_is_rolled_back(tmp_path):
+    for storage in ("video", "image"):
+        root = tmp_path / storage
+        r = subprocess.run([sys.executable, "-c", CRASH_IN_SAVE, str(root), storage], cwd=REPO, env=_env(),
+                           capture_output=True, timeout=120)
+        assert r.returncode == 9, r.stderr[-2000:]
+        assert (root / JOURNAL).exists() and _episodes(root) == 3  # LeRobot already counted the half-saved episode
+        report = repair(root)
+        assert report["rolled_back"]
+        assert _episodes(root) == 2 and not (root / JOURNAL).exists()
+        ds = _load(root)
+        assert ds.meta.total_episodes == 2 and len(ds) == ds.meta.total_frames
+        assert sorted(np.unique(ds.hf_dataset["episode_index"])) == [0, 1]
+        assert repair(root) == {"rolled_back": False, "removed": []}  # idempotent
+    s = record(_cfg(tmp_path / "video", 1, resume=True))
+    assert s.dataset_episodes == 3
+    assert _load(tmp_path / "video").meta.total_episodes == 3
