@@ -12,7 +12,7 @@ import torch
 from lerobot.configs.types import FeatureType, PolicyFeature
 
 from lerobot_lhi.policy.configuration_lhi import LEFT, LEFT_REF, RIGHT, RIGHT_REF, LHIConfig
-from lerobot_lhi.policy.extractors import CNN2, BaselineCNN, cm_pool
+from lerobot_lhi.policy.extractors import CNN2, BaselineCNN, cm_pool, cm_pool_reference
 from lerobot_lhi.policy.heads import LSTMClassifier, window_valid_mask
 from lerobot_lhi.policy.modeling_lhi import LHIPolicy
 
@@ -94,6 +94,14 @@ def test_cm_pool_hand_made_tensor():
     assert ys.shape == (1, 3, 3, 3)
     assert torch.equal(ys[0, 2], z[0, 0, 2:7:2, 2:7:2])
     assert ys[0, 1, 0, 0] == z[0, 0, 1:4, 1:4].max() and ys[0, 0, 2, 2] == z[0, 0, 4:9, 4:9].max()
+
+
+@pytest.mark.parametrize("shape,stride", [((2, 4, 64, 64), 2), ((2, 4, 30, 30), 2), ((1, 3, 13, 13), 1),
+                                          ((1, 2, 9, 10), 2)])
+def test_cm_pool_fast_path_equals_reference(shape, stride):
+    x = torch.randn(*shape)
+    assert torch.equal(cm_pool(x, (1, 3, 5), stride), cm_pool_reference(x, (1, 3, 5), stride))
+    assert torch.equal(cm_pool(x, (1, 3), stride), cm_pool_reference(x, (1, 3), stride))
 
 
 def test_parallax_swap_changes_features_and_diff_flag():
@@ -229,6 +237,14 @@ def test_algorithm3_lstm_reinitialised_during_recovery():
     n_valid = [int(v.sum()) for v in seen]
     # history grows 1,2,3; fires at t2 (k=2) -> cleared at t2 and t3; then grows again 1,2,3
     assert n_valid == [1, 2, 3, 1, 1, 2, 3]
+
+
+def test_recovery_probability_keeps_history_without_acting():
+    pol = LHIPolicy(make_config(stage="recovery", classifier="lstm", lstm_window=3)).eval()
+    ps = [pol.recovery_probability(obs(seed=t)) for t in range(4)]
+    assert all(p.shape == (1,) for p in ps) and int(pol._hist_valid.sum()) == 3 and pol.step_history == []
+    pol.reset()
+    assert torch.allclose(pol.recovery_probability(obs(seed=0)), ps[0])
 
 
 def test_stage1_checkpoint_runs_without_submodules():

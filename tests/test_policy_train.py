@@ -92,6 +92,13 @@ def test_stage2_from_policy_path_then_resume(data, stage1):
                 "--resume=true", "--steps=5")
     log = last_log(out)
     assert log["step"] == "5" and float(log["labels_seen"]) == 1.0
+    # model selection on a held-out episode: every checkpoint scored, selected.json written
+    from lerobot_lhi.policy.validate import select_best
+
+    res = select_best(out_dir, lhi, "local/lhi_test", episodes=[3])
+    assert len(res["scores"]) == 3 and all(s["stage"] == "recovery" for s in res["scores"])
+    assert res["val_loss"] == min(s["val_loss"] for s in res["scores"])
+    assert json.loads((out_dir / "selected.json").read_text())["checkpoint"] == res["checkpoint"]
 
 
 def test_stage2_json_config_and_delta_windows(data, stage1):

@@ -19,8 +19,8 @@ import torch.nn.functional as F  # noqa: N812
 from torch import Tensor, nn
 
 
-def cm_pool(x: Tensor, scales: Sequence[int] = (1, 3, 5), stride: int = 1) -> Tensor:
-    """Concentric multi-scale pooling (CNN² ``cmpooling``; MODEL_SPEC §1.4).
+def cm_pool_reference(x: Tensor, scales: Sequence[int] = (1, 3, 5), stride: int = 1) -> Tensor:
+    """Concentric multi-scale pooling (CNN² ``cmpooling``; MODEL_SPEC §1.4), written like the official code.
 
     For every scale s (processed in descending order), crop the map by ``(s_max - s) // 2`` on each border and
     max-pool with kernel s, the shared stride and no padding. All windows of one output pixel are centred on the
@@ -36,6 +36,42 @@ def cm_pool(x: Tensor, scales: Sequence[int] = (1, 3, 5), stride: int = 1) -> Te
         o = (s_max - s) // 2
         xs = x[..., o : h - o, o : w - o] if o > 0 else x
         outs.append(F.max_pool2d(xs, s, stride) if (s > 1 or stride > 1) else xs)
+    return torch.cat(outs, dim=1)
+
+
+def _running_max(x: Tensor, dim: int, scales: Sequence[int]) -> dict[int, Tensor]:
+    """{s: m_s} with m_s[j] = max(x[j : j+s]) along ``dim`` (valid), for odd s, via m_{s+2}[j] = max(m_s[j], m_s[j+2])."""
+    n = x.shape[dim]
+    out = {1: x}
+    if max(scales) >= 3:
+        m = torch.maximum(torch.maximum(x.narrow(dim, 0, n - 2), x.narrow(dim, 1, n - 2)), x.narrow(dim, 2, n - 2))
+        out[3] = m
+        for s in range(5, max(scales) + 1, 2):
+            k = m.shape[dim]
+            m = torch.maximum(m.narrow(dim, 0, k - 2), m.narrow(dim, 2, k - 2))
+            out[s] = m
+    return out
+
+
+def cm_pool(x: Tensor, scales: Sequence[int] = (1, 3, 5), stride: int = 1) -> Tensor:
+    """Concentric multi-scale pooling, same result as :func:`cm_pool_reference` (tested), computed with separable
+    running maxima (elementwise ``torch.maximum`` of shifted views): ~2x faster CNN² forward on a CPU than
+    ``max_pool2d`` (which computes indices here) when no gradient flows through the pooling."""
+    scales = sorted(scales, reverse=True)
+    if any(s % 2 == 0 for s in scales) or (x.requires_grad and torch.is_grad_enabled()):
+        # max_pool2d's backward (indices) is cheaper than the chain of maximum backwards: use it when a gradient
+        # must flow through the pooling (layers 2-3 in stage-1 training; layer 1 pools the raw images)
+        return cm_pool_reference(x, scales, stride)
+    s_max = scales[0]
+    h, w = x.shape[-2:]
+    ho, wo = (h - s_max) // stride + 1, (w - s_max) // stride + 1
+    rows = _running_max(x, -1, scales)  # max over width windows
+    outs = []
+    for s in scales:
+        o = (s_max - s) // 2
+        r = rows[s][..., o : o + (wo - 1) * stride + 1 : stride]  # window starts for the concentric columns
+        c = _running_max(r, -2, [s])[s]
+        outs.append(c[..., o : o + (ho - 1) * stride + 1 : stride, :])
     return torch.cat(outs, dim=1)
 
 

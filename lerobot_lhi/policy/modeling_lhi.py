@@ -159,36 +159,37 @@ class LHIPolicy(PreTrainedPolicy):
 
     # ------------------------------------------------------------------ stage-2 feature cache
     @torch.no_grad()
-    def build_feature_cache(self, dataset=None, root=None, repo_id: str | None = None) -> None:
-        """Compute the frozen extractor's feature of every frame of a LeRobotDataset (by absolute ``index``),
-        plus each frame's episode index and intervention label, for the stage-2 window gathering."""
-        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    def build_feature_cache(self, dataset=None, batches=None) -> None:
+        """Compute the frozen extractor's feature of every frame (keyed by the absolute ``index``), with each
+        frame's episode index and intervention label, for the stage-2 window gathering.
 
-        if dataset is None:
-            meta = self._dataset_meta
-            root = root if root is not None else meta.root
-            repo_id = repo_id if repo_id is not None else meta.repo_id
-            dataset = LeRobotDataset(repo_id, root=root, video_backend=self.config.cache_video_backend)
-        hf = dataset.hf_dataset
-        cols = hf.with_format(None).select_columns(["index", "episode_index", INTERVENTION])
-        idx = torch.as_tensor(cols["index"], dtype=torch.long)
-        n = int(idx.max()) + 1
-        ep = torch.full((n,), -1, dtype=torch.long)
-        ep[idx] = torch.as_tensor(cols["episode_index"], dtype=torch.long)
-        y = torch.zeros(n)
-        y[idx] = torch.as_tensor(cols[INTERVENTION], dtype=torch.float32).flatten()
-        feats = torch.zeros(n, self.config.feature_dim)
+        ``batches``: an iterable of single-frame batches (with ``index``, ``episode_index``, the labels and the
+        cameras); else a DataLoader over ``dataset``; else over the training dataset (``dataset_meta.root``)."""
+        if batches is None:
+            if dataset is None:
+                from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+                meta = self._dataset_meta
+                dataset = LeRobotDataset(meta.repo_id, root=meta.root, video_backend=self.config.cache_video_backend)
+            batches = torch.utils.data.DataLoader(dataset, batch_size=self.config.cache_batch_size, shuffle=False,
+                                                  num_workers=0)
         was_training = self.extractor.training
         self.extractor.eval()
         dev = next(self.parameters()).device
-        keys = [k for k in self.config.image_keys]
-        loader = torch.utils.data.DataLoader(dataset, batch_size=self.config.cache_batch_size, shuffle=False,
-                                             num_workers=0)
-        for b in loader:
-            bb = {k: b[k].to(dev) for k in keys}
-            feats[b["index"].long()] = self.features(bb).float().cpu()
+        idx, ep, y, feats = [], [], [], []
+        for b in batches:
+            idx.append(b["index"].long().flatten().cpu())
+            ep.append(b["episode_index"].long().flatten().cpu())
+            lab = b[INTERVENTION]
+            y.append((lab[:, -1] if lab.ndim == 3 else lab).reshape(lab.shape[0], -1)[:, 0].float().cpu())
+            feats.append(self.features({k: b[k].to(dev) for k in self.config.image_keys}).float().cpu())
         self.extractor.train(was_training)
-        self._cache = {"feats": feats.to(dev), "ep": ep.to(dev), "y": y.to(dev)}
+        idx, ep_c, y_c, f_c = torch.cat(idx), torch.cat(ep), torch.cat(y), torch.cat(feats)
+        n = int(idx.max()) + 1
+        self._cache = {"feats": torch.zeros(n, f_c.shape[1]), "ep": torch.full((n,), -1, dtype=torch.long),
+                       "y": torch.zeros(n)}
+        self._cache["feats"][idx], self._cache["ep"][idx], self._cache["y"][idx] = f_c, ep_c, y_c
+        self._cache = {k: v.to(dev) for k, v in self._cache.items()}
         self._cache_checked = False
         logger.info("LHI stage-2 feature cache: %d frames", len(idx))
 
@@ -324,16 +325,29 @@ class LHIPolicy(PreTrainedPolicy):
             p = torch.where(self._hist_valid.all(1), p, torch.zeros_like(p))
         return p
 
+    def _ensure_state(self, f: Tensor) -> None:
+        b = f.shape[0]
+        if self._k is None or self._k.shape[0] != b:
+            self._k = torch.zeros(b, dtype=torch.long, device=f.device)
+            self._hist = f.new_zeros(b, self.config.lstm_window, f.shape[1])
+            self._hist_valid = torch.zeros(b, self.config.lstm_window, dtype=torch.bool, device=f.device)
+
+    @torch.no_grad()
+    def recovery_probability(self, batch: dict[str, Tensor]) -> Tensor:
+        """The recovery classifier's p_t (B,) for this frame, pushing it into the classifier history but taking no
+        action and never re-initialising the LSTM (for scoring the classifier on recorded frames in order, Table 2 /
+        Fig. 13). Call ``reset()`` at each episode start."""
+        f = self.features(batch)
+        self._ensure_state(f)
+        return self._classifier_prob(f)
+
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """Algorithm 3 (one control step): returns the action (B, 3) in mm/s."""
         cfg = self.config
         f = self.features(batch)
         b = f.shape[0]
-        if self._k is None or self._k.shape[0] != b:
-            self._k = torch.zeros(b, dtype=torch.long, device=f.device)
-            self._hist = f.new_zeros(b, cfg.lstm_window, f.shape[1])
-            self._hist_valid = torch.zeros(b, cfg.lstm_window, dtype=torch.bool, device=f.device)
+        self._ensure_state(f)
         o = self.insertion(f)  # o^t <- o^t_ins
         if cfg.submodules_enabled:
             p = self._classifier_prob(f)

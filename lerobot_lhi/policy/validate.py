@@ -1,0 +1,131 @@
+"""Model selection by validation loss (the paper keeps "the weights with the smallest validation loss").
+
+LeRobot 0.6.1 can log an eval loss during training (``--dataset.eval_split`` + ``--eval_steps``) but never selects
+a checkpoint. This scores every saved checkpoint of a lerobot-train run (``<run_dir>/checkpoints/*/pretrained_model``)
+with the policy's own training loss (its stage's loss, eval mode) on held-out episodes, and writes
+``<run_dir>/selected.json`` = ``{"checkpoint": <best pretrained_model>, "val_loss": ..., "scores": [...]}``.
+
+The held-out episodes are either given (``--episodes='[18,19]'``) or, like lerobot's ``eval_split``, the last
+``ceil(n_episodes * eval_split)`` episodes of the dataset (so ``--dataset.eval_split=0.1`` in training and
+``--eval_split=0.1`` here hold out the same episodes).
+
+    python -m lerobot_lhi.policy.validate --run_dir=outputs/train/s1 --dataset_root=data/manual \\
+        --dataset_repo_id=local/manual --episodes='[18,19]'
+"""
+
+
+import json
+import logging
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import draccus
+import torch
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class ValidateConfig:
+    run_dir: str = ""  # a lerobot-train --output_dir (or a single pretrained_model dir)
+    dataset_root: str = ""
+    dataset_repo_id: str = "local/lhi"
+    episodes: list[int] | None = None  # held-out episodes; None: the last ceil(n * eval_split)
+    eval_split: float = 0.1
+    batch_size: int = 128
+    device: str = "cpu"
+    video_backend: str = "pyav"
+    write_selected: bool = True
+
+
+def checkpoint_dirs(run_dir: str | Path) -> list[Path]:
+    run_dir = Path(run_dir)
+    if (run_dir / "model.safetensors").exists():
+        return [run_dir]
+    cks = sorted(p / "pretrained_model" for p in (run_dir / "checkpoints").iterdir()
+                 if p.name != "last" and (p / "pretrained_model" / "model.safetensors").exists())
+    if not cks:
+        raise FileNotFoundError(f"no checkpoints under {run_dir}/checkpoints")
+    return cks
+
+
+def held_out_episodes(n_episodes: int, eval_split: float) -> list[int]:
+    n_val = max(1, math.ceil(n_episodes * eval_split))
+    return list(range(n_episodes - n_val, n_episodes))
+
+
+def load_batches(dataset_root, repo_id, episodes, batch_size=128, video_backend="pyav"):
+    """The held-out frames, read once (single frames; stage-2 windows come from the feature cache)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+
+    meta = LeRobotDatasetMetadata(repo_id, root=dataset_root)
+    if episodes is None:
+        episodes = held_out_episodes(meta.total_episodes, 0.1)
+    ds = LeRobotDataset(repo_id, root=dataset_root, episodes=list(episodes), video_backend=video_backend)
+    loader = torch.utils.data.DataLoader(ds, batch_size=batch_size, shuffle=False, num_workers=0)
+    keep = lambda k: k.startswith("observation.") or k in ("action", "index", "episode_index")  # noqa: E731
+    batches = [{k: v for k, v in b.items() if keep(k) and torch.is_tensor(v)} for b in loader]
+    return batches, meta, list(episodes)
+
+
+@torch.no_grad()
+def score_checkpoint(checkpoint: str | Path, batches: list[dict], dataset_stats: dict | None = None,
+                     device: str = "cpu") -> dict:
+    """Mean validation loss (frame-weighted over batches) and the policy's logged metrics."""
+    from lerobot_lhi.policy.modeling_lhi import LHIPolicy
+
+    policy = LHIPolicy.from_pretrained(str(checkpoint), dataset_stats=dataset_stats)
+    policy.to(device).eval()
+    if policy.config.stage == "recovery" and policy.config.classifier == "lstm":
+        policy.build_feature_cache(batches=batches)
+    tot, n, metrics = 0.0, 0, {}
+    for b in batches:
+        b = {k: v.to(device) for k, v in b.items()}
+        loss, info = policy.forward(b)
+        m = b["action"].shape[0]
+        tot += float(loss) * m
+        n += m
+        for k, v in (info or {}).items():
+            metrics[k] = metrics.get(k, 0.0) + float(v) * m
+    return {"checkpoint": str(checkpoint), "stage": policy.config.stage, "val_loss": tot / max(n, 1),
+            "n_frames": n, **{k: v / max(n, 1) for k, v in metrics.items()}}
+
+
+def select_best(run_dir: str | Path, dataset_root: str | Path, repo_id: str, episodes: list[int] | None = None,
+                eval_split: float = 0.1, batch_size: int = 128, device: str = "cpu", video_backend: str = "pyav",
+                write_selected: bool = True) -> dict:
+    """Score all checkpoints of ``run_dir`` and return (and write to selected.json) the best one."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    if episodes is None:
+        meta = LeRobotDatasetMetadata(repo_id, root=dataset_root)
+        episodes = held_out_episodes(meta.total_episodes, eval_split)
+    batches, meta, episodes = load_batches(dataset_root, repo_id, episodes, batch_size, video_backend)
+    scores = [score_checkpoint(ck, batches, meta.stats, device) for ck in checkpoint_dirs(run_dir)]
+    for s in scores:
+        logger.info("val_loss %.5f  %s", s["val_loss"], s["checkpoint"])
+    best = min(reversed(scores), key=lambda s: s["val_loss"])  # ties: the later checkpoint
+    result = {"checkpoint": best["checkpoint"], "val_loss": best["val_loss"], "episodes": episodes, "scores": scores}
+    if write_selected and not (Path(run_dir) / "model.safetensors").exists():
+        (Path(run_dir) / "selected.json").write_text(json.dumps(result, indent=2))
+    return result
+
+
+@draccus.wrap()
+def validate(cfg: ValidateConfig) -> dict:
+    logging.basicConfig(level=logging.INFO)
+    res = select_best(cfg.run_dir, cfg.dataset_root, cfg.dataset_repo_id, cfg.episodes, cfg.eval_split,
+                      cfg.batch_size, cfg.device, cfg.video_backend, cfg.write_selected)
+    for s in res["scores"]:
+        print(f"{s['val_loss']:.5f}  {s['checkpoint']}")
+    print(f"selected: {res['checkpoint']}  (val_loss {res['val_loss']:.5f}, episodes {res['episodes']})")
+    return res
+
+
+def main() -> None:
+    validate()
+
+
+if __name__ == "__main__":
+    main()
