@@ -1,0 +1,90 @@
+"""Scene benchmark: control steps/s with and without stereo rendering, render ms per stereo pair, oracle
+episodes/min, oracle success per lighting preset; wall and CPU time (these machines are shared: CPU time is the
+steadier figure).
+
+    MUJOCO_GL=egl OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_scene.py [--episodes 100] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import os
+import time
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from lerobot_lhi.env.gym_env import WireInsertionEnv  # noqa: E402
+from lerobot_lhi.operators.oracle import OracleOperator, run_episode  # noqa: E402
+from lerobot_lhi.scene.world import PRESETS  # noqa: E402
+
+
+class Clock:
+    def __enter__(self):
+        self.w, self.c = time.perf_counter(), time.process_time()
+        return self
+
+    def __exit__(self, *exc):
+        self.wall, self.cpu = time.perf_counter() - self.w, time.process_time() - self.c
+
+
+def rollouts(env, op, seeds):
+    with Clock() as t:
+        results = [run_episode(env, op, seed=s) for s in seeds]
+    steps = sum(r["steps"] for r in results)
+    return results, steps, t
+
+
+def line(name, n_ep, steps, t):
+    print(f"{name:<34} {n_ep:4d} ep {steps:6d} steps | {steps / t.wall:7.1f} steps/s wall {steps / t.cpu:7.1f} /CPU-s"
+          f" | {n_ep / t.wall * 60:6.1f} ep/min wall {n_ep / t.cpu * 60:6.1f} /CPU-min"
+          f" | wall {t.wall:6.2f} s CPU {t.cpu:6.2f} s")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--episodes", type=int, default=100, help="seeded oracle episodes per lighting preset")
+    ap.add_argument("--timing_episodes", type=int, default=30)
+    ap.add_argument("--quick", action="store_true", help="10 episodes per preset, 10 timing episodes")
+    ap.add_argument("--headless", action="store_true", help="success runs without rendering (the oracle never looks)")
+    args = ap.parse_args()
+    if args.quick:
+        args.episodes, args.timing_episodes = 10, 10
+    seeds = range(args.timing_episodes)
+    print(f"cpus={os.cpu_count()} load={os.getloadavg()[0]:.2f}  (20 Hz control, 50 x 1 ms substeps, 128 px -> 64 px)")
+
+    # rendering cost alone
+    env = WireInsertionEnv(image_size=64, render_size=128)
+    env.reset(seed=0)
+    n = 200
+    with Clock() as t:
+        for _ in range(n):
+            env.camera.render_pair(env.world.data)
+    print(f"render: {t.wall / n * 1e3:.2f} ms wall / {t.cpu / n * 1e3:.2f} ms CPU per stereo pair (2 x 128 px + area resize)")
+
+    headless = WireInsertionEnv(render_images=False)
+    _, steps, t = rollouts(headless, OracleOperator(), seeds)
+    line("oracle, no rendering", len(seeds), steps, t)
+    _, steps, t = rollouts(env, OracleOperator(), seeds)
+    line("oracle, stereo + reference images", len(seeds), steps, t)
+
+    # success: lighting changes only the pixels, but run each preset's own episodes (its own seeded draws)
+    print(f"\noracle success over seeds 0..{args.episodes - 1} per preset "
+          f"({'physics only' if args.headless else 'with stereo + reference rendering'}):")
+    for mode, kwargs in (("oracle", {}), ("human-like", {"human_like": True}), ("blind", {"blind": True})):
+        for preset in (*PRESETS, "mixed") if mode == "oracle" else ("curtain",):
+            e = WireInsertionEnv(render_images=not args.headless and mode == "oracle", lighting=preset)
+            results, steps, t = rollouts(e, OracleOperator(**kwargs), range(args.episodes))
+            ok = sum(r["success"] for r in results)
+            fails = collections.Counter(r["failure"] for r in results if not r["success"])
+            bend = np.mean([r["max_bend_deg"] for r in results if r["success"]] or [np.nan])
+            print(f"  {mode:<10} {preset:<8} {ok:3d}/{len(results)} = {100 * ok / len(results):5.1f} %  "
+                  f"failures {dict(fails)}  mean steps {steps / len(results):.1f}  mean max bend (successes) {bend:.2f} deg"
+                  f"  [{len(results) / t.cpu * 60:.0f} ep/CPU-min]")
+
+
+if __name__ == "__main__":
+    main()
