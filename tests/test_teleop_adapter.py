@@ -1,0 +1,151 @@
+"""The LeRobot-teleoperator adapter, driven by a scripted fake teleoperator (a real Teleoperator subclass)."""
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from lerobot.teleoperators.config import TeleoperatorConfig
+from lerobot.teleoperators.teleoperator import Teleoperator
+from lerobot.teleoperators.utils import TeleopEvents
+
+from lerobot_lhi.operators import teleop as T
+from lerobot_lhi.recording import features as F
+from lerobot_lhi.recording.record import DatasetOptions, EnvOptions, PolicyOptions, RecordConfig, record
+from lerobot_lhi.recording.writer import RecordingError
+
+
+@TeleoperatorConfig.register_subclass("lhi_test_scripted")
+@dataclass(kw_only=True)
+class ScriptedTeleopConfig(TeleoperatorConfig):
+    press_from: int = 10_000  # step at which the intervention button goes down
+    press_to: int = 10_000
+
+
+class ScriptedTeleop(Teleoperator):
+    """Pushes +x (delta_x = 1) with a small -y correction; holds IS_INTERVENTION on steps [press_from, press_to)."""
+
+    config_class = ScriptedTeleopConfig
+    name = "lhi_test_scripted"
+
+    def __init__(self, config):
+        super().__init__(config)
+        self.config, self.t, self._connected = config, 0, False
+
+    action_features = property(lambda self: {"delta_x": float, "delta_y": float, "delta_z": float})
+    feedback_features = property(lambda self: {})
+    is_connected = property(lambda self: self._connected)
+    is_calibrated = property(lambda self: True)
+
+    def connect(self, calibrate=True):
+        self._connected = True
+
+    def calibrate(self):
+        pass
+
+    def configure(self):
+        pass
+
+    def get_action(self):
+        self.t += 1
+        pressed = self.config.press_from <= self.t - 1 < self.config.press_to
+        return {"delta_x": -1.0 if pressed else 1.0, "delta_y": -0.1, "delta_z": 0.0}
+
+    def get_teleop_events(self):
+        return {TeleopEvents.IS_INTERVENTION: self.config.press_from <= self.t - 1 < self.config.press_to,
+                TeleopEvents.TERMINATE_EPISODE: False}
+
+    def send_feedback(self, feedback):
+        pass
+
+    def disconnect(self):
+        self._connected = False
+
+
+def _teleop(tmp_path, **kw):
+    return ScriptedTeleop(ScriptedTeleopConfig(calibration_dir=tmp_path / "calib", **kw))
+
+
+def test_adapter_maps_delta_and_button(tmp_path):
+    op = T.TeleopOperator(_teleop(tmp_path, press_from=1, press_to=2), speed_mm_s=8.0)
+    op.connect()
+    obs = {"pixels": {}}
+    a = op.act(obs, None)
+    np.testing.assert_allclose(a.velocity, [8.0, -0.8, 0.0], atol=1e-6)
+    assert a.velocity.dtype == np.float32 and not a.intervention
+    b = op.act(obs, None)
+    assert b.intervention and b.velocity[0] < 0
+    assert not op.act(obs, None).intervention
+    op.disconnect()
+
+
+def test_adapter_rejects_non_cartesian_teleop():
+    class Joints:
+        def get_action(self):
+            return {"shoulder.pos": 0.0}
+
+    with pytest.raises(ValueError, match="Cartesian delta"):
+        T.TeleopOperator(Joints()).act({"pixels": {}}, None)
+
+
+def test_stereo_preview_compose():
+    px = {k: np.full((8, 8, 3), i, np.uint8) for i, k in enumerate(["left", "right", "left_ref", "right_ref"])}
+    img = T.StereoPreview.compose(px, scale=2)
+    assert img.shape == (32, 32, 3)
+    assert img[0, 0, 0] == 0 and img[0, -1, 0] == 1 and img[-1, 0, 0] == 2  # left | right over the refs
+
+
+def test_human_mode_without_display_is_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr(T.sys, "platform", "linux")
+    root = tmp_path / "never"
+    cfg = RecordConfig(mode="manual", operator="human", episodes=1, progress=False,
+                       teleop=ScriptedTeleopConfig(calibration_dir=tmp_path / "c"),
+                       dataset=DatasetOptions(repo_id="local/x", root=str(root)))
+    with pytest.raises(T.NoDisplayError, match="needs a display.*--operator=oracle"):
+        record(cfg)
+    assert not root.exists()
+    with pytest.raises(T.NoDisplayError):
+        T.StereoPreview()
+    monkeypatch.setenv("DISPLAY", ":99")
+    with pytest.raises(RecordingError, match="--teleop.type"):
+        record(RecordConfig(mode="manual", operator="human", episodes=1, progress=False,
+                            dataset=DatasetOptions(repo_id="local/x", root=str(root))))
+    assert not root.exists()
+
+
+def test_record_manual_and_lhi_with_scripted_teleop(tmp_path, monkeypatch):
+    """Both modes through record() with a person's teleoperator (display faked, preview off)."""
+    import lerobot.teleoperators as lt
+
+    monkeypatch.setattr(T, "has_display", lambda: True)
+    monkeypatch.setattr(lt, "make_teleoperator_from_config", lambda c: ScriptedTeleop(c))
+    root = tmp_path / "manual"
+    s = record(RecordConfig(mode="manual", operator="human", preview=False, episodes=1, progress=False,
+                            teleop=ScriptedTeleopConfig(calibration_dir=tmp_path / "c"),
+                            env=EnvOptions(image_size=32, max_episode_steps=60),
+                            dataset=DatasetOptions(repo_id="local/t", root=str(root), storage="image")))
+    assert s.dataset_episodes == 1
+    import pyarrow.parquet as pq
+
+    df = pd.concat([pq.read_table(f).to_pandas() for f in sorted(Path(root, "data").glob("*/*.parquet"))])
+    act = np.stack(df[F.ACTION].to_numpy())
+    np.testing.assert_allclose(act[0], [10.0, -1.0, 0.0], atol=1e-5)  # teleop_speed 10 mm/s x delta
+    # LHI: the teleop's button decides c_t; the weak policy drives otherwise
+    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+
+    from lerobot_lhi.recording.lhi import save_untrained_act
+
+    act_dir = save_untrained_act(tmp_path / "act", 32, stats=LeRobotDatasetMetadata("local/t", root=root).stats)
+    root2 = tmp_path / "lhi"
+    s2 = record(RecordConfig(mode="lhi", operator="human", preview=False, episodes=1, progress=False,
+                             teleop=ScriptedTeleopConfig(calibration_dir=tmp_path / "c", press_from=5, press_to=12),
+                             policy=PolicyOptions(path=str(act_dir)),
+                             env=EnvOptions(image_size=32, max_episode_steps=40),
+                             dataset=DatasetOptions(repo_id="local/t2", root=str(root2), storage="image")))
+    df2 = pd.concat([pq.read_table(f).to_pandas() for f in sorted(Path(root2, "data").glob("*/*.parquet"))])
+    c = df2[F.INTERVENTION].to_numpy()
+    assert c[5:12].all() and not c[:5].any() and s2.interventions == 1
+    np.testing.assert_array_equal(df2[F.RECOVERY_STEPS].to_numpy()[4:13], [0, 7, 6, 5, 4, 3, 2, 1, 0])
