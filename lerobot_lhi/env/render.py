@@ -1,0 +1,140 @@
+"""`lerobot-lhi render`: a side-by-side stereo MP4 (+ PNG) of one scripted episode: what the paper's operator saw
+in the HMD (left | right, optionally the no-wire reference pair below).
+
+    lerobot-lhi render --output=outputs/render/episode.mp4 --seed=0 --lighting=sunny --operator=lhi
+    lerobot-lhi render --viewer=true        # open the interactive MuJoCo viewer instead (needs a display)
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import draccus
+import numpy as np
+
+OPERATORS = ("oracle", "human_like", "blind", "lhi")
+
+
+@dataclass
+class RenderConfig:
+    # MP4 to write; a PNG of the frame where the tip is closest to the face goes next to it (same stem)
+    output: Path = Path("outputs/render/episode.mp4")
+    seed: int = 0
+    # curtain | sunny | cloudy | night | mixed
+    lighting: str = "curtain"
+    # oracle | human_like | blind (ignores the grasp offset: fails) | lhi (blind weak policy + watching oracle)
+    operator: str = "oracle"
+    # pixels per camera image in the video
+    size: int = 256
+    # add the no-wire reference pair (L^-1, R^-1) as a second row
+    reference_images: bool = False
+    # open the MuJoCo viewer on the scene instead of writing a video
+    viewer: bool = False
+
+
+def _label(frame: np.ndarray, text: str) -> np.ndarray:
+    import cv2
+
+    out = np.ascontiguousarray(frame)
+    cv2.putText(out, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
+    return out
+
+
+def write_mp4(frames: list[np.ndarray], path: Path, fps: int) -> None:
+    import av
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    h, w = frames[0].shape[:2]
+    with av.open(str(path), "w") as container:
+        stream = container.add_stream("libx264", rate=fps)
+        stream.width, stream.height, stream.pix_fmt = w - w % 2, h - h % 2, "yuv420p"
+        for f in frames:
+            packet = stream.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(f[: h - h % 2, : w - w % 2]), format="rgb24"))
+            container.mux(packet)
+        container.mux(stream.encode())
+
+
+def render_episode(cfg: RenderConfig) -> dict:
+    """Roll out one episode and write the MP4 and PNG; returns the episode summary plus the paths."""
+    import cv2
+
+    from lerobot_lhi.env.gym_env import CONTROL_HZ, WireInsertionEnv
+    from lerobot_lhi.operators.oracle import OracleOperator
+
+    if cfg.operator not in OPERATORS:
+        raise ValueError(f"--operator must be one of {OPERATORS}, got {cfg.operator!r}")
+    env = WireInsertionEnv(image_size=cfg.size, render_size=cfg.size, lighting=cfg.lighting,
+                           reference_images=cfg.reference_images)
+    watch = OracleOperator(watch=True) if cfg.operator == "lhi" else None
+    driver = OracleOperator(human_like=cfg.operator == "human_like", blind=cfg.operator in ("blind", "lhi"))
+    obs, info = env.reset(seed=cfg.seed)
+    driver.reset(cfg.seed)
+    if watch:
+        watch.reset(cfg.seed)
+    frames, closest, best = [], None, np.inf
+    terminated = truncated = False
+    step = presses = 0
+
+    def frame(status: str) -> np.ndarray:
+        px = obs["pixels"]
+        img = np.concatenate([px["left"], px["right"]], axis=1)
+        if cfg.reference_images:
+            img = np.concatenate([img, np.concatenate([px["left_ref"], px["right_ref"]], axis=1)], axis=0)
+        return _label(img, status)
+
+    frames.append(frame(f"t=0 {cfg.lighting}"))
+    while not (terminated or truncated):
+        state = env.scene_state()
+        cmd = driver.act(obs, state)
+        if watch:
+            w = watch.act(obs, state)
+            cmd = w if w.intervention else cmd
+            presses += int(w.intervention)
+        obs, _, terminated, truncated, info = env.step(cmd.velocity)
+        step += 1
+        flags = " INTERVENTION" if cmd.intervention else ""
+        flags += " outside" if info["outside_hole"] else ""
+        flags += " bent" if info["wire_bent"] else ""
+        frames.append(frame(f"t={step / CONTROL_HZ:.2f}s{flags}"))
+        gap = abs(env.scene_state().tip_in_block[0])
+        if gap < best:
+            best, closest = gap, frames[-1]
+    outcome = "success" if info["is_success"] else f"failure: {info['failure']}"
+    frames += [_label(frames[-1], outcome)] * CONTROL_HZ  # hold the last frame for a second
+    write_mp4(frames, cfg.output, CONTROL_HZ)
+    png = cfg.output.with_suffix(".png")
+    cv2.imwrite(str(png), cv2.cvtColor(closest if closest is not None else frames[0], cv2.COLOR_RGB2BGR))
+    env.close()
+    return {"mp4": str(cfg.output), "png": str(png), "frames": len(frames), "steps": step, "outcome": outcome,
+            "intervention_steps": presses}
+
+
+def open_viewer(cfg: RenderConfig) -> None:
+    import mujoco.viewer
+
+    from lerobot_lhi.scene.world import EpisodeParams, WireWorld
+
+    if not os.environ.get("DISPLAY") and sys.platform.startswith("linux"):
+        sys.exit("lerobot-lhi render: error: --viewer=true needs a display (DISPLAY is not set)")
+    world = WireWorld()
+    world.reset(EpisodeParams.sample(np.random.default_rng(cfg.seed), cfg.lighting))
+    mujoco.viewer.launch(world.model, world.data)
+
+
+def main(argv: list[str] | None = None) -> dict | None:
+    args = sys.argv[1:] if argv is None else list(argv)
+    cfg = draccus.parse(RenderConfig, args=args)
+    if cfg.viewer:
+        open_viewer(cfg)
+        return None
+    summary = render_episode(cfg)
+    print(f"wrote {summary['mp4']} ({summary['frames']} frames) and {summary['png']}: {summary['outcome']}"
+          f" after {summary['steps']} steps")
+    return summary
+
+
+if __name__ == "__main__":
+    main()
