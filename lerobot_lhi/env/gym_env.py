@@ -20,7 +20,7 @@ Units and control, defined here once:
 
 ``reset(seed=..., options=...)`` draws every random quantity from the seeded generator (scene/world.py lists the
 ranges). ``options`` may pin any of them for tests and demos: ``theta_deg``, ``grasp_offset_mm`` (y, z),
-``start_mm`` (gripper x, y, z), ``lighting``.
+``start_mm`` (gripper x, y, z), ``lighting``; other keys are ignored.
 """
 
 from __future__ import annotations
@@ -180,6 +180,5 @@ def _override(params: EpisodeParams, options: dict) -> EpisodeParams:
         changes["grasp_offset"] = np.asarray(options.pop("grasp_offset_mm"), float) * 1e-3
     if "start_mm" in options:
         changes["start"] = np.asarray(options.pop("start_mm"), float) * 1e-3
-    if options:
-        raise ValueError(f"unknown reset options {sorted(options)}; known: theta_deg, grasp_offset_mm, start_mm, lighting")
+    # other keys are ignored, as gymnasium envs do (lerobot-eval passes its own, e.g. "lerobot_new_rollout")
     return dataclasses.replace(params, **changes)
