@@ -26,6 +26,7 @@ ranges). ``options`` may pin any of them for tests and demos: ``theta_deg``, ``g
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import gymnasium as gym
 import numpy as np
@@ -40,6 +41,8 @@ CONTROL_HZ = 20
 SUBSTEPS = 50  # x 1 ms physics = 1 / CONTROL_HZ
 MAX_EPISODE_STEPS = 200
 POS_BOUND_MM = 200.0
+# a commanded x-velocity below this is a pull-back (recovery); each run of such steps counts once
+PULLBACK_MM_S = -2.0
 
 
 class WireInsertionEnv(gym.Env):
@@ -56,8 +59,13 @@ class WireInsertionEnv(gym.Env):
         render_mode: str | None = "rgb_array",
         render_images: bool = True,
         timeout_steps: int = MAX_EPISODE_STEPS,
+        outcome_log: str | None = None,
     ):
-        """``render_images=False`` skips all rendering (pixels are zeros): for physics-only benchmarks and oracles."""
+        """``render_images=False`` skips all rendering (pixels are zeros): for physics-only benchmarks and oracles.
+
+        ``outcome_log``: append one JSON line per finished episode (seed, success, failure, pull-backs, steps) to this
+        file — how evaluations get the failure breakdown that lerobot-eval's own ``eval_info.json`` does not keep.
+        """
         if lighting not in LIGHTING_CHOICES:
             raise ValueError(f"lighting={lighting!r}: expected one of {LIGHTING_CHOICES}")
         if render_mode not in (None, "rgb_array"):
@@ -66,6 +74,9 @@ class WireInsertionEnv(gym.Env):
         self.lighting, self.reference_images = lighting, reference_images
         self.render_mode, self.render_images = render_mode, render_images
         self.timeout_steps = timeout_steps
+        self.outcome_log = outcome_log
+        self._seed: int | None = None
+        self._pullbacks, self._retreating = 0, False
         self.world = WireWorld(substeps=SUBSTEPS)
         self.camera = StereoCamera(self.world.model, image_size, render_size) if render_images else None
         img = spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
@@ -82,6 +93,8 @@ class WireInsertionEnv(gym.Env):
     # --- gym API ---------------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
+        self._seed = seed
+        self._pullbacks, self._retreating = 0, False
         options = dict(options or {})
         lighting = options.pop("lighting", self.lighting)
         params = EpisodeParams.sample(self.np_random, lighting)
@@ -97,6 +110,9 @@ class WireInsertionEnv(gym.Env):
     def step(self, action):
         v = validate_action(action)
         self.world.step(v * 1e-3)  # mm/s -> m/s, the one unit conversion
+        retreating = bool(v[0] < PULLBACK_MM_S)
+        self._pullbacks += retreating and not self._retreating
+        self._retreating = retreating
         guard = self.world.monitor.guard
         success, failure = False, None
         terminated = truncated = False
@@ -109,6 +125,8 @@ class WireInsertionEnv(gym.Env):
         elif self.world.n_steps >= self.timeout_steps:
             truncated, failure = True, "timeout"
         self._done = terminated or truncated
+        if self._done and self.outcome_log:
+            self._log_outcome(success, failure)
         reward = 1.0 if success else 0.0
         return self._obs(), reward, terminated, truncated, self._info(failure, success)
 
@@ -149,6 +167,14 @@ class WireInsertionEnv(gym.Env):
             pixels["right_ref"] = self._refs.get("right_ref", blank).copy()
         return {"pixels": pixels, "agent_pos": (self.world.gripper_pos() * 1e3).astype(np.float32)}
 
+    def _log_outcome(self, success: bool, failure: str | None) -> None:
+        record = {"seed": self._seed, "success": bool(success), "failure": failure, "pullbacks": self._pullbacks,
+                  "steps": self.world.n_steps, "lighting": self.world.params.lighting,
+                  "ever_outside_hole": bool(self.world.monitor.ever_outside_hole),
+                  "ever_wire_bent": bool(self.world.monitor.ever_wire_bent)}
+        with open(self.outcome_log, "a") as f:
+            f.write(json.dumps(record) + "\n")
+
     def _info(self, failure: str | None, success: bool) -> dict:
         mon = self.world.monitor
         return {
@@ -158,6 +184,7 @@ class WireInsertionEnv(gym.Env):
             "ever_outside_hole": bool(mon.ever_outside_hole),
             "ever_wire_bent": bool(mon.ever_wire_bent),
             "failure": failure,
+            "pullbacks": self._pullbacks,
             "lighting": self.world.params.lighting,
         }
 

@@ -31,6 +31,8 @@ class WireInsertionEnvConfig(EnvConfig):
     # also observe the no-wire reference images L^-1, R^-1 (paper §4.6)
     reference_images: bool = True
     render_mode: str = "rgb_array"
+    # append one JSON line per finished episode (success, failure reason, pull-backs) to this file
+    outcome_log: str | None = None
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
 
@@ -58,4 +60,5 @@ class WireInsertionEnvConfig(EnvConfig):
             "lighting": self.lighting,
             "reference_images": self.reference_images,
             "render_mode": self.render_mode,
+            "outcome_log": self.outcome_log,
         }

@@ -9,8 +9,6 @@ Training runs `lerobot-train` as a command (one process per run, like a user wou
 Every finished step leaves a marker under ``<output_dir>/done/``: rerunning the command skips it.
 """
 
-from __future__ import annotations
-
 import json
 import logging
 import os
@@ -19,7 +17,8 @@ import shutil
 import subprocess
 import sys
 import time
-from dataclasses import asdict, dataclass, field, replace
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -56,7 +55,7 @@ class Preset:
 
 PRESETS: dict[str, Preset] = {
     # the default suite's end-to-end run: every step, a handful of everything
-    "micro": Preset(manual_episodes=4, lhi_episodes=4, image_size=32, stage1_steps=4, stage2_steps=4, peer_steps=2,
+    "micro": Preset(manual_episodes=4, lhi_episodes=4, image_size=48, stage1_steps=4, stage2_steps=4, peer_steps=2,
                     eval_episodes=1, batch_size=4, thresholds=(0.5, 0.7), peers=("act",), peer_lightings=("curtain",),
                     checkpoints=2, videos=1),
     # ≤ 20 min on a 2-core CPU machine
@@ -183,12 +182,12 @@ class Pipeline:
                "--wandb.enable=false"]
         self._run(f"train_{run}", cmd)
 
-    def steps(self) -> list[tuple[str, callable]]:
+    def steps(self) -> list[tuple[str, Callable]]:
         p, cfg = self.p, self.cfg
         m_train, m_val, _ = self.split(p.manual_episodes, 0.1)
         l_train, l_val, l_test = self.split(p.lhi_episodes, 0.1, 0.1)
         stage1 = lambda v: ["--policy.type=lhi", "--policy.stage=insertion", *v.policy_args()]  # noqa: E731
-        steps: list[tuple[str, callable]] = [("record_manual", lambda: self.record("manual", p.manual_episodes, cfg.seed))]
+        steps: list[tuple[str, Callable]] = [("record_manual", lambda: self.record("manual", p.manual_episodes, cfg.seed))]
         for v in STAGE1:
             steps.append((f"train_{v.name}", lambda v=v: self.train(v.name, "manual", m_train, p.stage1_steps, stage1(v))))
         # the weak model: the extractor and insertion module after one epoch on the manual set (§3.4)
