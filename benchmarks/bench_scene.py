@@ -65,6 +65,9 @@ def main() -> None:
             env.camera.render_pair(env.world.data)
     print(f"render: {t.wall / n * 1e3:.2f} ms wall / {t.cpu / n * 1e3:.2f} ms CPU per stereo pair (2 x 128 px + area resize)")
 
+    # why 64 px (rendered at 128, area-averaged): how much of the 0.8 mm wire survives per image size
+    wire_visibility()
+
     headless = WireInsertionEnv(render_images=False)
     _, steps, t = rollouts(headless, OracleOperator(), seeds)
     line("oracle, no rendering", len(seeds), steps, t)
@@ -84,6 +87,39 @@ def main() -> None:
             print(f"  {mode:<10} {preset:<8} {ok:3d}/{len(results)} = {100 * ok / len(results):5.1f} %  "
                   f"failures {dict(fails)}  mean steps {steps / len(results):.1f}  mean max bend (successes) {bend:.2f} deg"
                   f"  [{len(results) / t.cpu * 60:.0f} ep/CPU-min]")
+    random_policy(20 if args.quick else 60)
+
+
+def wire_visibility(seeds=range(5)) -> None:
+    """Wire pixels (wire vs no-wire image differ) and their contrast, per observation size."""
+    for size, render in ((32, 128), (64, 64), (64, 128), (96, 96), (128, 128)):
+        env = WireInsertionEnv(image_size=size, render_size=render)
+        px, contrast = [], []
+        for s in seeds:
+            obs, _ = env.reset(seed=s, options={"lighting": "night" if s % 2 else "curtain"})
+            for _ in range(12):  # the tip a few mm in front of the face
+                obs = env.step(np.array([10.0, 0, 0]))[0]
+            diff = np.abs(obs["pixels"]["left"].astype(int) - obs["pixels"]["left_ref"].astype(int)).max(-1)
+            px.append((diff > 25).sum())
+            contrast.append(diff.max())
+        env.close()
+        print(f"wire at {size:3d} px (rendered {render:3d}): {np.mean(px):6.1f} visible wire px/image, "
+              f"peak contrast {np.mean(contrast):5.1f}/255")
+
+
+def random_policy(n: int = 60) -> None:
+    """Guard rates under a smooth random policy (forced contacts everywhere): penetration / instability artefacts."""
+    env, rng = WireInsertionEnv(render_images=False), np.random.default_rng(0)
+    counts = collections.Counter()
+    for s in range(n):
+        env.reset(seed=s)
+        v, done = np.zeros(3), False
+        while not done:
+            v = 0.8 * v + rng.normal(0, 8, 3) + np.array([3.0, 0, 0])
+            _, _, term, trunc, info = env.step(v)
+            done = term or trunc
+        counts[info["failure"] or "success"] += 1
+    print(f"  random     curtain  outcomes over {n} episodes: {dict(counts)}")
 
 
 if __name__ == "__main__":

@@ -55,18 +55,17 @@ def bend_angle_deg(verts: np.ndarray, first_free: int = 1) -> float:
 
 
 def crossed_plate_outside_hole(prev_b: np.ndarray, tip_b: np.ndarray) -> bool:
-    """The tip centre crossed the plate's mid-plane through solid plate (tunnelling), not through the hole.
+    """The tip centre crossed the plate's mid-plane inside solid material (tunnelling), not through the hole.
 
-    Its centre is then half a plate (0.5 mm) inside the solid: deeper than the r + 0.4 mm contact rule allows.
+    Same rule as the contact check: the centre is more than PENETRATION_M inside the solid (beyond the hole wall,
+    and inside the face outline; the face is closed down to the table).
     """
     if not (prev_b[0] <= 0.0 < tip_b[0]):
         return False
     s = -prev_b[0] / max(tip_b[0] - prev_b[0], 1e-12)
     yz = prev_b[1:] + s * (tip_b[1:] - prev_b[1:])
-    inside_outline = abs(yz[0]) <= OUTLINE_Y and yz[1] <= OUTLINE_TOP
-    # the wire centre can only cross the plate within the hole (nominally |yz| <= HOLE_R - WIRE_R); beyond HOLE_R it
-    # is inside solid plate
-    return bool(inside_outline and np.max(np.abs(yz)) > HOLE_R + 0.1e-3)
+    inside_outline = abs(yz[0]) <= OUTLINE_Y - PENETRATION_M and yz[1] <= OUTLINE_TOP - PENETRATION_M
+    return bool(inside_outline and np.max(np.abs(yz)) > HOLE_R + PENETRATION_M)
 
 
 @dataclass

@@ -131,6 +131,8 @@ class WireWorld:
         self._nv = int(m.flex_vertnum[flex])
         self._tip_body = int(m.flex_vertbodyid[self._v0 + self._nv - 1])
         self._lights = [m.light(n).id for n in ("key", "fill", "spot")]
+        # vertex translation dofs (m/s); the rod's twist hinges (rad/s) spin fast legitimately when it snaps
+        self._slide_dofs = np.flatnonzero(m.jnt_type[m.dof_jntid] == mujoco.mjtJoint.mjJNT_SLIDE)
         self.monitor = outcome.OutcomeMonitor()
         self.params: EpisodeParams | None = None
         self.n_steps = 0
@@ -177,7 +179,7 @@ class WireWorld:
             d.mocap_pos[self._mocap] = np.clip(d.mocap_pos[self._mocap] + velocity * dt, lo, hi)
             mujoco.mj_step(m, d)
             if k % CHECK_EVERY == 0:
-                speed = float(np.max(np.abs(d.qvel))) if d.qvel.size else 0.0
+                speed = float(np.max(np.abs(d.qvel[self._slide_dofs]), initial=0.0))
                 self.monitor.update(m, d, self.wire_vertices(), self.tip_in_block(), speed)
                 if self.monitor.guard:
                     break
