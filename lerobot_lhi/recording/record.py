@@ -186,7 +186,8 @@ class Summary:
     episodes_with_intervention: int = 0
     noisy_episodes: int = 0
     noise_events: int = 0
-    wall_s: float = 0.0
+    wall_s: float = 0.0  # the episode loop incl. the final flush (env / dataset / policy set-up excluded)
+    cpu_s: float = 0.0  # process CPU time over the same span (all threads)
     frames_per_s: float = 0.0
     interrupted: bool = False
 
@@ -208,7 +209,7 @@ class Summary:
     def text(self) -> str:
         lines = [
             f"recorded {self.episodes} {self.mode} episodes, {self.frames} frames in {self.wall_s:.1f} s "
-            f"({self.frames_per_s:.0f} frames/s) -> {self.root} (now {self.dataset_episodes} episodes, "
+            f"({self.frames_per_s:.0f} frames/s, {1e3 * self.cpu_s / max(1, self.frames):.1f} CPU ms/frame) -> {self.root} (now {self.dataset_episodes} episodes, "
             f"{self.dataset_frames} frames)" + ("  [interrupted]" if self.interrupted else ""),
             f"  success {self.successes}/{self.episodes}; failures {self.failures or '{}'}; "
             f"episodes with pattern 1 (outside hole) {self.episodes_outside_hole}, pattern 2 (bent) {self.episodes_wire_bent}",
@@ -257,7 +258,7 @@ def record(cfg: RecordConfig, command: str | None = None) -> Summary:
     summary = Summary(mode=cfg.mode, root=str(root))
     noise = RotationNoise(cfg.noise)
     first = rec.num_episodes
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     bar = None
     if cfg.progress:
         from tqdm import tqdm
@@ -292,6 +293,7 @@ def record(cfg: RecordConfig, command: str | None = None) -> Summary:
         if hasattr(operator, "disconnect"):
             operator.disconnect()
     summary.wall_s = time.perf_counter() - t0
+    summary.cpu_s = time.process_time() - c0
     summary.frames_per_s = summary.frames / summary.wall_s if summary.wall_s > 0 else 0.0
     summary.dataset_episodes, summary.dataset_frames = rec.num_episodes, rec.num_frames
     if cfg.summary_path:

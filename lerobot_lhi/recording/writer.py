@@ -19,6 +19,7 @@ does before it appends.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -34,6 +35,35 @@ logger = logging.getLogger(__name__)
 JOURNAL = ".lhi_pending.json"
 # one file per episode: any positive size below one episode's files forces a new file for every episode
 _TINY_MB = 1e-6
+
+
+def _fast_embed_images(dataset):
+    """Same result as ``lerobot.datasets.io_utils.embed_images`` without its per-row ``map``.
+
+    LeRobot embeds PNG bytes row by row (``map(embed_table_storage, batched=False)``: ~7 ms per frame here, even
+    for video datasets, which have no image column at all). One batched call over the episode table is
+    equivalent (``embed_table_storage`` works on any Arrow table) and a no-op for video datasets.
+    """
+    import datasets
+    from datasets.table import embed_table_storage
+
+    if not any(isinstance(ft, datasets.Image) for ft in dataset.features.values()):
+        return dataset
+    fmt = dataset.format
+    dataset = dataset.with_format("arrow").map(embed_table_storage, batched=True, batch_size=None)
+    return dataset.with_format(**fmt)
+
+
+@contextlib.contextmanager
+def _patched_embed():
+    from lerobot.datasets import dataset_writer
+
+    orig = dataset_writer.embed_images
+    dataset_writer.embed_images = _fast_embed_images
+    try:
+        yield
+    finally:
+        dataset_writer.embed_images = orig
 
 
 class RecordingError(RuntimeError):
@@ -202,7 +232,8 @@ class DatasetRecorder:
             "files": _rel_files(self.root),
         }
         _atomic_write(self.root / JOURNAL, json.dumps(journal))
-        self.ds.save_episode()
+        with _patched_embed():
+            self.ds.save_episode()
         self.ds.writer.close_writer()  # data parquet footer
         self.ds.meta._close_writer()  # episodes-metadata parquet footer
         (self.root / JOURNAL).unlink()

@@ -1,0 +1,113 @@
+"""Recording throughput end to end (scene + operator [+ weak policy] + LeRobotDataset writer), frames/s.
+
+    .venv/bin/python benchmarks/bench_record.py [--episodes 10] [--image_size 128] [--repeats 1]
+
+Rows: the scene + operator alone (no writer: the ceiling), then manual and LHI recording with video (streaming
+AV1) and image (PNG in parquet) storage. Two cameras (left/right, no reference images) at --image_size.
+LHI uses a tiny untrained ACT (what the tests use) as the weak model, episodes capped at 100 steps.
+Wall frames/s and CPU-s per frame (process time; this machine is shared, so the CPU figure is the steadier one).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--image_size", type=int, default=128)
+    ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--modes", default="manual,lhi")
+    ap.add_argument("--storages", default="video,image")
+    ap.add_argument("--vcodec", default=None, help="video codec (default: lerobot's libsvtav1)")
+    args = ap.parse_args()
+
+    import logging
+
+    import torch
+
+    torch.set_num_threads(1)
+    logging.disable(logging.WARNING)
+    import datasets
+
+    datasets.disable_progress_bars()
+
+    from lerobot_lhi.recording import features as F
+    from lerobot_lhi.recording.lhi import WatchOracle, WeakPolicy, record_lhi_episode, save_untrained_act
+    from lerobot_lhi.recording.manual import record_manual_episode
+    from lerobot_lhi.recording.record import DatasetOptions, EnvOptions, PolicyOptions, RecordConfig, make_env, record
+    from lerobot_lhi.operators.noise import RotationNoise
+    from lerobot_lhi.operators.oracle import OracleOperator
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench_record_"))
+    size = args.image_size
+    env_opts = lambda: EnvOptions(image_size=size, reference_images=False, max_episode_steps=100)  # noqa: E731
+    rows = []
+
+    def timed(fn):
+        w0, c0 = time.perf_counter(), time.process_time()
+        frames = fn()
+        return frames, time.perf_counter() - w0, time.process_time() - c0
+
+    # the weak model's stats come from a small manual set
+    seed_set = tmp / "stats_set"
+    record(RecordConfig(mode="manual", episodes=2, progress=False, env=env_opts(),
+                        dataset=DatasetOptions(repo_id="local/bench_stats", root=str(seed_set), storage="image")))
+    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+
+    act = save_untrained_act(tmp / "act", size, stats=LeRobotDatasetMetadata("local/bench_stats", root=seed_set).stats)
+    cams = F.CAMERAS
+
+    for mode in args.modes.split(","):
+        # ceiling: the same episodes without a writer
+        cfg = RecordConfig(mode=mode, env=env_opts())
+        env = make_env(cfg)
+        if mode == "manual":
+            op, noise = OracleOperator(human_like=True), RotationNoise()
+            run = lambda: sum(record_manual_episode(env, op, noise, None, s, cams).frames  # noqa: E731
+                              for s in range(args.episodes))
+        else:
+            op, weak = WatchOracle("failure"), WeakPolicy(act, size, cams)
+            run = lambda: sum(record_lhi_episode(env, op, weak, None, s, cams).frames  # noqa: E731
+                              for s in range(args.episodes))
+        res = [timed(run) for _ in range(args.repeats)]
+        env.close()
+        rows.append((mode, "none (scene+operator only)", res))
+        for storage in args.storages.split(","):
+            res = []
+            for r in range(args.repeats):
+                root = tmp / f"{mode}_{storage}_{r}"
+                cfg = RecordConfig(mode=mode, episodes=args.episodes, progress=False, env=env_opts(),
+                                   policy=PolicyOptions(path=str(act) if mode == "lhi" else None),
+                                   dataset=DatasetOptions(repo_id=f"local/bench_{mode}", root=str(root),
+                                                          storage=storage, vcodec=args.vcodec))
+                summ = record(cfg)  # its wall/CPU span: the episode loop + final flush, set-up excluded
+                res.append((summ.frames, summ.wall_s, summ.cpu_s))
+                shutil.rmtree(root, ignore_errors=True)
+            label = f"video (streaming {args.vcodec or 'AV1'})" if storage == "video" else "image (PNG in parquet)"
+            rows.append((mode, label, res))
+
+    print(f"\nrecording throughput, two {size}x{size} cameras, {args.episodes} episodes x {args.repeats} repeats "
+          f"(LHI: untrained tiny ACT weak model, episodes capped at 100 steps)")
+    print(f"{'mode':<7} {'storage':<28} {'frames':>6} {'frames/s (wall)':>16} {'CPU ms/frame':>13}")
+    for mode, label, res in rows:
+        frames = res[0][0]
+        fps = statistics.median(f / w for f, w, c in res)
+        cpu = statistics.median(1e3 * c / f for f, w, c in res)
+        print(f"{mode:<7} {label:<28} {frames:>6} {fps:>16.0f} {cpu:>13.2f}")
+    shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
