@@ -96,3 +96,25 @@ def test_weak_policy_with_wrong_inputs_is_refused(weak_act, tmp_path):
         record(RecordConfig(mode="lhi", episodes=1, progress=False, policy=PolicyOptions(path=str(tmp_path)),
                             dataset=DatasetOptions(repo_id="local/x", root=str(root))))
     assert not root.exists()
+
+
+def test_labels_survive_lerobot_preprocessor_fresh_and_pretrained(lhi_set, weak_act):
+    """LEROBOT_PLUGIN §3.3 Fix B: the observation.* label columns pass lerobot-train's preprocessor, both when it is
+    built fresh (a new run) and when it is loaded from a checkpoint (--policy.path / --resume)."""
+    import torch
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.policies import make_pre_post_processors
+
+    root, _ = lhi_set
+    act, _ = weak_act
+    ds = LeRobotDataset("local/lhi", root=root, video_backend="pyav")
+    batch = next(iter(torch.utils.data.DataLoader(ds, batch_size=4, shuffle=False)))
+    cfg = PreTrainedConfig.from_pretrained(act)
+    fresh, _ = make_pre_post_processors(cfg, dataset_stats=ds.meta.stats)
+    loaded, _ = make_pre_post_processors(cfg, pretrained_path=str(act))
+    for pre in (fresh, loaded):
+        out = pre(dict(batch))
+        for key in (F.INTERVENTION_LABEL, F.RECOVERY_STEPS, F.POLICY_ACTION, F.EXECUTED_ACTION, F.NOISE_ANGLES):
+            assert key in out, key
+            torch.testing.assert_close(out[key].cpu(), batch[key])

@@ -231,6 +231,10 @@ def record(cfg: RecordConfig, command: str | None = None) -> Summary:
     if root.exists() and not cfg.resume:
         raise RecordingError(f"--dataset.root={root} already exists; pass --resume=true to append episodes to it, "
                              "or choose a new --dataset.root (nothing was changed)")
+    if cfg.resume and not (root / "meta" / "info.json").exists():
+        raise RecordingError(f"--resume: {root} does not exist; nothing to resume (drop --resume to create it)"
+                             if not root.exists() else
+                             f"--resume: {root} is not a LeRobot dataset (no meta/info.json); nothing to resume")
     if cfg.mode == "lhi" and not cfg.policy.path:
         raise RecordingError("--mode=lhi needs the weak model: --policy.path=<LeRobot policy checkpoint folder>")
     if cfg.operator == "human":
