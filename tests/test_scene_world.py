@@ -20,6 +20,9 @@ def test_randomisation_ranges_and_seed():
     assert {p.lighting for p in ps} == set(world.PRESETS)
     a, b = EpisodeParams.sample(np.random.default_rng(7)), EpisodeParams.sample(np.random.default_rng(7))
     assert a.theta == b.theta and np.array_equal(a.grasp_offset, b.grasp_offset) and np.array_equal(a.start, b.start)
+    c = EpisodeParams.sample(np.random.default_rng(7), start_noise=False)
+    np.testing.assert_array_equal(c.start, world.P_HOME_M)
+    assert c.theta == a.theta and np.array_equal(c.grasp_offset, a.grasp_offset)  # same draws otherwise
     with pytest.raises(ValueError, match="lighting"):
         EpisodeParams.sample(rng, "disco")
 

@@ -60,8 +60,12 @@ class WireInsertionEnv(gym.Env):
         render_images: bool = True,
         timeout_steps: int = MAX_EPISODE_STEPS,
         outcome_log: str | None = None,
+        start_noise: bool = True,
     ):
         """``render_images=False`` skips all rendering (pixels are zeros): for physics-only benchmarks and oracles.
+
+        ``start_noise=False`` starts every episode at p_home exactly (Algorithm 3's autonomous runs); True adds
+        p_noise (Algorithms 1-2). The random draws are the same either way.
 
         ``outcome_log``: append one JSON line per finished episode (seed, success, failure, pull-backs, steps) to this
         file — how evaluations get the failure breakdown that lerobot-eval's own ``eval_info.json`` does not keep.
@@ -73,7 +77,7 @@ class WireInsertionEnv(gym.Env):
         self.image_size, self.render_size = image_size, render_size
         self.lighting, self.reference_images = lighting, reference_images
         self.render_mode, self.render_images = render_mode, render_images
-        self.timeout_steps = timeout_steps
+        self.timeout_steps, self.start_noise = timeout_steps, start_noise
         self.outcome_log = outcome_log
         self._seed: int | None = None
         self._pullbacks, self._retreating = 0, False
@@ -97,7 +101,7 @@ class WireInsertionEnv(gym.Env):
         self._pullbacks, self._retreating = 0, False
         options = dict(options or {})
         lighting = options.pop("lighting", self.lighting)
-        params = EpisodeParams.sample(self.np_random, lighting)
+        params = EpisodeParams.sample(self.np_random, lighting, self.start_noise)
         params = _override(params, options)
         self.world.reset(params)
         self._done = False

@@ -30,6 +30,8 @@ class WireInsertionEnvConfig(EnvConfig):
     lighting: str = "curtain"
     # also observe the no-wire reference images L^-1, R^-1 (paper §4.6)
     reference_images: bool = True
+    # start at p_home + p_noise (Algorithms 1-2); false: at p_home exactly, as in Algorithm 3's autonomous runs
+    start_noise: bool = True
     render_mode: str = "rgb_array"
     # append one JSON line per finished episode (success, failure reason, pull-backs) to this file
     outcome_log: str | None = None
@@ -59,6 +61,7 @@ class WireInsertionEnvConfig(EnvConfig):
             "render_size": self.render_size,
             "lighting": self.lighting,
             "reference_images": self.reference_images,
+            "start_noise": self.start_noise,
             "render_mode": self.render_mode,
             "outcome_log": self.outcome_log,
         }

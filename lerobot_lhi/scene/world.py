@@ -71,12 +71,13 @@ class EpisodeParams:
     tip_load: np.ndarray  # (3,) imperfection force on the tip, N
 
     @staticmethod
-    def sample(rng: np.random.Generator, lighting: str = "curtain") -> EpisodeParams:
+    def sample(rng: np.random.Generator, lighting: str = "curtain", start_noise: bool = True) -> EpisodeParams:
+        """``start_noise=False`` starts at p_home exactly (Algorithm 3); the draws are the same either way."""
         if lighting not in LIGHTING_CHOICES:
             raise ValueError(f"lighting={lighting!r}: expected one of {LIGHTING_CHOICES}")
         theta = np.radians(rng.uniform(*THETA_RANGE_DEG))
         grasp = rng.uniform(-GRASP_OFFSET_MM, GRASP_OFFSET_MM, size=2) * 1e-3
-        start = P_HOME_M + rng.uniform(-1.0, 1.0, size=3) * P_NOISE_MM * 1e-3
+        start = P_HOME_M + rng.uniform(-1.0, 1.0, size=3) * P_NOISE_MM * 1e-3 * float(start_noise)
         preset = PRESETS[rng.integers(len(PRESETS))] if lighting == "mixed" else lighting
         j = LIGHTING[preset]["jitter"]
         gain = 1.0 + rng.uniform(-j, j, size=4)
