@@ -160,14 +160,18 @@ class Pipeline:
     def record(self, mode: str, episodes: int, seed: int, policy_path: Path | None = None) -> None:
         cmd = [str(self.bin / "lerobot-lhi"), "record", f"--mode={mode}", f"--episodes={episodes}", f"--seed={seed}",
                f"--dataset.repo_id=local/lhi_{mode}", f"--dataset.root={self.dataset(mode)}",
-               f"--env.image_size={self.p.image_size}", f"--env.lighting={self.cfg.record_lighting}"]
+               f"--env.image_size={self.p.image_size}", f"--env.lighting={self.cfg.record_lighting}",
+               # PNG frames in parquet: ~10x faster to read back than video, and reading is what bounds training here
+               "--dataset.storage=image"]
         if policy_path is not None:
             cmd += [f"--policy.path={policy_path}", f"--policy.device={self.cfg.device}"]
         if self.dataset(mode).exists():  # a killed earlier try: its finished episodes stay, LeRobot appends
             shutil.rmtree(self.dataset(mode))
         self._run(f"record_{mode}", cmd)
 
-    def train(self, run: str, dataset: str, episodes: list[int], steps: int, policy: list[str]) -> None:
+    def train(self, run: str, dataset: str, episodes: list[int], steps: int, policy: list[str],
+              val_episodes: list[int] | None = None) -> None:
+        """One lerobot-train run; with ``val_episodes``, the checkpoint with the smallest validation loss is kept."""
         out = self.out / "train" / run
         if out.exists():
             shutil.rmtree(out)  # an interrupted run: lerobot-train refuses an existing output_dir without --resume
@@ -181,6 +185,10 @@ class Pipeline:
                f"--seed={self.cfg.seed}", f"--policy.device={self.cfg.device}", "--policy.push_to_hub=false",
                "--wandb.enable=false"]
         self._run(f"train_{run}", cmd)
+        if val_episodes:
+            from lerobot_lhi.policy.validate import select_best
+
+            select_best(out, self.dataset(dataset), f"local/lhi_{dataset}", val_episodes, device=self.cfg.device)
 
     def steps(self) -> list[tuple[str, Callable]]:
         p, cfg = self.p, self.cfg
@@ -189,7 +197,7 @@ class Pipeline:
         stage1 = lambda v: ["--policy.type=lhi", "--policy.stage=insertion", *v.policy_args()]  # noqa: E731
         steps: list[tuple[str, Callable]] = [("record_manual", lambda: self.record("manual", p.manual_episodes, cfg.seed))]
         for v in STAGE1:
-            steps.append((f"train_{v.name}", lambda v=v: self.train(v.name, "manual", m_train, p.stage1_steps, stage1(v))))
+            steps.append((f"train_{v.name}", lambda v=v: self.train(v.name, "manual", m_train, p.stage1_steps, stage1(v), m_val)))
         # the weak model: the extractor and insertion module after one epoch on the manual set (§3.4)
         n_frames_per_epoch = self._frames("manual", m_train)
         weak_steps = max(1, n_frames_per_epoch // p.batch_size) if n_frames_per_epoch else 1
@@ -199,7 +207,7 @@ class Pipeline:
         for v in STAGE2:
             steps.append((f"train_{v.name}", lambda v=v: self.train(
                 v.name, "lhi", l_train, p.stage2_steps,
-                [f"--policy.path={self.checkpoint(v.base)}", "--policy.stage=recovery", *v.policy_args()])))
+                [f"--policy.path={self.checkpoint(v.base)}", "--policy.stage=recovery", *v.policy_args()], l_val)))
         for peer in p.peers:
             steps.append((f"train_{peer}", lambda peer=peer: self.train(peer, "manual", m_train, p.peer_steps,
                                                                          peer_policy_args(peer, p.image_size))))
@@ -282,7 +290,7 @@ class Pipeline:
                   f"Preset: {json.dumps(asdict(self.p))}.\n\n"
                   "Simulation, not the paper's real robot: the paper's numbers are printed beside ours for orientation. "
                   f"Demonstrations were recorded under `{self.cfg.record_lighting}` lighting and serve every table "
-                  "(the paper re-recorded Table 4's data without curtains). Tables 3 reports the best of the threshold "
+                  "(the paper re-recorded Table 4's data without curtains). Table 3 reports the best of the threshold "
                   f"sweep {list(self.p.thresholds)} per variant, as the paper did; Table 4 uses {self.p.table4_threshold} "
                   "as §4.6 did. Every success rate is k/n with a 95 % Wilson interval; evaluation seeds "
                   f"{EVAL_SEED}…{EVAL_SEED + self.p.eval_episodes - 1} are never used for recording.\n")
