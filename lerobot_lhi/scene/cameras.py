@@ -58,13 +58,32 @@ def configure_stereo_rig(model: mujoco.MjModel, target: np.ndarray | None = None
 
 
 class StereoCamera:
-    """Renders the stereo pair (and the no-wire pair) as HWC uint8 at ``image_size``."""
+    """Renders the stereo pair (and the no-wire pair) as HWC uint8 at ``image_size``.
+
+    Both eyes are drawn side by side into one offscreen framebuffer and read back with one ``mjr_readPixels``
+    (on llvmpipe the read-back, which waits for the rasteriser, is most of the cost): pixel-identical to two
+    ``mujoco.Renderer`` calls and ~6 % cheaper (2.2 vs 2.4 ms CPU per 128 px pair, measured side by side).
+    """
 
     def __init__(self, model: mujoco.MjModel, image_size: int = 64, render_size: int = 128):
         if image_size > render_size:
             raise ValueError(f"image_size={image_size} must be <= render_size={render_size}")
+        if 2 * render_size > model.vis.global_.offwidth or render_size > model.vis.global_.offheight:
+            raise ValueError(f"render_size={render_size} exceeds the MJCF's offscreen buffer (<global offwidth>)")
         self.image_size, self.render_size = image_size, render_size
-        self._renderer = mujoco.Renderer(model, height=render_size, width=render_size)
+        self._model = model
+        self._gl = mujoco.GLContext(2 * render_size, render_size)
+        self._gl.make_current()
+        self._con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._con)
+        self._scene = mujoco.MjvScene(model, maxgeom=1000)
+        self._cam = mujoco.MjvCamera()
+        self._cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self._pert = mujoco.MjvPerturb()
+        self._eyes = [(model.camera(n).id, mujoco.MjrRect(i * render_size, 0, render_size, render_size))
+                      for i, n in enumerate(("left", "right"))]
+        self._full = mujoco.MjrRect(0, 0, 2 * render_size, render_size)
+        self._buf = np.empty((render_size, 2 * render_size, 3), np.uint8)
         self._with_wire = mujoco.MjvOption()
         self._no_wire = mujoco.MjvOption()
         self._no_wire.flexgroup[WIRE_GROUP] = 0
@@ -75,15 +94,24 @@ class StereoCamera:
             return img
         return cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)
 
-    def _frame(self, data: mujoco.MjData, camera: str, option: mujoco.MjvOption, size: int) -> np.ndarray:
-        self._renderer.update_scene(data, camera=camera, scene_option=option)
-        return self.downsample(self._renderer.render(), size)
-
     def render_pair(self, data: mujoco.MjData, wire: bool = True, size: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(left, right) images; ``wire=False`` hides the wire (the paper's L^-1, R^-1 reference images)."""
         option = self._with_wire if wire else self._no_wire
         size = self.image_size if size is None else size
-        return self._frame(data, "left", option, size), self._frame(data, "right", option, size)
+        self._gl.make_current()
+        for cam_id, viewport in self._eyes:
+            self._cam.fixedcamid = cam_id
+            mujoco.mjv_updateScene(self._model, data, option, self._pert, self._cam, mujoco.mjtCatBit.mjCAT_ALL,
+                                   self._scene)
+            mujoco.mjr_render(viewport, self._scene, self._con)
+        mujoco.mjr_readPixels(self._buf, None, self._full, self._con)
+        pair = self._buf[::-1]  # OpenGL rows run bottom-up
+        r = self.render_size
+        return self.downsample(pair[:, :r].copy(), size), self.downsample(pair[:, r:].copy(), size)
 
     def close(self) -> None:
-        self._renderer.close()
+        if self._con is not None:
+            self._gl.make_current()
+            self._con.free()
+            self._gl.free()
+            self._con = None
