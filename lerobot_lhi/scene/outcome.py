@@ -54,18 +54,23 @@ def bend_angle_deg(verts: np.ndarray, first_free: int = 1) -> float:
     return float(np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b)), np.dot(a, b))))  # exact near 0, unlike acos
 
 
+def _inside_outline(yz: np.ndarray) -> bool:
+    """More than PENETRATION_M inside the face outline (the face is closed down to the table)."""
+    return bool(abs(yz[0]) <= OUTLINE_Y - PENETRATION_M and yz[1] <= OUTLINE_TOP - PENETRATION_M)
+
+
 def crossed_plate_outside_hole(prev_b: np.ndarray, tip_b: np.ndarray) -> bool:
     """The tip centre crossed the plate's mid-plane inside solid material (tunnelling), not through the hole.
 
     Same rule as the contact check: the centre is more than PENETRATION_M inside the solid (beyond the hole wall,
-    and inside the face outline; the face is closed down to the table).
+    inside the outline). A tip that snaps sideways off the face's edge moves ~1 mm between two checks, so the
+    interpolated crossing point only counts if the tip also ended up inside the outline.
     """
-    if not (prev_b[0] <= 0.0 < tip_b[0]):
+    if not (prev_b[0] <= 0.0 < tip_b[0]) or not _inside_outline(tip_b[1:]):
         return False
     s = -prev_b[0] / max(tip_b[0] - prev_b[0], 1e-12)
     yz = prev_b[1:] + s * (tip_b[1:] - prev_b[1:])
-    inside_outline = abs(yz[0]) <= OUTLINE_Y - PENETRATION_M and yz[1] <= OUTLINE_TOP - PENETRATION_M
-    return bool(inside_outline and np.max(np.abs(yz)) > HOLE_R + PENETRATION_M)
+    return _inside_outline(yz) and bool(np.max(np.abs(yz)) > HOLE_R + PENETRATION_M)
 
 
 @dataclass
