@@ -67,3 +67,16 @@ def test_reference_images_hide_only_the_wire():
     assert 5 < diff.sum() < 0.2 * diff.size  # the wire is visible, and only the wire changed
     assert not np.array_equal(left, right)  # parallax
     cam.close()
+
+
+def test_lighting_presets_look_different():
+    w = WireWorld()
+    cam = cameras.StereoCamera(w.model, image_size=32, render_size=64)
+    mean = {}
+    for preset in world.PRESETS:
+        w.reset(EpisodeParams.sample(np.random.default_rng(0), preset))
+        mean[preset] = cam.render_pair(w.data)[0].mean(axis=(0, 1))
+    cam.close()
+    brightness = {k: v.mean() for k, v in mean.items()}
+    assert brightness["night"] < 0.6 * brightness["curtain"] < 0.6 * brightness["sunny"]
+    assert mean["cloudy"][2] > mean["cloudy"][0]  # bluish
