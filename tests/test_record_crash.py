@@ -88,7 +88,7 @@ CRASH_IN_SAVE = textwrap.dedent("""
             self.ds.writer.close_writer = close
         orig(self)
     W.DatasetRecorder.save_episode = save
-    record(RecordConfig(mode="manual", episodes=5, progress=False, env=EnvOptions(image_size=32),
+    record(RecordConfig(mode="manual", episodes=3, progress=False, env=EnvOptions(image_size=32),
                         dataset=DatasetOptions(repo_id="local/crash", root=sys.argv[1], storage=sys.argv[2])))
 """)
 

@@ -145,7 +145,7 @@ def push_dataset(root: str | Path, repo_id: str, mode: str | None = None, privat
     """Publish ``root`` to the Hub as ``repo_id`` with LeRobot's ``push_to_hub`` and our card."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    ds = LeRobotDataset(repo_id, root=root)
+    ds = LeRobotDataset(repo_id, root=root, video_backend="pyav")
     ds.push_to_hub(branch=branch, tags=card_tags(root, mode, tags), license=license, private=private,
                    push_videos=push_videos, **card_kwargs(root, repo_id, mode))
     logger.info("pushed %s (%d episodes) to the Hub as %s", root, ds.meta.total_episodes, repo_id)

@@ -313,6 +313,7 @@ def record(cfg: RecordConfig, command: str | None = None) -> Summary:
 
 def main(argv: list[str] | None = None) -> Summary | None:
     os.environ.setdefault("MUJOCO_GL", "egl")
+    os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1: errors only (it prints a banner per encoded video otherwise)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
         args = sys.argv[1:] if argv is None else list(argv)

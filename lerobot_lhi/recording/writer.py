@@ -184,7 +184,7 @@ class DatasetRecorder:
             self.repair_report = repair(self.root)
             if not self.use_videos:
                 enc_kw.pop("rgb_encoder", None)
-            self.ds = LeRobotDataset.resume(repo_id, root=self.root, **enc_kw)
+            self.ds = LeRobotDataset.resume(repo_id, root=self.root, video_backend="pyav", **enc_kw)
         else:
             if self.root.exists():
                 raise RecordingError(
@@ -195,7 +195,8 @@ class DatasetRecorder:
             self.repair_report = None
             self.ds = LeRobotDataset.create(
                 repo_id, fps=fps, features=features, root=self.root, robot_type=robot_type, use_videos=use_videos,
-                data_files_size_in_mb=_TINY_MB, video_files_size_in_mb=_TINY_MB, metadata_buffer_size=1, **enc_kw,
+                data_files_size_in_mb=_TINY_MB, video_files_size_in_mb=_TINY_MB, metadata_buffer_size=1,
+                video_backend="pyav", **enc_kw,
             )
         self.ds.meta._metadata_buffer_size = 1
         self._finalized = False
