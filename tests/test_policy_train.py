@@ -72,12 +72,19 @@ def test_stage1_checkpoint(stage1):
     assert (stage1 / "model.safetensors").exists() and (stage1 / "policy_preprocessor.json").exists()
 
 
-def test_stage2_from_policy_path_then_resume(data, stage1):
+@pytest.fixture(scope="module")
+def stage2(data, stage1):
     tmp, _, lhi = data
     out_dir = tmp / "s2"
     out = train(tmp, f"--policy.path={stage1}", "--policy.stage=recovery", "--policy.classifier=lstm",
                 "--policy.lstm_window=5", f"--dataset.root={lhi}", "--steps=4", "--save_freq=2",
                 f"--output_dir={out_dir}")
+    return out_dir, out
+
+
+def test_stage2_from_policy_path_then_resume(data, stage1, stage2):
+    tmp, _, lhi = data
+    out_dir, out = stage2
     log = last_log(out)
     assert float(log["labels_seen"]) == 1.0 and "bce" in log and "rmse_k" in log
     assert "feature cache" in out  # single-frame loading, windows from the frozen-feature cache
@@ -99,6 +106,22 @@ def test_stage2_from_policy_path_then_resume(data, stage1):
     assert len(res["scores"]) == 3 and all(s["stage"] == "recovery" for s in res["scores"])
     assert res["val_loss"] == min(s["val_loss"] for s in res["scores"])
     assert json.loads((out_dir / "selected.json").read_text())["checkpoint"] == res["checkpoint"]
+
+
+def test_lerobot_eval_in_bundled_env(data, stage2):
+    """lerobot-eval loads the stage-2 checkpoint in a fresh process and runs Algorithm 3 in the bundled scene."""
+    pytest.importorskip("lerobot_lhi.env.lerobot_env")
+    tmp, _, _ = data
+    ck = stage2[0] / "checkpoints" / "last" / "pretrained_model"
+    out_dir = tmp / "eval"
+    r = subprocess.run([str(Path(sys.executable).parent / "lerobot-eval"), f"--policy.path={ck}",
+                        "--policy.device=cpu", "--policy.recovery_threshold=0.7", "--env.type=wire_insertion",
+                        "--env.episode_length=40", "--eval.n_episodes=1", "--eval.batch_size=1",
+                        f"--output_dir={out_dir}"], capture_output=True, text=True, env=_env(tmp), cwd=REPO,
+                       timeout=300)
+    assert r.returncode == 0, (r.stdout + r.stderr)[-4000:]
+    info = json.loads((out_dir / "eval_info.json").read_text())
+    assert info["overall"]["n_episodes"] == 1
 
 
 def test_stage2_json_config_and_delta_windows(data, stage1):

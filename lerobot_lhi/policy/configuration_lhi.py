@@ -115,6 +115,7 @@ class LHIConfig(PreTrainedConfig):
     lstm_hidden_dim: int = 128
     step_hidden_dim: int = 64
     image_offset: float = 0.5  # pixels enter as x - image_offset
+    channels_last: bool = True  # NHWC activations in the extractors (same values, faster on a CPU)
 
     # --- scales / losses
     v_max: float = 20.0
@@ -130,9 +131,14 @@ class LHIConfig(PreTrainedConfig):
     cache_video_backend: str = "pyav"
     cache_batch_size: int = 128
 
-    # --- training presets (Adam as in the paper; lrs measured, see benchmarks/bench_policy.py --lr-sweep)
-    optimizer_lr: float = 1e-3
-    optimizer_lr_recovery: float = 1e-3
+    # --- training presets: Adam and batch 32 as in the paper. The paper's lrs (1e-6 stage 1, 1e-5 / 1e-4 stage 2)
+    # are for ~60k steps on its real data; with this project's budget (hundreds to a few thousand steps) they do not
+    # converge. Measured (benchmarks/bench_policy.py --only lr, held-out set of the synthetic stereo scene):
+    #   stage 1, CNN2, 150 steps x 32: val RMSE 6.39 / 1.27 / 0.82 / 0.87 / 1.20 mm/s at lr 1e-5/1e-4/3e-4/1e-3/3e-3
+    #   stage 2, frozen CNN2 + sub-modules, 300 steps x 32: val loss 1.44 / 0.52 / 0.28 / 0.17 / 0.10 (acc 0.87 ->
+    #   0.97) at the same lrs
+    optimizer_lr: float = 3e-4
+    optimizer_lr_recovery: float = 3e-3
     optimizer_weight_decay: float = 0.0
     optimizer_grad_clip_norm: float = 10.0
 

@@ -124,8 +124,9 @@ class CNN2(nn.Module):
                  channels: Sequence[int] = (12, 24, 40), kernel: int = 5, strides: Sequence[int] = (2, 2, 1),
                  head_channels: Sequence[int] = (128, 64, 16), scales: Sequence[int] = (1, 3, 5),
                  diff_every_layer: bool = True, merge: str = "concat", batchnorm: bool = False,
-                 feature_dim: int = 256):
+                 feature_dim: int = 256, channels_last: bool = True):
         super().__init__()
+        self.channels_last = channels_last
         if merge not in ("concat", "add"):
             raise ValueError(f"merge must be 'concat' or 'add', got {merge!r}")
         self.merge = merge
@@ -172,6 +173,9 @@ class CNN2(nn.Module):
         return out
 
     def forward(self, x_l: Tensor, x_r: Tensor) -> Tensor:
+        if self.channels_last:  # NHWC: ~1.3x faster convs and ~5x faster max-pooling on a CPU (same values)
+            x_l = x_l.contiguous(memory_format=torch.channels_last)
+            x_r = x_r.contiguous(memory_format=torch.channels_last)
         return self.fc(self._trunk(x_l, x_r))
 
 
@@ -185,8 +189,9 @@ class BaselineCNN(nn.Module):
     def __init__(self, in_channels: int = 3, image_size: tuple[int, int] = (64, 64),
                  channels: Sequence[int] = (32, 32, 64, 64, 128, 128), kernels: Sequence[int] = (5, 3, 3, 3, 3, 3),
                  strides: Sequence[int] = (2, 1, 2, 1, 2, 1), batchnorm: bool = True, pool: str = "flatten",
-                 feature_dim: int = 256):
+                 feature_dim: int = 256, channels_last: bool = True):
         super().__init__()
+        self.channels_last = channels_last
         if pool not in ("flatten", "gap"):
             raise ValueError(f"pool must be 'flatten' or 'gap', got {pool!r}")
         layers, cin = [], 2 * in_channels
@@ -203,4 +208,7 @@ class BaselineCNN(nn.Module):
         self.feature_dim = feature_dim
 
     def forward(self, x_l: Tensor, x_r: Tensor) -> Tensor:
-        return self.fc(self.convs(torch.cat([x_l, x_r], 1)))
+        x = torch.cat([x_l, x_r], 1)
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        return self.fc(self.convs(x))

@@ -68,10 +68,11 @@ class LHIPolicy(PreTrainedPolicy):
         if config.extractor == "cnn2":
             self.extractor = CNN2(in_ch, size, config.cnn2_channels, config.cnn2_kernel, config.cnn2_strides,
                                   config.cnn2_head_channels, config.cnn2_scales, config.cnn2_diff_every_layer,
-                                  config.cnn2_merge, config.cnn2_batchnorm, config.feature_dim)
+                                  config.cnn2_merge, config.cnn2_batchnorm, config.feature_dim,
+                                  config.channels_last)
         else:
             self.extractor = BaselineCNN(in_ch, size, config.cnn_channels, config.cnn_kernels, config.cnn_strides,
-                                         True, config.cnn_pool, config.feature_dim)
+                                         True, config.cnn_pool, config.feature_dim, config.channels_last)
         d = config.feature_dim
         self.insertion = MLPHead(d, config.action_hidden_dim, 3)
         self.recovery = MLPHead(d, config.action_hidden_dim, 3)
