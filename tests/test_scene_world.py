@@ -80,3 +80,18 @@ def test_lighting_presets_look_different():
     brightness = {k: v.mean() for k, v in mean.items()}
     assert brightness["night"] < 0.6 * brightness["curtain"] < 0.6 * brightness["sunny"]
     assert mean["cloudy"][2] > mean["cloudy"][0]  # bluish
+
+
+def test_dropping_a_camera_does_not_blank_another():
+    """GL object ids are per context: a camera freed while another's context is current must not delete its buffers."""
+    import gc
+
+    w = WireWorld()
+    w.reset(EpisodeParams.sample(np.random.default_rng(1)))
+    first = cameras.StereoCamera(w.model, image_size=32, render_size=64)
+    reference = first.render_pair(w.data)[0]
+    second = cameras.StereoCamera(w.model, image_size=32, render_size=64)
+    del first
+    gc.collect()
+    np.testing.assert_array_equal(second.render_pair(w.data)[0], reference)
+    second.close()

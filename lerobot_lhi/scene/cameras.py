@@ -110,8 +110,16 @@ class StereoCamera:
         return self.downsample(pair[:, :r].copy(), size), self.downsample(pair[:, r:].copy(), size)
 
     def close(self) -> None:
-        if self._con is not None:
+        # bind OUR context before freeing: GL object ids are per context, so freeing while another camera's context
+        # is current deletes that camera's framebuffer (it then renders black)
+        if getattr(self, "_con", None) is not None:
             self._gl.make_current()
             self._con.free()
             self._gl.free()
-            self._con = None
+            self._con = self._gl = None
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001  (interpreter shutdown: GL may already be gone)
+            pass
