@@ -281,6 +281,43 @@ def bench_data(n_items: int) -> dict:
     return rows
 
 
+def bench_e2e(steps: int, batch_size: int) -> dict:
+    """Real lerobot-train runs (num_workers=0) on a synthetic 64x64 image dataset with 4 cameras (stereo + no-wire
+    references, as recorded by default): stage 1 CNN2, then stage 2 LSTM5 (feature cache) and LSTM5 with delta
+    windows. Prints lerobot's own smp/s / updt_s / data_s of the last log line and the wall time."""
+    import subprocess
+
+    from policy_fixtures import make_dataset
+
+    rows = {}
+    train = str(Path(sys.executable).parent / "lerobot-train")
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        make_dataset(tmp / "ds", n_episodes=10, ep_len=40, lhi=True, reference_images=True)
+        common = ["--policy.device=cpu", "--policy.push_to_hub=false", "--num_workers=0", "--dataset.video_backend=pyav",
+                  "--dataset.repo_id=local/lhi_test", f"--dataset.root={tmp / 'ds'}", f"--batch_size={batch_size}",
+                  f"--log_freq={steps}", f"--steps={steps}", "--wandb.enable=false"]
+        s1 = tmp / "s1" / "checkpoints" / "last" / "pretrained_model"
+        runs = [("stage 1 CNN2", ["--policy.type=lhi", "--policy.stage=insertion", f"--output_dir={tmp / 's1'}"]),
+                ("stage 1 CNN2 + ref", ["--policy.type=lhi", "--policy.use_reference_images=true",
+                                        f"--output_dir={tmp / 's1r'}"]),
+                ("stage 2 LSTM5, feature cache", [f"--policy.path={s1}", "--policy.stage=recovery",
+                                                  f"--output_dir={tmp / 's2'}"]),
+                ("stage 2 LSTM5, delta windows", [f"--policy.path={s1}", "--policy.stage=recovery",
+                                                  "--policy.stage2_feature_cache=false", f"--steps={max(2, steps // 5)}",
+                                                  f"--log_freq={max(2, steps // 5)}", f"--output_dir={tmp / 's2d'}"])]
+        for name, args in runs:
+            t = time.perf_counter()
+            r = subprocess.run([train, *common, *args], capture_output=True, text=True)
+            wall = time.perf_counter() - t
+            line = [ln for ln in (r.stdout + r.stderr).splitlines() if " smp/s:" in ln]
+            kv = {x.split(":")[0]: x.split(":")[1] for x in line[-1].split() if ":" in x} if line else {}
+            rows[name] = {"wall_s": wall, **{k: kv.get(k) for k in ("smp/s", "updt_s", "data_s")}}
+            print(f"lerobot-train {name:30s} smp/s {kv.get('smp/s')}  updt_s {kv.get('updt_s')}  data_s "
+                  f"{kv.get('data_s')}  wall {wall:.0f} s (rc {r.returncode})", flush=True)
+    return rows
+
+
 def _learnable_set(n: int, seed: int):
     """In-memory frames of the fixture's scene (square position -> action; a recovery class in one region)."""
     from policy_fixtures import _render
@@ -354,7 +391,7 @@ def bench_lr(steps1: int, steps2: int, batch_size: int) -> dict:
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--only", choices=["latency", "train", "data", "lr"], default=None)
+    ap.add_argument("--only", choices=["latency", "train", "data", "e2e", "lr"], default=None)
     ap.add_argument("--lr-sweep", action="store_true")
     ap.add_argument("--n", type=int, default=50, help="timed calls per latency measurement")
     ap.add_argument("--batch-size", type=int, default=32)
@@ -372,6 +409,8 @@ def main():
         res["train"] = bench_train(a.batch_size, max(5, a.n // 5))
     if a.only in (None, "data"):
         res["data"] = bench_data(200)
+    if a.only in (None, "e2e"):
+        res["e2e"] = bench_e2e(30, a.batch_size)
     if a.only == "lr" or a.lr_sweep:
         res["lr"] = bench_lr(*a.lr_steps, a.batch_size)
     if a.json:

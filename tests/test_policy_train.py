@@ -116,12 +116,16 @@ def test_lerobot_eval_in_bundled_env(data, stage2):
     out_dir = tmp / "eval"
     r = subprocess.run([str(Path(sys.executable).parent / "lerobot-eval"), f"--policy.path={ck}",
                         "--policy.device=cpu", "--policy.recovery_threshold=0.7", "--env.type=wire_insertion",
+                        f"--policy.trace_path={tmp / 'trace.jsonl'}",
                         "--env.episode_length=40", "--eval.n_episodes=1", "--eval.batch_size=1",
                         f"--output_dir={out_dir}"], capture_output=True, text=True, env=_env(tmp), cwd=REPO,
                        timeout=300)
     assert r.returncode == 0, (r.stdout + r.stderr)[-4000:]
     info = json.loads((out_dir / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 1
+    trace = [json.loads(line) for line in (tmp / "trace.jsonl").read_text().splitlines()]
+    assert len(trace) > 1 and {"p", "k", "recovery", "triggered"} <= set(trace[0])
+    assert all(0.0 <= s["p"][0] <= 1.0 for s in trace)
 
 
 def test_stage2_json_config_and_delta_windows(data, stage1):

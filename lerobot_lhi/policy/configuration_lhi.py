@@ -86,6 +86,11 @@ class LHIConfig(PreTrainedConfig):
     min_recovery_steps: int = 1
     lstm_require_full_window: bool = False
 
+    # [OURS] append one JSON line per select_action step ({"episode", "t", "p", "k", "k_left", "o_step",
+    # "triggered", "recovery"}, one list entry per env) to this file: Fig. 13-style traces from lerobot-eval
+    # (``--policy.trace_path=out/trace.jsonl``); None = off. In-process callers can read policy.step_history.
+    trace_path: str | None = None
+
     n_obs_steps: int = 1
 
     normalization_mapping: dict[str, NormalizationMode] = field(

@@ -14,6 +14,7 @@ step, tensors of shape (B,)) and ``policy.step_history`` (one dict of python lis
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 from typing import Any
@@ -133,6 +134,7 @@ class LHIPolicy(PreTrainedPolicy):
         self._hist_valid: Tensor | None = None
         self.last_info: dict[str, Tensor] = {}
         self.step_history: list[dict[str, list]] = []
+        self._episode = getattr(self, "_episode", -1) + 1  # counts reset() calls (lerobot-eval: one per rollout)
 
     # ------------------------------------------------------------------ features
     def _eye_inputs(self, batch: dict[str, Tensor], t: int | None = None) -> tuple[Tensor, Tensor]:
@@ -245,11 +247,15 @@ class LHIPolicy(PreTrainedPolicy):
         y = self._last(batch[INTERVENTION])
         k = self._last(batch[RECOVERY_STEPS])
         windowed = batch[LEFT].ndim == 5
-        use_cache = cfg.classifier == "lstm" and not windowed and "index" in batch
+        # stage 2 reads features from the frozen-extractor cache whenever it can (every classifier variant): no
+        # extractor forward per step, and T-frame LSTM windows gathered by index instead of loaded by the dataset
+        use_cache = (cfg.stage2_feature_cache and not windowed and "index" in batch
+                     and (self._cache is not None or self._dataset_meta is not None))
+        if cfg.classifier == "lstm" and not windowed and not use_cache:
+            raise RuntimeError("LHI stage 2 with the LSTM classifier needs T-frame windows: train through "
+                               "lerobot-train (feature cache), call policy.build_feature_cache(...) first, or set "
+                               "stage2_feature_cache=false (observation_delta_indices windows).")
         if use_cache and self._cache is None:
-            if self._dataset_meta is None:
-                raise RuntimeError("LHI stage 2 with stage2_feature_cache needs the dataset: build it with "
-                                   "policy.build_feature_cache(dataset) or train through lerobot-train.")
             self.build_feature_cache()
         with torch.no_grad():
             if use_cache:
@@ -368,5 +374,9 @@ class LHIPolicy(PreTrainedPolicy):
             k_at_decision = torch.zeros(b, dtype=torch.long, device=f.device)
         self.last_info = {"p": p, "k": k_at_decision, "k_left": self._k.clone(), "o_step": o_step,
                           "triggered": trigger, "recovery": rec}
-        self.step_history.append({key: val.tolist() for key, val in self.last_info.items()})
+        rec_info = {key: val.tolist() for key, val in self.last_info.items()}
+        self.step_history.append(rec_info)
+        if cfg.trace_path:
+            with open(cfg.trace_path, "a") as fh:
+                fh.write(json.dumps({"episode": self._episode, "t": len(self.step_history) - 1, **rec_info}) + "\n")
         return (o * cfg.v_max).clamp(-cfg.v_max, cfg.v_max)
