@@ -21,6 +21,7 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("SVT_LOG", "1")
 
 
 def main() -> None:
@@ -29,8 +30,8 @@ def main() -> None:
     ap.add_argument("--image_size", type=int, default=128)
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--modes", default="manual,lhi")
-    ap.add_argument("--storages", default="video,image")
-    ap.add_argument("--vcodec", default=None, help="video codec (default: lerobot's libsvtav1)")
+    ap.add_argument("--storages", default="video,video:h264,image,image:t2",
+                    help="comma list: video[:<vcodec>] (streaming) | image[:t<image_writer_threads>]")
     args = ap.parse_args()
 
     import logging
@@ -84,18 +85,23 @@ def main() -> None:
         res = [timed(run) for _ in range(args.repeats)]
         env.close()
         rows.append((mode, "none (scene+operator only)", res))
-        for storage in args.storages.split(","):
+        for spec in args.storages.split(","):
+            storage, _, opt = spec.partition(":")
+            vcodec = opt if storage == "video" and opt else None
+            threads = int(opt[1:]) if storage == "image" and opt.startswith("t") else 0
             res = []
             for r in range(args.repeats):
-                root = tmp / f"{mode}_{storage}_{r}"
+                root = tmp / f"{mode}_{spec.replace(':', '_')}_{r}"
                 cfg = RecordConfig(mode=mode, episodes=args.episodes, progress=False, env=env_opts(),
                                    policy=PolicyOptions(path=str(act) if mode == "lhi" else None),
                                    dataset=DatasetOptions(repo_id=f"local/bench_{mode}", root=str(root),
-                                                          storage=storage, vcodec=args.vcodec))
+                                                          storage=storage, vcodec=vcodec,
+                                                          image_writer_threads=threads))
                 summ = record(cfg)  # its wall/CPU span: the episode loop + final flush, set-up excluded
                 res.append((summ.frames, summ.wall_s, summ.cpu_s))
                 shutil.rmtree(root, ignore_errors=True)
-            label = f"video (streaming {args.vcodec or 'AV1'})" if storage == "video" else "image (PNG in parquet)"
+            label = (f"video (streaming {vcodec or 'AV1'})" if storage == "video"
+                     else f"image (PNG in parquet{f', {threads} threads' if threads else ''})")
             rows.append((mode, label, res))
 
     print(f"\nrecording throughput, two {size}x{size} cameras, {args.episodes} episodes x {args.repeats} repeats "

@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from lerobot_lhi.recording.record import DatasetOptions, EnvOptions, RecordConfig, record
 from lerobot_lhi.recording.writer import JOURNAL, repair
@@ -110,3 +111,22 @@ def test_kill_inside_a_save_is_rolled_back(tmp_path):
     s = record(_cfg(tmp_path / "video", 1, resume=True))
     assert s.dataset_episodes == 3
     assert _load(tmp_path / "video").meta.total_episodes == 3
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, pytest.param(signal.SIGINT, marks=pytest.mark.slow)])
+def test_sigint_and_sigterm_stop_cleanly(tmp_path, sig):
+    """Ctrl-C / kill: the episode in progress is dropped, the finished ones are finalised, exit code 0."""
+    root = tmp_path / sig.name
+    cmd = [sys.executable, "-m", "lerobot_lhi.cli", "record", "--mode=manual", "--episodes=200",
+           "--dataset.repo_id=local/crash", f"--dataset.root={root}", "--env.image_size=32", "--progress=false"]
+    proc = subprocess.Popen(cmd, cwd=REPO, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    deadline = time.time() + 90
+    while time.time() < deadline and _episodes(root) < 2:
+        time.sleep(0.05)
+    proc.send_signal(sig)
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 0, out
+    assert "[interrupted]" in out
+    assert not (root / JOURNAL).exists() and not list(root.glob("tmp*")) and not (root / "images").exists()
+    ds = _load(root)
+    assert ds.meta.total_episodes >= 2 and len(ds) == ds.meta.total_frames

@@ -118,3 +118,38 @@ def test_labels_survive_lerobot_preprocessor_fresh_and_pretrained(lhi_set, weak_
         for key in (F.INTERVENTION_LABEL, F.RECOVERY_STEPS, F.POLICY_ACTION, F.EXECUTED_ACTION, F.NOISE_ANGLES):
             assert key in out, key
             torch.testing.assert_close(out[key].cpu(), batch[key])
+
+
+def test_lhi_same_seed_same_episode(lhi_set, weak_act):
+    """Re-running dataset episode 0 (seed 0) gives the same frames, labels and executed actions."""
+    from lerobot_lhi.recording.lhi import WatchOracle, WeakPolicy, record_lhi_episode
+    from lerobot_lhi.recording.record import make_env
+
+    root, _ = lhi_set
+    act, _ = weak_act
+    cfg = RecordConfig(mode="lhi", env=EnvOptions(image_size=SIZE, max_episode_steps=120))
+    env = make_env(cfg)
+
+    class Tap:  # a recorder stand-in that keeps the frames
+        def __init__(self):
+            self.frames = []
+
+        def add_frame(self, f):
+            self.frames.append(f)
+
+        def set_episode_column(self, k, v):
+            pass
+
+        def save_episode(self):
+            pass
+
+    tap = Tap()
+    r = record_lhi_episode(env, WatchOracle("failure"), WeakPolicy(act, SIZE, F.camera_names(True)), tap, seed=0,
+                           camera_names=F.camera_names(True))
+    env.close()
+    df = _columns(root)
+    ep0 = df[df.episode_index == 0]
+    assert r.frames == len(ep0)
+    np.testing.assert_array_equal(np.stack([f[F.EXECUTED_ACTION] for f in tap.frames]),
+                                  np.stack(ep0[F.EXECUTED_ACTION].to_numpy()))
+    np.testing.assert_array_equal([bool(f[F.INTERVENTION][0]) for f in tap.frames], ep0[F.INTERVENTION].to_numpy())

@@ -15,7 +15,9 @@ from __future__ import annotations
 import json
 import logging
 import os
+import signal
 import sys
+import threading
 import time
 from collections import Counter
 from dataclasses import asdict, dataclass, field
@@ -222,6 +224,17 @@ class Summary:
         return "\n".join(lines)
 
 
+def _raise_on_sigterm():
+    """SIGTERM (``kill``) stops like Ctrl-C: the episode in progress is dropped, the rest is finalised."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    return signal.signal(signal.SIGTERM, handler)
+
+
 def record(cfg: RecordConfig, command: str | None = None) -> Summary:
     """Record ``cfg.episodes`` episodes; returns the summary. Raises RecordingError on bad input before writing.
 
@@ -263,6 +276,7 @@ def record(cfg: RecordConfig, command: str | None = None) -> Summary:
     noise = RotationNoise(cfg.noise)
     first = rec.num_episodes
     t0, c0 = time.perf_counter(), time.process_time()
+    prev_term = _raise_on_sigterm()
     bar = None
     if cfg.progress:
         from tqdm import tqdm
@@ -290,6 +304,8 @@ def record(cfg: RecordConfig, command: str | None = None) -> Summary:
         summary.interrupted = True
         logger.warning("interrupted: the episode in progress is discarded, the finished ones are kept")
     finally:
+        if prev_term is not None:
+            signal.signal(signal.SIGTERM, prev_term)
         if bar is not None:
             bar.close()
         rec.finalize()

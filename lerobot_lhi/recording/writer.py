@@ -249,3 +249,7 @@ class DatasetRecorder:
         self.discard_episode()
         self.ds.finalize()
         self._finalized = True
+        if not (self.root / JOURNAL).exists():  # leave the in-progress episode's temp folders to repair() otherwise
+            for p in [self.root / "images", *self.root.glob("tmp*")]:
+                if p.is_dir():
+                    shutil.rmtree(p, ignore_errors=True)
