@@ -106,6 +106,10 @@ def render_card_description(root: str | Path, repo_id: str, mode: str | None = N
         "operator": {"oracle": "the scene's scripted oracle, headless", "human": "a person with a LeRobot teleoperator"}
         .get(cfg.get("operator"), cfg.get("operator", "unknown")),
         "policy": (cfg.get("policy") or {}).get("path") or "unknown",
+        "trigger": {"failure": "once a failure pattern has happened (the paper's \"falls into errors like Fig. 5\")",
+                    "imminent": "when a failure is imminent (near the face and off the hole's line, or early bending)",
+                    "mixed": "once a failure happened or when it is imminent, drawn per episode"}
+        .get(cfg.get("lhi_trigger"), "when a failure happens or is imminent"),
         "noise": noise_md,
         "command": " ; ".join(r["command"] for r in runs) or "unknown",
         "features": F.features_markdown(info["features"]),
@@ -159,10 +163,15 @@ class PushConfig:
     root: str = ""
     # manual | lhi (inferred from the data when unset).
     mode: str | None = None
+    # Create the Hub repo as private.
     private: bool = False
+    # Extra card tags (LeRobot, lerobot-lhi, wire-insertion, ... are always added).
     tags: list[str] = field(default_factory=list)
+    # License identifier for the card.
     license: str = "apache-2.0"
+    # Push to this branch instead of main.
     branch: str | None = None
+    # Upload videos/ too (false: data and metadata only).
     push_videos: bool = True
     # Print the card and upload nothing.
     dry_run: bool = False
