@@ -130,5 +130,25 @@ def test_resume_appends_and_continues_seeds(tmp_path):
     a0 = np.stack(df[df.episode_index == 0][F.STATE].to_numpy())
     a1 = np.stack(df[df.episode_index == 1][F.STATE].to_numpy())
     assert a0.shape != a1.shape or not np.array_equal(a0, a1)  # episode 1 used seed 8, not seed 7 again
+    assert len(list((root / "data").glob("*/*.parquet"))) == 2  # one committed file per episode
     runs = json.loads((root / "meta" / "lhi_recording.json").read_text())
     assert len(runs) == 2
+
+
+def test_resume_a_dataset_written_by_plain_lerobot(tmp_path):
+    """A dataset with LeRobot's default file sizes: appending two episodes must not overwrite anything."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = tmp_path / "plain"
+    feats = F.dataset_features(32, reference_images=True, use_videos=False)
+    ds = LeRobotDataset.create("local/test_manual", fps=20, features=feats, root=root, use_videos=False)
+    for _ in range(5):
+        ds.add_frame({**{k: (np.zeros(ft["shape"], np.uint8) if ft["dtype"] == "image"
+                             else np.zeros(ft["shape"], ft["dtype"])) for k, ft in feats.items()}, "task": F.TASK})
+    ds.save_episode()
+    ds.finalize()
+    s = record(_cfg(root, episodes=2, resume=True))
+    d = _load(root)
+    assert d.meta.total_episodes == 3 and len(d) == 5 + s.frames == d.meta.total_frames
+    df = _columns(root)
+    assert sorted(df["episode_index"].unique()) == [0, 1, 2] and len(df) == len(d)

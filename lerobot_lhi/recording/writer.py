@@ -199,6 +199,10 @@ class DatasetRecorder:
                 video_backend="pyav", **enc_kw,
             )
         self.ds.meta._metadata_buffer_size = 1
+        # one file per episode also when resuming a dataset recorded elsewhere with LeRobot's default file sizes
+        # (otherwise the next episode would reopen, i.e. overwrite, the file the previous one was committed to)
+        self.ds.meta.info.data_files_size_in_mb = _TINY_MB
+        self.ds.meta.info.video_files_size_in_mb = _TINY_MB
         self._finalized = False
 
     @property
