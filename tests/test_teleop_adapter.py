@@ -123,7 +123,7 @@ def test_record_manual_and_lhi_with_scripted_teleop(tmp_path, monkeypatch):
     monkeypatch.setattr(T, "has_display", lambda: True)
     monkeypatch.setattr(lt, "make_teleoperator_from_config", lambda c: ScriptedTeleop(c))
     root = tmp_path / "manual"
-    s = record(RecordConfig(mode="manual", operator="human", preview=False, episodes=1, progress=False,
+    s = record(RecordConfig(mode="manual", operator="human", preview=False, realtime=False, episodes=1, progress=False,
                             teleop=ScriptedTeleopConfig(calibration_dir=tmp_path / "c"),
                             env=EnvOptions(image_size=32, max_episode_steps=60),
                             dataset=DatasetOptions(repo_id="local/t", root=str(root), storage="image")))
@@ -140,7 +140,7 @@ def test_record_manual_and_lhi_with_scripted_teleop(tmp_path, monkeypatch):
 
     act_dir = save_untrained_act(tmp_path / "act", 32, stats=LeRobotDatasetMetadata("local/t", root=root).stats)
     root2 = tmp_path / "lhi"
-    s2 = record(RecordConfig(mode="lhi", operator="human", preview=False, episodes=1, progress=False,
+    s2 = record(RecordConfig(mode="lhi", operator="human", preview=False, realtime=False, episodes=1, progress=False,
                              teleop=ScriptedTeleopConfig(calibration_dir=tmp_path / "c", press_from=5, press_to=12),
                              policy=PolicyOptions(path=str(act_dir)),
                              env=EnvOptions(image_size=32, max_episode_steps=40),
@@ -149,3 +149,14 @@ def test_record_manual_and_lhi_with_scripted_teleop(tmp_path, monkeypatch):
     c = df2[F.INTERVENTION].to_numpy()
     assert c[5:12].all() and not c[:5].any() and s2.interventions == 1
     np.testing.assert_array_equal(df2[F.RECOVERY_STEPS].to_numpy()[4:13], [0, 7, 6, 5, 4, 3, 2, 1, 0])
+
+
+def test_realtime_pacing(tmp_path):
+    import time
+
+    op = T.TeleopOperator(_teleop(tmp_path), realtime_hz=50.0)
+    op.connect()
+    t0 = time.monotonic()
+    for _ in range(6):
+        op.act({"pixels": {}}, None)
+    assert time.monotonic() - t0 >= 5 / 50.0 * 0.9  # 6 ticks at 50 Hz: at least 5 periods

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import os
 import sys
+import time
 
 import numpy as np
 
@@ -112,11 +113,15 @@ class StereoPreview:
 class TeleopOperator:
     """Operator protocol around a LeRobot ``Teleoperator`` (``reset(seed)``, ``act(observation, state)``)."""
 
-    def __init__(self, teleop, speed_mm_s: float = 10.0, v_max: float = 20.0, preview: StereoPreview | None = None):
+    def __init__(self, teleop, speed_mm_s: float = 10.0, v_max: float = 20.0, preview: StereoPreview | None = None,
+                 realtime_hz: float | None = None):
+        """``realtime_hz``: pace ``act`` to this control rate (a person needs the sim at wall-clock speed)."""
         self.teleop = teleop
         self.speed = float(speed_mm_s)
         self.v_max = float(v_max)
         self.preview = preview
+        self.realtime_hz = realtime_hz
+        self._next_tick: float | None = None
         self.last_events: dict = {}
 
     def connect(self) -> None:
@@ -131,12 +136,18 @@ class TeleopOperator:
 
     def reset(self, seed: int | None = None) -> None:  # a person needs no seed
         self.last_events = {}
+        self._next_tick = None
 
     def act(self, observation: dict, state=None) -> OperatorCommand:
         from lerobot.teleoperators.utils import TeleopEvents
 
         if self.preview is not None:
             self.preview.show(observation["pixels"])
+        if self.realtime_hz:
+            now = time.monotonic()
+            if self._next_tick is not None and now < self._next_tick:
+                time.sleep(self._next_tick - now)
+            self._next_tick = max(now, self._next_tick or now) + 1.0 / self.realtime_hz
         action = self.teleop.get_action()
         missing = [k for k in DELTA_KEYS if k not in action]
         if missing:
@@ -152,12 +163,14 @@ class TeleopOperator:
         return OperatorCommand(velocity=velocity, intervention=intervention)
 
 
-def make_teleop_operator(teleop_config, speed_mm_s: float = 10.0, preview: bool = True) -> TeleopOperator:
+def make_teleop_operator(teleop_config, speed_mm_s: float = 10.0, preview: bool = True,
+                         realtime_hz: float | None = 20.0) -> TeleopOperator:
     """Build the teleoperator from a LeRobot ``TeleoperatorConfig`` (``--teleop.type=...``), check the display."""
     require_display()
     from lerobot.teleoperators import make_teleoperator_from_config
 
     teleop = make_teleoperator_from_config(teleop_config)  # keyboard_ee, gamepad, ... (or a plugin's)
-    op = TeleopOperator(teleop, speed_mm_s=speed_mm_s, preview=StereoPreview() if preview else None)
+    op = TeleopOperator(teleop, speed_mm_s=speed_mm_s, preview=StereoPreview() if preview else None,
+                        realtime_hz=realtime_hz)
     op.connect()
     return op

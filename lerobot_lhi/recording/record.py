@@ -112,6 +112,8 @@ class RecordConfig:
     teleop_speed: float = 10.0
     # Human operator: show the side-by-side stereo preview window.
     preview: bool = True
+    # Human operator: run the sim at wall-clock speed (the control rate); false = as fast as possible.
+    realtime: bool = True
     # Write the end summary as JSON here too.
     summary_path: str | None = None
     # Show tqdm progress.
@@ -161,7 +163,8 @@ def make_operator(cfg: RecordConfig):
         require_display()
         if cfg.teleop is None:
             raise RecordingError("--operator=human needs a teleoperator: --teleop.type=keyboard_ee (or gamepad, ...)")
-        return make_teleop_operator(cfg.teleop, speed_mm_s=cfg.teleop_speed, preview=cfg.preview)
+        return make_teleop_operator(cfg.teleop, speed_mm_s=cfg.teleop_speed, preview=cfg.preview,
+                                    realtime_hz=20.0 if cfg.realtime else None)
     if cfg.mode == "manual":
         from lerobot_lhi.operators.oracle import OracleOperator
 
