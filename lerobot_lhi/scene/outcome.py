@@ -24,7 +24,7 @@ WIRE_R = 0.4e-3
 
 INSERTED_DEPTH = 3.0e-3  # tip this far past the hole centre (inside the chamber) = wire through the hole
 BEND_DEG = 10.0  # free wire 0.2 deg, clean insertions <= 6 deg
-FACE_FORCE_N = 3.0  # wire-block normal force while the tip is in front of the face (clean <= 0.1 N)
+FACE_FORCE_N = 3.0  # wire-block normal force while the tip has not passed the plate (clean <= 0.1 N)
 PENETRATION_M = 0.4e-3  # a contact deeper than r + this = the wire centre is inside a solid: a physics artefact
 MAX_VERTEX_SPEED = 2.0  # m/s; the gripper moves at <= 20 mm/s, so anything near this is an instability
 
@@ -120,7 +120,9 @@ class OutcomeMonitor:
             return
         contacts = wire_contacts(model, data)
         self.bend_deg = bend_angle_deg(verts)
-        self.face_force = contacts.face_force if not past_face(tip_b) else 0.0
+        # counted until the tip is through the plate: a tip pressed on the face sinks ~0.1-0.2 mm into it (soft
+        # contact), so "in front of the face plane" would drop the force exactly when it peaks
+        self.face_force = contacts.face_force if tip_b[0] < PLATE_HALF_T else 0.0
         self.max_bend_deg = max(self.max_bend_deg, self.bend_deg)
         self.max_face_force = max(self.max_face_force, self.face_force)
         if contacts.max_depth > WIRE_R + PENETRATION_M or (
