@@ -1,6 +1,7 @@
 """Oracle operator: success on a sample, human-like mode, blind failures, LHI watch mode."""
 
 import numpy as np
+import pytest
 
 from lerobot_lhi.env.gym_env import WireInsertionEnv
 from lerobot_lhi.operators.base import OperatorCommand
@@ -33,10 +34,11 @@ def test_blind_oracle_fails_with_both_patterns():
     assert {"outside_hole", "wire_bent"} <= failures
 
 
-def test_watch_mode_intervenes_pulls_back_and_releases():
+@pytest.mark.parametrize("human_like", [False, True])
+def test_watch_mode_intervenes_pulls_back_and_releases(human_like):
     """A blind 'weak policy' drives; the watching oracle presses, pulls back, and releases when safe."""
     env = WireInsertionEnv(render_images=False)
-    weak, watch = OracleOperator(blind=True), OracleOperator(watch=True)
+    weak, watch = OracleOperator(blind=True), OracleOperator(watch=True, human_like=human_like)
     obs, _ = env.reset(seed=0, options=dict(theta_deg=10.0, grasp_offset_mm=(2.5, 2.0), start_mm=(-50.5, 0, 0)))
     weak.reset(0)
     watch.reset(0)
