@@ -44,6 +44,16 @@ LABEL_KEYS = (
 )
 
 STAGES = ("insertion", "recovery")
+
+
+def _fast_cpu_bf16() -> bool:
+    """True where oneDNN runs bf16 natively (AVX512-BF16 / AMX, e.g. this project's machines)."""
+    try:
+        import torch
+
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except Exception:  # noqa: BLE001
+        return False
 EXTRACTORS = ("cnn", "cnn2")
 CLASSIFIERS = ("frame", "lstm")
 
@@ -92,6 +102,11 @@ class LHIConfig(PreTrainedConfig):
     trace_path: str | None = None
 
     n_obs_steps: int = 1
+    # lerobot's AMP switch: lerobot-train then trains under bf16 autocast (CPU). Default on where the CPU has native
+    # bf16: measured ~1.4x (CNN2) / ~2x (CNN) faster stage-1 steps at equal held-out RMSE (0.82 vs 0.83 mm/s,
+    # CNN2, 150 steps). Inference (select_action), the frozen extractor's feature cache and the stage-2 loss
+    # always run in float32 (faster at batch 1 and deterministic), whatever the caller's autocast.
+    use_amp: bool = field(default_factory=_fast_cpu_bf16)
 
     normalization_mapping: dict[str, NormalizationMode] = field(
         default_factory=lambda: {

@@ -50,6 +50,11 @@ def _masked_rmse(pred: Tensor, target: Tensor, mask: Tensor) -> Tensor:
     return torch.sqrt(((pred - target) ** 2 * m).sum() / n + 1e-8)
 
 
+def _fp32(x: Tensor):
+    """A context disabling autocast on x's device (the frozen / inference paths run in float32)."""
+    return torch.autocast(device_type=x.device.type, enabled=False)
+
+
 class LHIPolicy(PreTrainedPolicy):
     """Feature extractor (CNN or CNN²) + insertion module + sub-modules (recovery, classifier, step predictor)."""
 
@@ -185,7 +190,8 @@ class LHIPolicy(PreTrainedPolicy):
             ep.append(b["episode_index"].long().flatten().cpu())
             lab = b[INTERVENTION]
             y.append((lab[:, -1] if lab.ndim == 3 else lab).reshape(lab.shape[0], -1)[:, 0].float().cpu())
-            feats.append(self.features({k: b[k].to(dev) for k in self.config.image_keys}).float().cpu())
+            with torch.autocast(device_type=dev.type, enabled=False):
+                feats.append(self.features({k: b[k].to(dev) for k in self.config.image_keys}).float().cpu())
         self.extractor.train(was_training)
         idx, ep_c, y_c, f_c = torch.cat(idx), torch.cat(ep), torch.cat(y), torch.cat(feats)
         n = int(idx.max()) + 1
@@ -210,7 +216,8 @@ class LHIPolicy(PreTrainedPolicy):
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         if self.config.stage == "insertion":
             return self._forward_insertion(batch, reduction)
-        return self._forward_recovery(batch, reduction)
+        with _fp32(batch[LEFT]):  # stage 2: frozen extractor + tiny heads, no gain from bf16
+            return self._forward_recovery(batch, reduction)
 
     @staticmethod
     def _last(x: Tensor) -> Tensor:
@@ -309,15 +316,17 @@ class LHIPolicy(PreTrainedPolicy):
     def heads(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
         """All four outputs for the current frame, without touching the loop state (one-frame classifier only;
         the LSTM probability needs the history kept by select_action)."""
-        f = self.features(batch)
-        return {"feature": f, "o_ins": self.insertion(f), "o_rec": self.recovery(f),
+        with _fp32(batch[LEFT]):
+            f = self.features(batch)
+            return {"feature": f, "o_ins": self.insertion(f), "o_rec": self.recovery(f),
                 "p_frame": torch.sigmoid(self.frame_classifier(f)[:, 0]),
                 "o_step": self.step_predictor(f)[:, 0] * self.config.recovery_steps_scale}
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """Stateless: the insertion module's action as a chunk of length 1, (B, 1, 3), in mm/s."""
-        return (self.heads(batch)["o_ins"] * self.config.v_max).clamp(-self.config.v_max, self.config.v_max)[:, None]
+        with _fp32(batch[LEFT]):
+            return (self.heads(batch)["o_ins"] * self.config.v_max).clamp(-self.config.v_max, self.config.v_max)[:, None]
 
     def _classifier_prob(self, f: Tensor) -> Tensor:
         cfg = self.config
@@ -344,13 +353,18 @@ class LHIPolicy(PreTrainedPolicy):
         """The recovery classifier's p_t (B,) for this frame, pushing it into the classifier history but taking no
         action and never re-initialising the LSTM (for scoring the classifier on recorded frames in order, Table 2 /
         Fig. 13). Call ``reset()`` at each episode start."""
-        f = self.features(batch)
-        self._ensure_state(f)
-        return self._classifier_prob(f)
+        with _fp32(batch[LEFT]):
+            f = self.features(batch)
+            self._ensure_state(f)
+            return self._classifier_prob(f)
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """Algorithm 3 (one control step): returns the action (B, 3) in mm/s."""
+        with _fp32(batch[LEFT]):
+            return self._select_action(batch)
+
+    def _select_action(self, batch: dict[str, Tensor]) -> Tensor:
         cfg = self.config
         f = self.features(batch)
         b = f.shape[0]
