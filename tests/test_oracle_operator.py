@@ -65,3 +65,9 @@ def test_watch_mode_reports_insertion_command_when_not_pressed():
     manual.reset(2)
     a, b = watch.act(obs, env.scene_state()), manual.act(obs, env.scene_state())
     assert not a.intervention and np.allclose(a.velocity, b.velocity)
+
+
+def test_aim_error_gives_a_mixed_weak_stand_in():
+    env = WireInsertionEnv(render_images=False)
+    results = [run_episode(env, OracleOperator(aim_error_mm=1.0), seed=s)["success"] for s in range(12)]
+    assert 0 < sum(results) < len(results)

@@ -25,7 +25,8 @@ class RenderConfig:
     seed: int = 0
     # curtain | sunny | cloudy | night | mixed
     lighting: str = "curtain"
-    # oracle | human_like | blind (ignores the grasp offset: fails) | lhi (blind weak policy + watching oracle)
+    # oracle | human_like | blind (ignores the grasp offset: fails) | lhi (a weak stand-in policy that misjudges the
+    # tip by ~1 mm, re-aiming after every intervention, + the watching oracle)
     operator: str = "oracle"
     # pixels per camera image in the video
     size: int = 256
@@ -69,14 +70,15 @@ def render_episode(cfg: RenderConfig) -> dict:
     env = WireInsertionEnv(image_size=cfg.size, render_size=cfg.size, lighting=cfg.lighting,
                            reference_images=cfg.reference_images)
     watch = OracleOperator(watch=True) if cfg.operator == "lhi" else None
-    driver = OracleOperator(human_like=cfg.operator == "human_like", blind=cfg.operator in ("blind", "lhi"))
+    driver = OracleOperator(human_like=cfg.operator == "human_like", blind=cfg.operator == "blind",
+                            aim_error_mm=1.0 if cfg.operator == "lhi" else 0.0)
     obs, info = env.reset(seed=cfg.seed)
     driver.reset(cfg.seed)
     if watch:
         watch.reset(cfg.seed)
     frames, closest, best = [], None, np.inf
     terminated = truncated = False
-    step = presses = 0
+    step = presses = tries = 0
 
     def frame(status: str) -> np.ndarray:
         px = obs["pixels"]
@@ -86,11 +88,17 @@ def render_episode(cfg: RenderConfig) -> dict:
         return _label(img, status)
 
     frames.append(frame(f"t=0 {cfg.lighting}"))
+    was_pressed = False
     while not (terminated or truncated):
         state = env.scene_state()
         cmd = driver.act(obs, state)
         if watch:
             w = watch.act(obs, state)
+            if presses and not w.intervention and was_pressed:  # released: the weak policy tries again
+                tries += 1
+                driver.reset(cfg.seed + 1000 * tries)
+                cmd = driver.act(obs, state)
+            was_pressed = w.intervention
             cmd = w if w.intervention else cmd
             presses += int(w.intervention)
         obs, _, terminated, truncated, info = env.step(cmd.velocity)

@@ -9,7 +9,9 @@ the operator's command v_t in mm/s (its insertion command while not pressed, its
 ``human_like=True`` makes demonstrations less machine-perfect: the oracle reacts to the state as it was 1-2
 control steps ago, adds velocity jitter and a slow drift, and draws its gain, feed speed and alignment tolerance per
 episode. ``blind=True`` ignores the grasp offset (it assumes a centred, straight wire): it fails most episodes with
-both of the paper's failure patterns, which is how tests and demos make failures happen.
+both of the paper's failure patterns, which is how tests and demos make failures happen. ``aim_error_mm`` > 0
+misjudges the tip's y, z by a N(0, aim_error_mm) offset drawn at every ``reset``: a stand-in for a weak policy
+that sometimes fails and sometimes succeeds.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ class OracleOperator:
     human_like: bool = False
     watch: bool = False
     blind: bool = False
+    aim_error_mm: float = 0.0
     kp: float = 5.0  # 1/s, proportional gain towards the target
     feed_speed: float = 10.0  # mm/s along +x once aligned
     tol: float = 0.15  # mm, lateral alignment needed before feeding
@@ -63,6 +66,7 @@ class OracleOperator:
             self._jitter = r.uniform(0.2, 0.5)  # mm/s
         else:
             self._lag, self._kp, self._feed, self._tol, self._jitter = 0, self.kp, self.feed_speed, self.tol, 0.0
+        self._aim = np.array([0.0, *self._rng.normal(0.0, self.aim_error_mm, 2)]) if self.aim_error_mm > 0 else 0.0
 
     # --- the operator protocol -------------------------------------------------------------------------------
     def act(self, observation: dict | None, state: SceneState) -> OperatorCommand:
@@ -82,8 +86,8 @@ class OracleOperator:
     # --- policy pieces (mm, world frame) ---------------------------------------------------------------------
     def _tip(self, s: SceneState) -> np.ndarray:
         if self.blind:  # where the tip would be for a centred straight wire
-            return s.gripper_pos + np.array([WIRE_REACH_M * 1e3, 0.0, 0.0])
-        return s.tip_pos
+            return s.gripper_pos + np.array([WIRE_REACH_M * 1e3, 0.0, 0.0]) + self._aim
+        return s.tip_pos + self._aim
 
     def _tip_b(self, s: SceneState) -> np.ndarray:
         """Tip in the block frame as this oracle believes it."""
