@@ -30,8 +30,9 @@ def main() -> None:
     ap.add_argument("--image_size", type=int, default=128)
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--modes", default="manual,lhi")
-    ap.add_argument("--storages", default="video,video:h264,image,image:t2",
-                    help="comma list: video[:<vcodec>] (streaming) | image[:t<image_writer_threads>]")
+    ap.add_argument("--storages", default="video,video:h264,video:h264:fs,image",
+                    help="comma list: video[:<vcodec>] (streaming) | image[:t<image_writer_threads>], "
+                         "':fs' = --dataset.fast_image_stats=true")
     args = ap.parse_args()
 
     import logging
@@ -86,7 +87,10 @@ def main() -> None:
         env.close()
         rows.append((mode, "none (scene+operator only)", res))
         for spec in args.storages.split(","):
-            storage, _, opt = spec.partition(":")
+            storage, *opts = spec.split(":")
+            fast = "fs" in opts
+            opts = [o for o in opts if o != "fs"]
+            opt = opts[0] if opts else ""
             vcodec = opt if storage == "video" and opt else None
             threads = int(opt[1:]) if storage == "image" and opt.startswith("t") else 0
             res = []
@@ -96,22 +100,23 @@ def main() -> None:
                                    policy=PolicyOptions(path=str(act) if mode == "lhi" else None),
                                    dataset=DatasetOptions(repo_id=f"local/bench_{mode}", root=str(root),
                                                           storage=storage, vcodec=vcodec,
-                                                          image_writer_threads=threads))
+                                                          image_writer_threads=threads, fast_image_stats=fast))
                 summ = record(cfg)  # its wall/CPU span: the episode loop + final flush, set-up excluded
                 res.append((summ.frames, summ.wall_s, summ.cpu_s))
                 shutil.rmtree(root, ignore_errors=True)
             label = (f"video (streaming {vcodec or 'AV1'})" if storage == "video"
                      else f"image (PNG in parquet{f', {threads} threads' if threads else ''})")
+            label += ", fast stats" if fast else ""
             rows.append((mode, label, res))
 
     print(f"\nrecording throughput, two {size}x{size} cameras, {args.episodes} episodes x {args.repeats} repeats "
           f"(LHI: untrained tiny ACT weak model, episodes capped at 100 steps)")
-    print(f"{'mode':<7} {'storage':<28} {'frames':>6} {'frames/s (wall)':>16} {'CPU ms/frame':>13}")
+    print(f"{'mode':<7} {'storage':<36} {'frames':>6} {'frames/s (wall)':>16} {'CPU ms/frame':>13}")
     for mode, label, res in rows:
         frames = res[0][0]
         fps = statistics.median(f / w for f, w, c in res)
         cpu = statistics.median(1e3 * c / f for f, w, c in res)
-        print(f"{mode:<7} {label:<28} {frames:>6} {fps:>16.0f} {cpu:>13.2f}")
+        print(f"{mode:<7} {label:<36} {frames:>6} {fps:>16.0f} {cpu:>13.2f}")
     shutil.rmtree(tmp, ignore_errors=True)
 
 

@@ -152,3 +152,21 @@ def test_resume_a_dataset_written_by_plain_lerobot(tmp_path):
     assert d.meta.total_episodes == 3 and len(d) == 5 + s.frames == d.meta.total_frames
     df = _columns(root)
     assert sorted(df["episode_index"].unique()) == [0, 1, 2] and len(df) == len(d)
+
+
+def test_fast_image_stats_match_lerobots(tmp_path):
+    from lerobot.datasets import compute_stats
+    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+
+    orig = compute_stats.auto_downsample_height_width
+    stats = {}
+    for fast in (True, False):
+        cfg = _cfg(tmp_path / str(fast), episodes=1, storage="video")
+        cfg.env = EnvOptions(image_size=128, reference_images=False)
+        cfg.dataset.fast_image_stats = fast
+        record(cfg)
+        assert compute_stats.auto_downsample_height_width is orig  # the patch is scoped to the recording
+        stats[fast] = LeRobotDatasetMetadata("local/test_manual", root=tmp_path / str(fast)).stats
+    for cam in ("observation.images.left", "observation.images.right"):
+        for k, tol in (("mean", 0.01), ("std", 0.01), ("q50", 0.03), ("q01", 0.12), ("q99", 0.12)):
+            np.testing.assert_allclose(stats[True][cam][k], stats[False][cam][k], atol=tol, err_msg=f"{cam} {k}")

@@ -56,6 +56,10 @@ class DatasetOptions:
     streaming_encoding: bool = True
     # Threads writing PNGs asynchronously (0 = in the recording loop).
     image_writer_threads: int = 0
+    # Per-episode image statistics on 2x-subsampled frames for images of 96-299 px (LeRobot itself subsamples
+    # >= 300 px): ~2 ms less CPU per frame and camera at 128²; mean/std agree to ~0.01, tail quantiles (q01/q99)
+    # can move by up to ~0.1 (the thin wire is partly skipped). No effect below 96 px.
+    fast_image_stats: bool = False
     # Publish to the Hugging Face Hub at the end (LeRobot's push_to_hub + our card).
     push_to_hub: bool = False
     private: bool = False
@@ -271,7 +275,8 @@ def record(cfg: RecordConfig, command: str | None = None) -> Summary:
     feats = F.dataset_features(cfg.env.image_size, cfg.env.reference_images, cfg.dataset.storage == "video")
     rec = DatasetRecorder(cfg.dataset.repo_id, root, feats, env_fps(env), use_videos=cfg.dataset.storage == "video",
                           resume=cfg.resume, streaming_encoding=cfg.dataset.streaming_encoding,
-                          image_writer_threads=cfg.dataset.image_writer_threads, vcodec=cfg.dataset.vcodec)
+                          image_writer_threads=cfg.dataset.image_writer_threads, vcodec=cfg.dataset.vcodec,
+                          fast_image_stats=cfg.dataset.fast_image_stats)
     from lerobot_lhi.recording.hub import write_recording_meta
 
     write_recording_meta(root, command or f"lerobot_lhi.recording.record.record({cfg.mode!r} mode)", cfg)

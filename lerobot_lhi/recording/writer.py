@@ -66,6 +66,40 @@ def _patched_embed():
         dataset_writer.embed_images = orig
 
 
+_STATS_PATCH = {"depth": 0, "orig": None}
+
+
+def _stats_downsample(img, target_size: int = 150, max_size_threshold: int = 300):
+    """LeRobot's ``auto_downsample_height_width`` (CHW), plus: frames of 96-299 px are 2x-subsampled.
+
+    Used for the per-episode image statistics only: LeRobot's streaming encoder feeds every full frame to a
+    5000-bin histogram per channel, ~2.3 ms per 128² frame and camera, as much as the AV1 encoding itself. On a
+    2x-subsampled frame mean/std agree to ~0.01 but tail quantiles (q01/q99) can move by up to ~0.1, since the
+    thin wire is partly skipped; hence opt-in (``--dataset.fast_image_stats=true``). Frames below 96 px untouched.
+    """
+    _, h, w = img.shape
+    if max(h, w) >= max_size_threshold:
+        return _STATS_PATCH["orig"](img, target_size, max_size_threshold)
+    return img[:, ::2, ::2] if max(h, w) >= 96 else img
+
+
+def _enable_fast_stats() -> None:
+    from lerobot.datasets import compute_stats
+
+    if _STATS_PATCH["depth"] == 0:
+        _STATS_PATCH["orig"] = compute_stats.auto_downsample_height_width
+        compute_stats.auto_downsample_height_width = _stats_downsample
+    _STATS_PATCH["depth"] += 1
+
+
+def _disable_fast_stats() -> None:
+    from lerobot.datasets import compute_stats
+
+    _STATS_PATCH["depth"] -= 1
+    if _STATS_PATCH["depth"] == 0:
+        compute_stats.auto_downsample_height_width = _STATS_PATCH["orig"]
+
+
 class RecordingError(RuntimeError):
     """A bad recording request (existing root, schema mismatch, ...). Raised before anything is written."""
 
@@ -163,6 +197,7 @@ class DatasetRecorder:
         image_writer_threads: int = 0,
         vcodec: str | None = None,
         robot_type: str = "wire_insertion_sim",
+        fast_image_stats: bool = False,
     ):
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -204,6 +239,9 @@ class DatasetRecorder:
         self.ds.meta.info.data_files_size_in_mb = _TINY_MB
         self.ds.meta.info.video_files_size_in_mb = _TINY_MB
         self._finalized = False
+        self._fast_stats = fast_image_stats
+        if fast_image_stats:
+            _enable_fast_stats()
 
     @property
     def num_episodes(self) -> int:
@@ -250,9 +288,13 @@ class DatasetRecorder:
     def finalize(self) -> None:
         if self._finalized:
             return
-        self.discard_episode()
-        self.ds.finalize()
-        self._finalized = True
+        try:
+            self.discard_episode()
+            self.ds.finalize()
+        finally:
+            self._finalized = True
+            if self._fast_stats:
+                _disable_fast_stats()
         if not (self.root / JOURNAL).exists():  # leave the in-progress episode's temp folders to repair() otherwise
             for p in [self.root / "images", *self.root.glob("tmp*")]:
                 if p.is_dir():
