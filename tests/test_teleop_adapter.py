@@ -160,3 +160,11 @@ def test_realtime_pacing(tmp_path):
     for _ in range(6):
         op.act({"pixels": {}}, None)
     assert time.monotonic() - t0 >= 5 / 50.0 * 0.9  # 6 ticks at 50 Hz: at least 5 periods
+
+
+def test_axis_remap(tmp_path):
+    op = T.TeleopOperator(_teleop(tmp_path), speed_mm_s=10.0, axes="-y,x,z")
+    op.connect()
+    np.testing.assert_allclose(op.act({"pixels": {}}, None).velocity, [1.0, 10.0, 0.0], atol=1e-6)
+    with pytest.raises(ValueError, match="three entries"):
+        T.parse_axes("x,y")

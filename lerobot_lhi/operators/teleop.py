@@ -24,6 +24,24 @@ from lerobot_lhi.operators.base import OperatorCommand
 DELTA_KEYS = ("delta_x", "delta_y", "delta_z")
 
 
+def parse_axes(spec: str) -> list[tuple[int, float]]:
+    """``"x,y,z"`` → for world axes x, y, z: (index into the teleop's (delta_x, delta_y, delta_z), sign).
+
+    E.g. ``"-y,x,z"``: world +x (insertion) ← −delta_y (LeRobot's keyboard_ee: the up arrow), world +y ← delta_x
+    (left arrow), world z ← delta_z (shift keys).
+    """
+    out = []
+    for tok in spec.replace(" ", "").split(","):
+        sign = -1.0 if tok.startswith("-") else 1.0
+        name = tok.lstrip("+-")
+        if name not in ("x", "y", "z"):
+            raise ValueError(f"teleop axes {spec!r}: each entry must be [+-]x|y|z")
+        out.append(("xyz".index(name), sign))
+    if len(out) != 3:
+        raise ValueError(f"teleop axes {spec!r}: need three entries (for world x, y, z)")
+    return out
+
+
 class NoDisplayError(RuntimeError):
     pass
 
@@ -114,13 +132,15 @@ class TeleopOperator:
     """Operator protocol around a LeRobot ``Teleoperator`` (``reset(seed)``, ``act(observation, state)``)."""
 
     def __init__(self, teleop, speed_mm_s: float = 10.0, v_max: float = 20.0, preview: StereoPreview | None = None,
-                 realtime_hz: float | None = None):
-        """``realtime_hz``: pace ``act`` to this control rate (a person needs the sim at wall-clock speed)."""
+                 realtime_hz: float | None = None, axes: str = "x,y,z"):
+        """``realtime_hz``: pace ``act`` to this control rate (a person needs the sim at wall-clock speed).
+        ``axes``: which teleop delta drives each world axis (:func:`parse_axes`)."""
         self.teleop = teleop
         self.speed = float(speed_mm_s)
         self.v_max = float(v_max)
         self.preview = preview
         self.realtime_hz = realtime_hz
+        self.axes = parse_axes(axes)
         self._next_tick: float | None = None
         self.last_events: dict = {}
 
@@ -155,7 +175,8 @@ class TeleopOperator:
                 f"teleoperator {type(self.teleop).__name__} gives {sorted(action)}; a Cartesian delta "
                 f"{list(DELTA_KEYS)} is needed (e.g. --teleop.type=keyboard_ee or gamepad)"
             )
-        delta = np.clip(np.array([float(action[k]) for k in DELTA_KEYS]), -1.0, 1.0)
+        raw = [float(action[k]) for k in DELTA_KEYS]
+        delta = np.clip(np.array([sign * raw[i] for i, sign in self.axes]), -1.0, 1.0)
         velocity = np.clip(self.speed * delta, -self.v_max, self.v_max).astype(np.float32)
         events = self.teleop.get_teleop_events() if hasattr(self.teleop, "get_teleop_events") else {}
         self.last_events = events
@@ -164,13 +185,15 @@ class TeleopOperator:
 
 
 def make_teleop_operator(teleop_config, speed_mm_s: float = 10.0, preview: bool = True,
-                         realtime_hz: float | None = 20.0) -> TeleopOperator:
+                         realtime_hz: float | None = 20.0, axes: str | None = None) -> TeleopOperator:
     """Build the teleoperator from a LeRobot ``TeleoperatorConfig`` (``--teleop.type=...``), check the display."""
     require_display()
     from lerobot.teleoperators import make_teleoperator_from_config
 
     teleop = make_teleoperator_from_config(teleop_config)  # keyboard_ee, gamepad, ... (or a plugin's)
+    if axes is None:  # keyboard_ee: up arrow = insert (+x), left/right = ±y, shift/right-shift = ∓z
+        axes = "-y,x,z" if teleop_config.type == "keyboard_ee" else "x,y,z"
     op = TeleopOperator(teleop, speed_mm_s=speed_mm_s, preview=StereoPreview() if preview else None,
-                        realtime_hz=realtime_hz)
+                        realtime_hz=realtime_hz, axes=axes)
     op.connect()
     return op

@@ -114,6 +114,9 @@ class RecordConfig:
     teleop: TeleoperatorConfig | None = None
     # Human operator: tip speed in mm/s for a full-scale delta.
     teleop_speed: float = 10.0
+    # Human operator: which teleop delta drives world x,y,z, e.g. "-y,x,z" (default: that for keyboard_ee, so the
+    # up arrow inserts; "x,y,z" for other teleoperators).
+    teleop_axes: str | None = None
     # Human operator: show the side-by-side stereo preview window.
     preview: bool = True
     # Human operator: run the sim at wall-clock speed (the control rate); false = as fast as possible.
@@ -168,7 +171,7 @@ def make_operator(cfg: RecordConfig):
         if cfg.teleop is None:
             raise RecordingError("--operator=human needs a teleoperator: --teleop.type=keyboard_ee (or gamepad, ...)")
         return make_teleop_operator(cfg.teleop, speed_mm_s=cfg.teleop_speed, preview=cfg.preview,
-                                    realtime_hz=20.0 if cfg.realtime else None)
+                                    realtime_hz=20.0 if cfg.realtime else None, axes=cfg.teleop_axes)
     if cfg.mode == "manual":
         from lerobot_lhi.operators.oracle import OracleOperator
 
