@@ -202,27 +202,33 @@ def _train_batch(b, refs=False, t=None):
     return batch
 
 
+THREADS = (1, 2)
+
+
 def bench_train(batch_size: int, n: int) -> dict:
     rows = {}
-    for threads in (1, 2):
+    for threads in THREADS:
         torch.set_num_threads(threads)
-        for name, kw in [("stage 1 baseline CNN", dict(extractor="cnn")), ("stage 1 CNN2", dict(extractor="cnn2")),
-                         ("stage 1 CNN2 + ref", dict(extractor="cnn2", use_reference_images=True))]:
+        stage1 = [("stage 1 baseline CNN", dict(extractor="cnn")), ("stage 1 CNN2", dict(extractor="cnn2")),
+                  ("stage 1 CNN2 + ref", dict(extractor="cnn2", use_reference_images=True))]
+        for (name, kw), amp in [(v, a) for a in (False, True) for v in stage1]:
+            name = name + (", bf16 autocast (use_amp)" if amp else ", fp32")
             torch.manual_seed(0)
             cfg = lhi_config(stage="insertion", **kw)
             pol = LHIPolicy(cfg).train()
             opt = cfg.get_optimizer_preset().build(pol.get_optim_params())
             batch = _train_batch(batch_size, kw.get("use_reference_images", False))
 
-            def step(pol=pol, opt=opt, batch=batch):
-                loss, _ = pol(batch)
+            def step(pol=pol, opt=opt, batch=batch, amp=amp):
+                with torch.autocast("cpu", dtype=torch.bfloat16, enabled=amp):
+                    loss, _ = pol(batch)
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
 
             ms = _median_ms(step, n, warmup=2)
             rows[f"{name} [{threads} thr]"] = {"ms_per_step": ms, "samples_per_s": batch_size / ms * 1000}
-            print(f"{name + f' [{threads} thread(s)]':45s} {ms:7.1f} ms/step  {batch_size / ms * 1000:7.0f} samples/s",
+            print(f"{name + f' [{threads} thread(s)]':62s} {ms:7.1f} ms/step  {batch_size / ms * 1000:7.0f} samples/s",
                   flush=True)
         # stage 2: frozen extractor; cache (heads only) vs delta windows (extractor forward on B*T frames)
         for name, t in [("stage 2 CNN2 + LSTM5, feature cache", None), ("stage 2 CNN2 + LSTM5, delta windows", 5)]:
@@ -248,7 +254,7 @@ def bench_train(batch_size: int, n: int) -> dict:
 
             ms = _median_ms(step, n, warmup=2)
             rows[f"{name} [{threads} thr]"] = {"ms_per_step": ms, "samples_per_s": batch_size / ms * 1000}
-            print(f"{name + f' [{threads} thread(s)]':45s} {ms:7.1f} ms/step  {batch_size / ms * 1000:7.0f} samples/s",
+            print(f"{name + f' [{threads} thread(s)]':62s} {ms:7.1f} ms/step  {batch_size / ms * 1000:7.0f} samples/s",
                   flush=True)
     torch.set_num_threads(1)
     return rows
@@ -399,10 +405,13 @@ def main():
                     help="also time LeRobot Diffusion's default config (~100 s per chunk on this CPU)")
     ap.add_argument("--lr-steps", type=int, nargs=2, default=[150, 300])
     ap.add_argument("--json", type=str, default=None, help="write the results here")
+    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="thread counts for the training bench")
     a = ap.parse_args()
     print(f"torch {torch.__version__}, {os.cpu_count()} cpus, OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}, "
           f"load {os.getloadavg()[0]:.2f}", flush=True)
     res = {}
+    global THREADS
+    THREADS = tuple(a.threads)
     if a.only in (None, "latency"):
         res["latency"] = bench_latency(a.n, not a.with_diffusion_default)
     if a.only in (None, "train"):
