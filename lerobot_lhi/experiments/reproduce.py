@@ -199,9 +199,8 @@ class Pipeline:
         for v in STAGE1:
             steps.append((f"train_{v.name}", lambda v=v: self.train(v.name, "manual", m_train, p.stage1_steps, stage1(v), m_val)))
         # the weak model: the extractor and insertion module after one epoch on the manual set (§3.4)
-        n_frames_per_epoch = self._frames("manual", m_train)
-        weak_steps = max(1, n_frames_per_epoch // p.batch_size) if n_frames_per_epoch else 1
-        steps.append(("train_weak", lambda: self.train("weak", "manual", m_train, weak_steps, stage1(WEAK))))
+        steps.append(("train_weak", lambda: self.train("weak", "manual", m_train, self._epoch_steps("manual", m_train),
+                                                       stage1(WEAK))))
         steps.append(("record_lhi", lambda: self.record("lhi", p.lhi_episodes, cfg.seed + 50_000,
                                                         policy_path=self.checkpoint("weak"))))
         for v in STAGE2:
@@ -217,15 +216,13 @@ class Pipeline:
         steps.append(("report", self.report))
         return steps
 
-    def _frames(self, dataset: str, episodes: list[int]) -> int:
-        info = self.dataset(dataset) / "meta" / "info.json"
-        if not info.exists():
-            return 0
+    def _epoch_steps(self, dataset: str, episodes: list[int]) -> int:
+        """Optimizer steps in one epoch over ``episodes`` of a recorded set (read when the step runs)."""
         from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
         meta = LeRobotDatasetMetadata(f"local/lhi_{dataset}", root=self.dataset(dataset))
         lengths = meta.episodes["length"]
-        return int(sum(lengths[i] for i in episodes))
+        return max(1, int(sum(lengths[i] for i in episodes)) // self.p.batch_size)
 
     def evaluations(self) -> list[tuple[str, str, float | None]]:
         """Every (variant, lighting, threshold) the tables need."""
@@ -246,7 +243,8 @@ class Pipeline:
         outcomes = out / "outcomes.jsonl"
         args = [f"--policy.path={self.checkpoint(name)}", f"--policy.device={self.cfg.device}",
                 "--env.type=wire_insertion", f"--env.lighting={lighting}", f"--env.image_size={self.p.image_size}",
-                f"--env.outcome_log={outcomes}", f"--eval.n_episodes={self.p.eval_episodes}", "--eval.batch_size=1",
+                f"--env.outcome_log={outcomes}", "--env.start_noise=false",  # Algorithm 3 starts at p_home
+                f"--eval.n_episodes={self.p.eval_episodes}", "--eval.batch_size=1",
                 f"--seed={EVAL_SEED}", f"--output_dir={out}"]
         if threshold is not None:
             args.append(f"--policy.recovery_threshold={threshold}")
