@@ -24,7 +24,7 @@ def test_lerobot_train_checkpoint_as_weak_model(tmp_path):
            "--dataset.repo_id=local/slow_manual", f"--dataset.root={manual}", "--dataset.video_backend=pyav",
            "--dataset.use_imagenet_stats=false", f"--output_dir={out}", "--steps=2", "--batch_size=4",
            "--num_workers=0", "--save_freq=2", "--log_freq=1", "--wandb.enable=false"]
-    r = subprocess.run(cmd, env={**os.environ, "HF_HUB_OFFLINE": "1"}, capture_output=True, text=True, timeout=600)
+    r = subprocess.run(cmd, env={**os.environ, "HF_HUB_OFFLINE": "1", "HF_DATASETS_CACHE": str(tmp_path / "hf_datasets_cache")}, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     ckpt = out / "checkpoints" / "last" / "pretrained_model"
     s = record(RecordConfig(mode="lhi", episodes=2, progress=False, policy=PolicyOptions(path=str(ckpt)),
