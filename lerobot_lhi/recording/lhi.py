@@ -49,6 +49,18 @@ def env_policy_features(image_size: int, camera_names: tuple[str, ...]) -> _EnvF
     return _EnvFeatures(features=feats, features_map={k: k for k in feats})
 
 
+def _scene_env_config(image_size: int, camera_names: tuple[str, ...]):
+    """The scene's own EnvConfig (what ``lerobot-eval --env.type=wire_insertion`` uses), else an equivalent."""
+    try:
+        from lerobot_lhi.env.lerobot_env import WireInsertionEnvConfig
+    except ImportError:  # pragma: no cover
+        return env_policy_features(image_size, camera_names)
+    cfg = WireInsertionEnvConfig(image_size=image_size, reference_images="left_ref" in camera_names)
+    if set(cfg.features_map.values()) != set(env_policy_features(image_size, camera_names).features):
+        return env_policy_features(image_size, camera_names)
+    return cfg
+
+
 def check_policy_inputs(input_features: dict, output_features: dict, image_size: int,
                         camera_names: tuple[str, ...], path: str) -> None:
     """Raise :class:`RecordingError` naming every policy input the scene cannot provide (or with a wrong shape)."""
@@ -89,10 +101,16 @@ class WeakPolicy:
         cfg.pretrained_path = Path(path)
         cfg.device = device
         check_policy_inputs(cfg.input_features, cfg.output_features, image_size, camera_names, path)
-        self.policy = make_policy(cfg, env_cfg=env_policy_features(image_size, camera_names))
+        env_cfg = _scene_env_config(image_size, camera_names)
+        self.policy = make_policy(cfg, env_cfg=env_cfg)
         self.policy.eval()
         self.preprocessor, self.postprocessor = make_pre_post_processors(
             policy_cfg=cfg, pretrained_path=path, preprocessor_overrides={"device_processor": {"device": device}})
+        self.env_preprocessor = self.env_postprocessor = None
+        if hasattr(env_cfg, "get_env_processors"):  # the scene's EnvConfig: exactly lerobot-eval's pipeline
+            from lerobot.envs.factory import make_env_pre_post_processors
+
+            self.env_preprocessor, self.env_postprocessor = make_env_pre_post_processors(env_cfg, cfg)
         self.input_keys = set(cfg.input_features)
         self.path = path
 
@@ -106,10 +124,14 @@ class WeakPolicy:
         batch = preprocess_observation(obs)
         batch = {k: v for k, v in batch.items() if k in self.input_keys}
         batch["task"] = [F.TASK]
+        if self.env_preprocessor is not None:
+            batch = self.env_preprocessor(batch)
         batch = self.preprocessor(batch)
         with torch.inference_mode():
             action = self.policy.select_action(batch)
         action = self.postprocessor(action)
+        if self.env_postprocessor is not None:
+            action = self.env_postprocessor({F.ACTION: action})[F.ACTION]
         return action.to("cpu").numpy().reshape(-1)[:3].astype(np.float32)
 
 
