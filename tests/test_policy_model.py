@@ -307,3 +307,20 @@ def test_missing_features_are_named(tmp_path):
     cfg.input_features["observation.intervention"] = PolicyFeature(type=FeatureType.STATE, shape=(1,))
     LHIPolicy(cfg)
     assert LEFT_REF not in cfg.input_features and "observation.intervention" not in cfg.input_features
+
+
+@pytest.mark.parametrize("stage", ["insertion", "recovery"])
+def test_loss_terms_combine_exactly_over_batches(stage):
+    """validate scores a split by concatenating per-sample terms: equal to one forward over all frames."""
+    torch.manual_seed(0)
+    pol = LHIPolicy(make_config(stage=stage, classifier="frame", pos_weight=3.0)).eval()
+    lab = torch.tensor([[1.0], [0.0], [0.0], [1.0], [0.0], [0.0]])
+    full = obs(6) | {"action": torch.randn(6, 3) * 10, "observation.intervention": lab,
+                     "observation.recovery_steps": lab * 4}
+    with torch.no_grad():
+        loss, info = pol(full)
+        parts = [pol.loss_terms({k: v[i:i + 3] for k, v in full.items()}) for i in (0, 3)]
+        loss2, info2 = pol.combine_loss_terms({k: torch.cat([p[k] for p in parts]) for k in parts[0]})
+        per = pol(full, reduction="none")[0]
+    assert torch.allclose(loss, loss2, atol=1e-6) and info.keys() == info2.keys()
+    assert per.shape == (6,)

@@ -41,13 +41,14 @@ from .heads import LSTMClassifier, MLPHead, window_valid_mask
 logger = logging.getLogger(__name__)
 
 
-def _masked_rmse(pred: Tensor, target: Tensor, mask: Tensor) -> Tensor:
-    """RMSE over the rows where mask is 1 (0 if there are none). pred/target (B, D), mask (B,)."""
-    m = mask.to(pred.dtype).unsqueeze(-1)
-    n = m.sum() * pred.shape[-1]
+def _rmse(se: Tensor, mask: Tensor, dims: int = 3) -> Tensor:
+    """sqrt(sum(mask * se) / (sum(mask) * dims)): RMSE over the masked rows of per-row summed squared errors
+    (0 if no row is selected)."""
+    m = mask.to(se.dtype)
+    n = m.sum() * dims
     if n.item() == 0:
-        return pred.sum() * 0.0
-    return torch.sqrt(((pred - target) ** 2 * m).sum() / n + 1e-8)
+        return se.sum() * 0.0
+    return torch.sqrt((se * m).sum() / n + 1e-8)
 
 
 def _fp32(x: Tensor):
@@ -214,10 +215,41 @@ class LHIPolicy(PreTrainedPolicy):
 
     # ------------------------------------------------------------------ training
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
+        terms = self.loss_terms(batch)
+        if reduction == "none":  # per-sample (squared-error) losses, for lerobot's sample weighting
+            return self.per_sample_loss(terms), {}
+        return self.combine_loss_terms(terms)
+
+    def loss_terms(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
+        """Per-sample loss ingredients of this stage, shape (B,) each. Concatenating them over batches and calling
+        :meth:`combine_loss_terms` gives the loss over the union exactly (the RMSEs are global, not batch means):
+        that is how ``validate`` scores a checkpoint on a whole held-out split."""
         if self.config.stage == "insertion":
-            return self._forward_insertion(batch, reduction)
+            return self._terms_insertion(batch)
         with _fp32(batch[LEFT]):  # stage 2: frozen extractor + tiny heads, no gain from bf16
-            return self._forward_recovery(batch, reduction)
+            return self._terms_recovery(batch)
+
+    def combine_loss_terms(self, t: dict[str, Tensor]) -> tuple[Tensor, dict]:
+        cfg = self.config
+        if cfg.stage == "insertion":
+            loss = _rmse(t["se_ins"], t["mask_ins"])
+            return loss, {"rmse_ins": loss.item(), "rmse_ins_mm_s": loss.item() * cfg.v_max}
+        rmse_rec = _rmse(t["se_rec"], t["pos"])
+        rmse_k = _rmse(t["se_k"], t["pos"], dims=1)
+        bce = t["bce"].mean()
+        loss = cfg.recovery_loss_weight * rmse_rec + cfg.classifier_loss_weight * bce + cfg.step_loss_weight * rmse_k
+        return loss, {
+            "bce": bce.item(), "rmse_rec": rmse_rec.item(), "rmse_k": rmse_k.item(),
+            "acc": t["correct"].float().mean().item(), "frac_rec": t["pos"].mean().item(),
+            "rmse_ins": _rmse(t["se_ins"], 1 - t["pos"]).item(), "labels_seen": 1.0,
+        }
+
+    def per_sample_loss(self, t: dict[str, Tensor]) -> Tensor:
+        cfg = self.config
+        if cfg.stage == "insertion":
+            return t["se_ins"] / 3 * t["mask_ins"]
+        return (cfg.recovery_loss_weight * t["se_rec"] / 3 * t["pos"] + cfg.classifier_loss_weight * t["bce"]
+                + cfg.step_loss_weight * t["se_k"] * t["pos"])
 
     @staticmethod
     def _last(x: Tensor) -> Tensor:
@@ -232,20 +264,16 @@ class LHIPolicy(PreTrainedPolicy):
             a = a[:, 0]
         return a.float() / self.config.v_max
 
-    def _forward_insertion(self, batch, reduction):
-        f = self.features(batch)
-        v = self.insertion(f)
+    def _terms_insertion(self, batch):
+        v = self.insertion(self.features(batch)).float()
         target = self._action_target(batch)
         if INTERVENTION in batch:
             mask = (self._last(batch[INTERVENTION]) < 0.5).float()
         else:
             mask = torch.ones(v.shape[0], device=v.device)
-        if reduction == "none":
-            return ((v - target) ** 2).mean(-1) * mask, {}
-        loss = _masked_rmse(v, target, mask)
-        return loss, {"rmse_ins": loss.item(), "rmse_ins_mm_s": loss.item() * self.config.v_max}
+        return {"se_ins": ((v - target) ** 2).sum(-1), "mask_ins": mask}
 
-    def _forward_recovery(self, batch, reduction):
+    def _terms_recovery(self, batch):
         cfg = self.config
         for key in (INTERVENTION, RECOVERY_STEPS):
             if key not in batch:
@@ -295,21 +323,9 @@ class LHIPolicy(PreTrainedPolicy):
         pw = torch.tensor(self.pos_weight, device=logit.device)
         bce_each = F.binary_cross_entropy_with_logits(logit, pos, pos_weight=pw, reduction="none")
         k_t = k / cfg.recovery_steps_scale
-        if reduction == "none":
-            per = (cfg.recovery_loss_weight * ((v_rec - target) ** 2).mean(-1) * pos
-                   + cfg.classifier_loss_weight * bce_each + cfg.step_loss_weight * (k_hat - k_t) ** 2 * pos)
-            return per, {}
-        rmse_rec = _masked_rmse(v_rec, target, pos)
-        rmse_k = _masked_rmse(k_hat.unsqueeze(-1), k_t.unsqueeze(-1), pos)
-        bce = bce_each.mean()
-        loss = cfg.recovery_loss_weight * rmse_rec + cfg.classifier_loss_weight * bce + cfg.step_loss_weight * rmse_k
-        with torch.no_grad():
-            acc = ((logit > math.log(cfg.recovery_threshold / (1 - cfg.recovery_threshold))).float() == pos).float()
-            rmse_ins = _masked_rmse(v_ins, target, 1 - pos)
-        return loss, {
-            "bce": bce.item(), "rmse_rec": rmse_rec.item(), "rmse_k": rmse_k.item(), "acc": acc.mean().item(),
-            "frac_rec": pos.mean().item(), "rmse_ins": rmse_ins.item(), "labels_seen": 1.0,
-        }
+        thr_logit = math.log(cfg.recovery_threshold / (1 - cfg.recovery_threshold))
+        return {"se_rec": ((v_rec - target) ** 2).sum(-1), "se_k": (k_hat - k_t) ** 2, "bce": bce_each, "pos": pos,
+                "se_ins": ((v_ins - target) ** 2).sum(-1).detach(), "correct": ((logit > thr_logit).float() == pos).detach()}
 
     # ------------------------------------------------------------------ inference (Algorithm 3)
     @torch.no_grad()

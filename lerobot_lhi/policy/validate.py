@@ -72,24 +72,23 @@ def load_batches(dataset_root, repo_id, episodes, batch_size=128, video_backend=
 @torch.no_grad()
 def score_checkpoint(checkpoint: str | Path, batches: list[dict], dataset_stats: dict | None = None,
                      device: str = "cpu") -> dict:
-    """Mean validation loss (frame-weighted over batches) and the policy's logged metrics."""
+    """The stage's training loss over all the held-out frames at once (global RMSEs, not a mean of batch
+    losses), plus the policy's logged metrics over the same frames."""
     from lerobot_lhi.policy.modeling_lhi import LHIPolicy
 
     policy = LHIPolicy.from_pretrained(str(checkpoint), dataset_stats=dataset_stats)
     policy.to(device).eval()
     if policy.config.stage == "recovery" and policy.config.classifier == "lstm":
         policy.build_feature_cache(batches=batches)
-    tot, n, metrics = 0.0, 0, {}
+    terms: dict[str, list] = {}
     for b in batches:
         b = {k: v.to(device) for k, v in b.items()}
-        loss, info = policy.forward(b)
-        m = b["action"].shape[0]
-        tot += float(loss) * m
-        n += m
-        for k, v in (info or {}).items():
-            metrics[k] = metrics.get(k, 0.0) + float(v) * m
-    return {"checkpoint": str(checkpoint), "stage": policy.config.stage, "val_loss": tot / max(n, 1),
-            "n_frames": n, **{k: v / max(n, 1) for k, v in metrics.items()}}
+        for k, v in policy.loss_terms(b).items():
+            terms.setdefault(k, []).append(v.detach().float().cpu())
+    loss, metrics = policy.combine_loss_terms({k: torch.cat(v) for k, v in terms.items()})
+    n = sum(len(v) for v in next(iter(terms.values())))
+    return {"checkpoint": str(checkpoint), "stage": policy.config.stage, "val_loss": float(loss), "n_frames": n,
+            **metrics}
 
 
 def select_best(run_dir: str | Path, dataset_root: str | Path, repo_id: str, episodes: list[int] | None = None,
