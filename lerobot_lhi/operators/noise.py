@@ -52,11 +52,13 @@ class NoiseConfig:
     episode_probability: float = 0.5
     # Per-control-step probability that an event starts while idle.
     p_occurrence: float = 0.06
-    # Event amplitude |A| ~ U(min, max), degrees, random sign.
+    # Event amplitude |A| ~ U(amplitude_min_deg, amplitude_max_deg), degrees, random sign: lower bound.
     amplitude_min_deg: float = 5.0
+    # Upper bound of the event amplitude, degrees.
     amplitude_max_deg: float = 20.0
-    # Event length L ~ U{min..max}, control steps (triangle 0 → A at L/2 → 0 at L).
+    # Event length L ~ U{length_min..length_max}, control steps (triangle 0 → A at L/2 → 0 at L): lower bound.
     length_min: int = 6
+    # Upper bound of the event length, control steps.
     length_max: int = 16
     # Idle steps after an event before the next one may start.
     refractory: int = 6

@@ -62,8 +62,11 @@ class DatasetOptions:
     fast_image_stats: bool = False
     # Publish to the Hugging Face Hub at the end (LeRobot's push_to_hub + our card).
     push_to_hub: bool = False
+    # Push: create the Hub repo as private.
     private: bool = False
+    # Push: extra card tags (LeRobot, lerobot-lhi, wire-insertion, ... are always added).
     tags: list[str] = field(default_factory=list)
+    # Push: license identifier for the card.
     license: str = "apache-2.0"
 
 
@@ -85,6 +88,7 @@ class EnvOptions:
 class PolicyOptions:
     # LHI mode: the weak model, any LeRobot policy checkpoint folder (config.json + model.safetensors + processors).
     path: str | None = None
+    # Device the weak model runs on (cpu, cuda, mps).
     device: str = "cpu"
 
 
