@@ -180,8 +180,7 @@ class LHIPolicy(PreTrainedPolicy):
 
                 meta = self._dataset_meta
                 dataset = LeRobotDataset(meta.repo_id, root=meta.root, video_backend=self.config.cache_video_backend)
-            batches = torch.utils.data.DataLoader(dataset, batch_size=self.config.cache_batch_size, shuffle=False,
-                                                  num_workers=0)
+            batches = self._frame_batches(dataset)
         was_training = self.extractor.training
         self.extractor.eval()
         dev = next(self.parameters()).device
@@ -202,6 +201,25 @@ class LHIPolicy(PreTrainedPolicy):
         self._cache = {k: v.to(dev) for k, v in self._cache.items()}
         self._cache_checked = False
         logger.info("LHI stage-2 feature cache: %d frames", len(idx))
+
+    def _frame_batches(self, dataset):
+        """Single-frame batches of the cameras + index/episode/label columns. Image (PNG-in-parquet) datasets are
+        read straight from the parquet table, decoding only the cameras this policy uses (measured ~4x faster
+        than LeRobotDataset.__getitem__ with 4 cameras); video datasets go through a DataLoader."""
+        bs = self.config.cache_batch_size
+        feats = dataset.meta.features
+        hf = getattr(dataset, "hf_dataset", None)
+        fmt = getattr(hf, "format", None) or {}
+        transform = (fmt.get("format_kwargs") or {}).get("transform")
+        if hf is None or transform is None or any(feats[k]["dtype"] != "image" for k in self.config.image_keys):
+            yield from torch.utils.data.DataLoader(dataset, batch_size=bs, shuffle=False, num_workers=0)
+            return
+        cols = [*self.config.image_keys, "index", "episode_index", INTERVENTION]
+        table = hf.select_columns(cols)
+        table.set_transform(transform)
+        for i in range(0, len(table), bs):
+            b = table[i : i + bs]
+            yield {k: torch.stack(list(v)) if isinstance(v, list) else torch.as_tensor(v) for k, v in b.items()}
 
     def _cached_window(self, index: Tensor) -> tuple[Tensor, Tensor]:
         c = self._cache
