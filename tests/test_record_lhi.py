@@ -91,6 +91,9 @@ def test_lhi_weak_policy_makes_both_failure_patterns(lhi_set):
     _, summary = lhi_set
     assert summary.episodes_outside_hole > 0, summary.text()
     assert summary.episodes_wire_bent > 0, summary.text()
+    assert [e["episode_index"] for e in summary.per_episode] == [0, 1, 2]
+    assert sum(e["interventions"] for e in summary.per_episode) == summary.interventions
+    assert all(e["trigger"] == "failure" for e in summary.per_episode)
 
 
 def test_weak_policy_with_wrong_inputs_is_refused(weak_act, tmp_path):

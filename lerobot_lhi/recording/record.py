@@ -206,8 +206,16 @@ class Summary:
     cpu_s: float = 0.0  # process CPU time over the same span (all threads)
     frames_per_s: float = 0.0
     interrupted: bool = False
+    # one dict per recorded episode: dataset episode index, seed, frames, success, failure, patterns seen,
+    # interventions, noise (--summary_path keeps them)
+    per_episode: list = field(default_factory=list)
 
-    def add(self, r) -> None:
+    def add(self, r, episode_index: int | None = None) -> None:
+        self.per_episode.append({"episode_index": episode_index, "seed": r.seed, "frames": r.frames,
+                                 "success": r.success, "failure": r.failure, "outside_hole": r.outside_hole,
+                                 "wire_bent": r.wire_bent, "interventions": r.interventions,
+                                 "intervention_frames": r.intervention_frames, "noisy": r.noisy,
+                                 "noise_events": r.noise_events, **r.extra})
         self.episodes += 1
         self.frames += r.frames
         self.successes += int(r.success)
@@ -308,7 +316,7 @@ def record(cfg: RecordConfig, command: str | None = None) -> Summary:
                 from lerobot_lhi.recording.lhi import record_lhi_episode
 
                 r = record_lhi_episode(env, operator, weak, rec, seed, camera_names=cams)
-            summary.add(r)
+            summary.add(r, episode_index=first + i)
             if bar is not None:
                 bar.update(1)
                 post = {"ok": f"{summary.successes}/{summary.episodes}", "frames": summary.frames}
