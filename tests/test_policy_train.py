@@ -168,3 +168,14 @@ def test_policy_json_configs_parse():
         cfg = draccus.parse(TrainPipelineConfig, config_path=str(f), args=["--dataset.root=/nonexistent"])
         assert cfg.policy.type == "lhi", f
         assert cfg.policy.stage in ("insertion", "recovery"), f
+
+
+@pytest.mark.slow
+def test_video_dataset_stage1_and_stage2_cache(tmp_path):
+    """Video (AV1) storage: stage 1, then stage 2 whose feature cache decodes the videos (DataLoader path)."""
+    root = make_dataset(tmp_path / "vid", n_episodes=2, ep_len=10, lhi=True, use_videos=True).root
+    train(tmp_path, "--policy.type=lhi", f"--dataset.root={root}", "--steps=2", f"--output_dir={tmp_path / 'v1'}")
+    ck = tmp_path / "v1" / "checkpoints" / "last" / "pretrained_model"
+    out = train(tmp_path, f"--policy.path={ck}", "--policy.stage=recovery", f"--dataset.root={root}", "--steps=2",
+                f"--output_dir={tmp_path / 'v2'}")
+    assert "feature cache: 20 frames" in out and float(last_log(out)["labels_seen"]) == 1.0
