@@ -71,11 +71,9 @@ def test_kill_9_during_recording_keeps_finished_episodes_then_resume(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
-    if (root / JOURNAL).exists():  # the kill hit a commit window: roll it back (what --resume does first)
-        repair(root)
     n = _episodes(root)
     assert n >= 2
-    ds = _load(root)  # loads without any repair step
+    ds = _load(root)  # loads as it is, without any repair step (even if the kill hit a save)
     assert ds.meta.total_episodes == n and len(ds) == ds.meta.total_frames
     ds[len(ds) - 1]  # the last committed episode's video decodes
     s = record(_cfg(root, 1, resume=True))
@@ -92,13 +90,13 @@ CRASH_IN_SAVE = textwrap.dedent("""
     orig, calls = W.DatasetRecorder.save_episode, [0]
     def save(self):
         calls[0] += 1
-        if calls[0] == 3:  # die after LeRobot wrote episode 2's files but before they are committed
+        if calls[0] == 3:  # die inside episode 2's save: its data parquet is written, its videos are not
             real, n = self.ds.writer.close_writer, [0]
-            def close():  # LeRobot's own call (switching files) passes; ours (the commit) dies
+            def close():  # LeRobot's own call (switching files) passes; the one right after the write dies
                 n[0] += 1
+                real()
                 if n[0] == 2:
                     os._exit(9)
-                real()
             self.ds.writer.close_writer = close
         orig(self)
     W.DatasetRecorder.save_episode = save
@@ -113,12 +111,15 @@ def test_kill_inside_a_save_is_rolled_back(tmp_path):
         r = subprocess.run([sys.executable, "-c", CRASH_IN_SAVE, str(root), storage], cwd=REPO, env=_env(),
                            capture_output=True, timeout=120)
         assert r.returncode == 9, r.stderr[-2000:]
-        assert (root / JOURNAL).exists() and _episodes(root) == 3  # LeRobot already counted the half-saved episode
-        report = repair(root)
-        assert report["rolled_back"]
+        assert (root / JOURNAL).exists() and _episodes(root) == 2
+        ds = _load(root)  # still loads as it is: every file on disk is complete, info.json counts 2 episodes
+        assert ds.meta.total_episodes == 2 and len(ds) == ds.meta.total_frames
+        ds[len(ds) - 1]
+        report = repair(root)  # what --resume does first: drops the half-saved episode's files
+        assert report["rolled_back"] and report["removed"]
         assert _episodes(root) == 2 and not (root / JOURNAL).exists()
         ds = _load(root)
-        assert ds.meta.total_episodes == 2 and len(ds) == ds.meta.total_frames
+        assert ds.meta.total_episodes == 2 and len(ds) == ds.meta.total_frames == len(ds.hf_dataset)
         assert sorted(np.unique(ds.hf_dataset["episode_index"])) == [0, 1]
         assert repair(root) == {"rolled_back": False, "removed": []}  # idempotent
     s = record(_cfg(tmp_path / "video", 1, resume=True))

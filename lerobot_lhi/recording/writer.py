@@ -12,9 +12,11 @@ hard kill normally leaves an unreadable dataset. Here every episode is *committe
    that was interrupted half-way (restores info/stats, deletes the files that save created) and removes the
    in-progress episode's temporary frames.
 
-A kill during an episode leaves the committed episodes loadable by plain ``LeRobotDataset(repo_id, root=root)``;
-a kill inside the (short) commit window needs :func:`repair` first, which ``lerobot-lhi record --resume=true``
-does before it appends.
+Each parquet file is also closed the moment LeRobot has written an episode into it (before the video flush), so
+at every instant the files on disk are complete: after a kill -9 at any point, plain
+``LeRobotDataset(repo_id, root=root)`` loads the committed episodes (a half-saved episode's complete files may
+linger, uncounted by ``info.json``); :func:`repair`, run by ``lerobot-lhi record --resume=true`` before it
+appends, removes them and the in-progress episode's temporary frames.
 """
 
 from __future__ import annotations
@@ -238,10 +240,35 @@ class DatasetRecorder:
         # (otherwise the next episode would reopen, i.e. overwrite, the file the previous one was committed to)
         self.ds.meta.info.data_files_size_in_mb = _TINY_MB
         self.ds.meta.info.video_files_size_in_mb = _TINY_MB
+        self._close_files_as_written()
         self._finalized = False
         self._fast_stats = fast_image_stats
         if fast_image_stats:
             _enable_fast_stats()
+
+    def _close_files_as_written(self) -> None:
+        """Close each parquet file the moment LeRobot has written its episode into it.
+
+        LeRobot's ``save_episode`` writes the data parquet, then waits for the video encoders (the longest part),
+        then the episode-metadata parquet, then ``info.json``. Closing each parquet right away means that at
+        every instant of a save the files on disk are complete: a kill -9 mid-save leaves at worst complete
+        files of an episode that ``info.json`` does not count yet (plain loading still works; ``repair`` removes
+        them), never a footer-less parquet that breaks ``LeRobotDataset(root)``.
+        """
+        writer, meta = self.ds.writer, self.ds.meta
+        save_data, save_meta = writer._save_episode_data, meta._save_episode_metadata
+
+        def save_data_closed(episode_buffer):
+            out = save_data(episode_buffer)
+            writer.close_writer()
+            return out
+
+        def save_meta_closed(episode_dict):
+            save_meta(episode_dict)
+            meta._close_writer()
+
+        writer._save_episode_data = save_data_closed
+        meta._save_episode_metadata = save_meta_closed
 
     @property
     def num_episodes(self) -> int:
