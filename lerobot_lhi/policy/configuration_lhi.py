@@ -153,11 +153,15 @@ class LHIConfig(PreTrainedConfig):
 
     # --- training presets: Adam and batch 32 as in the paper. The paper's lrs (1e-6 stage 1, 1e-5 / 1e-4 stage 2)
     # are for ~60k steps on its real data; with this project's budget (hundreds to a few thousand steps) they do not
-    # converge. Measured (benchmarks/bench_policy.py --only lr, held-out set of the synthetic stereo scene):
-    #   stage 1, CNN2, 150 steps x 32: val RMSE 6.39 / 1.27 / 0.82 / 0.87 / 1.20 mm/s at lr 1e-5/1e-4/3e-4/1e-3/3e-3
-    #   stage 2, frozen CNN2 + sub-modules, 300 steps x 32: val loss 1.44 / 0.52 / 0.28 / 0.17 / 0.10 (acc 0.87 ->
-    #   0.97) at the same lrs
-    optimizer_lr: float = 3e-4
+    # converge. Measured (lower is better; single seed):
+    #  * bundled scene, 40 manual + 40 LHI oracle episodes at 64 px, lerobot-train + lerobot_lhi.policy.validate on
+    #    the last 4 episodes: stage 1 CNN2, 300 steps: val RMSE 0.0937 (lr 3e-4) / 0.0847 (1e-3);
+    #    stage 2 CNN2 + LSTM5, 300 steps: val loss 1.264 / 1.136 / 0.856 / 0.964 (acc 0.47 / 0.49 / 0.87 / 0.51) at
+    #    lr 3e-4 / 1e-3 / 3e-3 / 1e-2
+    #  * synthetic stereo scene (benchmarks/bench_policy.py --only lr): stage 1, 150 steps: val RMSE 6.39 / 1.27 /
+    #    0.82 / 0.87 / 1.20 mm/s at lr 1e-5 / 1e-4 / 3e-4 / 1e-3 / 3e-3; stage 2 (frame clf), 300 steps: val loss
+    #    1.44 / 0.52 / 0.28 / 0.17 / 0.10 at the same lrs
+    optimizer_lr: float = 1e-3
     optimizer_lr_recovery: float = 3e-3
     optimizer_weight_decay: float = 0.0
     optimizer_grad_clip_norm: float = 10.0
