@@ -30,6 +30,8 @@ def main() -> None:
     ap.add_argument("--image_size", type=int, default=128)
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--modes", default="manual,lhi")
+    ap.add_argument("--reference_images", action="store_true", help="also record left_ref/right_ref (4 cameras)")
+    ap.add_argument("--read", action="store_true", help="also time reading each recorded set back (items/s)")
     ap.add_argument("--storages", default="video,video:h264,video:h264:fs,image",
                     help="comma list: video[:<vcodec>] (streaming) | image[:t<image_writer_threads>], "
                          "':fs' = --dataset.fast_image_stats=true")
@@ -54,7 +56,8 @@ def main() -> None:
 
     tmp = Path(tempfile.mkdtemp(prefix="bench_record_"))
     size = args.image_size
-    env_opts = lambda: EnvOptions(image_size=size, reference_images=False, max_episode_steps=100)  # noqa: E731
+    refs = args.reference_images
+    env_opts = lambda: EnvOptions(image_size=size, reference_images=refs, max_episode_steps=100)  # noqa: E731
     rows = []
 
     def timed(fn):
@@ -69,7 +72,8 @@ def main() -> None:
     from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
 
     act = save_untrained_act(tmp / "act", size, stats=LeRobotDatasetMetadata("local/bench_stats", root=seed_set).stats)
-    cams = F.CAMERAS
+    cams = F.camera_names(refs)
+    reads = {}
 
     for mode in args.modes.split(","):
         # ceiling: the same episodes without a writer
@@ -85,7 +89,7 @@ def main() -> None:
                               for s in range(args.episodes))
         res = [timed(run) for _ in range(args.repeats)]
         env.close()
-        rows.append((mode, "none (scene+operator only)", res))
+        rows.append((mode, "none (scene+operator only)", res, None))
         for spec in args.storages.split(","):
             storage, *opts = spec.split(":")
             fast = "fs" in opts
@@ -103,20 +107,33 @@ def main() -> None:
                                                           image_writer_threads=threads, fast_image_stats=fast))
                 summ = record(cfg)  # its wall/CPU span: the episode loop + final flush, set-up excluded
                 res.append((summ.frames, summ.wall_s, summ.cpu_s))
+                if args.read and r == 0:
+                    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+                    ds = LeRobotDataset(f"local/bench_{mode}", root=root, video_backend="pyav")
+                    n = min(300, len(ds))
+                    ds[0]
+                    w0 = time.perf_counter()
+                    for i in range(n):
+                        ds[i]
+                    reads[(mode, spec)] = n / (time.perf_counter() - w0)
                 shutil.rmtree(root, ignore_errors=True)
             label = (f"video (streaming {vcodec or 'AV1'})" if storage == "video"
                      else f"image (PNG in parquet{f', {threads} threads' if threads else ''})")
             label += ", fast stats" if fast else ""
-            rows.append((mode, label, res))
+            rows.append((mode, label, res, reads.get((mode, spec))))
 
-    print(f"\nrecording throughput, two {size}x{size} cameras, {args.episodes} episodes x {args.repeats} repeats "
+    ncam = len(cams)
+    print(f"\nrecording throughput, {ncam} {size}x{size} cameras, {args.episodes} episodes x {args.repeats} repeats "
           f"(LHI: untrained tiny ACT weak model, episodes capped at 100 steps)")
-    print(f"{'mode':<7} {'storage':<36} {'frames':>6} {'frames/s (wall)':>16} {'CPU ms/frame':>13}")
-    for mode, label, res in rows:
+    print(f"{'mode':<7} {'storage':<36} {'frames':>6} {'frames/s (wall)':>16} {'CPU ms/frame':>13}"
+          + (f" {'read items/s':>13}" if args.read else ""))
+    for mode, label, res, rd in rows:
         frames = res[0][0]
         fps = statistics.median(f / w for f, w, c in res)
         cpu = statistics.median(1e3 * c / f for f, w, c in res)
-        print(f"{mode:<7} {label:<36} {frames:>6} {fps:>16.0f} {cpu:>13.2f}")
+        print(f"{mode:<7} {label:<36} {frames:>6} {fps:>16.0f} {cpu:>13.2f}"
+              + ((f" {rd:>13.0f}" if rd else f" {'':>13}") if args.read else ""))
     shutil.rmtree(tmp, ignore_errors=True)
 
 
