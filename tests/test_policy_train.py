@@ -126,6 +126,7 @@ def test_lerobot_eval_in_bundled_env(data, stage2):
     trace = [json.loads(line) for line in (tmp / "trace.jsonl").read_text().splitlines()]
     assert len(trace) > 1 and {"p", "k", "recovery", "triggered"} <= set(trace[0])
     assert all(0.0 <= s["p"][0] <= 1.0 for s in trace)
+    assert trace[0]["episode"] == 0 and trace[0]["t"] == 0
 
 
 def test_stage2_json_config_and_delta_windows(data, stage1):

@@ -138,9 +138,11 @@ class LHIPolicy(PreTrainedPolicy):
         self._k: Tensor | None = None
         self._hist: Tensor | None = None
         self._hist_valid: Tensor | None = None
+        # episode counter for the trace: advances on a reset() that follows at least one step (lerobot-eval
+        # resets once per rollout; the reset in __init__ does not count)
+        self._episode = getattr(self, "_episode", 0) + (1 if getattr(self, "step_history", None) else 0)
         self.last_info: dict[str, Tensor] = {}
         self.step_history: list[dict[str, list]] = []
-        self._episode = getattr(self, "_episode", -1) + 1  # counts reset() calls (lerobot-eval: one per rollout)
 
     # ------------------------------------------------------------------ features
     def _eye_inputs(self, batch: dict[str, Tensor], t: int | None = None) -> tuple[Tensor, Tensor]:
