@@ -45,6 +45,7 @@ class Preset:
     peer_steps: int
     eval_episodes: int
     batch_size: int = 32
+    peer_batch_size: int = 16  # ACT / Diffusion run a ResNet-18 per camera: 4-6x our per-sample cost on a CPU
     thresholds: tuple[float, ...] = (0.5, 0.6, 0.7, 0.8)
     table4_threshold: float = 0.5  # §4.6 used 0.5
     peers: tuple[str, ...] = ("act", "diffusion")
@@ -56,14 +57,15 @@ class Preset:
 PRESETS: dict[str, Preset] = {
     # the default suite's end-to-end run: every step, a handful of everything
     "micro": Preset(manual_episodes=4, lhi_episodes=4, image_size=48, stage1_steps=4, stage2_steps=4, peer_steps=2,
-                    eval_episodes=1, batch_size=4, thresholds=(0.5, 0.7), peers=("act",), peer_lightings=("curtain",),
+                    eval_episodes=1, batch_size=4, peer_batch_size=4, thresholds=(0.5, 0.7), peers=("act",),
+                    peer_lightings=("curtain",),
                     checkpoints=2, videos=1),
     # ≤ 20 min on a 2-core CPU machine
     "quick": Preset(manual_episodes=80, lhi_episodes=40, image_size=64, stage1_steps=500, stage2_steps=300,
-                    peer_steps=300, eval_episodes=10),
+                    peer_steps=250, eval_episodes=10),
     # the paper's scale (§4.2-4.6: 600 manual + 300 LHI insertions, 36 trials per condition, 50 epochs), for a GPU
     "paper": Preset(manual_episodes=600, lhi_episodes=300, image_size=128, stage1_steps=60_000, stage2_steps=25_000,
-                    peer_steps=60_000, eval_episodes=36, checkpoints=10, videos=4),
+                    peer_steps=60_000, eval_episodes=36, peer_batch_size=32, checkpoints=10, videos=4),
 }
 
 
@@ -170,7 +172,7 @@ class Pipeline:
         self._run(f"record_{mode}", cmd)
 
     def train(self, run: str, dataset: str, episodes: list[int], steps: int, policy: list[str],
-              val_episodes: list[int] | None = None) -> None:
+              val_episodes: list[int] | None = None, batch_size: int | None = None) -> None:
         """One lerobot-train run; with ``val_episodes``, the checkpoint with the smallest validation loss is kept."""
         out = self.out / "train" / run
         if out.exists():
@@ -180,7 +182,7 @@ class Pipeline:
                f"--dataset.repo_id=local/lhi_{dataset}", f"--dataset.root={self.dataset(dataset)}",
                f"--dataset.episodes={json.dumps(episodes)}", "--dataset.video_backend=pyav",
                "--dataset.use_imagenet_stats=false",
-               f"--output_dir={out}", f"--job_name={run}", f"--steps={steps}", f"--batch_size={self.p.batch_size}",
+               f"--output_dir={out}", f"--job_name={run}", f"--steps={steps}", f"--batch_size={batch_size or self.p.batch_size}",
                f"--save_freq={save_freq}", f"--log_freq={max(1, steps // 10)}", f"--num_workers={self.cfg.num_workers}",
                f"--seed={self.cfg.seed}", f"--policy.device={self.cfg.device}", "--policy.push_to_hub=false",
                "--wandb.enable=false"]
@@ -208,8 +210,8 @@ class Pipeline:
                 v.name, "lhi", l_train, p.stage2_steps,
                 [f"--policy.path={self.checkpoint(v.base)}", "--policy.stage=recovery", *v.policy_args()], l_val)))
         for peer in p.peers:
-            steps.append((f"train_{peer}", lambda peer=peer: self.train(peer, "manual", m_train, p.peer_steps,
-                                                                         peer_policy_args(peer, p.image_size))))
+            steps.append((f"train_{peer}", lambda peer=peer: self.train(
+                peer, "manual", m_train, p.peer_steps, peer_policy_args(peer, p.image_size), batch_size=p.peer_batch_size)))
         steps.append(("classifier", lambda: self.classifier_accuracy(l_test)))
         for name, lighting, thr in self.evaluations():
             steps.append((f"eval_{name}_{lighting}_{thr}", lambda n=name, li=lighting, t=thr: self.evaluate(n, li, t)))
@@ -326,16 +328,24 @@ class Pipeline:
 
 
 def peer_policy_args(peer: str, image_size: int) -> list[str]:
-    """LeRobot's ACT and Diffusion, sized for 64² stereo on a CPU; no pretrained weights (nothing downloads)."""
+    """LeRobot's ACT and Diffusion, sized for 64² stereo on a CPU; no pretrained weights (nothing downloads).
+
+    Both see the same four cameras as the no-wire variant. Their learning rates are raised to 1e-4 (ACT's default
+    1e-5 is for long runs at its own data scale; our runs are a few hundred steps).
+    """
     if peer == "act":
         return ["--policy.type=act", "--policy.pretrained_backbone_weights=null", "--policy.chunk_size=10",
                 "--policy.n_action_steps=1", "--policy.dim_model=128", "--policy.dim_feedforward=512",
-                "--policy.n_encoder_layers=2", "--policy.n_decoder_layers=1"]
+                "--policy.n_encoder_layers=2", "--policy.n_decoder_layers=1",
+                "--policy.optimizer_lr=1e-4", "--policy.optimizer_lr_backbone=1e-4"]
     if peer == "diffusion":
         crop = max(8, image_size - image_size // 8)
-        return ["--policy.type=diffusion", "--policy.pretrained_backbone_weights=null", "--policy.horizon=8",
-                "--policy.n_action_steps=4", "--policy.n_obs_steps=2", "--policy.num_inference_steps=10",
-                f"--policy.crop_shape=[{crop},{crop}]", "--policy.down_dims=[64,128]", "--policy.use_group_norm=false"]
+        horizon, n_action, n_obs = 8, 4, 1
+        return ["--policy.type=diffusion", "--policy.pretrained_backbone_weights=null", f"--policy.horizon={horizon}",
+                f"--policy.n_action_steps={n_action}", f"--policy.n_obs_steps={n_obs}",
+                f"--policy.drop_n_last_frames={horizon - n_action - n_obs + 1}", "--policy.num_inference_steps=10",
+                f"--policy.crop_shape=[{crop},{crop}]", "--policy.down_dims=[64,128]",
+                "--policy.use_separate_rgb_encoder_per_camera=false"]
     raise ValueError(f"unknown peer policy {peer!r}: expected 'act' or 'diffusion'")
 
 
