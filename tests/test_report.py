@@ -24,7 +24,7 @@ def _run(variant, lighting, k, n, threshold=None, failure="outside_hole", pullba
 
 
 def _known_results():
-    res = [_run("baseline", "curtain", 6, 10), _run("proposed", "curtain", 9, 10, failure="wire_bent")]
+    res = [_run("baseline", "curtain", 6, 10, failure="not_inserted"), _run("proposed", "curtain", 9, 10, failure="wire_bent")]
     res += [_run("baseline+sub", "curtain", k, 10, t) for t, k in ((0.5, 5), (0.6, 7), (0.7, 7), (0.8, 4))]
     res += [_run("proposed+sub", "curtain", k, 10, t, pullbacks=1) for t, k in ((0.5, 9), (0.6, 10), (0.7, 10), (0.8, 8))]
     for light, (a, b, c) in {"sunny": (5, 8, 9), "cloudy": (6, 8, 10), "night": (4, 9, 9)}.items():
@@ -51,9 +51,14 @@ def test_tables_from_known_eval_results(tmp_path):
     assert t["table3"]["proposed+sub"]["ours"]["recovery_fired"] == 10
     assert "holds" in t["verdicts"]["table1"] and "overlap" in t["verdicts"]["table1"]
     assert "holds" in t["verdicts"]["table2"]
+    # every failed episode lands in exactly one breakdown column
+    for row in (t["table1"]["baseline"]["ours"], t["table3"]["baseline+sub"]["ours"], t["peers"]["act"]["curtain"]):
+        assert sum(row["failures"].values()) == row["n"] - row["k"]
+    assert t["table1"]["baseline"]["ours"]["failures"]["not_inserted"] == 4
     md, js = write_results(t, res, tmp_path)
     text = md.read_text()
     assert "90.0 % (9/10, 95 % CI 60–98)" in text and "75.0 % (27/36" in text
+    assert "| 1 | baseline | curtain | 0 | 0 | 4 | 0 | 0 | 0 | 0 | 0 |" in text
     assert json.loads(js.read_text())["tables"]["table1"]["proposed"]["ours"]["k"] == 9
     assert plot_success(t, tmp_path / "s.png").stat().st_size > 1000
 

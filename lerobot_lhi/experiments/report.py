@@ -23,7 +23,8 @@ PAPER = {
     },
 }
 TABLE4_LIGHTING = ("sunny", "cloudy", "night")
-FAILURES = ("outside_hole", "wire_bent", "timeout", "unstable")
+# every failure reason the env reports (lerobot_lhi/env/gym_env.py), in the breakdown's column order
+FAILURES = ("outside_hole", "wire_bent", "not_inserted", "timeout", "penetration", "unstable")
 
 
 @dataclass
@@ -190,14 +191,14 @@ def render_markdown(tables: dict, header: str = "") -> str:
                 L.append(f"| {p} | {light} | {fmt_rate(r)} |")
         L.append("")
     L += ["## Failure breakdown", "",
-          "| table | policy | lighting | outside hole | bent | timeout | unstable | recovery fired | recovered → success |",
-          "|---|---|---|---|---|---|---|---|---|"]
+          "| table | policy | lighting | " + " | ".join(f.replace("_", " ") for f in FAILURES)
+          + " | recovery fired | recovered → success |",
+          "|---|---|---|" + "---|" * (len(FAILURES) + 2)]
     for tname, rows in _breakdown_rows(tables):
         for label, light, r in rows:
             if "failures" in r:
-                f = r["failures"]
-                L.append(f"| {tname} | {label} | {light} | {f.get('outside_hole', 0)} | {f.get('wire_bent', 0)} | "
-                         f"{f.get('timeout', 0)} | {f.get('unstable', 0)} | {r['recovery_fired']} | {r['recovery_then_success']} |")
+                cells = " | ".join(str(r["failures"].get(f, 0)) for f in FAILURES)
+                L.append(f"| {tname} | {label} | {light} | {cells} | {r['recovery_fired']} | {r['recovery_then_success']} |")
     return "\n".join(L) + "\n"
 
 
