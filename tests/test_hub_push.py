@@ -17,16 +17,6 @@ from lerobot_lhi.recording.hub import build_card, dataset_stats, render_card_des
 from lerobot_lhi.recording.record import DatasetOptions, EnvOptions, RecordConfig, record
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _datasets_cache_in_tmp(tmp_path_factory):
-    """`datasets` (LeRobotDataset's reader) caches Arrow files and locks: keep them under pytest's tmp."""
-    import datasets.config
-
-    old = datasets.config.HF_DATASETS_CACHE
-    datasets.config.HF_DATASETS_CACHE = tmp_path_factory.mktemp("hf_datasets_cache")
-    yield
-    datasets.config.HF_DATASETS_CACHE = old
-
 REPO = Path(__file__).resolve().parents[1]
 FAKE_TOKEN = "hf_FAKEtokenFORtestsONLY0123456789"
 

@@ -324,3 +324,21 @@ def test_loss_terms_combine_exactly_over_batches(stage):
         per = pol(full, reduction="none")[0]
     assert torch.allclose(loss, loss2, atol=1e-6) and info.keys() == info2.keys()
     assert per.shape == (6,)
+
+
+@pytest.mark.parametrize("mode", ["difference", "image"])
+def test_reference_images_reach_the_extractor(mode):
+    policy = LHIPolicy(make_config(refs=True, reference_mode=mode))
+    batch = obs(refs=True)
+    x_l, x_r = policy._eye_inputs(batch)
+    assert x_l.shape[1] == x_r.shape[1] == 6
+    if mode == "difference":  # only the wire survives L - L^-1
+        torch.testing.assert_close(x_l[:, 3:], batch[LEFT] - batch[LEFT_REF])
+    # a different no-wire image changes the features: the reference path is live
+    other = {**batch, LEFT_REF: torch.zeros_like(batch[LEFT_REF])}
+    assert not torch.allclose(policy.features(batch), policy.features(other))
+
+
+def test_unknown_reference_mode_is_named():
+    with pytest.raises(ValueError, match="'sum'"):
+        make_config(refs=True, reference_mode="sum")

@@ -14,17 +14,6 @@ from lerobot_lhi.recording.record import DatasetOptions, EnvOptions, RecordConfi
 from lerobot_lhi.recording.writer import RecordingError
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _datasets_cache_in_tmp(tmp_path_factory):
-    """`datasets` (LeRobotDataset's reader) caches Arrow files and locks: keep them under pytest's tmp."""
-    import datasets.config
-
-    old = datasets.config.HF_DATASETS_CACHE
-    datasets.config.HF_DATASETS_CACHE = tmp_path_factory.mktemp("hf_datasets_cache")
-    yield
-    datasets.config.HF_DATASETS_CACHE = old
-
-
 def _cfg(root, episodes=3, seed=0, storage="image", resume=False, **kw):
     return RecordConfig(mode="manual", episodes=episodes, seed=seed, resume=resume, progress=False,
                         dataset=DatasetOptions(repo_id="local/test_manual", root=str(root), storage=storage),

@@ -89,6 +89,10 @@ class LHIConfig(PreTrainedConfig):
     classifier: str = "lstm"
     lstm_window: int = 5
     use_reference_images: bool = False
+    # [OURS] what is concatenated to each current image when use_reference_images: "difference" (L - L^-1, where
+    # only the wire survives) or "image" (L^-1 itself). CNN² max-pools before its first conv, so it cannot form the
+    # pixel difference itself; measured in the quick reproduction: see README.
+    reference_mode: str = "difference"
     use_submodules: bool | None = None
 
     # --- Algorithm 3
@@ -174,6 +178,8 @@ class LHIConfig(PreTrainedConfig):
             raise ValueError(f"extractor must be one of {EXTRACTORS}, got {self.extractor!r}")
         if self.classifier not in CLASSIFIERS:
             raise ValueError(f"classifier must be one of {CLASSIFIERS}, got {self.classifier!r}")
+        if self.reference_mode not in ("difference", "image"):
+            raise ValueError(f"reference_mode must be 'difference' or 'image', got {self.reference_mode!r}")
         if self.lstm_window < 1:
             raise ValueError(f"lstm_window must be >= 1, got {self.lstm_window}")
         if self.n_obs_steps != 1:

@@ -161,8 +161,11 @@ class LHIPolicy(PreTrainedPolicy):
 
         x_l, x_r = get(LEFT), get(RIGHT)
         if self.config.use_reference_images:
-            x_l = torch.cat([x_l, get(LEFT_REF)], 1)
-            x_r = torch.cat([x_r, get(RIGHT_REF)], 1)
+            ref_l, ref_r = get(LEFT_REF), get(RIGHT_REF)
+            if self.config.reference_mode == "difference":
+                ref_l, ref_r = x_l - ref_l, x_r - ref_r
+            x_l = torch.cat([x_l, ref_l], 1)
+            x_r = torch.cat([x_r, ref_r], 1)
         return x_l, x_r
 
     def features(self, batch: dict[str, Tensor], t: int | None = None) -> Tensor:
