@@ -24,7 +24,7 @@ import numpy as np
 
 from lerobot_lhi.recording import features as F
 from lerobot_lhi.recording.labels import intervention_segments, recovery_steps
-from lerobot_lhi.recording.manual import EpisodeResult, _clip, _track, make_frame
+from lerobot_lhi.recording.manual import EpisodeResult, _clip, run_episode
 from lerobot_lhi.recording.writer import RecordingError
 
 logger = logging.getLogger(__name__)
@@ -173,34 +173,13 @@ class WatchOracle:
 def record_lhi_episode(env, operator, weak_policy, recorder, seed: int,
                        camera_names: tuple[str, ...] = F.CAMERAS + F.REF_CAMERAS, on_step=None) -> EpisodeResult:
     """Record one Algorithm-2 episode (``recorder=None`` only runs it) and commit it; same seed → same episode."""
-    obs, info = env.reset(seed=int(seed))
-    operator.reset(seed=int(seed))
     weak_policy.reset()
-    result = EpisodeResult(seed=int(seed))
-    labels = []
-    while True:
-        cmd = operator.act(obs, env.unwrapped.scene_state())
-        v = _clip(env, np.asarray(cmd.velocity, dtype=np.float32).reshape(3))
+
+    def switched(obs, v, button):  # Alg. 2 lines 10-17: the button hands the robot to the operator
         o_ins = _clip(env, weak_policy(obs))
-        c = bool(cmd.intervention)
-        v_exec = v if c else o_ins
-        next_obs, reward, terminated, truncated, info = env.step(v_exec)
-        done = bool(terminated or truncated)
-        success = bool(info.get("is_success", False)) and done
-        _track(result, info)
-        if recorder is not None:
-            recorder.add_frame(make_frame(
-                obs, action=v, executed=v_exec, policy_action=o_ins, angles=(0.0, 0.0), c=c,
-                reward=1.0 if success else 0.0, done=done, success=success, camera_names=camera_names))
-        labels.append(c)
-        result.frames += 1
-        if on_step is not None:
-            on_step()
-        obs = next_obs
-        if done:
-            break
-    result.success = bool(info.get("is_success", False))
-    result.failure = info.get("failure")
+        return (v if button else o_ins), o_ins, (0.0, 0.0), button
+
+    result, labels = run_episode(env, operator, recorder, seed, switched, camera_names, on_step)
     result.interventions = len(intervention_segments(labels))
     result.intervention_frames = int(sum(labels))
     if hasattr(operator, "trigger_used"):

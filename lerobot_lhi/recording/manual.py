@@ -69,28 +69,28 @@ def _track(result: EpisodeResult, info: dict) -> None:
     result.wire_bent |= bool(info.get("wire_bent", False) or info.get("ever_wire_bent", False))
 
 
-def record_manual_episode(env, operator, noise: RotationNoise, recorder, seed: int,
-                          camera_names: tuple[str, ...] = F.CAMERAS + F.REF_CAMERAS, on_step=None) -> EpisodeResult:
-    """Record one Algorithm-1 episode into ``recorder`` (a :class:`~lerobot_lhi.recording.writer.DatasetRecorder`,
-    or ``None`` to only run it) and commit it. Same ``seed`` → same episode (env, operator and noise are seeded
-    from it)."""
+def run_episode(env, operator, recorder, seed: int, command, camera_names: tuple[str, ...],
+                on_step=None) -> tuple[EpisodeResult, list[bool]]:
+    """The loop Algorithms 1 and 2 share: observe, ask the operator for ``v_t``, let ``command(obs, v_t, button)``
+    decide what moves the robot — it returns ``(executed, policy_action, angles, c_t)`` — step, record the frame.
+    Returns the episode's result and its labels ``c_t``; saving the episode is the caller's (LHI adds labels first)."""
     obs, info = env.reset(seed=int(seed))
     operator.reset(seed=int(seed))
-    noise.reset(derive_seed(seed, 1))
-    result = EpisodeResult(seed=int(seed), noisy=noise.noisy_episode)
+    result = EpisodeResult(seed=int(seed))
+    labels: list[bool] = []
     while True:
         cmd = operator.act(obs, env.unwrapped.scene_state())
         v = _clip(env, np.asarray(cmd.velocity, dtype=np.float32).reshape(3))
-        v_rot, angles = noise.apply(v)
-        v_exec = _clip(env, v_rot)
+        v_exec, policy_action, angles, c = command(obs, v, bool(cmd.intervention))
         next_obs, reward, terminated, truncated, info = env.step(v_exec)
         done = bool(terminated or truncated)
         success = bool(info.get("is_success", False)) and done
         _track(result, info)
         if recorder is not None:
             recorder.add_frame(make_frame(
-                obs, action=v, executed=v_exec, policy_action=np.zeros(3), angles=angles, c=False,
+                obs, action=v, executed=v_exec, policy_action=policy_action, angles=angles, c=c,
                 reward=1.0 if success else 0.0, done=done, success=success, camera_names=camera_names))
+        labels.append(c)
         result.frames += 1
         if on_step is not None:
             on_step()
@@ -99,6 +99,22 @@ def record_manual_episode(env, operator, noise: RotationNoise, recorder, seed: i
             break
     result.success = bool(info.get("is_success", False))
     result.failure = info.get("failure")
+    return result, labels
+
+
+def record_manual_episode(env, operator, noise: RotationNoise, recorder, seed: int,
+                          camera_names: tuple[str, ...] = F.CAMERAS + F.REF_CAMERAS, on_step=None) -> EpisodeResult:
+    """Record one Algorithm-1 episode into ``recorder`` (a :class:`~lerobot_lhi.recording.writer.DatasetRecorder`,
+    or ``None`` to only run it) and commit it. Same ``seed`` → same episode (env, operator and noise are seeded
+    from it)."""
+    noise.reset(derive_seed(seed, 1))
+
+    def rotated(obs, v, button):  # ṽ_t = M_t v_t; the button means nothing in manual mode
+        v_rot, angles = noise.apply(v)
+        return _clip(env, v_rot), np.zeros(3), angles, False
+
+    result, _ = run_episode(env, operator, recorder, seed, rotated, camera_names, on_step)
+    result.noisy = noise.noisy_episode
     result.noise_events = noise.alpha.events + noise.beta.events
     if recorder is not None:
         recorder.save_episode()  # recovery_steps stay 0: no interventions in manual mode
