@@ -129,18 +129,18 @@ def build_tables(results: list[EvalResult], classifier: dict[str, dict] | None =
     peer_rows = {p: {light: row(p, light) for light in lightings if any(
         r.variant == p and r.lighting == light for r in results)} for p in peers}
 
-    def pooled(variant: str, best: bool) -> dict:
+    def pooled(variant: str) -> dict:
         k = n = 0
         for light in TABLE4_LIGHTING:
             r = t4[variant][light]["ours"]
             k, n = k + r["k"], n + r["n"]
         return rate(k, n)
 
-    t4_pooled = {v: pooled(v, v.endswith("+sub")) for v in PAPER["table4"]}
+    t4_pooled = {v: pooled(v) for v in PAPER["table4"]}
     acc = {v: t2[v]["ours"].get("accuracy_pct") for v in t2}
     verdicts = {
         "table1": _verdict(t1["proposed"]["ours"], t1["baseline"]["ours"], "CNN²", "the baseline CNN"),
-        "table2": (f"Not measured here." if None in acc.values() else
+        "table2": ("Not measured here." if None in acc.values() else
                    (f"The paper's ordering holds: LSTM classifier {acc['proposed']:.1f} % > one-frame {acc['baseline']:.1f} %."
                     if acc["proposed"] > acc["baseline"] else
                     f"The paper's ordering does NOT hold here: LSTM classifier {acc['proposed']:.1f} % ≤ one-frame "
