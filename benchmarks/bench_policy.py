@@ -88,6 +88,22 @@ def _median_ms(fn, n: int, warmup: int = 3) -> float:
     return 1000 * statistics.median(ts)
 
 
+
+def _time_train_step(rows: dict, label: str, pol, opt, batch: dict, batch_size: int, n: int, amp: bool = False) -> None:
+    """Median time of one optimizer step (forward, backward, update) into ``rows[label]``, and print it."""
+
+    def step():
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=amp):
+            loss, _ = pol(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+    ms = _median_ms(step, n, warmup=2)
+    rows[label] = {"ms_per_step": ms, "samples_per_s": batch_size / ms * 1000}
+    print(f"{label:62s} {ms:7.1f} ms/step  {batch_size / ms * 1000:7.0f} samples/s", flush=True)
+
+
 def time_policy(policy, cfg, refs=False, n=50, closed_loop=True):
     """(policy-only ms, with processors ms) per control step at batch 1."""
     from lerobot.policies.factory import make_pre_post_processors
@@ -219,17 +235,7 @@ def bench_train(batch_size: int, n: int) -> dict:
             opt = cfg.get_optimizer_preset().build(pol.get_optim_params())
             batch = _train_batch(batch_size, kw.get("use_reference_images", False))
 
-            def step(pol=pol, opt=opt, batch=batch, amp=amp):
-                with torch.autocast("cpu", dtype=torch.bfloat16, enabled=amp):
-                    loss, _ = pol(batch)
-                opt.zero_grad()
-                loss.backward()
-                opt.step()
-
-            ms = _median_ms(step, n, warmup=2)
-            rows[f"{name} [{threads} thr]"] = {"ms_per_step": ms, "samples_per_s": batch_size / ms * 1000}
-            print(f"{name + f' [{threads} thread(s)]':62s} {ms:7.1f} ms/step  {batch_size / ms * 1000:7.0f} samples/s",
-                  flush=True)
+            _time_train_step(rows, f"{name} [{threads} thr]", pol, opt, batch, batch_size, n, amp)
         # stage 2: frozen extractor; cache (heads only) vs delta windows (extractor forward on B*T frames)
         for name, t in [("stage 2 CNN2 + LSTM5, feature cache", None), ("stage 2 CNN2 + LSTM5, delta windows", 5)]:
             torch.manual_seed(0)
@@ -246,16 +252,7 @@ def bench_train(batch_size: int, n: int) -> dict:
                 pol._cache_checked = True
             opt = cfg.get_optimizer_preset().build(pol.get_optim_params())
 
-            def step(pol=pol, opt=opt, batch=batch):
-                loss, _ = pol(batch)
-                opt.zero_grad()
-                loss.backward()
-                opt.step()
-
-            ms = _median_ms(step, n, warmup=2)
-            rows[f"{name} [{threads} thr]"] = {"ms_per_step": ms, "samples_per_s": batch_size / ms * 1000}
-            print(f"{name + f' [{threads} thread(s)]':62s} {ms:7.1f} ms/step  {batch_size / ms * 1000:7.0f} samples/s",
-                  flush=True)
+            _time_train_step(rows, f"{name} [{threads} thr]", pol, opt, batch, batch_size, n)
     torch.set_num_threads(1)
     return rows
 
