@@ -30,7 +30,7 @@ def test_observation_layout(env):
     obs, info = env.reset(seed=0)
     assert set(obs["pixels"]) == {"left", "right", "left_ref", "right_ref"}
     for img in obs["pixels"].values():
-        assert img.shape == (64, 64, 3) and img.dtype == np.uint8
+        assert img.shape == (128, 128, 3) and img.dtype == np.uint8  # the paper's 128² per eye by default
     assert obs["agent_pos"].dtype == np.float32 and obs["agent_pos"].shape == (3,)
     assert set(info) >= {"is_success", "outside_hole", "wire_bent", "failure"}
     assert env.render().shape == (128, 256, 3)

@@ -56,7 +56,7 @@ def test_make_env_and_lerobot_observation():
     batch = preprocess_observation(obs)
     assert set(batch) == {"observation.state", "observation.images.left", "observation.images.right",
                           "observation.images.left_ref", "observation.images.right_ref"}
-    assert tuple(batch["observation.images.left"].shape) == (1, 3, 64, 64)
+    assert tuple(batch["observation.images.left"].shape) == (1, 3, 128, 128)
     assert vec.call("_max_episode_steps") == (3,) and vec.call("task_description")[0].startswith("insert the wire")
     for _ in range(3):
         obs, rew, term, trunc, info = vec.step(np.zeros((1, 3), np.float32))

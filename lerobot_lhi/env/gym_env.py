@@ -18,9 +18,16 @@ Units and control, defined here once:
   kwarg, so pass ``timeout_steps`` too when you change it (the lerobot EnvConfig does).
 - reward: 1.0 on the successful last step, else 0.
 
+Scene conditions (``condition``), after the paper: ``"lab"`` (§4.3-4.5: blackout curtains, one fixed light, the
+wire attached by hand: small posture noise) and ``"room"`` (§4.6: sunny / cloudy / night light, the wire picked
+automatically: larger tilt, pre-bend and a random grasp position along the wire, clutter on the bench). In both the
+hole moves (the block turns about a pivot behind the hole and is placed with an offset) and the camera adds
+exposure, white balance and sensor noise. ``lighting=None`` takes the condition's (lab: curtain, room: mixed).
+
 ``reset(seed=..., options=...)`` draws every random quantity from the seeded generator (scene/world.py lists the
 ranges). ``options`` may pin any of them for tests and demos: ``theta_deg``, ``grasp_offset_mm`` (y, z),
-``start_mm`` (gripper x, y, z), ``lighting``; other keys are ignored.
+``start_mm`` (gripper x, y, z), ``tilt_deg`` (about y, z), ``reach_mm``, ``block_offset_mm`` (x, y, z),
+``tip_load_n`` (x, y, z), ``lighting``; other keys are ignored.
 """
 
 from __future__ import annotations
@@ -32,8 +39,10 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from lerobot_lhi.scene.cameras import StereoCamera
-from lerobot_lhi.scene.world import LIGHTING_CHOICES, EpisodeParams, SceneState, WireWorld
+from lerobot_lhi.scene.cameras import SensorModel, StereoCamera
+from lerobot_lhi.scene.world import (
+    CONDITION_CHOICES, CONDITIONS, LIGHTING_CHOICES, EpisodeParams, SceneState, WireWorld,
+)
 
 TASK = "insert the wire into the screw terminal hole"
 V_MAX_MM_S = 20.0
@@ -52,15 +61,16 @@ class WireInsertionEnv(gym.Env):
 
     def __init__(
         self,
-        image_size: int = 64,
+        image_size: int = 128,
         render_size: int = 128,
-        lighting: str = "curtain",
+        lighting: str | None = None,
         reference_images: bool = True,
         render_mode: str | None = "rgb_array",
         render_images: bool = True,
         timeout_steps: int = MAX_EPISODE_STEPS,
         outcome_log: str | None = None,
         start_noise: bool = True,
+        condition: str = "lab",
     ):
         """``render_images=False`` skips all rendering (pixels are zeros): for physics-only benchmarks and oracles.
 
@@ -70,12 +80,15 @@ class WireInsertionEnv(gym.Env):
         ``outcome_log``: append one JSON line per finished episode (seed, success, failure, pull-backs, steps) to this
         file — how evaluations get the failure breakdown that lerobot-eval's own ``eval_info.json`` does not keep.
         """
+        if condition not in CONDITION_CHOICES:
+            raise ValueError(f"condition={condition!r}: expected one of {CONDITION_CHOICES}")
+        lighting = CONDITIONS[condition].lighting if lighting is None else lighting
         if lighting not in LIGHTING_CHOICES:
             raise ValueError(f"lighting={lighting!r}: expected one of {LIGHTING_CHOICES}")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r}: only 'rgb_array' is supported")
         self.image_size, self.render_size = image_size, render_size
-        self.lighting, self.reference_images = lighting, reference_images
+        self.condition, self.lighting, self.reference_images = condition, lighting, reference_images
         self.render_mode, self.render_images = render_mode, render_images
         self.timeout_steps, self.start_noise = timeout_steps, start_noise
         self.outcome_log = outcome_log
@@ -101,11 +114,14 @@ class WireInsertionEnv(gym.Env):
         self._pullbacks, self._retreating = 0, False
         options = dict(options or {})
         lighting = options.pop("lighting", self.lighting)
-        params = EpisodeParams.sample(self.np_random, lighting, self.start_noise)
+        params = EpisodeParams.sample(self.np_random, lighting, self.start_noise, self.condition)
         params = _override(params, options)
         self.world.reset(params)
         self._done = False
         self._refs = {}
+        if self.camera is not None:
+            self.camera.sensor = SensorModel(params.exposure, params.white_balance, params.noise_std,
+                                             np.random.default_rng(params.noise_seed))
         if self.camera is not None and self.reference_images:
             left, right = self.camera.render_pair(self.world.data, wire=False)
             self._refs = {"left_ref": left, "right_ref": right}
@@ -173,7 +189,7 @@ class WireInsertionEnv(gym.Env):
 
     def _log_outcome(self, success: bool, failure: str | None) -> None:
         record = {"seed": self._seed, "success": bool(success), "failure": failure, "pullbacks": self._pullbacks,
-                  "steps": self.world.n_steps, "lighting": self.world.params.lighting,
+                  "steps": self.world.n_steps, "lighting": self.world.params.lighting, "condition": self.condition,
                   "ever_outside_hole": bool(self.world.monitor.ever_outside_hole),
                   "ever_wire_bent": bool(self.world.monitor.ever_wire_bent)}
         with open(self.outcome_log, "a") as f:
@@ -211,5 +227,13 @@ def _override(params: EpisodeParams, options: dict) -> EpisodeParams:
         changes["grasp_offset"] = np.asarray(options.pop("grasp_offset_mm"), float) * 1e-3
     if "start_mm" in options:
         changes["start"] = np.asarray(options.pop("start_mm"), float) * 1e-3
+    if "tilt_deg" in options:
+        changes["tilt"] = np.radians(np.asarray(options.pop("tilt_deg"), float))
+    if "reach_mm" in options:
+        changes["reach"] = float(options.pop("reach_mm")) * 1e-3
+    if "block_offset_mm" in options:
+        changes["block_offset"] = np.asarray(options.pop("block_offset_mm"), float) * 1e-3
+    if "tip_load_n" in options:
+        changes["tip_load"] = np.asarray(options.pop("tip_load_n"), float)
     # other keys are ignored, as gymnasium envs do (lerobot-eval passes its own, e.g. "lerobot_new_rollout")
     return dataclasses.replace(params, **changes)

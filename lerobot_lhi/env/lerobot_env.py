@@ -24,10 +24,13 @@ class WireInsertionEnvConfig(EnvConfig):
     task: str | None = "WireInsertion-v0"
     fps: int = CONTROL_HZ
     episode_length: int = MAX_EPISODE_STEPS
-    image_size: int = 64
+    image_size: int = 128
     render_size: int = 128
-    # curtain | sunny | cloudy | night | mixed (paper §4.3-4.6)
-    lighting: str = "curtain"
+    # lab (§4.3-4.5: curtains, wire attached by hand) | room (§4.6: no curtains, automatic picking: more posture noise)
+    condition: str = "lab"
+    # curtain | sunny | cloudy | night | mixed (= one of sunny / cloudy / night per episode); empty: the condition's
+    # (lab: curtain, room: mixed)
+    lighting: str | None = None
     # also observe the no-wire reference images L^-1, R^-1 (paper §4.6)
     reference_images: bool = True
     # start at p_home + p_noise (Algorithms 1-2); false: at p_home exactly, as in Algorithm 3's autonomous runs
@@ -59,6 +62,7 @@ class WireInsertionEnvConfig(EnvConfig):
             "timeout_steps": self.episode_length,
             "image_size": self.image_size,
             "render_size": self.render_size,
+            "condition": self.condition,
             "lighting": self.lighting,
             "reference_images": self.reference_images,
             "start_noise": self.start_noise,

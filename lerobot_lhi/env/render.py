@@ -23,8 +23,10 @@ class RenderConfig:
     # MP4 to write; a PNG of the frame where the tip is closest to the face goes next to it (same stem)
     output: Path = Path("outputs/render/episode.mp4")
     seed: int = 0
-    # curtain | sunny | cloudy | night | mixed
-    lighting: str = "curtain"
+    # lab (curtains, wire attached by hand) | room (no curtains, automatic picking: more posture noise)
+    condition: str = "lab"
+    # curtain | sunny | cloudy | night | mixed; unset: the condition's (lab: curtain, room: mixed)
+    lighting: str | None = None
     # oracle | human_like | blind (ignores the grasp offset: fails) | lhi (a weak stand-in policy that misjudges the
     # tip by ~1 mm, re-aiming after every intervention, + the watching oracle)
     operator: str = "oracle"
@@ -67,7 +69,7 @@ def render_episode(cfg: RenderConfig) -> dict:
 
     if cfg.operator not in OPERATORS:
         raise ValueError(f"--operator must be one of {OPERATORS}, got {cfg.operator!r}")
-    env = WireInsertionEnv(image_size=cfg.size, render_size=cfg.size, lighting=cfg.lighting,
+    env = WireInsertionEnv(image_size=cfg.size, render_size=cfg.size, condition=cfg.condition, lighting=cfg.lighting,
                            reference_images=cfg.reference_images)
     watch = OracleOperator(watch=True) if cfg.operator == "lhi" else None
     driver = OracleOperator(human_like=cfg.operator == "human_like", blind=cfg.operator == "blind",
@@ -87,7 +89,7 @@ def render_episode(cfg: RenderConfig) -> dict:
             img = np.concatenate([img, np.concatenate([px["left_ref"], px["right_ref"]], axis=1)], axis=0)
         return _label(img, status)
 
-    frames.append(frame(f"t=0 {cfg.lighting}"))
+    frames.append(frame(f"t=0 {env.world.params.lighting}"))
     was_pressed = False
     while not (terminated or truncated):
         state = env.scene_state()
@@ -128,7 +130,7 @@ def open_viewer(cfg: RenderConfig) -> None:
     if not os.environ.get("DISPLAY") and sys.platform.startswith("linux"):
         sys.exit("lerobot-lhi render: error: --viewer=true needs a display (DISPLAY is not set)")
     world = WireWorld()
-    world.reset(EpisodeParams.sample(np.random.default_rng(cfg.seed), cfg.lighting))
+    world.reset(EpisodeParams.sample(np.random.default_rng(cfg.seed), cfg.lighting, condition=cfg.condition))
     mujoco.viewer.launch(world.model, world.data)
 
 

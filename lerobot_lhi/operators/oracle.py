@@ -8,8 +8,8 @@ the operator's command v_t in mm/s (its insertion command while not pressed, its
 
 ``human_like=True`` makes demonstrations less machine-perfect: the oracle reacts to the state as it was 1-2
 control steps ago, adds velocity jitter and a slow drift, and draws its gain, feed speed and alignment tolerance per
-episode. ``blind=True`` ignores the grasp offset (it assumes a centred, straight wire): it fails most episodes with
-both of the paper's failure patterns, which is how tests and demos make failures happen. ``aim_error_mm`` > 0
+episode. ``blind=True`` ignores the wire's posture (it assumes a centred, straight wire at the nominal reach): it
+fails most episodes with both of the paper's failure patterns, which is how tests and demos make failures happen. ``aim_error_mm`` > 0
 misjudges the tip's y, z by a N(0, aim_error_mm) offset drawn at every ``reset``: a stand-in for a weak policy
 that sometimes fails and sometimes succeeds.
 """

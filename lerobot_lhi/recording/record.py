@@ -72,10 +72,14 @@ class DatasetOptions:
 
 @dataclass
 class EnvOptions:
-    # Policy/dataset image resolution (rendered at render_size, then area-downsampled).
-    image_size: int = 64
-    # curtain | sunny | cloudy | night | mixed (a preset per episode).
-    lighting: str = "curtain"
+    # Policy/dataset image resolution per eye (rendered at render_size, then area-downsampled). 128 is the paper's
+    # scale; 64 records and trains ~3x faster but the thin wire is then ~1.4 px wide and the model orderings change.
+    image_size: int = 128
+    # lab (paper §4.3-4.5: curtains, wire attached by hand) | room (§4.6: no curtains, automatic picking).
+    condition: str = "lab"
+    # curtain | sunny | cloudy | night | mixed (one of sunny / cloudy / night per episode); unset: the condition's
+    # (lab: curtain, room: mixed).
+    lighting: str | None = None
     # Also record the no-wire reference images (observation.images.left_ref / right_ref).
     reference_images: bool = True
     # Truncate episodes after this many control steps (default: the registered 200 = 10 s).
@@ -154,7 +158,7 @@ def make_env(cfg: RecordConfig):
 
     import lerobot_lhi.env  # noqa: F401  (registers the gym id)
 
-    kwargs = dict(image_size=cfg.env.image_size, lighting=cfg.env.lighting,
+    kwargs = dict(image_size=cfg.env.image_size, condition=cfg.env.condition, lighting=cfg.env.lighting,
                   reference_images=cfg.env.reference_images, **json.loads(cfg.env.kwargs or "{}"))
     if cfg.env.max_episode_steps:
         kwargs["max_episode_steps"] = cfg.env.max_episode_steps

@@ -26,6 +26,27 @@ ROI_M = 0.036  # width of the cropped field of view at the target (hole and the 
 WIRE_GROUP = 2  # flex group of the wire in the MJCF; hidden for the no-wire reference images
 
 
+class SensorModel:
+    """What the camera adds to the rendered light: exposure gain, white balance, per-frame sensor noise.
+
+    Applied at render size (about the sensor's native resolution at the ROI) before area-averaging, as a real
+    camera's noise is. Noise is Gaussian with ``noise_std`` 8-bit levels before the gain (a dim scene with the gain
+    turned up is noisier), drawn from ``rng``: the same episode seed gives the same frames.
+    """
+
+    def __init__(self, exposure: float, white_balance: np.ndarray, noise_std: float, rng: np.random.Generator):
+        self.gain = (float(exposure) * np.asarray(white_balance, np.float32)).astype(np.float32)
+        self.noise_std = float(noise_std) * float(exposure)
+        self.rng = rng
+
+    def capture(self, img: np.ndarray) -> np.ndarray:
+        out = img.astype(np.float32) * self.gain
+        if self.noise_std > 0:
+            out += self.rng.standard_normal(img.shape, dtype=np.float32) * self.noise_std
+        return np.clip(out + 0.5, 0, 255).astype(np.uint8)
+
+
+
 def _look_frame(forward: np.ndarray) -> np.ndarray:
     """Rotation matrix whose columns are the camera axes x (right), y (up), z (backward) in world coordinates."""
     f = forward / np.linalg.norm(forward)
@@ -75,6 +96,7 @@ class StereoCamera:
         self._gl = mujoco.GLContext(2 * render_size, render_size)
         self._gl.make_current()
         self._con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
+        self.sensor: SensorModel | None = None
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._con)
         self._scene = mujoco.MjvScene(model, maxgeom=1000)
         self._cam = mujoco.MjvCamera()
@@ -106,6 +128,8 @@ class StereoCamera:
             mujoco.mjr_render(viewport, self._scene, self._con)
         mujoco.mjr_readPixels(self._buf, None, self._full, self._con)
         pair = self._buf[::-1]  # OpenGL rows run bottom-up
+        if self.sensor is not None:
+            pair = self.sensor.capture(pair)
         r = self.render_size
         return self.downsample(pair[:, :r].copy(), size), self.downsample(pair[:, r:].copy(), size)
 

@@ -15,14 +15,14 @@ import numpy as np
 # block geometry (metres, block frame) -- keep in sync with the MJCF
 PLATE_HALF_T = 0.5e-3
 HOLE_R = 0.9e-3  # inradius of the octagonal hole (1.8 mm across flats)
-OUTLINE_Y = 4.5e-3  # face outline half-width
+OUTLINE_Y = 5.2e-3  # face outline half-width
 OUTLINE_TOP = 4.5e-3  # top of the face (the block closes the face down to the table)
-CHAMBER_X = (PLATE_HALF_T, 7.0e-3)
-CHAMBER_Y = (-3.6e-3, 1.4e-3)
+CHAMBER_X = (PLATE_HALF_T, 9.8e-3)
+CHAMBER_Y = (-4.5e-3, 1.4e-3)
 CHAMBER_Z = (-1.4e-3, 1.4e-3)
 WIRE_R = 0.4e-3
 
-INSERTED_DEPTH = 3.0e-3  # tip this far past the hole centre (inside the chamber) = wire through the hole
+INSERTED_DEPTH = 2.5e-3  # tip this far past the hole centre (2 mm behind the plate, inside the chamber) = inserted
 BEND_DEG = 10.0  # free wire 0.2 deg, clean insertions <= 6 deg
 FACE_FORCE_N = 3.0  # wire-block normal force while the tip has not passed the plate (clean <= 0.1 N)
 PENETRATION_M = 0.4e-3  # a contact deeper than r + this = the wire centre is inside a solid: a physics artefact
