@@ -1,6 +1,6 @@
-"""Scene benchmark: control steps/s with and without stereo rendering, render ms per stereo pair, oracle
-episodes/min, oracle success per lighting preset; wall and CPU time (these machines are shared: CPU time is the
-steadier figure).
+"""Scene benchmark, per condition (lab, room): control steps/s with and without stereo rendering, render ms per
+stereo pair, oracle episodes/min, oracle / human-like / blind success per lighting preset; wall and CPU time (these
+machines are shared: CPU time is the steadier figure).
 
     MUJOCO_GL=egl OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_scene.py [--episodes 100] [--quick]
 """
@@ -19,7 +19,7 @@ import numpy as np  # noqa: E402
 
 from lerobot_lhi.env.gym_env import WireInsertionEnv  # noqa: E402
 from lerobot_lhi.operators.oracle import OracleOperator, run_episode  # noqa: E402
-from lerobot_lhi.scene.world import PRESETS  # noqa: E402
+from lerobot_lhi.scene.world import CONDITIONS, ROOM_PRESETS  # noqa: E402
 
 
 class Clock:
@@ -54,45 +54,50 @@ def main() -> None:
     if args.quick:
         args.episodes, args.timing_episodes = 10, 10
     seeds = range(args.timing_episodes)
-    print(f"cpus={os.cpu_count()} load={os.getloadavg()[0]:.2f}  (20 Hz control, 50 x 1 ms substeps, 128 px -> 64 px)")
+    print(f"cpus={os.cpu_count()} load={os.getloadavg()[0]:.2f}  (20 Hz control, 50 x 1 ms substeps, 128 px per eye)")
 
-    # rendering cost alone
-    env = WireInsertionEnv(image_size=64, render_size=128)
+    # rendering cost alone (the camera's sensor model included)
+    env = WireInsertionEnv(image_size=128, render_size=128)
     env.reset(seed=0)
     n = 200
     with Clock() as t:
         for _ in range(n):
             env.camera.render_pair(env.world.data)
-    print(f"render: {t.wall / n * 1e3:.2f} ms wall / {t.cpu / n * 1e3:.2f} ms CPU per stereo pair (2 x 128 px + area resize)")
+    print(f"render: {t.wall / n * 1e3:.2f} ms wall / {t.cpu / n * 1e3:.2f} ms CPU per stereo pair (2 x 128 px + sensor)")
 
-    # why 64 px (rendered at 128, area-averaged): how much of the 0.8 mm wire survives per image size
+    # why 128 px: how much of the 0.8 mm wire survives per image size
     wire_visibility()
 
-    headless = WireInsertionEnv(render_images=False)
-    _, steps, t = rollouts(headless, OracleOperator(), seeds)
-    line("oracle, no rendering", len(seeds), steps, t)
-    _, steps, t = rollouts(env, OracleOperator(), seeds)
-    line("oracle, stereo + reference images", len(seeds), steps, t)
+    for cond in CONDITIONS:
+        headless = WireInsertionEnv(render_images=False, condition=cond)
+        _, steps, t = rollouts(headless, OracleOperator(), seeds)
+        line(f"{cond}: oracle, no rendering", len(seeds), steps, t)
+        rendered = WireInsertionEnv(condition=cond)
+        _, steps, t = rollouts(rendered, OracleOperator(), seeds)
+        line(f"{cond}: oracle, stereo + reference", len(seeds), steps, t)
+        rendered.close()
 
-    # success: lighting changes only the pixels, but run each preset's own episodes (its own seeded draws)
-    print(f"\noracle success over seeds 0..{args.episodes - 1} per preset "
-          f"({'physics only' if args.headless else 'with stereo + reference rendering'}):")
-    for mode, kwargs in (("oracle", {}), ("human-like", {"human_like": True}), ("blind", {"blind": True})):
-        for preset in (*PRESETS, "mixed") if mode == "oracle" else ("curtain",):
-            e = WireInsertionEnv(render_images=not args.headless and mode == "oracle", lighting=preset)
-            results, steps, t = rollouts(e, OracleOperator(**kwargs), range(args.episodes))
-            ok = sum(r["success"] for r in results)
-            fails = collections.Counter(r["failure"] for r in results if not r["success"])
-            bend = np.mean([r["max_bend_deg"] for r in results if r["success"]] or [np.nan])
-            print(f"  {mode:<10} {preset:<8} {ok:3d}/{len(results)} = {100 * ok / len(results):5.1f} %  "
-                  f"failures {dict(fails)}  mean steps {steps / len(results):.1f}  mean max bend (successes) {bend:.2f} deg"
-                  f"  [{len(results) / t.cpu * 60:.0f} ep/CPU-min]")
+    # success: run each preset's own episodes (its own seeded draws)
+    print(f"\nsuccess over seeds 0..{args.episodes - 1} ({'physics only' if args.headless else 'oracle with stereo + reference rendering'}):")
+    for cond in CONDITIONS:
+        lights = ("curtain",) if cond == "lab" else (*ROOM_PRESETS, "mixed")
+        for mode, kwargs in (("oracle", {}), ("human-like", {"human_like": True}), ("blind", {"blind": True})):
+            for preset in lights if mode == "oracle" else lights[:1]:
+                e = WireInsertionEnv(render_images=not args.headless and mode == "oracle", lighting=preset, condition=cond)
+                results, steps, t = rollouts(e, OracleOperator(**kwargs), range(args.episodes))
+                ok = sum(r["success"] for r in results)
+                fails = collections.Counter(r["failure"] for r in results if not r["success"])
+                bend = np.mean([r["max_bend_deg"] for r in results if r["success"]] or [np.nan])
+                print(f"  {cond:<4} {mode:<10} {preset:<8} {ok:3d}/{len(results)} = {100 * ok / len(results):5.1f} %  "
+                      f"failures {dict(fails)}  mean steps {steps / len(results):.1f}  mean max bend (successes) "
+                      f"{bend:.2f} deg  [{len(results) / t.cpu * 60:.0f} ep/CPU-min]")
+                e.close()
     random_policy(20 if args.quick else 60)
 
 
 def wire_visibility(seeds=range(5)) -> None:
     """Wire pixels (wire vs no-wire image differ) and their contrast, per observation size."""
-    for size, render in ((32, 128), (64, 64), (64, 128), (96, 96), (128, 128)):
+    for size, render in ((64, 64), (64, 128), (96, 96), (128, 128)):
         env = WireInsertionEnv(image_size=size, render_size=render)
         px, contrast = [], []
         for s in seeds:

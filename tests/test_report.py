@@ -78,3 +78,24 @@ def test_fig13_plot(tmp_path):
     p = plot_fig13([0, 0, 1, 1, 0], {"baseline": [0.1, 0.6, 0.7, 0.4, 0.2], "proposed": [0, 0.1, 0.9, 0.8, 0.1]},
                    tmp_path / "f.png", episode_starts=[0, 3])
     assert p.stat().st_size > 1000
+
+
+def test_false_triggers_and_saves_are_counted_against_the_base_model_on_the_same_seeds():
+    from lerobot_lhi.experiments.report import breakdown
+
+    base = EvalResult("proposed", "curtain", [True, True, False, False], failures=[None, None, "wire_bent", "timeout"])
+    sub = EvalResult("proposed+sub", "curtain", [True, False, True, False], 0.7,
+                     failures=[None, "timeout", None, "timeout"], pullbacks=[1, 2, 1, 0])
+    b = breakdown(sub, base)
+    assert b["false_triggers"] == 2  # fired in episodes 0 and 1, which the base model inserted
+    assert b["saves"] == 1  # fired in episode 2, which the base model failed, and it succeeded
+    assert b["recovery_fired"] == 3 and b["recovery_then_success"] == 2
+    assert "false_triggers" not in breakdown(sub)
+
+
+def test_validation_sweep_runs_are_never_table_cells():
+    res = _known_results() + [_run("proposed+sub", "curtain", 10, 10, 0.9)]
+    res[-1].validation = True
+    t = build_tables(res)
+    assert t["table3"]["proposed+sub"]["ours"]["threshold"] != 0.9
+    assert [x["threshold"] for x in t["threshold_sweep"]["proposed+sub"]] == [0.9]

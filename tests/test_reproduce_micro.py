@@ -25,15 +25,20 @@ def test_every_table_is_computed_from_the_eval_outputs(micro_run):
     runs = results["runs"]
     assert len(runs) == len(micro_run.evaluations())
     for run in runs:
-        info = json.loads((out / "eval" / f"{run['variant']}_{run['lighting']}_{run['threshold']}" / "eval_info.json").read_text())
+        info = json.loads((out / "eval" / run["key"] / "eval_info.json").read_text())
         # the tables' k/n are lerobot-eval's own per-episode successes
         assert run["successes"] == [bool(s) for s in info["per_task"][0]["metrics"]["successes"]]
-        assert len(run["failures"]) == len(run["successes"]) == micro_run.p.eval_episodes
+        n = micro_run.p.val_episodes if run["validation"] else micro_run.p.eval_episodes
+        assert len(run["failures"]) == len(run["successes"]) == n
         for ok, failure in zip(run["successes"], run["failures"]):
             assert (failure is None) == ok
     t = results["tables"]
     assert t["table1"]["proposed"]["ours"]["n"] == micro_run.p.eval_episodes
     assert set(t["table4"]["proposed+ref+sub"]) == {"sunny", "cloudy", "night"}
+    # Table 3's threshold is the validation sweep's choice
+    sweep = {x["threshold"]: x["k"] for x in t["threshold_sweep"]["proposed+sub"]}
+    chosen = t["table3"]["proposed+sub"]["ours"]["threshold"]
+    assert chosen in sweep and sweep[chosen] == max(sweep.values())
     acc = t["table2"]["proposed"]["ours"]
     assert acc["n"] > 0 and 0 <= acc["correct"] <= acc["n"]
     md = (out / "results.md").read_text()

@@ -19,19 +19,48 @@ def test_unknown_preset_is_named(tmp_path):
         ReproduceConfig(preset="huge", output_dir=tmp_path)
 
 
-def test_every_table_cell_is_evaluated_and_steps_are_unique(tmp_path):
-    pipe = Pipeline(ReproduceConfig(preset="quick", output_dir=tmp_path))
-    evals = pipe.evaluations()
-    assert ("baseline", "curtain", None) in evals and ("proposed", "curtain", None) in evals
-    for t in PRESETS["quick"].thresholds:
-        assert ("proposed+sub", "curtain", t) in evals
-    for light in ("sunny", "cloudy", "night"):
-        assert ("proposed+ref+sub", light, 0.5) in evals and ("proposed+ref", light, None) in evals
-        assert ("act", light, None) in evals and ("diffusion", light, None) in evals
+@pytest.mark.parametrize("preset", ["quick", "standard"])
+def test_every_table_cell_is_evaluated_and_steps_are_unique(tmp_path, preset):
+    pipe = Pipeline(ReproduceConfig(preset=preset, output_dir=tmp_path))
+    evals = {(e.variant, e.condition, e.lighting, e.threshold, e.validation) for e in pipe.evaluations()}
+    for v in ("baseline", "proposed", "proposed-mono"):
+        assert (v, "lab", "curtain", None, False) in evals
+    for v in ("baseline+sub", "proposed+sub"):
+        assert (v, "lab", "curtain", "selected", False) in evals
+        for t in PRESETS[preset].thresholds:  # the sweep runs on validation seeds only
+            assert (v, "lab", "curtain", t, True) in evals and (v, "lab", "curtain", t, False) not in evals
+    for light in ("sunny", "cloudy", "night"):  # Table 4 in the room
+        assert ("proposed+ref+sub", "room", light, 0.5, False) in evals
+        assert ("proposed+ref", "room", light, None, False) in evals and ("proposed", "room", light, None, False) in evals
+    for peer in PRESETS[preset].peers:
+        assert (peer, "lab", "curtain", None, False) in evals
     names = [n for n, _ in pipe.steps()]
     assert len(names) == len(set(names))
-    # data flows one way: every training step comes after the recording it reads
-    assert names.index("record_manual") < names.index("train_weak") < names.index("record_lhi") < names.index("train_proposed+sub")
+    # data flows one way: every training step comes after the recording it reads; the room records its own sets
+    for cond in ("lab", "room"):
+        assert names.index(f"record_manual_{cond}") < names.index(f"train_{'weak' if cond == 'lab' else 'room_weak'}")
+        assert names.index(f"train_{'weak' if cond == 'lab' else 'room_weak'}") < names.index(f"record_lhi_{cond}")
+    assert names.index("record_lhi_lab") < names.index("train_proposed+sub")
+    assert names.index("record_lhi_room") < names.index("train_room_proposed+ref+sub")
+    # a selected-threshold evaluation comes after its whole validation sweep
+    keys = [e.key for e in pipe.evaluations()]
+    assert max(keys.index(f"val_proposed+sub_curtain_{t}") for t in PRESETS[preset].thresholds) < keys.index(
+        "proposed+sub_curtain_selected")
+
+
+@pytest.mark.parametrize("preset", list(PRESETS))
+def test_every_manual_set_model_gets_the_same_samples(preset):
+    """The budget rule, applied identically: ours and the peers see the same number of training samples."""
+    p = PRESETS[preset]
+    ours = p.stage1_steps * p.batch_size
+    for _ in p.peers:
+        assert p.peer_steps * p.peer_batch_size >= ours > (p.peer_steps - 1) * p.peer_batch_size
+
+
+def test_the_parallax_ablation_feeds_one_eye(tmp_path):
+    from lerobot_lhi.experiments.reproduce import ABLATION
+
+    assert "--policy.stereo=false" in ABLATION.policy_args() and ABLATION.extractor == "cnn2"
 
 
 def test_peer_args_never_download_weights():

@@ -38,6 +38,8 @@ class EvalResult:
     # per episode: the failure reason the env reported (None on success) and how many pull-backs happened
     failures: list[str | None] = field(default_factory=list)
     pullbacks: list[int] = field(default_factory=list)
+    validation: bool = False  # a threshold-sweep run on the validation seeds (never a table cell)
+    key: str = ""  # the evaluation's folder name
 
     @property
     def k(self) -> int:
@@ -74,21 +76,34 @@ def fmt_rate(r: dict) -> str:
 
 def best_over_thresholds(results: list[EvalResult], variant: str, lighting: str) -> EvalResult | None:
     """The paper reports the best of its threshold sweep (§4.5); ties go to the lower threshold."""
-    runs = [r for r in results if r.variant == variant and r.lighting == lighting]
+    runs = [r for r in results if r.variant == variant and r.lighting == lighting and not r.validation]
     if not runs:
         return None
     return max(runs, key=lambda r: (r.k / max(r.n, 1), -(r.threshold or 0.0)))
 
 
-def breakdown(r: EvalResult) -> dict:
-    """Failure causes and recovery counts of one run (the paper's §4.5 narrative, counted)."""
+# the stage-1 model each model with sub-modules is built on: evaluated on the same seeds, it tells which episodes
+# needed a recovery at all
+BASE_OF = {"baseline+sub": "baseline", "proposed+sub": "proposed", "proposed+ref+sub": "proposed+ref"}
+
+
+def breakdown(r: EvalResult, base: EvalResult | None = None) -> dict:
+    """Failure causes and recovery counts of one run (the paper's §4.5 narrative, counted).
+
+    With ``base`` (the same seeds without sub-modules): ``false_triggers`` = recovery fired in an episode the base
+    model inserted without it; ``saves`` = recovery fired where the base model failed, and the episode succeeded.
+    """
     counts = {name: 0 for name in FAILURES}
     for reason in r.failures:
         if reason is not None:
             counts[reason] = counts.get(reason, 0) + 1
     fired = sum(1 for p in r.pullbacks if p > 0)
     recovered = sum(1 for p, s in zip(r.pullbacks, r.successes) if p > 0 and s)
-    return {"failures": counts, "recovery_fired": fired, "recovery_then_success": recovered}
+    out = {"failures": counts, "recovery_fired": fired, "recovery_then_success": recovered}
+    if base is not None and base.n == r.n:
+        out["false_triggers"] = sum(1 for p, b in zip(r.pullbacks, base.successes) if p > 0 and b)
+        out["saves"] = sum(1 for p, b, s in zip(r.pullbacks, base.successes, r.successes) if p > 0 and not b and s)
+    return out
 
 
 def _verdict(ours_hi: dict, ours_lo: dict, hi_name: str, lo_name: str) -> str:
@@ -112,14 +127,19 @@ def build_tables(results: list[EvalResult], classifier: dict[str, dict] | None =
 
     def row(variant: str, lighting: str, best: bool = False) -> dict:
         r = best_over_thresholds(results, variant, lighting) if best else next(
-            (x for x in results if x.variant == variant and x.lighting == lighting), None)
+            (x for x in results if x.variant == variant and x.lighting == lighting and not x.validation), None)
         out = rate(r.k, r.n) if r else rate(0, 0)
         out["threshold"] = r.threshold if r else None
         if r:
-            out.update(breakdown(r))
+            base = next((x for x in results if x.variant == BASE_OF.get(variant) and x.lighting == lighting
+                         and not x.validation), None)
+            out.update(breakdown(r, base))
         return out
 
-    t1 = {v: {"ours": row(v, "curtain"), "paper": rate(*PAPER["table1"][v])} for v in ("baseline", "proposed")}
+    t1 = {v: {"ours": row(v, "curtain"), "paper": rate(*PAPER["table1"].get(v, (0, 0)))}
+          for v in ("baseline", "proposed", "proposed-mono")}
+    sweep = {v: [{"threshold": r.threshold, **rate(r.k, r.n)} for r in results if r.variant == v and r.validation]
+             for v in ("baseline+sub", "proposed+sub")}
     t2 = {v: {"ours": classifier.get(v, {}), "paper_accuracy_pct": PAPER["table2"][v]} for v in ("baseline", "proposed")}
     t3 = {v: {"ours": row(v, "curtain", best=True), "paper": rate(*PAPER["table3"][v])}
           for v in ("baseline+sub", "proposed+sub")}
@@ -139,7 +159,11 @@ def build_tables(results: list[EvalResult], classifier: dict[str, dict] | None =
     t4_pooled = {v: pooled(v) for v in PAPER["table4"]}
     acc = {v: t2[v]["ours"].get("accuracy_pct") for v in t2}
     verdicts = {
-        "table1": _verdict(t1["proposed"]["ours"], t1["baseline"]["ours"], "CNN²", "the baseline CNN"),
+        "table1": _verdict(t1["proposed"]["ours"], t1["baseline"]["ours"], "CNN²", "the baseline CNN") + (
+            "" if not t1["proposed-mono"]["ours"]["n"] else " Parallax ablation (not in the paper; the expected "
+            "ordering is stereo > one eye): " + _verdict(t1["proposed"]["ours"], t1["proposed-mono"]["ours"],
+                                                         "CNN² on the stereo pair", "CNN² fed one eye")
+            .replace("The paper's ordering", "The ordering")),
         "table2": ("Not measured here." if None in acc.values() else
                    (f"The paper's ordering holds: LSTM classifier {acc['proposed']:.1f} % > one-frame {acc['baseline']:.1f} %."
                     if acc["proposed"] > acc["baseline"] else
@@ -152,7 +176,7 @@ def build_tables(results: list[EvalResult], classifier: dict[str, dict] | None =
             _verdict(t4_pooled["proposed+ref+sub"], t4_pooled["proposed+ref"], "with sub-modules", "without them"),
         ]),
     }
-    return {"table1": t1, "table2": t2, "table3": t3, "table4": t4, "table4_pooled": t4_pooled,
+    return {"table1": t1, "table2": t2, "table3": t3, "threshold_sweep": sweep, "table4": t4, "table4_pooled": t4_pooled,
             "peers": peer_rows, "verdicts": verdicts}
 
 
@@ -162,9 +186,11 @@ def render_markdown(tables: dict, header: str = "") -> str:
           "| policy | ours | paper |", "|---|---|---|"]
     names = {"baseline": "Baseline (6-layer CNN)", "proposed": "Proposed (CNN²)", "baseline+sub": "Baseline + sub-modules",
              "proposed+sub": "Proposed + sub-modules (LSTM)", "proposed+ref": "Proposed + (L⁻¹, R⁻¹)",
-             "proposed+ref+sub": "Proposed + (L⁻¹, R⁻¹) + sub-modules"}
+             "proposed+ref+sub": "Proposed + (L⁻¹, R⁻¹) + sub-modules",
+             "proposed-mono": "Ablation: CNN² fed one eye (no parallax)"}
     for v, r in tables["table1"].items():
-        L.append(f"| {names[v]} | {fmt_rate(r['ours'])} | {fmt_rate(r['paper'])} |")
+        if r["ours"]["n"]:
+            L.append(f"| {names[v]} | {fmt_rate(r['ours'])} | {fmt_rate(r['paper'])} |")
     L += ["", tables["verdicts"]["table1"], "",
           "## Table 2 — recovery-classifier accuracy on the LHI test split (threshold 0.5)", "",
           "| classifier | ours | paper |", "|---|---|---|"]
@@ -173,11 +199,16 @@ def render_markdown(tables: dict, header: str = "") -> str:
         ours = f"{o['accuracy_pct']:.1f} % ({o['correct']}/{o['n']} frames)" if o else "–"
         L.append(f"| {'one-frame (baseline)' if v == 'baseline' else 'LSTM (proposed)'} | {ours} | {r['paper_accuracy_pct']:.1f} % |")
     L += ["", tables["verdicts"]["table2"], "",
-          "## Table 3 — success with sub-modules (curtain; best of the threshold sweep, as the paper reports)", "",
-          "| policy | best threshold | ours | paper |", "|---|---|---|---|"]
+          "## Table 3 — success with sub-modules (curtain; threshold chosen on validation seeds)", "",
+          "| policy | threshold | ours | paper (best of its sweep) |", "|---|---|---|---|"]
     for v, r in tables["table3"].items():
         L.append(f"| {names[v]} | {r['ours']['threshold']} | {fmt_rate(r['ours'])} | {fmt_rate(r['paper'])} |")
-    L += ["", tables["verdicts"]["table3"], "",
+    L += ["", tables["verdicts"]["table3"], "", "Validation sweep (validation seeds, never the evaluation seeds):", "",
+          "| policy | " + " | ".join(str(x["threshold"]) for x in next(iter(tables["threshold_sweep"].values()), []))
+          + " |", "|---|" + "---|" * len(next(iter(tables["threshold_sweep"].values()), []))]
+    for v, rows in tables["threshold_sweep"].items():
+        L.append(f"| {names[v]} | " + " | ".join(f"{x['k']}/{x['n']}" for x in rows) + " |")
+    L += ["",
           "## Table 4 — lighting × no-wire images × sub-modules", "",
           "| policy | lighting | ours | paper |", "|---|---|---|---|"]
     for v, by_light in tables["table4"].items():
@@ -191,14 +222,18 @@ def render_markdown(tables: dict, header: str = "") -> str:
                 L.append(f"| {p} | {light} | {fmt_rate(r)} |")
         L.append("")
     L += ["## Failure breakdown", "",
+          "False triggers: recovery fired in an episode the same model without sub-modules inserted on the same seed; "
+          "saves: it fired where that model failed, and the episode succeeded.", "",
           "| table | policy | lighting | " + " | ".join(f.replace("_", " ") for f in FAILURES)
-          + " | recovery fired | recovered → success |",
-          "|---|---|---|" + "---|" * (len(FAILURES) + 2)]
+          + " | recovery fired | recovered → success | false triggers | saves |",
+          "|---|---|---|" + "---|" * (len(FAILURES) + 4)]
     for tname, rows in _breakdown_rows(tables):
         for label, light, r in rows:
             if "failures" in r:
                 cells = " | ".join(str(r["failures"].get(f, 0)) for f in FAILURES)
-                L.append(f"| {tname} | {label} | {light} | {cells} | {r['recovery_fired']} | {r['recovery_then_success']} |")
+                extra = " | ".join(str(r.get(k, "–")) for k in ("false_triggers", "saves"))
+                L.append(f"| {tname} | {label} | {light} | {cells} | {r['recovery_fired']} | {r['recovery_then_success']} "
+                         f"| {extra} |")
     return "\n".join(L) + "\n"
 
 

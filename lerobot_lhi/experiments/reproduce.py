@@ -1,8 +1,10 @@
 """`lerobot-lhi reproduce`: the paper's Section 4 in the bundled sim, with LeRobot's own commands.
 
-record manual set → stage 1 (baseline CNN, CNN², CNN² + no-wire images) → weak model (one epoch) → LHI set →
-stage 2 (one-frame vs LSTM classifier) → LeRobot ACT and Diffusion on the same data → evaluation of every variant
-on held-out seeds under every lighting → Tables 1-4, Fig. 13, plots.
+Per condition (the lab of §4.3-4.5 for Tables 1-3, the room of §4.6 for Table 4): record the manual set → stage 1
+(lab: baseline CNN, CNN², CNN² fed one eye; room: CNN², CNN² + no-wire images) → weak model (one epoch) → LHI set →
+stage 2 (lab: one-frame vs LSTM classifier; room: LSTM10 + no-wire). Then LeRobot ACT and Diffusion on the lab's
+manual set under the same budget (standard / paper presets), thresholds chosen on validation seeds, and every
+variant evaluated on held-out seeds → Tables 1-4, Fig. 13, plots.
 
 Training runs `lerobot-train` as a command (one process per run, like a user would); evaluation calls
 `lerobot-eval`'s own entry point in this process (its start-up would otherwise dominate the quick preset).
@@ -31,81 +33,133 @@ log = logging.getLogger(__name__)
 
 TABLE4 = report.TABLE4_LIGHTING
 EVAL_SEED = 100_000  # evaluation seeds start here; recording seeds start at the preset's seed (far below)
+VAL_SEED = 200_000  # validation seeds: every threshold is chosen on these, never on the evaluation seeds
+CONDITIONS = ("lab", "room")  # §4.3-4.5 (Tables 1-3) and §4.6 (Table 4); each records its own demonstrations
 
 
 @dataclass
 class Preset:
-    """Sizes of one reproduction. Episode counts are per set; steps are optimizer steps at batch_size."""
+    """Sizes of one reproduction. Episode counts are per set and condition; steps are optimizer steps at batch_size.
+
+    The budget rule, the same for every model trained on a manual set (ours and LeRobot's peers): the same samples
+    seen, ``stage1_steps * batch_size``; a peer with a smaller batch gets proportionally more steps (``peer_steps``).
+    Our models are evaluated at the checkpoint with the smallest validation loss on the held-out episodes; the
+    peers at their last one (lerobot_lhi.policy.validate scores our policy's loss only).
+    """
 
     manual_episodes: int
     lhi_episodes: int
     image_size: int
     stage1_steps: int
     stage2_steps: int
-    peer_steps: int
     eval_episodes: int
+    val_episodes: int  # validation episodes per threshold of the sweep
     batch_size: int = 32
     peer_batch_size: int = 16  # ACT / Diffusion run a ResNet-18 per camera: 4-6x our per-sample cost on a CPU
     thresholds: tuple[float, ...] = (0.5, 0.6, 0.7, 0.8)
     table4_threshold: float = 0.5  # §4.6 used 0.5
     peers: tuple[str, ...] = ("act", "diffusion")
-    peer_lightings: tuple[str, ...] = ("curtain", *TABLE4)
+    ablation: bool = True  # CNN² fed one eye: what stereo parallax buys
     checkpoints: int = 3  # checkpoints kept per run; the one with the smallest validation loss is evaluated
     videos: int = 2  # rollout videos kept per evaluated variant
+    eval_batch_size: int = 2  # parallel envs per evaluation (gymnasium's AsyncVectorEnv, one EGL context each)
+    eval_episode_length: int | None = None  # control steps before a timeout (None: the env's 200 = 10 s)
+
+    @property
+    def peer_steps(self) -> int:
+        return -(-self.stage1_steps * self.batch_size // self.peer_batch_size)  # same samples seen, rounded up
 
 
 PRESETS: dict[str, Preset] = {
     # the default suite's end-to-end run: every step, a handful of everything
-    "micro": Preset(manual_episodes=4, lhi_episodes=4, image_size=48, stage1_steps=4, stage2_steps=4, peer_steps=2,
-                    eval_episodes=1, batch_size=4, peer_batch_size=4, thresholds=(0.5, 0.7), peers=("act",),
-                    peer_lightings=("curtain",),
-                    checkpoints=2, videos=1),
-    # ≤ 20 min on a 2-core CPU machine
-    "quick": Preset(manual_episodes=80, lhi_episodes=40, image_size=64, stage1_steps=500, stage2_steps=300,
-                    peer_steps=250, eval_episodes=10),
+    "micro": Preset(manual_episodes=4, lhi_episodes=4, image_size=48, stage1_steps=4, stage2_steps=4,
+                    eval_episodes=1, val_episodes=1, batch_size=4, peer_batch_size=4, thresholds=(0.5, 0.7),
+                    peers=("act",), checkpoints=2, videos=1, eval_batch_size=1, eval_episode_length=40),
+    # ~25-35 min on a 2-core CPU machine, at the paper's 128² per eye and its 36 evaluations per condition; what it
+    # trades for its time: few demonstrations and ~2.5 epochs per model. LeRobot's peers do not fit the budget
+    # rule in this time, so they run in the standard preset only.
+    "quick": Preset(manual_episodes=120, lhi_episodes=40, image_size=128, stage1_steps=300, stage2_steps=300,
+                    eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), peers=()),
+    # the fair comparison with LeRobot's ACT and Diffusion (same samples seen), ~2 h on a 2-core CPU machine
+    "standard": Preset(manual_episodes=240, lhi_episodes=80, image_size=128, stage1_steps=800, stage2_steps=500,
+                       eval_episodes=36, val_episodes=20),
     # the paper's scale (§4.2-4.6: 600 manual + 300 LHI insertions, 36 trials per condition, 50 epochs), for a GPU
     "paper": Preset(manual_episodes=600, lhi_episodes=300, image_size=128, stage1_steps=60_000, stage2_steps=25_000,
-                    peer_steps=60_000, eval_episodes=36, peer_batch_size=32, checkpoints=10, videos=4),
+                    eval_episodes=36, val_episodes=36, peer_batch_size=32, checkpoints=10, videos=4),
 }
 
 
 @dataclass(frozen=True)
 class Variant:
-    """One of the paper's models: which extractor, classifier and inputs, and which stage-1 run it builds on."""
+    """One of the paper's models: which extractor, classifier and inputs, where its data comes from, and which
+    stage-1 run it builds on."""
 
-    name: str
+    name: str  # the name in the tables
     extractor: str  # "cnn" (the baseline's 6-layer CNN) | "cnn2"
     reference_images: bool = False
     classifier: str | None = None  # None: no sub-modules (stage 1 only) | "frame" | "lstm"
     lstm_window: int = 5
-    base: str | None = None  # the stage-1 variant a stage-2 variant starts from
+    base: str | None = None  # the stage-1 run a stage-2 variant starts from
+    condition: str = "lab"
+    stereo: bool = True
+
+    @property
+    def run(self) -> str:
+        """Training run / checkpoint name: Table 4's models are trained on the room's data under their own names."""
+        return self.name if self.condition == "lab" else f"room_{self.name}"
 
     def policy_args(self) -> list[str]:
         args = [f"--policy.extractor={self.extractor}", f"--policy.use_reference_images={str(self.reference_images).lower()}"]
+        if not self.stereo:
+            args.append("--policy.stereo=false")
         if self.classifier:
             args += [f"--policy.classifier={self.classifier}", f"--policy.lstm_window={self.lstm_window}"]
         return args
 
 
-STAGE1 = (Variant("baseline", "cnn"), Variant("proposed", "cnn2"), Variant("proposed+ref", "cnn2", reference_images=True))
+STAGE1 = (
+    Variant("baseline", "cnn"), Variant("proposed", "cnn2"),
+    Variant("proposed", "cnn2", condition="room"), Variant("proposed+ref", "cnn2", reference_images=True, condition="room"),
+)
+ABLATION = Variant("proposed-mono", "cnn2", stereo=False)  # both pathways see the left eye
 STAGE2 = (
     Variant("baseline+sub", "cnn", classifier="frame", base="baseline"),
     Variant("proposed+sub", "cnn2", classifier="lstm", lstm_window=5, base="proposed"),
     # §4.6: sequence length 10 with the no-wire images
-    Variant("proposed+ref+sub", "cnn2", reference_images=True, classifier="lstm", lstm_window=10, base="proposed+ref"),
+    Variant("proposed+ref+sub", "cnn2", reference_images=True, classifier="lstm", lstm_window=10,
+            base="room_proposed+ref", condition="room"),
 )
-WEAK = Variant("weak", "cnn2")
+WEAK = {c: Variant("weak", "cnn2", condition=c) for c in CONDITIONS}
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """One lerobot-eval run: a trained run under one lighting; threshold "selected" = the validation sweep's pick."""
+
+    variant: str  # table name
+    run: str  # training run
+    condition: str
+    lighting: str
+    threshold: float | str | None = None
+    validation: bool = False  # on the validation seeds (threshold sweep)
+
+    @property
+    def key(self) -> str:
+        return f"{'val_' if self.validation else ''}{self.variant}_{self.lighting}_{self.threshold}"
 
 
 @dataclass
 class ReproduceConfig:
+    # micro (the test suite's end-to-end run, ~3 min) | quick (~25-35 min on 2 CPU cores, 128² per eye, no peers) |
+    # standard (~2 h on 2 CPU cores: + LeRobot ACT and Diffusion at the same training budget) | paper (the paper's
+    # scale: 600 + 300 demonstrations, 50 epochs; for a GPU, --device=cuda)
     preset: str = "quick"
+    # where every dataset, checkpoint, log, evaluation and results.md go; rerunning with the same folder resumes
     output_dir: Path = Path("outputs/reproduce")
+    # recording seed of the first manual episode; training seeds; evaluation seeds are fixed (100000+, validation 200000+)
     seed: int = 0
+    # torch device for training and evaluation: cpu | cuda | mps
     device: str = "cpu"
-    # Lighting the demonstrations are recorded under. "mixed" draws a preset per episode, so one manual and one LHI
-    # set serve every table (the paper recorded Table 4's data again without curtains; we say so in results.md).
-    record_lighting: str = "mixed"
     # dataloader workers for lerobot-train (0 = main process; fastest on 2 cores with image storage)
     num_workers: int = 0
 
@@ -159,17 +213,18 @@ class Pipeline:
         return idx[: n - n_val - n_test], idx[n - n_val - n_test: n - n_test], idx[n - n_test:]
 
     # ---------------------------------------------------------------- steps
-    def record(self, mode: str, episodes: int, seed: int, policy_path: Path | None = None) -> None:
+    def record(self, mode: str, condition: str, episodes: int, seed: int, policy_path: Path | None = None) -> None:
+        name = f"{mode}_{condition}"
         cmd = [str(self.bin / "lerobot-lhi"), "record", f"--mode={mode}", f"--episodes={episodes}", f"--seed={seed}",
-               f"--dataset.repo_id=local/lhi_{mode}", f"--dataset.root={self.dataset(mode)}",
-               f"--env.image_size={self.p.image_size}", f"--env.lighting={self.cfg.record_lighting}",
+               f"--dataset.repo_id=local/lhi_{name}", f"--dataset.root={self.dataset(name)}",
+               f"--env.image_size={self.p.image_size}", f"--env.condition={condition}",
                # PNG frames in parquet: ~10x faster to read back than video, and reading is what bounds training here
                "--dataset.storage=image"]
         if policy_path is not None:
             cmd += [f"--policy.path={policy_path}", f"--policy.device={self.cfg.device}"]
-        if self.dataset(mode).exists():  # a killed earlier try: its finished episodes stay, LeRobot appends
-            shutil.rmtree(self.dataset(mode))
-        self._run(f"record_{mode}", cmd)
+        if self.dataset(name).exists():  # a killed earlier try: record it again from scratch
+            shutil.rmtree(self.dataset(name))
+        self._run(f"record_{name}", cmd)
 
     def train(self, run: str, dataset: str, episodes: list[int], steps: int, policy: list[str],
               val_episodes: list[int] | None = None, batch_size: int | None = None) -> None:
@@ -192,29 +247,39 @@ class Pipeline:
 
             select_best(out, self.dataset(dataset), f"local/lhi_{dataset}", val_episodes, device=self.cfg.device)
 
+    def stage1_variants(self) -> tuple[Variant, ...]:
+        return STAGE1 + ((ABLATION,) if self.p.ablation else ())
+
     def steps(self) -> list[tuple[str, Callable]]:
         p, cfg = self.p, self.cfg
         m_train, m_val, _ = self.split(p.manual_episodes, 0.1)
         l_train, l_val, l_test = self.split(p.lhi_episodes, 0.1, 0.1)
         stage1 = lambda v: ["--policy.type=lhi", "--policy.stage=insertion", *v.policy_args()]  # noqa: E731
-        steps: list[tuple[str, Callable]] = [("record_manual", lambda: self.record("manual", p.manual_episodes, cfg.seed))]
-        for v in STAGE1:
-            steps.append((f"train_{v.name}", lambda v=v: self.train(v.name, "manual", m_train, p.stage1_steps, stage1(v), m_val)))
-        # the weak model: the extractor and insertion module after one epoch on the manual set (§3.4)
-        steps.append(("train_weak", lambda: self.train("weak", "manual", m_train, self._epoch_steps("manual", m_train),
-                                                       stage1(WEAK))))
-        steps.append(("record_lhi", lambda: self.record("lhi", p.lhi_episodes, cfg.seed + 50_000,
-                                                        policy_path=self.checkpoint("weak"))))
-        for v in STAGE2:
-            steps.append((f"train_{v.name}", lambda v=v: self.train(
-                v.name, "lhi", l_train, p.stage2_steps,
-                [f"--policy.path={self.checkpoint(v.base)}", "--policy.stage=recovery", *v.policy_args()], l_val)))
-        for peer in p.peers:
+        steps: list[tuple[str, Callable]] = []
+        for i, cond in enumerate(CONDITIONS):
+            seed = cfg.seed + 10_000 * i  # the room's demonstrations are other episodes than the lab's
+            steps.append((f"record_manual_{cond}",
+                          lambda c=cond, s=seed: self.record("manual", c, p.manual_episodes, s)))
+            for v in (v for v in self.stage1_variants() if v.condition == cond):
+                steps.append((f"train_{v.run}", lambda v=v, c=cond: self.train(
+                    v.run, f"manual_{c}", m_train, p.stage1_steps, stage1(v), m_val)))
+            # the weak model: the extractor and insertion module after one epoch on the manual set (§3.4)
+            weak = WEAK[cond]
+            steps.append((f"train_{weak.run}", lambda w=weak, c=cond: self.train(
+                w.run, f"manual_{c}", m_train, self._epoch_steps(f"manual_{c}", m_train), stage1(w))))
+            steps.append((f"record_lhi_{cond}", lambda w=weak, c=cond, s=seed: self.record(
+                "lhi", c, p.lhi_episodes, s + 50_000, policy_path=self.checkpoint(w.run))))
+            for v in (v for v in STAGE2 if v.condition == cond):
+                steps.append((f"train_{v.run}", lambda v=v, c=cond: self.train(
+                    v.run, f"lhi_{c}", l_train, p.stage2_steps,
+                    [f"--policy.path={self.checkpoint(v.base)}", "--policy.stage=recovery", *v.policy_args()], l_val)))
+        for peer in p.peers:  # the budget rule: the same samples seen as stage 1 (their last checkpoint: see results.md)
             steps.append((f"train_{peer}", lambda peer=peer: self.train(
-                peer, "manual", m_train, p.peer_steps, peer_policy_args(peer, p.image_size), batch_size=p.peer_batch_size)))
+                peer, "manual_lab", m_train, p.peer_steps, peer_policy_args(peer, p.image_size),
+                batch_size=p.peer_batch_size)))
         steps.append(("classifier", lambda: self.classifier_accuracy(l_test)))
-        for name, lighting, thr in self.evaluations():
-            steps.append((f"eval_{name}_{lighting}_{thr}", lambda n=name, li=lighting, t=thr: self.evaluate(n, li, t)))
+        for ev in self.evaluations():
+            steps.append((f"eval_{ev.key}", lambda ev=ev: self.evaluate(ev)))
         steps.append(("report", self.report))
         return steps
 
@@ -226,30 +291,51 @@ class Pipeline:
         lengths = meta.episodes["length"]
         return max(1, int(sum(lengths[i] for i in episodes)) // self.p.batch_size)
 
-    def evaluations(self) -> list[tuple[str, str, float | None]]:
-        """Every (variant, lighting, threshold) the tables need."""
+    def evaluations(self) -> list[Evaluation]:
+        """Every run the tables need, validation sweeps before the evaluations that use their choice."""
         p = self.p
-        runs = [(v, "curtain", None) for v in ("baseline", "proposed")]
-        runs += [(v, "curtain", t) for v in ("baseline+sub", "proposed+sub") for t in p.thresholds]
-        runs += [(v, light, None) for v in ("proposed", "proposed+ref") for light in TABLE4]
-        runs += [("proposed+ref+sub", light, p.table4_threshold) for light in TABLE4]
-        runs += [(peer, light, None) for peer in p.peers for light in p.peer_lightings]
+        runs = [Evaluation(v, v, "lab", "curtain") for v in ("baseline", "proposed")]
+        if p.ablation:
+            runs.append(Evaluation(ABLATION.name, ABLATION.run, "lab", "curtain"))
+        for v in ("baseline+sub", "proposed+sub"):  # Table 3: the threshold is chosen on validation seeds
+            runs += [Evaluation(v, v, "lab", "curtain", t, validation=True) for t in p.thresholds]
+            runs.append(Evaluation(v, v, "lab", "curtain", "selected"))
+        for v in ("proposed", "proposed+ref"):
+            runs += [Evaluation(v, f"room_{v}", "room", light) for light in TABLE4]
+        runs += [Evaluation("proposed+ref+sub", "room_proposed+ref+sub", "room", light, p.table4_threshold)
+                 for light in TABLE4]
+        runs += [Evaluation(peer, peer, "lab", "curtain") for peer in p.peers]
         return runs
 
-    def evaluate(self, name: str, lighting: str, threshold: float | None) -> None:
+    def selected_threshold(self, variant: str) -> float:
+        """The threshold of the validation sweep with the most successes (ties: the lower threshold)."""
+        sweep = [ev for ev in self.evaluations() if ev.variant == variant and ev.validation]
+        scores = [(sum(self._successes(ev)), -float(ev.threshold), float(ev.threshold)) for ev in sweep]
+        return max(scores)[2]
+
+    def evaluate(self, ev: Evaluation) -> None:
         from lerobot.scripts import lerobot_eval
 
-        out = self.out / "eval" / f"{name}_{lighting}_{threshold}"
+        out = self.out / "eval" / ev.key
         if out.exists():
             shutil.rmtree(out)
+        out.mkdir(parents=True)
+        threshold = self.selected_threshold(ev.variant) if ev.threshold == "selected" else ev.threshold
+        (out / "threshold.json").write_text(json.dumps({"threshold": threshold}))
         outcomes = out / "outcomes.jsonl"
-        args = [f"--policy.path={self.checkpoint(name)}", f"--policy.device={self.cfg.device}",
-                "--env.type=wire_insertion", f"--env.lighting={lighting}", f"--env.image_size={self.p.image_size}",
-                f"--env.outcome_log={outcomes}", "--env.start_noise=false",  # Algorithm 3 starts at p_home
-                f"--eval.n_episodes={self.p.eval_episodes}", "--eval.batch_size=1",
-                f"--seed={EVAL_SEED}", f"--output_dir={out}"]
+        n = self.p.val_episodes if ev.validation else self.p.eval_episodes
+        batch = max(1, min(self.p.eval_batch_size, n))
+        args = [f"--policy.path={self.checkpoint(ev.run)}", f"--policy.device={self.cfg.device}",
+                "--env.type=wire_insertion", f"--env.condition={ev.condition}", f"--env.lighting={ev.lighting}",
+                f"--env.image_size={self.p.image_size}", f"--env.outcome_log={outcomes}",
+                "--env.start_noise=false",  # Algorithm 3 starts at p_home
+                f"--eval.n_episodes={n}", f"--eval.batch_size={batch}",
+                f"--eval.use_async_envs={str(batch > 1).lower()}",
+                f"--seed={VAL_SEED if ev.validation else EVAL_SEED}", f"--output_dir={out}"]
         if threshold is not None:
             args.append(f"--policy.recovery_threshold={threshold}")
+        if self.p.eval_episode_length:
+            args.append(f"--env.episode_length={self.p.eval_episode_length}")
         argv, sys.argv = sys.argv, ["lerobot-eval", *args]
         try:
             lerobot_eval.eval_main()
@@ -261,22 +347,30 @@ class Pipeline:
 
         evaluate_classifiers(
             {"baseline": self.checkpoint("baseline+sub"), "proposed": self.checkpoint("proposed+sub")},
-            dataset_root=self.dataset("lhi"), repo_id="local/lhi_lhi", episodes=test_episodes,
+            dataset_root=self.dataset("lhi_lab"), repo_id="local/lhi_lhi_lab", episodes=test_episodes,
             out_path=self.out / "classifier.json", device=self.cfg.device,
         )
 
+    def _successes(self, ev: Evaluation) -> list[bool]:
+        info = json.loads((self.out / "eval" / ev.key / "eval_info.json").read_text())
+        per_ep = info["per_task"][0]["metrics"] if info.get("per_task") else None
+        return [bool(s) for s in (per_ep["successes"] if per_ep else [])]
+
     def collect(self) -> list[report.EvalResult]:
         results = []
-        for name, lighting, thr in self.evaluations():
-            out = self.out / "eval" / f"{name}_{lighting}_{thr}"
-            info = json.loads((out / "eval_info.json").read_text())
-            per_ep = info["per_task"][0]["metrics"] if "per_task" in info and info["per_task"] else None
-            successes = [bool(s) for s in (per_ep["successes"] if per_ep else [])]
-            outcomes = [json.loads(line) for line in (out / "outcomes.jsonl").read_text().splitlines() if line.strip()]
-            outcomes = outcomes[-len(successes):] if successes else outcomes
+        for ev in self.evaluations():
+            out = self.out / "eval" / ev.key
+            successes = self._successes(ev)
+            # only the seeded episodes lerobot-eval counted: a vector env's autoreset runs unseeded extra episodes
+            # while the other envs of its batch finish
+            outcomes = [o for o in (json.loads(line) for line in (out / "outcomes.jsonl").read_text().splitlines()
+                                    if line.strip()) if o.get("seed") is not None]
+            outcomes = sorted(outcomes, key=lambda o: o["seed"])[-len(successes):] if successes else outcomes
+            threshold = json.loads((out / "threshold.json").read_text())["threshold"]
             results.append(report.EvalResult(
-                name, lighting, successes, thr,
-                failures=[o.get("failure") for o in outcomes], pullbacks=[int(o.get("pullbacks", 0)) for o in outcomes]))
+                ev.variant, ev.lighting, successes, threshold,
+                failures=[o.get("failure") for o in outcomes], pullbacks=[int(o.get("pullbacks", 0)) for o in outcomes],
+                validation=ev.validation, key=ev.key))
         return results
 
     def report(self) -> None:
@@ -289,11 +383,16 @@ class Pipeline:
                   f"({os.cpu_count()} CPUs, {platform.machine()}, device {self.cfg.device}). "
                   f"Preset: {json.dumps(asdict(self.p))}.\n\n"
                   "Simulation, not the paper's real robot: the paper's numbers are printed beside ours for orientation. "
-                  f"Demonstrations were recorded under `{self.cfg.record_lighting}` lighting and serve every table "
-                  "(the paper re-recorded Table 4's data without curtains). Table 3 reports the best of the threshold "
-                  f"sweep {list(self.p.thresholds)} per variant, as the paper did; Table 4 uses {self.p.table4_threshold} "
-                  "as §4.6 did. Every success rate is k/n with a 95 % Wilson interval; evaluation seeds "
-                  f"{EVAL_SEED}…{EVAL_SEED + self.p.eval_episodes - 1} are never used for recording.\n")
+                  "Tables 1-3 run in the `lab` condition (§4.3-4.5: curtains, one fixed light, wire attached by hand) "
+                  "on demonstrations recorded there; Table 4 in the `room` condition (§4.6: sunny / cloudy / night, "
+                  "automatic picking) on demonstrations recorded in the room, as the paper re-recorded them. "
+                  f"Every model trained on a manual set saw {self.p.stage1_steps * self.p.batch_size} samples "
+                  "and is evaluated at the checkpoint with the smallest loss on the same held-out episodes. "
+                  f"Table 3's threshold is chosen on {self.p.val_episodes} validation seeds per threshold "
+                  f"({VAL_SEED}…) from {list(self.p.thresholds)}, then evaluated on the evaluation seeds; Table 4 uses "
+                  f"{self.p.table4_threshold} as §4.6 did. Every success rate is k/n with a 95 % Wilson interval; "
+                  f"evaluation seeds {EVAL_SEED}…{EVAL_SEED + self.p.eval_episodes - 1} are never used for recording "
+                  "or for any choice.\n")
         report.write_results(tables, results, self.out, header)
         report.plot_success(tables, self.out / "success.png")
         if clf.get("trace"):
@@ -304,10 +403,12 @@ class Pipeline:
     def _keep_videos(self) -> None:
         dest = self.out / "videos"
         dest.mkdir(exist_ok=True)
-        for name in (*[v.name for v in STAGE1 + STAGE2], *self.p.peers):
-            found = sorted((self.out / "eval").glob(f"{name}_curtain_*/videos/**/*.mp4"))[: self.p.videos]
+        for ev in self.evaluations():
+            if ev.validation:
+                continue
+            found = sorted((self.out / "eval" / ev.key).glob("videos/**/*.mp4"))[: self.p.videos]
             for i, src in enumerate(found):
-                shutil.copy(src, dest / f"{name}_curtain_{i}.mp4")
+                shutil.copy(src, dest / f"{ev.variant}_{ev.lighting}_{i}.mp4")
 
     def run(self) -> Path:
         steps = self.steps()

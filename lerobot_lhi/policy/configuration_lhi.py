@@ -94,6 +94,9 @@ class LHIConfig(PreTrainedConfig):
     # pixel difference itself; measured in the quick reproduction: see README.
     reference_mode: str = "difference"
     use_submodules: bool | None = None
+    # [OURS] the parallax ablation: false feeds the left eye to both pathways (and both halves of the baseline's
+    # channel stack), same architecture and parameter count, no stereo disparity
+    stereo: bool = True
 
     # --- Algorithm 3
     recovery_threshold: float = 0.5

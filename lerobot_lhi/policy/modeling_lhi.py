@@ -159,9 +159,12 @@ class LHIPolicy(PreTrainedPolicy):
                 x = x[:, t] if t is not None else x.flatten(0, 1)
             return x - self.config.image_offset
 
-        x_l, x_r = get(LEFT), get(RIGHT)
+        # stereo=False (the parallax ablation): both pathways see the left eye, so there is no disparity to use
+        x_l = get(LEFT)
+        x_r = get(RIGHT) if self.config.stereo else x_l
         if self.config.use_reference_images:
-            ref_l, ref_r = get(LEFT_REF), get(RIGHT_REF)
+            ref_l = get(LEFT_REF)
+            ref_r = get(RIGHT_REF) if self.config.stereo else ref_l
             if self.config.reference_mode == "difference":
                 ref_l, ref_r = x_l - ref_l, x_r - ref_r
             x_l = torch.cat([x_l, ref_l], 1)
