@@ -10,6 +10,7 @@ import sys
 COMMANDS = {
     "render": ("lerobot_lhi.env.render", "write a side-by-side stereo video of an oracle episode (the operator's HMD view)"),
     "record": ("lerobot_lhi.recording.record", "record manual (Algorithm 1) or LHI (Algorithm 2) demonstrations"),
+    "label": ("lerobot_lhi.recording.relabel", "add LHI labels to a dataset recorded with lerobot-rollout --strategy.type=dagger"),
     "push": ("lerobot_lhi.recording.hub", "publish a recorded dataset with its card to the Hugging Face Hub"),
     "reproduce": ("lerobot_lhi.experiments.reproduce", "reproduce the paper's Tables 1-4 and Fig. 13 in simulation"),
 }

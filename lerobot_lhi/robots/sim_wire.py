@@ -1,0 +1,148 @@
+"""The bundled scene behind LeRobot's ``Robot`` interface, so the robot path (lerobot-lhi record with a robot,
+lerobot-rollout, lerobot-record) runs and is tested without hardware.
+
+Features follow LeRobot's naming, which lerobot-rollout keys on: observation ``x.pos, y.pos, z.pos`` (tip, mm, the
+env's ``agent_pos``) and the cameras ``left, right[, left_ref, right_ref]`` (HWC uint8); action ``x.vel, y.vel,
+z.vel`` (tip velocity, mm/s, clipped to ±20 mm/s by the env). ``send_action`` also takes a tip *position*
+``{x,y,z}.pos`` and moves towards it for one control period, so LeRobot's smooth-move and return-to-initial-position
+helpers work on this velocity-controlled robot.
+
+A robot has no episodes; the sim does. ``auto_reset`` starts the next one (seed + 1) the moment one ends, and
+:meth:`new_episode` starts one explicitly (``lerobot-lhi record`` does). ``last_outcome`` keeps how the previous
+episode ended; :meth:`scene_state` gives the privileged state to the scripted oracle teleoperator.
+"""
+
+from __future__ import annotations
+
+import logging
+import weakref
+
+import numpy as np
+from lerobot.robots.robot import Robot
+
+from lerobot_lhi.robots.cartesian import VEL_KEYS, action_to_velocity, cartesian_action_features, cartesian_state_features
+from lerobot_lhi.robots.config_sim_wire import LHISimWireConfig
+
+logger = logging.getLogger(__name__)
+
+# connected sim robots by id: the oracle teleoperator finds the scene it watches here
+_CONNECTED: weakref.WeakValueDictionary[str, LHISimWire] = weakref.WeakValueDictionary()
+
+
+def connected_sim_robot(robot_id: str | None = None) -> LHISimWire:
+    """The connected ``lhi_sim_wire`` with this id (the only one when ``robot_id`` is None)."""
+    if robot_id is not None:
+        if robot_id not in _CONNECTED:
+            raise RuntimeError(f"no connected lhi_sim_wire robot with id {robot_id!r} (connected: {sorted(_CONNECTED)})")
+        return _CONNECTED[robot_id]
+    robots = list(_CONNECTED.values())
+    if len(robots) != 1:
+        raise RuntimeError(f"{len(robots)} lhi_sim_wire robots are connected; name one with --teleop.robot_id")
+    return robots[0]
+
+
+class LHISimWire(Robot):
+    config_class = LHISimWireConfig
+    name = "lhi_sim_wire"
+
+    def __init__(self, config: LHISimWireConfig):
+        super().__init__(config)
+        self.config = config
+        self.env = None
+        self._obs: dict | None = None
+        self.seed = config.seed - 1  # the first new_episode() uses config.seed
+        self.episode = -1  # episodes started since connect (the oracle resets on a change)
+        self.info: dict = {}
+        self.done = False
+        self.last_outcome: dict | None = None
+
+    @property
+    def cameras_names(self) -> tuple[str, ...]:
+        return ("left", "right") + (("left_ref", "right_ref") if self.config.reference_images else ())
+
+    @property
+    def observation_features(self) -> dict:
+        img = (self.config.image_size, self.config.image_size, 3)
+        return {**cartesian_state_features(), **{c: img for c in self.cameras_names}}
+
+    @property
+    def action_features(self) -> dict:
+        return cartesian_action_features()
+
+    @property
+    def is_connected(self) -> bool:
+        return self.env is not None
+
+    @property
+    def is_calibrated(self) -> bool:
+        return True
+
+    @property
+    def control_hz(self) -> float:
+        from lerobot_lhi.env.gym_env import CONTROL_HZ
+
+        return float(CONTROL_HZ)
+
+    def connect(self, calibrate: bool = True) -> None:
+        from lerobot_lhi.env.gym_env import WireInsertionEnv
+
+        if self.is_connected:
+            raise RuntimeError(f"{self} is already connected")
+        self.env = WireInsertionEnv(image_size=self.config.image_size, render_size=self.config.render_size,
+                                    lighting=self.config.lighting, reference_images=self.config.reference_images,
+                                    timeout_steps=self.config.max_episode_steps, start_noise=self.config.start_noise)
+        _CONNECTED[str(self.id)] = self
+        self.new_episode()
+
+    def calibrate(self) -> None:
+        pass
+
+    def configure(self) -> None:
+        pass
+
+    def new_episode(self, seed: int | None = None) -> None:
+        """Start an episode (``seed``, or the previous seed + 1)."""
+        self._require_connected()
+        self.seed = self.seed + 1 if seed is None else int(seed)
+        self._obs, self.info = self.env.reset(seed=self.seed)
+        self.episode += 1
+        self.done = False
+
+    def scene_state(self):
+        """Privileged scene state (for the scripted oracle teleoperator only, never for a policy)."""
+        self._require_connected()
+        return self.env.scene_state()
+
+    def get_observation(self) -> dict:
+        self._require_connected()
+        pos = self._obs["agent_pos"]
+        obs = {k: float(v) for k, v in zip(cartesian_state_features(), pos)}
+        obs.update({c: self._obs["pixels"][c] for c in self.cameras_names})
+        return obs
+
+    def send_action(self, action: dict) -> dict:
+        self._require_connected()
+        if self.done:  # an ended episode without auto_reset: hold still until new_episode()
+            return {k: 0.0 for k in VEL_KEYS}
+        v = action_to_velocity(action, self._obs["agent_pos"], self.control_hz)
+        v = np.clip(v, self.env.action_space.low, self.env.action_space.high)
+        self._obs, _, terminated, truncated, self.info = self.env.step(v)
+        if terminated or truncated:
+            self.last_outcome = {"seed": self.seed, "success": bool(self.info["is_success"]),
+                                 "failure": self.info.get("failure"), "steps": self.env.world.n_steps}
+            self.done = True
+            if self.config.auto_reset:
+                logger.info("lhi_sim_wire episode %d ended (%s); starting the next", self.episode, self.last_outcome)
+                self.new_episode()
+        return dict(zip(VEL_KEYS, (float(x) for x in v)))
+
+    def disconnect(self) -> None:
+        if self.env is None:
+            return
+        self.env.close()
+        self.env = None
+        _CONNECTED.pop(str(self.id), None)
+
+    def _require_connected(self) -> None:
+        if self.env is None:
+            raise RuntimeError(f"{self} is not connected; call connect() first")
