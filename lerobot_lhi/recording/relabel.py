@@ -143,7 +143,8 @@ def _write_stats(root: Path, cols: dict, episode_index: np.ndarray) -> None:
         df = pd.read_parquet(path)
         for key in cols:
             for stat in per_ep[int(df["episode_index"].iloc[0])][key]:
-                df[f"stats/{key}/{stat}"] = [per_ep[int(e)][key][stat] for e in df["episode_index"]]
+                dtype = np.int64 if stat == "count" else np.float64  # one dtype per column, as LeRobot writes
+                df[f"stats/{key}/{stat}"] = [np.asarray(per_ep[int(e)][key][stat], dtype) for e in df["episode_index"]]
         df.to_parquet(path, index=False)
     stats = load_stats(root) or {}
     stats.update(aggregate_stats(list(per_ep.values())))
