@@ -29,12 +29,15 @@ from lerobot_lhi.operators.noise import NoiseConfig, RotationNoise
 from lerobot_lhi.recording import features as F
 from lerobot_lhi.recording.writer import DatasetRecorder, RecordingError
 
+from lerobot_lhi.recording.robot_record import RobotLoopOptions
+
 try:  # register LeRobot's Cartesian-delta teleoperators as --teleop.type choices
+    from lerobot.robots.config import RobotConfig
     from lerobot.teleoperators.config import TeleoperatorConfig
     from lerobot.teleoperators.gamepad import configuration_gamepad  # noqa: F401
     from lerobot.teleoperators.keyboard import configuration_keyboard  # noqa: F401
 except ImportError:  # pragma: no cover
-    TeleoperatorConfig = None  # type: ignore[assignment,misc]
+    TeleoperatorConfig = RobotConfig = None  # type: ignore[assignment,misc]
 
 logger = logging.getLogger(__name__)
 
@@ -120,6 +123,10 @@ class RecordConfig:
     lhi_trigger: str = "failure"
     # Human operator: a LeRobot teleoperator giving a Cartesian delta, e.g. --teleop.type=keyboard_ee | gamepad.
     teleop: TeleoperatorConfig | None = None
+    # Record on a LeRobot robot instead of the bundled env (with --teleop.type), e.g. lhi_sim_wire | lhi_xarm6.
+    robot: RobotConfig | None = None
+    # The robot loop: rate, episode end, intervention button (recording/robot_record.py).
+    robot_loop: RobotLoopOptions = field(default_factory=RobotLoopOptions)
     # Human operator: tip speed in mm/s for a full-scale delta.
     teleop_speed: float = 10.0
     # Human operator: which teleop delta drives world x,y,z, e.g. "-y,x,z" (default: that for keyboard_ee, so the
@@ -266,6 +273,10 @@ def record(cfg: RecordConfig, command: str | None = None) -> Summary:
 
     ``command`` (the CLI line) is kept with the config in ``meta/lhi_recording.json`` for the dataset card.
     """
+    if cfg.robot is not None:
+        from lerobot_lhi.recording.robot_record import record_on_robot
+
+        return record_on_robot(cfg, command)
     root = dataset_root(cfg)
     if root.exists() and not cfg.resume:
         raise RecordingError(f"--dataset.root={root} already exists; pass --resume=true to append episodes to it, "

@@ -1,0 +1,157 @@
+"""The robot path: `lerobot-lhi record --robot.type=lhi_sim_wire --teleop.type=lhi_sim_oracle` writes the same
+dataset, frame for frame, as the env path with the same seeds (manual and LHI); the sim robot under LeRobot's
+factories; and (slow) record -> lerobot-train -> lerobot-rollout with our policy on the sim robot."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lerobot_lhi.recording import features as F
+from lerobot_lhi.recording.record import main as record_main
+
+BIN = Path(sys.executable).parent
+REPO = Path(__file__).resolve().parents[1]
+COMMON = ["--episodes=2", "--seed=7", "--dataset.storage=image", "--progress=false"]
+
+
+def _frames(root: Path) -> dict:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ds = LeRobotDataset("local/x", root=root)
+    keys = [k for k in ds.meta.features if k not in ("timestamp", "index", "task_index")]
+    return {k: np.stack([np.asarray(v) for v in ds.hf_dataset.with_format("numpy")[k]]) for k in keys}
+
+
+def _assert_same(a: Path, b: Path) -> None:
+    fa, fb = _frames(a), _frames(b)
+    assert fa.keys() == fb.keys()
+    for k in fa:
+        np.testing.assert_array_equal(fa[k], fb[k], err_msg=k)
+
+
+@pytest.fixture(scope="module")
+def weak(tmp_path_factory):
+    from lerobot_lhi.recording.lhi import save_untrained_act
+
+    # stats of a straight push: the untrained model drives roughly +x, unaimed, so the oracle has failures to catch
+    stats = {f"observation.images.{c}": {"mean": np.full((3, 1, 1), 0.3), "std": np.full((3, 1, 1), 0.2)}
+             for c in ("left", "right")}
+    stats |= {F.STATE: {"mean": np.array([-40.0, 0, 0]), "std": np.array([5.0, 3, 3])},
+              F.ACTION: {"mean": np.array([10.0, 0, 0]), "std": np.array([0.5, 0.5, 0.5])}}
+    return save_untrained_act(tmp_path_factory.mktemp("weak") / "act", 64, ("left", "right"), stats=stats)
+
+
+def test_manual_on_the_sim_robot_is_the_env_recording(tmp_path):
+    env = record_main(["--mode=manual", "--oracle_human_like=false", "--env.reference_images=true",
+                       f"--dataset.root={tmp_path / 'env'}", *COMMON])
+    rob = record_main(["--mode=manual", "--robot.type=lhi_sim_wire", "--teleop.type=lhi_sim_oracle",
+                       "--teleop.watch=false", f"--dataset.root={tmp_path / 'robot'}", *COMMON])
+    assert rob.episodes == env.episodes == 2 and rob.frames == env.frames and rob.successes == env.successes
+    assert env.noise_events > 0 and rob.noise_events == env.noise_events  # Algorithm 1's noise, same draws
+    _assert_same(tmp_path / "env", tmp_path / "robot")
+    f = _frames(tmp_path / "robot")
+    assert not np.allclose(f[F.ACTION], f[F.EXECUTED_ACTION])  # ṽ = M v executed, clean v stored
+    assert set(F.dataset_features()) <= set(f) | {"observation.images." + c for c in F.CAMERAS + F.REF_CAMERAS}
+
+
+def test_lhi_on_the_sim_robot_is_the_env_recording(tmp_path, weak):
+    """Algorithm 2: the weak ACT drives, the oracle's button (TeleopEvents.IS_INTERVENTION) takes over."""
+    common = ["--mode=lhi", f"--policy.path={weak}", *COMMON]
+    env = record_main([*common, "--lhi_trigger=imminent", "--env.reference_images=false",
+                       "--env.max_episode_steps=40", f"--dataset.root={tmp_path / 'env'}"])
+    rob = record_main([*common, "--robot.type=lhi_sim_wire", "--robot.reference_images=false",
+                       "--robot.max_episode_steps=40", "--teleop.type=lhi_sim_oracle",
+                       f"--dataset.root={tmp_path / 'robot'}"])
+    assert rob.interventions == env.interventions > 0 and rob.intervention_frames == env.intervention_frames
+    _assert_same(tmp_path / "env", tmp_path / "robot")
+    f = _frames(tmp_path / "robot")
+    c = f[F.INTERVENTION_LABEL].reshape(-1) > 0.5
+    np.testing.assert_array_equal(f[F.EXECUTED_ACTION][c], f[F.ACTION][c])  # the operator drives while pressed
+    np.testing.assert_array_equal(f[F.EXECUTED_ACTION][~c], f[F.POLICY_ACTION][~c])
+    assert f[F.RECOVERY_STEPS].max() >= 1
+
+
+def test_robot_path_errors_before_writing(tmp_path, weak):
+    root = tmp_path / "x"
+    with pytest.raises(SystemExit, match="teleoperator"):
+        record_main(["--robot.type=lhi_sim_wire", f"--dataset.root={root}"])
+    with pytest.raises(SystemExit, match="weak model"):
+        record_main(["--mode=lhi", "--robot.type=lhi_sim_wire", "--teleop.type=lhi_sim_oracle",
+                     f"--dataset.root={root}"])
+    with pytest.raises(SystemExit, match="intervention_key"):
+        record_main(["--mode=lhi", f"--policy.path={weak}", "--robot.type=lhi_sim_wire",
+                     "--robot.reference_images=false", "--teleop.type=lhi_sim_oracle",
+                     "--robot_loop.intervention_key=button", "--episodes=1", f"--dataset.root={root}"])
+    assert not root.exists()
+
+
+def test_sim_robot_under_lerobot_factories():
+    from lerobot.robots import make_robot_from_config
+    from lerobot.teleoperators import make_teleoperator_from_config
+    from lerobot.teleoperators.utils import TeleopEvents
+
+    from lerobot_lhi.robots.config_sim_wire import LHISimWireConfig
+    from lerobot_lhi.robots.teleoperators.config_sim_oracle import LHISimOracleConfig
+
+    robot = make_robot_from_config(LHISimWireConfig(id="factories", reference_images=False, seed=3))
+    with pytest.raises(RuntimeError, match="not connected"):
+        robot.get_observation()
+    robot.connect()
+    teleop = make_teleoperator_from_config(LHISimOracleConfig(robot_id="factories", watch=False))
+    teleop.connect()
+    try:
+        obs = robot.get_observation()
+        assert set(obs) == {"x.pos", "y.pos", "z.pos", "left", "right"} and obs["left"].shape == (64, 64, 3)
+        seeds = []
+        for _ in range(400):  # the exact oracle inserts; auto_reset starts the next episode (seed + 1)
+            sent = robot.send_action(teleop.get_action())
+            assert teleop.get_teleop_events()[TeleopEvents.IS_INTERVENTION] is False
+            if robot.last_outcome and robot.last_outcome["seed"] not in seeds:
+                seeds.append(robot.last_outcome["seed"])
+                assert robot.last_outcome["success"]
+            if len(seeds) == 2:
+                break
+        assert seeds == [3, 4] and robot.seed == 5
+        assert max(abs(v) for v in sent.values()) <= 20.0
+        x0 = robot.get_observation()["x.pos"]
+        robot.send_action({"x.pos": x0 + 0.5, "y.pos": obs["y.pos"], "z.pos": obs["z.pos"]})  # a position target
+        assert robot.get_observation()["x.pos"] == pytest.approx(x0 + 0.5, abs=0.1)
+        with pytest.raises(ValueError, match="x.vel"):
+            robot.send_action({"joint_1.pos": 0.0})
+        with pytest.raises(ValueError, match="finite"):
+            robot.send_action({"x.vel": float("nan"), "y.vel": 0.0, "z.vel": 0.0})
+    finally:
+        teleop.disconnect()
+        robot.disconnect()
+    assert not robot.is_connected
+
+
+@pytest.mark.slow
+def test_record_train_then_lerobot_rollout_with_our_policy(tmp_path):
+    """The whole robot path without hardware: record on the sim robot, train stage 1, deploy with lerobot-rollout."""
+    data = tmp_path / "manual"
+    record_main(["--mode=manual", "--robot.type=lhi_sim_wire", "--robot.reference_images=false",
+                 "--teleop.type=lhi_sim_oracle", "--teleop.watch=false", "--episodes=3", "--progress=false",
+                 f"--dataset.root={data}"])
+    env = dict(os.environ, HF_LEROBOT_HOME=str(tmp_path / "hfl"), HF_HUB_OFFLINE="1", WANDB_MODE="disabled")
+    r = subprocess.run([str(BIN / "lerobot-train"), "--policy.type=lhi", "--policy.stage=insertion",
+                        "--policy.extractor=cnn2", "--policy.use_reference_images=false", "--policy.device=cpu",
+                        "--policy.push_to_hub=false", "--num_workers=0", "--dataset.video_backend=pyav",
+                        "--dataset.repo_id=local/manual", f"--dataset.root={data}", "--steps=3", "--batch_size=4",
+                        f"--output_dir={tmp_path / 's1'}"], capture_output=True, text=True, cwd=REPO, env=env,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    r = subprocess.run([str(BIN / "lerobot-rollout"), "--strategy.type=base", "--robot.type=lhi_sim_wire",
+                        "--robot.reference_images=false",
+                        f"--policy.path={tmp_path / 's1/checkpoints/last/pretrained_model'}", "--fps=20",
+                        "--duration=3", "--device=cpu", "--play_sounds=false"], capture_output=True, text=True,
+                       cwd=REPO, env=env, timeout=600)
+    log = r.stdout + r.stderr
+    assert r.returncode == 0, log[-3000:]
+    assert "Robot connected: lhi_sim_wire" in log and "Rollout finished" in log
