@@ -10,5 +10,4 @@ Every robot speaks the Cartesian interface of :mod:`lerobot_lhi.robots.cartesian
 config lives in the module named like the config's without ``config_`` (LeRobot's plugin lookup).
 """
 
-from lerobot_lhi.robots import config_sim_wire  # noqa: F401
-from lerobot_lhi.robots import teleoperators  # noqa: F401
+from lerobot_lhi.robots import cameras, config_sim_wire, config_xarm6, teleoperators  # noqa: F401

@@ -1,0 +1,1 @@
+from .hd import *  # noqa: F401,F403
