@@ -64,3 +64,44 @@ def record_dagger(root: Path, policy_path: Path, *, record_autonomous: bool = Tr
         strategy.teardown(ctx)
         presser.join(timeout=5)
     return ctx.data.dataset.repo_id
+
+
+def record_dagger_cli(root: Path, policy_path: Path, log_path: Path, *, duration_s: float = 8.0,
+                      timeout_s: float = 300.0) -> str:
+    """The same through the ``lerobot-rollout`` command itself: the operator's keys (space, tab) go to its
+    terminal key listener through a pseudo-terminal. Returns the log."""
+    import os
+    import pty
+    import subprocess
+    import sys
+
+    cmd = [str(Path(sys.executable).parent / "lerobot-rollout"), "--strategy.type=dagger",
+           "--strategy.record_autonomous=true", "--strategy.num_episodes=1", "--strategy.smooth_handover=false",
+           "--robot.type=lhi_sim_wire", "--robot.reference_images=false", "--teleop.type=lhi_sim_oracle",
+           "--teleop.watch=false", f"--policy.path={policy_path}", "--dataset.repo_id=local/rollout_cli",
+           f"--dataset.root={root}", "--dataset.single_task=insert the wire", "--dataset.push_to_hub=false",
+           "--dataset.streaming_encoding=true", "--fps=20", f"--duration={duration_s}", "--device=cpu",
+           "--play_sounds=false", "--return_to_initial_position=false"]
+    master, slave = pty.openpty()
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}  # the terminal backend
+    with open(log_path, "w") as log:
+        proc = subprocess.Popen(cmd, stdin=slave, stdout=log, stderr=subprocess.STDOUT, env=env)
+    os.close(slave)
+    try:
+        deadline = time.monotonic() + timeout_s
+        while "recording started" not in log_path.read_text():
+            if proc.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError("lerobot-rollout did not start recording:\n" + log_path.read_text()[-3000:])
+            time.sleep(0.1)
+        for key, wait in ((b" ", 1.0), (b"\t", 0.1), (b"\t", 1.0), (b" ", 0.1)):  # pause, correct, stop, resume
+            time.sleep(wait)
+            os.write(master, key)
+        proc.wait(timeout=timeout_s)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        os.close(master)
+    out = log_path.read_text()
+    if proc.returncode != 0:
+        raise RuntimeError(f"lerobot-rollout exited {proc.returncode}:\n{out[-3000:]}")
+    return out

@@ -173,3 +173,15 @@ def test_stage1_and_stage2_train_on_labelled_dagger(dagger, tmp_path):
     log = r.stdout + r.stderr
     assert r.returncode == 0, log[-3000:]
     assert "labels_seen:1.000" in log and "bce:" in log and "rmse_k:" in log
+
+
+@pytest.mark.slow
+def test_lerobot_rollout_dagger_cli_then_label(weak, tmp_path):
+    """`lerobot-rollout --strategy.type=dagger` itself (plugin discovery, its terminal key listener), then label."""
+    from dagger_recording import record_dagger_cli
+
+    root = tmp_path / "rollout_cli"
+    log = record_dagger_cli(root, weak, tmp_path / "rollout.log")
+    assert "Robot connected: lhi_sim_wire" in log and "paused -> correcting" in log
+    summary = label(LabelConfig(root=str(root)))
+    assert summary.segments == 1 and 0 < summary.intervention_frames < summary.frames
