@@ -38,12 +38,11 @@ from lerobot_lhi.recording import features as F
 from lerobot_lhi.recording.labels import intervention_segments, recovery_steps
 from lerobot_lhi.recording.manual import EpisodeResult, _track, derive_seed, make_frame
 from lerobot_lhi.recording.writer import RecordingError
+from lerobot_lhi.robots.cartesian import POS_KEYS, VEL_KEYS
 
 logger = logging.getLogger(__name__)
 
 V_MAX_MM_S = 20.0  # the command limit of the bundled scene; robots enforce their own speed limit too
-VEL_KEYS = ("x.vel", "y.vel", "z.vel")
-POS_KEYS = ("x.pos", "y.pos", "z.pos")
 
 
 @dataclass

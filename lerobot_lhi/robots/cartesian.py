@@ -3,7 +3,8 @@
 Robots observe the tool tip ``x.pos, y.pos, z.pos`` in mm (base frame) and take a tip velocity ``x.vel, y.vel,
 z.vel`` in mm/s; LeRobot's rollout keeps exactly the ``.pos`` / ``.vel`` scalar features. A robot also accepts
 a position target ``{x,y,z}.pos`` (LeRobot's smooth-move and return-to-initial helpers send those), executed as
-the velocity that reaches it in one control period.
+the velocity that reaches it in one control period. :class:`NoCalibration` gives LeRobot's calibrate /
+configure methods to the devices that need neither.
 """
 
 from __future__ import annotations
@@ -42,3 +43,17 @@ def action_to_velocity(action: dict, tip_mm, control_hz: float) -> np.ndarray:
 
 def tip_from_observation(obs: dict) -> np.ndarray:
     return np.array([float(obs[k]) for k in POS_KEYS], dtype=np.float32)
+
+
+class NoCalibration:
+    """LeRobot device methods for devices with nothing to calibrate or configure (mix in before the base class)."""
+
+    @property
+    def is_calibrated(self) -> bool:
+        return True
+
+    def calibrate(self) -> None:
+        pass
+
+    def configure(self) -> None:
+        pass

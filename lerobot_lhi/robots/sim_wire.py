@@ -20,7 +20,13 @@ import weakref
 import numpy as np
 from lerobot.robots.robot import Robot
 
-from lerobot_lhi.robots.cartesian import VEL_KEYS, action_to_velocity, cartesian_action_features, cartesian_state_features
+from lerobot_lhi.robots.cartesian import (
+    VEL_KEYS,
+    NoCalibration,
+    action_to_velocity,
+    cartesian_action_features,
+    cartesian_state_features,
+)
 from lerobot_lhi.robots.config_sim_wire import LHISimWireConfig
 
 logger = logging.getLogger(__name__)
@@ -41,7 +47,7 @@ def connected_sim_robot(robot_id: str | None = None) -> LHISimWire:
     return robots[0]
 
 
-class LHISimWire(Robot):
+class LHISimWire(NoCalibration, Robot):
     config_class = LHISimWireConfig
     name = "lhi_sim_wire"
 
@@ -74,10 +80,6 @@ class LHISimWire(Robot):
         return self.env is not None
 
     @property
-    def is_calibrated(self) -> bool:
-        return True
-
-    @property
     def control_hz(self) -> float:
         from lerobot_lhi.env.gym_env import CONTROL_HZ
 
@@ -93,12 +95,6 @@ class LHISimWire(Robot):
                                     timeout_steps=self.config.max_episode_steps, start_noise=self.config.start_noise)
         _CONNECTED[str(self.id)] = self
         self.new_episode()
-
-    def calibrate(self) -> None:
-        pass
-
-    def configure(self) -> None:
-        pass
 
     def new_episode(self, seed: int | None = None) -> None:
         """Start an episode (``seed``, or the previous seed + 1)."""

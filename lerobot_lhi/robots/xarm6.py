@@ -24,7 +24,14 @@ import logging
 import numpy as np
 from lerobot.robots.robot import Robot
 
-from lerobot_lhi.robots.cartesian import POS_KEYS, VEL_KEYS, action_to_velocity, cartesian_action_features, cartesian_state_features
+from lerobot_lhi.robots.cartesian import (
+    POS_KEYS,
+    VEL_KEYS,
+    NoCalibration,
+    action_to_velocity,
+    cartesian_action_features,
+    cartesian_state_features,
+)
 from lerobot_lhi.robots.config_xarm6 import LHIXArm6Config
 
 logger = logging.getLogger(__name__)
@@ -55,7 +62,7 @@ def limit_velocity(v, tip_mm, lo, hi, max_speed: float, period_s: float) -> tupl
     return v, tripped
 
 
-class LHIXArm6(Robot):
+class LHIXArm6(NoCalibration, Robot):
     config_class = LHIXArm6Config
     name = "lhi_xarm6"
 
@@ -89,13 +96,6 @@ class LHIXArm6(Robot):
     @property
     def is_connected(self) -> bool:
         return self.arm is not None
-
-    @property
-    def is_calibrated(self) -> bool:
-        return True
-
-    def calibrate(self) -> None:
-        pass
 
     def _call(self, what: str, code, *, stop: bool = True):
         """Check an SDK return (``code`` or ``(code, value)``); on an error stop the arm and raise."""
@@ -137,9 +137,6 @@ class LHIXArm6(Robot):
             self.disconnect()
             raise
         logger.info("%s connected at %s, tip %s mm", self, self.config.ip, self._tip.round(1).tolist())
-
-    def configure(self) -> None:
-        pass
 
     def _velocity_mode(self) -> None:
         self._call("set_mode(5)", self.arm.set_mode(MODE_CARTESIAN_VELOCITY))

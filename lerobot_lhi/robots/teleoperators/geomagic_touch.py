@@ -21,7 +21,7 @@ from lerobot.teleoperators.teleoperator import Teleoperator
 from lerobot.teleoperators.utils import TeleopEvents
 
 from lerobot_lhi.operators.teleop import parse_axes
-from lerobot_lhi.robots.cartesian import VEL_KEYS
+from lerobot_lhi.robots.cartesian import VEL_KEYS, NoCalibration
 from lerobot_lhi.robots.teleoperators.config_geomagic_touch import GeomagicTouchConfig
 
 
@@ -47,7 +47,7 @@ def load_openhaptics():
     return hd, hd_callback, HapticDevice, HD_CURRENT_VELOCITY, hduVector3Dd
 
 
-class GeomagicTouch(Teleoperator):
+class GeomagicTouch(NoCalibration, Teleoperator):
     config_class = GeomagicTouchConfig
     name = "geomagic_touch"
 
@@ -72,16 +72,6 @@ class GeomagicTouch(Teleoperator):
     @property
     def is_connected(self) -> bool:
         return self.device is not None
-
-    @property
-    def is_calibrated(self) -> bool:
-        return True
-
-    def calibrate(self) -> None:
-        pass
-
-    def configure(self) -> None:
-        pass
 
     def connect(self, calibrate: bool = True) -> None:
         if self.is_connected:

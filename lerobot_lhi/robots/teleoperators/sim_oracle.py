@@ -12,11 +12,11 @@ from lerobot.teleoperators.teleoperator import Teleoperator
 from lerobot.teleoperators.utils import TeleopEvents
 
 from lerobot_lhi.operators.oracle import OracleOperator
-from lerobot_lhi.robots.cartesian import VEL_KEYS, cartesian_action_features
+from lerobot_lhi.robots.cartesian import VEL_KEYS, NoCalibration, cartesian_action_features
 from lerobot_lhi.robots.teleoperators.config_sim_oracle import LHISimOracleConfig
 
 
-class LHISimOracle(Teleoperator):
+class LHISimOracle(NoCalibration, Teleoperator):
     config_class = LHISimOracleConfig
     name = "lhi_sim_oracle"
 
@@ -39,20 +39,10 @@ class LHISimOracle(Teleoperator):
     def is_connected(self) -> bool:
         return self.robot is not None
 
-    @property
-    def is_calibrated(self) -> bool:
-        return True
-
     def connect(self, calibrate: bool = True) -> None:
         from lerobot_lhi.robots.sim_wire import connected_sim_robot
 
         self.robot = connected_sim_robot(self.config.robot_id)
-
-    def calibrate(self) -> None:
-        pass
-
-    def configure(self) -> None:
-        pass
 
     def _follow_episode(self) -> None:
         if self.robot.episode != self._episode:  # a new scene: the oracle starts over with its seed
