@@ -77,7 +77,8 @@ def record_dagger_cli(root: Path, policy_path: Path, log_path: Path, *, duration
 
     cmd = [str(Path(sys.executable).parent / "lerobot-rollout"), "--strategy.type=dagger",
            "--strategy.record_autonomous=true", "--strategy.num_episodes=1", "--strategy.smooth_handover=false",
-           "--robot.type=lhi_sim_wire", "--robot.reference_images=false", "--teleop.type=lhi_sim_oracle",
+           "--robot.type=lhi_sim_wire", "--robot.reference_images=false", "--robot.image_size=64",
+           "--teleop.type=lhi_sim_oracle",
            "--teleop.watch=false", f"--policy.path={policy_path}", "--dataset.repo_id=local/rollout_cli",
            f"--dataset.root={root}", "--dataset.single_task=insert the wire", "--dataset.push_to_hub=false",
            "--dataset.streaming_encoding=true", "--fps=20", f"--duration={duration_s}", "--device=cpu",

@@ -11,10 +11,12 @@ from lerobot.robots.config import RobotConfig
 @dataclass(kw_only=True)
 class LHISimWireConfig(RobotConfig):
     # Policy/dataset image resolution per eye (rendered at render_size, area-downsampled).
-    image_size: int = 64
+    image_size: int = 128
     render_size: int = 128
-    # curtain | sunny | cloudy | night | mixed
-    lighting: str = "curtain"
+    # lab | room (the env's conditions, see --env.condition of lerobot-lhi record).
+    condition: str = "lab"
+    # curtain | sunny | cloudy | night | mixed; unset: the condition's own.
+    lighting: str | None = None
     # Also observe the no-wire reference images (left_ref, right_ref).
     reference_images: bool = True
     # Start at p_home + p_noise (Algorithms 1-2); false: at p_home exactly (Algorithm 3).

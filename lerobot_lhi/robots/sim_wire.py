@@ -91,7 +91,8 @@ class LHISimWire(NoCalibration, Robot):
         if self.is_connected:
             raise RuntimeError(f"{self} is already connected")
         self.env = WireInsertionEnv(image_size=self.config.image_size, render_size=self.config.render_size,
-                                    lighting=self.config.lighting, reference_images=self.config.reference_images,
+                                    condition=self.config.condition, lighting=self.config.lighting,
+                                    reference_images=self.config.reference_images,
                                     timeout_steps=self.config.max_episode_steps, start_noise=self.config.start_noise)
         _CONNECTED[str(self.id)] = self
         self.new_episode()
