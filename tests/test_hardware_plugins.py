@@ -223,16 +223,17 @@ def test_touch_velocity_button_and_servo_thread(fake_sdks, monkeypatch):
     from lerobot.teleoperators.utils import TeleopEvents
 
     _, hd = fake_sdks
-    # stylus: 30 mm/s towards the user (+z) with a tremor of 1 mm/s, front button pressed after 0.2 s
-    monkeypatch.setattr(hd, "script", lambda t: ([1.0, 0.0, 30.0], 1 if t > 0.2 else 0))
-    monkeypatch.setattr(hd, "t0", time.monotonic())
+    # stylus: 30 mm/s towards the user (+z) with a tremor of 1 mm/s; the front button as the test presses it
+    buttons = {"held": 0}
+    monkeypatch.setattr(hd, "script", lambda t: ([1.0, 0.0, 30.0], buttons["held"]))
     touch = _touch(axes="-z,x,y", scale=0.5, max_speed_mm_s=12.0)
     touch.connect()
     try:
         a = touch.get_action()
         assert a == {"x.vel": -12.0, "y.vel": 0.5, "z.vel": 0.0, "button": 0.0}  # -z*0.5 = -15 -> clamp -12
         assert touch.get_teleop_events()[TeleopEvents.IS_INTERVENTION] is False
-        time.sleep(0.3)
+        buttons["held"] = 1
+        time.sleep(0.02)  # the servo thread picks it up
         assert touch.get_action()["button"] == 1.0 and touch.get_teleop_events()[TeleopEvents.IS_INTERVENTION]
         frames = hd.frames
         time.sleep(0.05)
@@ -241,6 +242,9 @@ def test_touch_velocity_button_and_servo_thread(fake_sdks, monkeypatch):
         time.sleep(0.02)
         a = touch.get_action()
         assert a["x.vel"] == a["y.vel"] == a["z.vel"] == 0.0 and a["button"] == 0.0  # deadband; button 2 not mapped
+        assert touch.get_teleop_events()[TeleopEvents.SUCCESS] is False
+        touch.config.success_button = 2
+        assert touch.get_teleop_events()[TeleopEvents.SUCCESS] is True
     finally:
         touch.disconnect()
     assert not touch.is_connected

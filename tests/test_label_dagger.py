@@ -185,3 +185,17 @@ def test_lerobot_rollout_dagger_cli_then_label(weak, tmp_path):
     assert "Robot connected: lhi_sim_wire" in log and "paused -> correcting" in log
     summary = label(LabelConfig(root=str(root)))
     assert summary.segments == 1 and 0 < summary.intervention_frames < summary.frames
+
+
+def test_image_storage_labels_match_the_recorders(tmp_path):
+    """PNG-in-parquet storage too; and the labels equal what our own LHI recorder writes for the same c_t."""
+    from policy_fixtures import make_dataset
+
+    labels = (F.INTERVENTION_LABEL, F.RECOVERY_STEPS, F.POLICY_ACTION, F.EXECUTED_ACTION, F.NOISE_ANGLES)
+    ours = make_dataset(tmp_path / "ours", n_episodes=3, ep_len=10, lhi=True, seed=4)
+    bare = make_dataset(tmp_path / "bare", n_episodes=3, ep_len=10, lhi=True, seed=4, drop=labels)
+    label(LabelConfig(root=str(bare.root)))
+    a, b = _load(ours.root), _load(bare.root)
+    for key in (F.INTERVENTION_LABEL, F.RECOVERY_STEPS):
+        np.testing.assert_array_equal(_col(a, key), _col(b, key), err_msg=key)
+    np.testing.assert_array_equal(b[5]["observation.images.left"], a[5]["observation.images.left"])

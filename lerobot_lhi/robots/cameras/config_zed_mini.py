@@ -24,8 +24,9 @@ class ZedMiniCameraConfig(CameraConfig):
     # Region of interest [x, y, width, height] in rectified left-eye pixels; the same rows and columns are cut
     # from the right eye (rectified rows align, so the wire's parallax stays in x). Empty: the whole image.
     roi: list[int] = field(default_factory=list)
-    # Side of the square images handed out (the ROI area-resized to it); 0: the ROI's own size.
-    output_size: int = 64
+    # Side of the square images handed out (the ROI area-resized to it; 128 like the sim's default); 0: the ROI's
+    # own size.
+    output_size: int = 128
     # Frames read and dropped at connect (exposure settling).
     warmup_frames: int = 5
 

@@ -23,9 +23,15 @@ class GeomagicTouchConfig(TeleoperatorConfig):
     max_speed_mm_s: float = 20.0
     # The stylus button that is the intervention switch: 1 (front, dark grey) or 2 (rear, light grey).
     intervention_button: int = 1
+    # A button that ends the episode as a success (TeleopEvents.SUCCESS: the operator saw the wire go in); unset:
+    # episodes end by position or time and count as not successful.
+    success_button: int | None = None
     # The device's servo loop must have updated the state within this many seconds, else get_action raises.
     stale_s: float = 0.2
 
     def __post_init__(self) -> None:
-        if self.intervention_button not in (1, 2):
-            raise ValueError(f"geomagic_touch intervention_button must be 1 or 2, got {self.intervention_button}")
+        if self.intervention_button not in (1, 2) or self.success_button not in (None, 1, 2):
+            raise ValueError(f"geomagic_touch buttons are 1 or 2, got intervention_button={self.intervention_button}, "
+                             f"success_button={self.success_button}")
+        if self.success_button == self.intervention_button:
+            raise ValueError("geomagic_touch success_button and intervention_button must differ")

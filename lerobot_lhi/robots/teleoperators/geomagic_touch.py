@@ -3,7 +3,8 @@
 The command is the stylus *velocity* (the driver's filtered ``HD_CURRENT_VELOCITY``, mm/s), mapped to the robot
 base axes (``axes``), scaled, dead-banded and clamped: ``{x,y,z}.vel`` in mm/s. The chosen stylus button is the
 intervention switch (Algorithm 2's b_t): ``TeleopEvents.IS_INTERVENTION`` while held, also in the action as
-``button`` (for ``--robot_loop.intervention_key=button``).
+``button`` (for ``--robot_loop.intervention_key=button``); ``success_button``, when set, reports
+``TeleopEvents.SUCCESS`` (the operator ends the episode as a success).
 
 OpenHaptics reads the device in its own servo thread (about 1 kHz, :meth:`_servo`); it writes the latest state
 under a lock and :meth:`get_action` reads a consistent copy from the control thread, refusing a state older
@@ -113,8 +114,10 @@ class GeomagicTouch(NoCalibration, Teleoperator):
             raise RuntimeError(f"geomagic_touch: the device state is {age:.2f} s old (servo loop stalled)")
         return velocity, buttons
 
-    def pressed(self, buttons: int) -> bool:
-        return bool(buttons & (1 << (self.config.intervention_button - 1)))
+    def pressed(self, buttons: int, button: int | None = None) -> bool:
+        """Whether ``button`` (default: the intervention button) is held in the ``buttons`` bit mask."""
+        button = self.config.intervention_button if button is None else button
+        return bool(buttons & (1 << (button - 1)))
 
     def get_action(self) -> dict:
         stylus, buttons = self._state()
@@ -127,8 +130,9 @@ class GeomagicTouch(NoCalibration, Teleoperator):
 
     def get_teleop_events(self) -> dict:
         _, buttons = self._state()
+        success = self.config.success_button is not None and self.pressed(buttons, self.config.success_button)
         return {TeleopEvents.IS_INTERVENTION: self.pressed(buttons), TeleopEvents.TERMINATE_EPISODE: False,
-                TeleopEvents.SUCCESS: False, TeleopEvents.RERECORD_EPISODE: False}
+                TeleopEvents.SUCCESS: success, TeleopEvents.RERECORD_EPISODE: False}
 
     def send_feedback(self, feedback: dict) -> None:
         pass
