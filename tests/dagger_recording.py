@@ -28,13 +28,15 @@ def record_dagger(root: Path, policy_path: Path, *, record_autonomous: bool = Tr
     from lerobot.rollout import RolloutConfig, build_rollout_context, create_strategy
     from lerobot.rollout.configs import DAggerStrategyConfig
 
+    from lerobot_lhi.env.lerobot_env import WireInsertionEnvConfig
     from lerobot_lhi.robots.config_sim_wire import LHISimWireConfig
     from lerobot_lhi.robots.teleoperators.config_sim_oracle import LHISimOracleConfig
 
     policy = PreTrainedConfig.from_pretrained(policy_path)
     policy.pretrained_path = policy_path
     cfg = RolloutConfig(
-        robot=LHISimWireConfig(id="dagger_test", image_size=image_size, reference_images=False),
+        robot=LHISimWireConfig(id="dagger_test", env=WireInsertionEnvConfig(image_size=image_size,
+                                                                          reference_images=False)),
         teleop=LHISimOracleConfig(watch=False),
         policy=policy,
         strategy=DAggerStrategyConfig(num_episodes=num_episodes, record_autonomous=record_autonomous,
@@ -77,7 +79,7 @@ def record_dagger_cli(root: Path, policy_path: Path, log_path: Path, *, duration
 
     cmd = [str(Path(sys.executable).parent / "lerobot-rollout"), "--strategy.type=dagger",
            "--strategy.record_autonomous=true", "--strategy.num_episodes=1", "--strategy.smooth_handover=false",
-           "--robot.type=lhi_sim_wire", "--robot.reference_images=false", "--robot.image_size=64",
+           "--robot.type=lhi_sim_wire", "--robot.env.reference_images=false", "--robot.env.image_size=64",
            "--teleop.type=lhi_sim_oracle",
            "--teleop.watch=false", f"--policy.path={policy_path}", "--dataset.repo_id=local/rollout_cli",
            f"--dataset.root={root}", "--dataset.single_task=insert the wire", "--dataset.push_to_hub=false",

@@ -51,7 +51,7 @@ def test_manual_on_the_sim_robot_is_the_env_recording(tmp_path):
     env = record_main(["--mode=manual", "--oracle_human_like=false", "--env.reference_images=true",
                        "--env.image_size=64", f"--dataset.root={tmp_path / 'env'}", *COMMON])
     rob = record_main(["--mode=manual", "--robot.type=lhi_sim_wire", "--teleop.type=lhi_sim_oracle",
-                       "--teleop.watch=false", "--robot.image_size=64", f"--dataset.root={tmp_path / 'robot'}",
+                       "--teleop.watch=false", "--robot.env.image_size=64", f"--dataset.root={tmp_path / 'robot'}",
                        *COMMON])
     assert rob.episodes == env.episodes == 2 and rob.frames == env.frames and rob.successes == env.successes
     assert env.noise_events > 0 and rob.noise_events == env.noise_events  # Algorithm 1's noise, same draws
@@ -66,8 +66,8 @@ def test_lhi_on_the_sim_robot_is_the_env_recording(tmp_path, weak):
     common = ["--mode=lhi", f"--policy.path={weak}", *COMMON]
     env = record_main([*common, "--lhi_trigger=imminent", "--env.reference_images=false",
                        "--env.image_size=64", "--env.max_episode_steps=40", f"--dataset.root={tmp_path / 'env'}"])
-    rob = record_main([*common, "--robot.type=lhi_sim_wire", "--robot.reference_images=false",
-                       "--robot.image_size=64", "--robot.max_episode_steps=40", "--teleop.type=lhi_sim_oracle",
+    rob = record_main([*common, "--robot.type=lhi_sim_wire", "--robot.env.reference_images=false",
+                       "--robot.env.image_size=64", "--robot.env.episode_length=40", "--teleop.type=lhi_sim_oracle",
                        f"--dataset.root={tmp_path / 'robot'}"])
     assert rob.interventions == env.interventions > 0 and rob.intervention_frames == env.intervention_frames
     _assert_same(tmp_path / "env", tmp_path / "robot")
@@ -87,8 +87,9 @@ def test_robot_path_errors_before_writing(tmp_path, weak):
                      f"--dataset.root={root}"])
     with pytest.raises(SystemExit, match="intervention_key"):
         record_main(["--mode=lhi", f"--policy.path={weak}", "--robot.type=lhi_sim_wire",
-                     "--robot.reference_images=false", "--robot.image_size=64",
-                     "--teleop.type=lhi_sim_oracle", "--robot_loop.intervention_key=button", "--episodes=1", f"--dataset.root={root}"])
+                     "--robot.env.reference_images=false", "--robot.env.image_size=64",
+                     "--teleop.type=lhi_sim_oracle", "--robot_loop.intervention_key=button", "--episodes=1",
+                     f"--dataset.root={root}"])
     assert not root.exists()
 
 
@@ -97,10 +98,12 @@ def test_sim_robot_under_lerobot_factories():
     from lerobot.teleoperators import make_teleoperator_from_config
     from lerobot.teleoperators.utils import TeleopEvents
 
+    from lerobot_lhi.env.lerobot_env import WireInsertionEnvConfig
     from lerobot_lhi.robots.config_sim_wire import LHISimWireConfig
     from lerobot_lhi.robots.teleoperators.config_sim_oracle import LHISimOracleConfig
 
-    robot = make_robot_from_config(LHISimWireConfig(id="factories", image_size=64, reference_images=False, seed=3))
+    scene = WireInsertionEnvConfig(image_size=64, reference_images=False)
+    robot = make_robot_from_config(LHISimWireConfig(id="factories", env=scene, seed=3))
     with pytest.raises(RuntimeError, match="not connected"):
         robot.get_observation()
     robot.connect()
@@ -137,8 +140,8 @@ def test_sim_robot_under_lerobot_factories():
 def test_record_train_then_lerobot_rollout_with_our_policy(tmp_path):
     """The whole robot path without hardware: record on the sim robot, train stage 1, deploy with lerobot-rollout."""
     data = tmp_path / "manual"
-    record_main(["--mode=manual", "--robot.type=lhi_sim_wire", "--robot.reference_images=false",
-                 "--robot.image_size=64", "--teleop.type=lhi_sim_oracle", "--teleop.watch=false", "--episodes=3",
+    record_main(["--mode=manual", "--robot.type=lhi_sim_wire", "--robot.env.reference_images=false",
+                 "--robot.env.image_size=64", "--teleop.type=lhi_sim_oracle", "--teleop.watch=false", "--episodes=3",
                  "--progress=false", f"--dataset.root={data}"])
     env = dict(os.environ, HF_LEROBOT_HOME=str(tmp_path / "hfl"), HF_HUB_OFFLINE="1", WANDB_MODE="disabled")
     r = subprocess.run([str(BIN / "lerobot-train"), "--policy.type=lhi", "--policy.stage=insertion",
@@ -149,7 +152,7 @@ def test_record_train_then_lerobot_rollout_with_our_policy(tmp_path):
                        timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     r = subprocess.run([str(BIN / "lerobot-rollout"), "--strategy.type=base", "--robot.type=lhi_sim_wire",
-                        "--robot.reference_images=false", "--robot.image_size=64",
+                        "--robot.env.reference_images=false", "--robot.env.image_size=64",
                         f"--policy.path={tmp_path / 's1/checkpoints/last/pretrained_model'}", "--fps=20",
                         "--duration=3", "--device=cpu", "--play_sounds=false"], capture_output=True, text=True,
                        cwd=REPO, env=env, timeout=600)

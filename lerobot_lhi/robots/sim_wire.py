@@ -64,11 +64,11 @@ class LHISimWire(NoCalibration, Robot):
 
     @property
     def cameras_names(self) -> tuple[str, ...]:
-        return ("left", "right") + (("left_ref", "right_ref") if self.config.reference_images else ())
+        return ("left", "right") + (("left_ref", "right_ref") if self.config.env.reference_images else ())
 
     @property
     def observation_features(self) -> dict:
-        img = (self.config.image_size, self.config.image_size, 3)
+        img = (self.config.env.image_size, self.config.env.image_size, 3)
         return {**cartesian_state_features(), **{c: img for c in self.cameras_names}}
 
     @property
@@ -90,10 +90,9 @@ class LHISimWire(NoCalibration, Robot):
 
         if self.is_connected:
             raise RuntimeError(f"{self} is already connected")
-        self.env = WireInsertionEnv(image_size=self.config.image_size, render_size=self.config.render_size,
-                                    condition=self.config.condition, lighting=self.config.lighting,
-                                    reference_images=self.config.reference_images,
-                                    timeout_steps=self.config.max_episode_steps, start_noise=self.config.start_noise)
+        kwargs = dict(self.config.env.gym_kwargs)
+        kwargs.pop("max_episode_steps")  # gym.make's TimeLimit; the env itself times out at timeout_steps
+        self.env = WireInsertionEnv(**kwargs)
         _CONNECTED[str(self.id)] = self
         self.new_episode()
 
