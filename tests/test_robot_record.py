@@ -4,6 +4,7 @@ factories; and (slow) record -> lerobot-train -> lerobot-rollout with our policy
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -52,7 +53,8 @@ def test_manual_on_the_sim_robot_is_the_env_recording(tmp_path):
                        "--env.image_size=64", f"--dataset.root={tmp_path / 'env'}", *COMMON])
     rob = record_main(["--mode=manual", "--robot.type=lhi_sim_wire", "--teleop.type=lhi_sim_oracle",
                        "--teleop.watch=false", "--robot.env.image_size=64", f"--dataset.root={tmp_path / 'robot'}",
-                       *COMMON])
+                       f"--summary_path={tmp_path / 'summary.json'}", *COMMON])
+    assert json.loads((tmp_path / "summary.json").read_text())["frames"] == rob.frames
     assert rob.episodes == env.episodes == 2 and rob.frames == env.frames and rob.successes == env.successes
     assert env.noise_events > 0 and rob.noise_events == env.noise_events  # Algorithm 1's noise, same draws
     _assert_same(tmp_path / "env", tmp_path / "robot")

@@ -27,9 +27,8 @@ import draccus
 
 from lerobot_lhi.operators.noise import NoiseConfig, RotationNoise
 from lerobot_lhi.recording import features as F
-from lerobot_lhi.recording.writer import DatasetRecorder, RecordingError
-
 from lerobot_lhi.recording.robot_record import RobotLoopOptions
+from lerobot_lhi.recording.writer import DatasetRecorder, RecordingError
 
 try:  # register LeRobot's Cartesian-delta teleoperators as --teleop.type choices
     from lerobot.robots.config import RobotConfig

@@ -27,9 +27,11 @@ operator's ``SUCCESS`` event on hardware.
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -276,4 +278,12 @@ def record_on_robot(cfg, command: str | None = None):
     summary.frames_per_s = summary.frames / summary.wall_s if summary.wall_s > 0 else 0.0
     if rec is not None:
         summary.dataset_episodes, summary.dataset_frames = rec.num_episodes, rec.num_frames
+    if cfg.summary_path:
+        Path(cfg.summary_path).parent.mkdir(parents=True, exist_ok=True)
+        Path(cfg.summary_path).write_text(json.dumps(dataclasses.asdict(summary), indent=2))
+    if cfg.dataset.push_to_hub and not summary.interrupted:
+        from lerobot_lhi.recording.hub import push_dataset
+
+        push_dataset(root, cfg.dataset.repo_id, mode=cfg.mode, private=cfg.dataset.private, tags=cfg.dataset.tags,
+                     license=cfg.dataset.license, record_config=cfg)
     return summary
