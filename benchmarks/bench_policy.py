@@ -6,7 +6,7 @@ path, and the learning-rate measurement behind LHIConfig's defaults.
     .venv/bin/python benchmarks/bench_policy.py --only latency  # one section: latency | train | data | lr
 
 Latency: one ``select_action`` (Algorithm 3 with all heads) at batch 1, one thread, the same inputs for every
-model (two 64x64 cameras + a 3-D state, like the env), median of N calls, policy only and with the pre/post
+model (two cameras at each --sizes resolution + a 3-D state, like the env), median of N calls, policy only and with the pre/post
 processors. ACT/Diffusion get their default configs (no pretrained weights: same compute) and the pipeline's small
 "peer" configs; for chunking policies both the closed-loop cost (a new chunk every step) and the amortised cost
 (lerobot's action queue) are printed.
@@ -37,8 +37,14 @@ sys.path.insert(0, str(REPO / "tests"))
 from lerobot_lhi.policy.configuration_lhi import LEFT, LEFT_REF, RIGHT, RIGHT_REF, LHIConfig  # noqa: E402
 from lerobot_lhi.policy.modeling_lhi import LHIPolicy  # noqa: E402
 
-SIZE = 64
+SIZE = 128  # per eye; --sizes runs the latency and training sections at each size
 IMG = PolicyFeature(type=FeatureType.VISUAL, shape=(3, SIZE, SIZE))
+
+
+def set_size(size: int) -> None:
+    """Every section reads the image size from these module globals."""
+    global SIZE, IMG
+    SIZE, IMG = size, PolicyFeature(type=FeatureType.VISUAL, shape=(3, size, size))
 STATE = PolicyFeature(type=FeatureType.STATE, shape=(3,))
 ACT_F = {"action": PolicyFeature(type=FeatureType.ACTION, shape=(3,))}
 
@@ -403,16 +409,21 @@ def main():
     ap.add_argument("--lr-steps", type=int, nargs=2, default=[150, 300])
     ap.add_argument("--json", type=str, default=None, help="write the results here")
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="thread counts for the training bench")
+    ap.add_argument("--sizes", type=int, nargs="+", default=[64, 96, 128],
+                    help="images per eye (px) for the latency and training sections")
     a = ap.parse_args()
     print(f"torch {torch.__version__}, {os.cpu_count()} cpus, OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}, "
           f"load {os.getloadavg()[0]:.2f}", flush=True)
     res = {}
     global THREADS
     THREADS = tuple(a.threads)
-    if a.only in (None, "latency"):
-        res["latency"] = bench_latency(a.n, not a.with_diffusion_default)
-    if a.only in (None, "train"):
-        res["train"] = bench_train(a.batch_size, max(5, a.n // 5))
+    for size in a.sizes:
+        set_size(size)
+        print(f"\n=== {size}x{size} per eye ===", flush=True)
+        if a.only in (None, "latency"):
+            res.setdefault("latency", {})[size] = bench_latency(a.n, not a.with_diffusion_default)
+        if a.only in (None, "train"):
+            res.setdefault("train", {})[size] = bench_train(a.batch_size, max(5, a.n // 5))
     if a.only in (None, "data"):
         res["data"] = bench_data(200)
     if a.only in (None, "e2e"):
