@@ -91,9 +91,39 @@ def test_adapter_rejects_non_cartesian_teleop():
 
 def test_stereo_preview_compose():
     px = {k: np.full((8, 8, 3), i, np.uint8) for i, k in enumerate(["left", "right", "left_ref", "right_ref"])}
-    img = T.StereoPreview.compose(px, scale=2)
+    pair = np.concatenate([px["left"], px["right"]], axis=1)
+    refs = np.concatenate([px["left_ref"], px["right_ref"]], axis=1)
+    img = T.StereoPreview.compose(pair, refs, scale=2)
     assert img.shape == (32, 32, 3)
     assert img[0, 0, 0] == 0 and img[0, -1, 0] == 1 and img[-1, 0, 0] == 2  # left | right over the refs
+    cue = T.Cue(0.5, np.array([-10.0, 0, 0]), lhi=True, pressed=True, press_steps=3)
+    assert "recovery step 3" in cue.text()
+    banner = T.StereoPreview.compose(pair, None, scale=2, cue=cue)
+    assert banner.shape == (T.StereoPreview.BANNER_PX + 16, 32, 3)
+    assert tuple(banner[10, 8]) == (200, 30, 30)  # red while the button is held
+    released = T.StereoPreview.compose(pair, None, scale=2, cue=T.Cue(0.5, np.zeros(3), lhi=True, presses=1,
+                                                                     recovery_frames=3))
+    assert tuple(released[10, 8]) == (40, 40, 40)
+
+
+@pytest.mark.parametrize("teleop_type, package, extra", [("keyboard_ee", "pynput", "keyboard"),
+                                                         ("gamepad", "pygame", "gamepad")])
+def test_missing_teleop_package_is_one_line_naming_the_extra(tmp_path, monkeypatch, teleop_type, package, extra):
+    """A fresh install without the teleoperator's package: LeRobot's own check fails, we print one line."""
+    from lerobot.utils import import_utils
+
+    from lerobot_lhi.recording import record as R
+
+    monkeypatch.setitem(import_utils._require_package_cache, package, False)  # as if not installed
+    monkeypatch.setattr(T, "has_display", lambda: True)
+    root = tmp_path / "never"
+    with pytest.raises(SystemExit) as e:
+        R.main(["--mode=manual", "--operator=human", f"--teleop.type={teleop_type}", f"--dataset.root={root}",
+                "--progress=false"])
+    msg = str(e.value)
+    assert msg.startswith(f"lerobot-lhi record: error: --teleop.type={teleop_type} needs {package}")
+    assert f"pip install 'lerobot_policy_lhi[{extra}]'" in msg and "\n" not in msg
+    assert not root.exists()
 
 
 def test_human_mode_without_display_is_a_clear_error(tmp_path, monkeypatch):

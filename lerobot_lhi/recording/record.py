@@ -131,8 +131,10 @@ class RecordConfig:
     # Human operator: which teleop delta drives world x,y,z, e.g. "-y,x,z" (default: that for keyboard_ee, so the
     # up arrow inserts; "x,y,z" for other teleoperators).
     teleop_axes: str | None = None
-    # Human operator: show the side-by-side stereo preview window.
+    # Human operator: show the side-by-side stereo preview window (the crops at the env's render size).
     preview: bool = True
+    # Human operator: also show the no-wire reference pair in the preview, below the live pair.
+    preview_reference: bool = False
     # Human operator: run the sim at wall-clock speed (the control rate); false = as fast as possible.
     realtime: bool = True
     # Write the end summary as JSON here too.
@@ -185,7 +187,8 @@ def make_operator(cfg: RecordConfig):
         if cfg.teleop is None:
             raise RecordingError("--operator=human needs a teleoperator: --teleop.type=keyboard_ee (or gamepad, ...)")
         return make_teleop_operator(cfg.teleop, speed_mm_s=cfg.teleop_speed, preview=cfg.preview,
-                                    realtime_hz=20.0 if cfg.realtime else None, axes=cfg.teleop_axes)
+                                    realtime_hz=20.0 if cfg.realtime else None, axes=cfg.teleop_axes,
+                                    lhi=cfg.mode == "lhi", preview_reference=cfg.preview_reference)
     if cfg.mode == "manual":
         from lerobot_lhi.operators.oracle import OracleOperator
 
@@ -216,6 +219,8 @@ class Summary:
     cpu_s: float = 0.0  # process CPU time over the same span (all threads)
     frames_per_s: float = 0.0
     interrupted: bool = False
+    # human operator at wall-clock speed: the control loop's rate, late frames, work per frame (ControlClock)
+    pacing: dict | None = None
     # one dict per recorded episode: dataset episode index, seed, frames, success, failure, patterns seen,
     # interventions, noise (--summary_path keeps them)
     per_episode: list = field(default_factory=list)
@@ -253,6 +258,11 @@ class Summary:
                          f"({self.intervention_frames / max(1, self.frames):.1%}), in {self.episodes_with_intervention} episodes")
         else:
             lines.append(f"  noisy episodes {self.noisy_episodes}, triangular noise events {self.noise_events}")
+        if self.pacing:
+            p = self.pacing
+            lines.append(f"  control loop {p['hz']:.0f} Hz: {p['late_frames']}/{p['frames']} frames late "
+                         f"(> {p['late_tolerance_ms']} ms past their tick, worst {p['worst_late_ms']} ms); "
+                         f"work per frame median {p['work_ms_median']} ms, max {p['work_ms_max']} ms")
         return "\n".join(lines)
 
 
@@ -298,6 +308,8 @@ def record(cfg: RecordConfig, command: str | None = None) -> Summary:
         weak = WeakPolicy(cfg.policy.path, cfg.env.image_size, cams, device=cfg.policy.device)
     operator = make_operator(cfg)
     env = make_env(cfg)
+    if cfg.operator == "human":
+        operator.attach_env(env)  # the preview shows the render-size crops
     import datasets
 
     datasets.disable_progress_bars()
@@ -353,6 +365,8 @@ def record(cfg: RecordConfig, command: str | None = None) -> Summary:
     summary.cpu_s = time.process_time() - c0
     summary.frames_per_s = summary.frames / summary.wall_s if summary.wall_s > 0 else 0.0
     summary.dataset_episodes, summary.dataset_frames = rec.num_episodes, rec.num_frames
+    if cfg.operator == "human":
+        summary.pacing = operator.pacing_report()
     if cfg.summary_path:
         Path(cfg.summary_path).parent.mkdir(parents=True, exist_ok=True)
         Path(cfg.summary_path).write_text(json.dumps(asdict(summary), indent=2))
@@ -375,9 +389,9 @@ def main(argv: list[str] | None = None) -> Summary | None:
     except RecordingError as e:
         sys.exit(f"lerobot-lhi record: error: {e}")
     except Exception as e:  # noqa: BLE001
-        from lerobot_lhi.operators.teleop import NoDisplayError
+        from lerobot_lhi.operators.teleop import TeleopSetupError
 
-        if isinstance(e, NoDisplayError):
+        if isinstance(e, TeleopSetupError):
             sys.exit(f"lerobot-lhi record: error: {e}")
         raise
     print(summary.text())

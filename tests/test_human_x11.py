@@ -1,0 +1,135 @@
+"""A person at the keyboard, for real: ``lerobot-lhi record --operator=human --teleop.type=keyboard_ee`` on an X
+server (Xvfb), its keys pressed with xdotool (XTEST events, which pynput receives as a keyboard's)."""
+
+import importlib.util
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from lerobot_lhi.recording import features as F
+
+WINDOW = "lerobot-lhi: operator view"
+SPEED = 10.0  # mm/s, --teleop_speed's default
+DT = 0.05  # s per control step (20 Hz)
+# keyboard_ee in LHI mode: a held movement key is the intervention button, the arrows drive while it is held
+PRESSES = (("Up", 0.8, [SPEED, 0, 0]), ("Left", 0.5, [0, SPEED, 0]), ("Down", 0.6, [-SPEED, 0, 0]))
+
+
+@pytest.fixture(scope="module")
+def x_display():
+    missing = [t for t in ("Xvfb", "xdotool") if shutil.which(t) is None]
+    if missing:
+        pytest.skip(f"no X server for the keyboard test: {' and '.join(missing)} not found "
+                    "(Debian: apt-get install xvfb xdotool; .ci/run installs them)")
+    if importlib.util.find_spec("pynput") is None:
+        pytest.skip("LeRobot's keyboard teleoperator needs pynput: pip install -e '.[keyboard]'")
+    read, write = os.pipe()
+    xvfb = subprocess.Popen(["Xvfb", "-displayfd", str(write), "-screen", "0", "1280x1024x24", "-nolisten", "tcp"],
+                            pass_fds=(write,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    os.close(write)
+    with os.fdopen(read) as f:
+        number = f.readline().strip()  # Xvfb writes its display number once it accepts clients
+    if not number:
+        xvfb.kill()
+        pytest.skip("Xvfb did not start")
+    yield f":{number}"
+    xvfb.terminate()
+    xvfb.wait(10)
+
+
+def _xdotool(display: str, *args: str) -> str:
+    return subprocess.run(["xdotool", *args], env={**os.environ, "DISPLAY": display}, check=True, timeout=120,
+                          capture_output=True, text=True).stdout
+
+
+def _lerobot_lhi() -> list[str]:
+    script = Path(sys.executable).with_name("lerobot-lhi")  # the console script of this interpreter's env
+    return [str(script)] if script.exists() else [sys.executable, "-m", "lerobot_lhi.cli"]
+
+
+def test_keyboard_drives_the_sim_and_labels_interventions(x_display, tmp_path):
+    from PIL import ImageGrab
+
+    from lerobot_lhi.recording.lhi import save_untrained_act
+
+    weak = save_untrained_act(tmp_path / "weak", 64)
+    root, summary_path = tmp_path / "ds", tmp_path / "summary.json"
+    cmd = [*_lerobot_lhi(), "record", "--mode=lhi", "--operator=human", "--teleop.type=keyboard_ee",
+           f"--policy.path={weak}", "--episodes=1", "--env.max_episode_steps=110", f"--dataset.root={root}",
+           "--dataset.storage=image", f"--summary_path={summary_path}", "--progress=false", "--preview_reference=true"]
+    proc = subprocess.Popen(cmd, env={**os.environ, "DISPLAY": x_display}, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    try:
+        window = _xdotool(x_display, "search", "--sync", "--name", WINDOW).split()[0]  # opens at the episode start
+        time.sleep(0.3)
+        for key, hold, _ in PRESSES:
+            _xdotool(x_display, "keydown", key)
+            time.sleep(hold)
+            if key == "Down":  # the preview while the button is held
+                shot = np.asarray(ImageGrab.grab(xdisplay=x_display).convert("RGB"))
+                geometry = dict(line.split("=") for line in _xdotool(x_display, "getwindowgeometry", "--shell",
+                                                                     window).split())
+            _xdotool(x_display, "keyup", key)
+            time.sleep(0.4)
+        out, _ = proc.communicate(timeout=180)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, out
+    summary = json.loads(summary_path.read_text())
+
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ds = LeRobotDataset("local/x", root=root)
+    assert ds.num_episodes == 1 and ds.num_frames == summary["frames"]
+    left = ds[0][F.IMAGE_PREFIX + "left"]
+    assert tuple(left.shape) == (3, 64, 64) and float(left.std()) > 0  # what the policy sees, not the preview
+    df = ds.hf_dataset.with_format("numpy")
+    state, action = np.stack(df[F.STATE]), np.stack(df[F.ACTION])
+    executed = np.stack(df[F.EXECUTED_ACTION])
+    c = np.stack(df[F.INTERVENTION_LABEL]).reshape(-1)
+    steps = np.stack(df[F.RECOVERY_STEPS]).reshape(-1)
+
+    # one intervention segment per key press, in order, each driving the tip the way its key says
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], c, [0]])))
+    segments = list(zip(edges[::2], edges[1::2]))
+    assert len(segments) == len(PRESSES), (segments, out)
+    assert summary["interventions"] == len(PRESSES) and summary["intervention_frames"] == int(c.sum())
+    for (start, end), (key, hold, v) in zip(segments, PRESSES):
+        n = end - start
+        assert 0.5 * hold / DT <= n <= hold / DT + 4, (key, n)  # the held time at ~20 Hz
+        np.testing.assert_allclose(action[start:end], np.tile(v, (n, 1)), err_msg=key)
+        np.testing.assert_allclose(executed[start:end], action[start:end], err_msg=key)  # the person drives
+        np.testing.assert_allclose(state[end] - state[start], np.asarray(v) * DT * n, atol=1e-3, err_msg=key)
+        np.testing.assert_array_equal(steps[start:end], np.arange(n, 0, -1))  # recovery steps n, n-1, ..., 1
+    assert (steps[c == 0] == 0).all()
+
+    # the summary says how well the loop kept 20 Hz (how well depends on the machine's load: not asserted)
+    pacing = summary["pacing"]
+    assert pacing["hz"] == 20 and pacing["frames"] == summary["frames"] and 0 <= pacing["late_frames"] <= pacing["frames"]
+    assert f"control loop 20 Hz: {pacing['late_frames']}/{pacing['frames']} frames late" in out
+
+    # the preview: red banner while pressed, both eyes at the render size (128 px) zoomed 3x, no-wire pair below
+    x, y, w, h = (int(geometry[k]) for k in ("X", "Y", "WIDTH", "HEIGHT"))
+    view = shot[y:y + h, x:x + w].astype(int)
+    assert (w, h) == (2 * 128 * 3, 26 + 2 * 128 * 3)
+    banner = view[5:20, 10:-10]
+    assert (np.abs(banner - [200, 30, 30]).sum(-1) < 30).mean() > 0.5
+    # 3x nearest zoom of the 128 px render: each aligned 3x3 block is one pixel (inside the red frame, from 6 px in)
+    live = view[26 + 6:26 + 384 - 6, 6:-6]
+    blocks = live.reshape(live.shape[0] // 3, 3, live.shape[1] // 3, 3, 3)
+    assert (blocks.max(axis=(1, 3)) == blocks.min(axis=(1, 3))).all()
+    px = blocks[:, 0, :, 0]  # the render-size image back
+    assert px.std() > 5
+    assert (px[0::2] != px[1::2]).any(axis=(1, 2)).mean() > 0.5  # neighbouring rows differ: not a 64 px upscale
+    from PIL import Image
+
+    Image.fromarray(view.astype(np.uint8)).save(tmp_path / "operator_preview.png")
