@@ -133,3 +133,47 @@ def test_keyboard_drives_the_sim_and_labels_interventions(x_display, tmp_path):
     from PIL import Image
 
     Image.fromarray(view.astype(np.uint8)).save(tmp_path / "operator_preview.png")
+
+
+def test_viewer_opens_framed_on_the_hole_and_wire(x_display):
+    from PIL import ImageGrab
+
+    proc = subprocess.Popen([*_lerobot_lhi(), "render", "--viewer=true"], env={**os.environ, "DISPLAY": x_display},
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        window = _xdotool(x_display, "search", "--sync", "--name", "MuJoCo").split()[0]
+        time.sleep(2.0)  # a few frames drawn
+        assert proc.poll() is None, proc.communicate()[0]
+        geometry = dict(line.split("=") for line in _xdotool(x_display, "getwindowgeometry", "--shell", window).split())
+        shot = np.asarray(ImageGrab.grab(xdisplay=x_display).convert("RGB")).astype(int)
+    finally:
+        proc.terminate()
+        proc.wait(30)
+    x, y, w, h = (int(geometry[k]) for k in ("X", "Y", "WIDTH", "HEIGHT"))
+    view = shot[y:y + h, x + w // 3:x + w]  # right of the viewer's left panel
+    r, g, b = view[..., 0], view[..., 1], view[..., 2]
+    block = (g > r + 30) & (g > b + 20)  # the green terminal block
+    wire = (r > g + 40) & (r > b + 60)  # the orange wire
+    # framed: the block fills a good part of the view (with the model's default free camera: < 0.01 %)
+    assert block.mean() > 0.04, block.mean()
+    assert wire.sum() > 200
+
+
+@pytest.mark.parametrize("camera", ["free", "left", "right"])
+def test_viewer_camera_choices(camera):
+    import mujoco
+
+    from lerobot_lhi.env.render import VIEWER_DISTANCE_M, frame_viewer_camera
+    from lerobot_lhi.scene.cameras import RIG_TARGET
+    from lerobot_lhi.scene.world import WireWorld
+
+    model, cam = WireWorld().model, mujoco.MjvCamera()
+    frame_viewer_camera(cam, model, camera)
+    if camera == "free":
+        assert cam.type == mujoco.mjtCamera.mjCAMERA_FREE and cam.distance == VIEWER_DISTANCE_M
+        np.testing.assert_allclose(cam.lookat, RIG_TARGET)
+        assert cam.elevation < 0  # from above, as the stereo rig looks
+    else:
+        assert cam.type == mujoco.mjtCamera.mjCAMERA_FIXED and cam.fixedcamid == model.camera(camera).id
+    with pytest.raises(ValueError, match="viewer_camera"):
+        frame_viewer_camera(cam, model, "top")

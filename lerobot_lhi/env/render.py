@@ -2,13 +2,15 @@
 in the HMD (left | right, optionally the no-wire reference pair below).
 
     lerobot-lhi render --output=outputs/render/episode.mp4 --seed=0 --lighting=sunny --operator=lhi
-    lerobot-lhi render --viewer=true        # open the interactive MuJoCo viewer instead (needs a display)
+    lerobot-lhi render --viewer=true        # the MuJoCo viewer on the same episode, live (needs a display)
+    lerobot-lhi render --viewer=true --viewer_camera=left    # ... through the left stereo eye
 """
 
 from __future__ import annotations
 
 import os
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -16,6 +18,10 @@ import draccus
 import numpy as np
 
 OPERATORS = ("oracle", "human_like", "blind", "lhi")
+VIEWER_CAMERAS = ("free", "left", "right")
+# the viewer's free camera: a ~4 cm field of view on the hole and the wire's approach (the model's default free
+# camera, from 1.5 model extents off the model's centre, shows the 1.8 mm hole as a speck)
+VIEWER_DISTANCE_M = 0.05
 
 
 @dataclass
@@ -34,8 +40,11 @@ class RenderConfig:
     size: int = 256
     # add the no-wire reference pair (L^-1, R^-1) as a second row
     reference_images: bool = False
-    # open the MuJoCo viewer on the scene instead of writing a video
+    # open the MuJoCo viewer on the scene instead of writing a video: the episode plays live, in a loop
     viewer: bool = False
+    # the viewer's camera: free (framed on the hole and wire; drag to orbit) | left | right (a stereo eye);
+    # in the viewer, [ and ] cycle through the cameras, Esc returns to the free one
+    viewer_camera: str = "free"
 
 
 def _label(frame: np.ndarray, text: str) -> np.ndarray:
@@ -60,6 +69,16 @@ def write_mp4(frames: list[np.ndarray], path: Path, fps: int) -> None:
         container.mux(stream.encode())
 
 
+def _driver(cfg: RenderConfig):
+    """The operator that drives the episode (for ``lhi``: the weak stand-in, which the watching oracle corrects)."""
+    from lerobot_lhi.operators.oracle import OracleOperator
+
+    if cfg.operator not in OPERATORS:
+        raise ValueError(f"--operator must be one of {OPERATORS}, got {cfg.operator!r}")
+    return OracleOperator(human_like=cfg.operator == "human_like", blind=cfg.operator == "blind",
+                          aim_error_mm=1.0 if cfg.operator == "lhi" else 0.0)
+
+
 def render_episode(cfg: RenderConfig) -> dict:
     """Roll out one episode and write the MP4 and PNG; returns the episode summary plus the paths."""
     import cv2
@@ -67,13 +86,10 @@ def render_episode(cfg: RenderConfig) -> dict:
     from lerobot_lhi.env.gym_env import CONTROL_HZ, WireInsertionEnv
     from lerobot_lhi.operators.oracle import OracleOperator
 
-    if cfg.operator not in OPERATORS:
-        raise ValueError(f"--operator must be one of {OPERATORS}, got {cfg.operator!r}")
+    driver = _driver(cfg)
     env = WireInsertionEnv(image_size=cfg.size, render_size=cfg.size, condition=cfg.condition, lighting=cfg.lighting,
                            reference_images=cfg.reference_images)
     watch = OracleOperator(watch=True) if cfg.operator == "lhi" else None
-    driver = OracleOperator(human_like=cfg.operator == "human_like", blind=cfg.operator == "blind",
-                            aim_error_mm=1.0 if cfg.operator == "lhi" else 0.0)
     obs, info = env.reset(seed=cfg.seed)
     driver.reset(cfg.seed)
     if watch:
@@ -122,16 +138,58 @@ def render_episode(cfg: RenderConfig) -> dict:
             "intervention_steps": presses}
 
 
+def frame_viewer_camera(cam, model, camera: str = "free") -> None:
+    """Point a viewer's ``MjvCamera`` at the scene: ``free`` looks at the hole and the wire from the stereo rig's
+    side; ``left`` / ``right`` are the stereo eyes (fixed cameras)."""
+    import mujoco
+
+    from lerobot_lhi.scene.cameras import RIG_DIRECTION, RIG_TARGET
+
+    if camera not in VIEWER_CAMERAS:
+        raise ValueError(f"--viewer_camera must be one of {VIEWER_CAMERAS}, got {camera!r}")
+    if camera == "free":
+        forward = -RIG_DIRECTION / np.linalg.norm(RIG_DIRECTION)  # from the rig to the hole
+        cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+        cam.lookat[:] = RIG_TARGET
+        cam.distance = VIEWER_DISTANCE_M
+        cam.azimuth = float(np.degrees(np.arctan2(forward[1], forward[0])))
+        cam.elevation = float(np.degrees(np.arcsin(forward[2])))
+    else:
+        cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        cam.fixedcamid = model.camera(camera).id
+
+
 def open_viewer(cfg: RenderConfig) -> None:
+    """The MuJoCo viewer on an episode driven by ``--operator``'s driver, played at the control rate; when it
+    ends, the next seed's episode starts. Close the window to quit."""
     import mujoco.viewer
 
-    from lerobot_lhi.scene.world import EpisodeParams, WireWorld
+    from lerobot_lhi.env.gym_env import CONTROL_HZ, WireInsertionEnv
 
     if not os.environ.get("DISPLAY") and sys.platform.startswith("linux"):
         sys.exit("lerobot-lhi render: error: --viewer=true needs a display (DISPLAY is not set)")
-    world = WireWorld()
-    world.reset(EpisodeParams.sample(np.random.default_rng(cfg.seed), cfg.lighting, condition=cfg.condition))
-    mujoco.viewer.launch(world.model, world.data)
+    driver = _driver(cfg)
+    # the viewer draws: no offscreen cameras
+    env = WireInsertionEnv(condition=cfg.condition, lighting=cfg.lighting, render_images=False)
+    seed = cfg.seed
+    obs, _ = env.reset(seed=seed)
+    driver.reset(seed)
+    model, data = env.world.model, env.world.data
+    with mujoco.viewer.launch_passive(model, data, show_right_ui=False) as viewer:  # (joints, controls: none here)
+        with viewer.lock():
+            frame_viewer_camera(viewer.cam, model, cfg.viewer_camera)
+        while viewer.is_running():
+            tick = time.monotonic()
+            with viewer.lock():
+                cmd = driver.act(obs, env.scene_state())
+                obs, _, terminated, truncated, _ = env.step(cmd.velocity)
+                if terminated or truncated:
+                    seed += 1
+                    obs, _ = env.reset(seed=seed)
+                    driver.reset(seed)
+            viewer.sync()
+            time.sleep(max(0.0, 1.0 / CONTROL_HZ - (time.monotonic() - tick)))
+    env.close()
 
 
 def main(argv: list[str] | None = None) -> dict | None:
