@@ -29,8 +29,6 @@ def x_display():
     if missing:
         pytest.skip(f"no X server for the keyboard test: {' and '.join(missing)} not found "
                     "(Debian: apt-get install xvfb xdotool; .ci/run installs them)")
-    if importlib.util.find_spec("pynput") is None:
-        pytest.skip("LeRobot's keyboard teleoperator needs pynput: pip install -e '.[keyboard]'")
     read, write = os.pipe()
     xvfb = subprocess.Popen(["Xvfb", "-displayfd", str(write), "-screen", "0", "1280x1024x24", "-nolisten", "tcp"],
                             pass_fds=(write,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -56,6 +54,10 @@ def _lerobot_lhi() -> list[str]:
 
 
 def test_keyboard_drives_the_sim_and_labels_interventions(x_display, tmp_path):
+    if importlib.util.find_spec("pynput") is None:
+        pytest.skip("LeRobot's keyboard teleoperator needs pynput: pip install -e '.[keyboard]'")
+    if importlib.util.find_spec("tkinter") is None:
+        pytest.skip("the operator preview needs Tk (Debian: apt-get install python3-tk)")
     from PIL import ImageGrab
 
     from lerobot_lhi.recording.lhi import save_untrained_act

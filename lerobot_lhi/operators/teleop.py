@@ -108,8 +108,10 @@ class ControlClock:
         """New episode: the time between episodes (saving, reset) is not a late frame."""
         self._next = self._started = None
 
-    def wait(self) -> None:
+    def wait(self) -> bool:
+        """Sleep until this tick's deadline; returns True when the tick starts late."""
         now = time.monotonic()
+        late = False
         if self._started is not None:
             self.work_s.append(now - self._started)
         if self._next is None:
@@ -117,11 +119,13 @@ class ControlClock:
         elif now < self._next:
             time.sleep(self._next - now)
         elif now - self._next > self.tolerance_s:
+            late = True
             self.late += 1
             self.worst_late_s = max(self.worst_late_s, now - self._next)
         self.ticks += 1
         self._next = (now if now - self._next > self.period else self._next) + self.period
         self._started = time.monotonic()
+        return late
 
     def report(self) -> dict:
         work = np.asarray(self.work_s) * 1e3 if self.work_s else np.zeros(1)
@@ -289,6 +293,7 @@ class TeleopOperator:
         self._refs: np.ndarray | None = None
         self._cue = Cue(0.0, np.zeros(3), lhi=lhi)
         self._steps = 0
+        self._drew = True  # the last tick drew the preview
 
     def attach_env(self, env) -> None:
         """Show ``env.render()`` (the render-size stereo pair) in the preview instead of the observation's images."""
@@ -315,7 +320,7 @@ class TeleopOperator:
             if self.preview.reference:
                 self._refs = self._render_refs()
             # the start frame now, before the clock runs (the first show opens the window: ~0.1 s)
-            self.preview.show(self._env.render(), self._refs, self._cue)
+            self.preview.show(*self._view(None), self._cue)
 
     def _render_refs(self) -> np.ndarray | None:
         """The no-wire pair at render size; rendered right after the env's reset, as the env renders its own."""
@@ -325,18 +330,23 @@ class TeleopOperator:
         return np.concatenate(env.camera.render_pair(env.world.data, wire=False, size=env.render_size), axis=1)
 
     def act(self, observation: dict, state=None) -> OperatorCommand:
-        if self.clock is not None:
-            self.clock.wait()
+        late = self.clock.wait() if self.clock is not None else False
         velocity, intervention = self._read()
         if self.preview is not None:
             self._update_cue(velocity, intervention)
-            if self._env is not None:
-                self.preview.show(self._env.render(), self._refs, self._cue)
-            else:  # no env attached: the observation's (policy-size) images
-                px = observation["pixels"]
-                refs = np.concatenate([px["left_ref"], px["right_ref"]], axis=1) if "left_ref" in px else None
-                self.preview.show(np.concatenate([px["left"], px["right"]], axis=1), refs, self._cue)
+            # behind the clock (a busy machine): skip this preview frame to catch up, never two in a row
+            self._drew = not (late and self._drew)
+            if self._drew:
+                self.preview.show(*self._view(observation), self._cue)
         return OperatorCommand(velocity=velocity, intervention=intervention)
+
+    def _view(self, observation: dict) -> tuple[np.ndarray, np.ndarray | None]:
+        """(live pair, no-wire pair) side by side: the env's render-size crops, else the observation's images."""
+        if self._env is not None:
+            return self._env.render(), self._refs
+        px = observation["pixels"]
+        refs = np.concatenate([px["left_ref"], px["right_ref"]], axis=1) if "left_ref" in px else None
+        return np.concatenate([px["left"], px["right"]], axis=1), refs
 
     def _read(self) -> tuple[np.ndarray, bool]:
         from lerobot.teleoperators.utils import TeleopEvents
