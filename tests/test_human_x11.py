@@ -65,7 +65,7 @@ def test_keyboard_drives_the_sim_and_labels_interventions(x_display, tmp_path):
     weak = save_untrained_act(tmp_path / "weak", 64)
     root, summary_path = tmp_path / "ds", tmp_path / "summary.json"
     cmd = [*_lerobot_lhi(), "record", "--mode=lhi", "--operator=human", "--teleop.type=keyboard_ee",
-           f"--policy.path={weak}", "--episodes=1", "--env.max_episode_steps=110", f"--dataset.root={root}",
+           f"--policy.path={weak}", "--episodes=1", "--env.image_size=64", "--env.max_episode_steps=110", f"--dataset.root={root}",
            "--dataset.storage=image", f"--summary_path={summary_path}", "--progress=false", "--preview_reference=true"]
     proc = subprocess.Popen(cmd, env={**os.environ, "DISPLAY": x_display}, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)

@@ -318,16 +318,21 @@ class TeleopOperator:
         self._refs = None
         if self.preview is not None and self._env is not None:
             if self.preview.reference:
-                self._refs = self._render_refs()
+                self._refs = self._refs_at_render_size()
             # the start frame now, before the clock runs (the first show opens the window: ~0.1 s)
             self.preview.show(*self._view(None), self._cue)
 
-    def _render_refs(self) -> np.ndarray | None:
-        """The no-wire pair at render size; rendered right after the env's reset, as the env renders its own."""
+    def _refs_at_render_size(self) -> np.ndarray | None:
+        """The env's own no-wire pair, side by side, at the render size (rendering another would draw from the
+        camera's sensor-noise generator and change the episode's frames)."""
+        import cv2
+
         env = self._env.unwrapped
-        if getattr(env, "camera", None) is None:
+        pair = env.reference_pair() if hasattr(env, "reference_pair") else None
+        if pair is None:
             return None
-        return np.concatenate(env.camera.render_pair(env.world.data, wire=False, size=env.render_size), axis=1)
+        refs, r = np.concatenate(pair, axis=1), env.render_size
+        return refs if refs.shape[0] == r else cv2.resize(refs, (2 * r, r), interpolation=cv2.INTER_LINEAR)
 
     def act(self, observation: dict, state=None) -> OperatorCommand:
         late = self.clock.wait() if self.clock is not None else False
