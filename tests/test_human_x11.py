@@ -179,3 +179,31 @@ def test_viewer_camera_choices(camera):
         assert cam.type == mujoco.mjtCamera.mjCAMERA_FIXED and cam.fixedcamid == model.camera(camera).id
     with pytest.raises(ValueError, match="viewer_camera"):
         frame_viewer_camera(cam, model, "top")
+
+
+def test_preview_leaves_the_recorded_frames_unchanged(x_display, tmp_path, monkeypatch):
+    """The preview shows the env's own render-size pair and no-wire pair and renders nothing itself, so the
+    recorded frames (per-frame sensor noise included) are exactly those of a run without it."""
+    if importlib.util.find_spec("tkinter") is None:
+        pytest.skip("the operator preview needs Tk (Debian: apt-get install python3-tk)")
+    import lerobot.teleoperators as lt
+    import pyarrow.parquet as pq
+
+    from lerobot_lhi.recording.record import DatasetOptions, EnvOptions, RecordConfig, record
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_teleop_adapter import ScriptedTeleop, ScriptedTeleopConfig
+
+    monkeypatch.setenv("DISPLAY", x_display)
+    monkeypatch.setattr(lt, "make_teleoperator_from_config", lambda c: ScriptedTeleop(c))
+    images = {}
+    for preview in (True, False):
+        root = tmp_path / f"preview_{preview}"
+        record(RecordConfig(mode="manual", operator="human", preview=preview, preview_reference=True, realtime=False,
+                            episodes=1, seed=5, progress=False, teleop=ScriptedTeleopConfig(calibration_dir=tmp_path / "c"),
+                            env=EnvOptions(image_size=64, max_episode_steps=15),
+                            dataset=DatasetOptions(repo_id="local/p", root=str(root), storage="image")))
+        df = pd.concat([pq.read_table(f).to_pandas() for f in sorted(root.glob("data/*/*.parquet"))])
+        images[preview] = {k: [img["bytes"] for img in df[k]] for k in F.image_keys(True)}
+    assert len(images[True][F.IMAGE_PREFIX + "left"]) == 15
+    assert images[True] == images[False]
