@@ -160,7 +160,7 @@ class StereoPreview:
     """The operator's window: left | right at render size (optional no-wire pair below), zoomed by an integer
     factor, under a status banner that turns red while the intervention button is pressed.
 
-    Drawn with Tk (a ``PhotoImage`` per frame: ~3 ms at 768 x 410 px, where matplotlib's redraw took ~27 ms of
+    Drawn with Tk (a ``PhotoImage`` per frame: ~3 ms at 768 x 410 px, where matplotlib's redraw took 27-45 ms of
     CPU per frame and broke 20 Hz; the no-wire pair is uploaded once per episode), which works with
     opencv-python-headless; OpenCV's HighGUI if Tk is missing.
     """
