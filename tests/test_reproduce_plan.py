@@ -19,7 +19,7 @@ def test_unknown_preset_is_named(tmp_path):
         ReproduceConfig(preset="huge", output_dir=tmp_path)
 
 
-@pytest.mark.parametrize("preset", ["quick", "standard"])
+@pytest.mark.parametrize("preset", ["standard", "paper", "micro"])
 def test_every_table_cell_is_evaluated_and_steps_are_unique(tmp_path, preset):
     pipe = Pipeline(ReproduceConfig(preset=preset, output_dir=tmp_path))
     evals = {(e.variant, e.condition, e.lighting, e.threshold, e.validation) for e in pipe.evaluations()}
@@ -68,3 +68,13 @@ def test_peer_args_never_download_weights():
         assert "--policy.pretrained_backbone_weights=null" in peer_policy_args(peer, 64)
     with pytest.raises(ValueError, match="'pi0'"):
         peer_policy_args("pi0", 64)
+
+
+def test_quick_runs_the_lab_tables_only(tmp_path):
+    pipe = Pipeline(ReproduceConfig(preset="quick", output_dir=tmp_path))
+    evals = pipe.evaluations()
+    assert {e.condition for e in evals} == {"lab"} and all(e.lighting == "curtain" for e in evals)
+    assert {e.variant for e in evals} == {"baseline", "proposed", "baseline+sub", "proposed+sub"}
+    assert all(e.validation for e in evals if isinstance(e.threshold, float))
+    names = [n for n, _ in pipe.steps()]
+    assert "record_manual_room" not in names and "record_lhi_lab" in names

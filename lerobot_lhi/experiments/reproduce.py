@@ -60,6 +60,7 @@ class Preset:
     table4_threshold: float = 0.5  # §4.6 used 0.5
     peers: tuple[str, ...] = ("act", "diffusion")
     ablation: bool = True  # CNN² fed one eye: what stereo parallax buys
+    conditions: tuple[str, ...] = CONDITIONS  # lab: Tables 1-3; room: Table 4
     checkpoints: int = 3  # checkpoints kept per run; the one with the smallest validation loss is evaluated
     videos: int = 2  # rollout videos kept per evaluated variant
     eval_batch_size: int = 2  # parallel envs per evaluation (gymnasium's AsyncVectorEnv, one EGL context each)
@@ -75,11 +76,12 @@ PRESETS: dict[str, Preset] = {
     "micro": Preset(manual_episodes=4, lhi_episodes=4, image_size=48, stage1_steps=4, stage2_steps=4,
                     eval_episodes=1, val_episodes=1, batch_size=4, peer_batch_size=4, thresholds=(0.5, 0.7),
                     peers=("act",), checkpoints=2, videos=1, eval_batch_size=1, eval_episode_length=40),
-    # ~25-35 min on a 2-core CPU machine, at the paper's 128² per eye and its 36 evaluations per condition; what it
-    # trades for its time: few demonstrations and ~2.5 epochs per model. LeRobot's peers do not fit the budget
-    # rule in this time, so they run in the standard preset only.
+    # the lab's Tables 1-3 at the paper's 128² per eye and its 36 evaluations per condition, ~60 min on a 2-core CPU
+    # machine; what it trades for its time: few demonstrations, ~2.5 epochs per model, no room (Table 4), no
+    # parallax ablation and no LeRobot peers (they do not fit the budget rule in this time): the standard preset
     "quick": Preset(manual_episodes=120, lhi_episodes=40, image_size=128, stage1_steps=300, stage2_steps=300,
-                    eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), peers=()),
+                    eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), peers=(), ablation=False,
+                    conditions=("lab",)),
     # the fair comparison with LeRobot's ACT and Diffusion (same samples seen), ~2 h on a 2-core CPU machine
     "standard": Preset(manual_episodes=240, lhi_episodes=80, image_size=128, stage1_steps=800, stage2_steps=500,
                        eval_episodes=36, val_episodes=20),
@@ -257,6 +259,8 @@ class Pipeline:
         stage1 = lambda v: ["--policy.type=lhi", "--policy.stage=insertion", *v.policy_args()]  # noqa: E731
         steps: list[tuple[str, Callable]] = []
         for i, cond in enumerate(CONDITIONS):
+            if cond not in p.conditions:
+                continue
             seed = cfg.seed + 10_000 * i  # the room's demonstrations are other episodes than the lab's
             steps.append((f"record_manual_{cond}",
                           lambda c=cond, s=seed: self.record("manual", c, p.manual_episodes, s)))
@@ -300,10 +304,11 @@ class Pipeline:
         for v in ("baseline+sub", "proposed+sub"):  # Table 3: the threshold is chosen on validation seeds
             runs += [Evaluation(v, v, "lab", "curtain", t, validation=True) for t in p.thresholds]
             runs.append(Evaluation(v, v, "lab", "curtain", "selected"))
-        for v in ("proposed", "proposed+ref"):
-            runs += [Evaluation(v, f"room_{v}", "room", light) for light in TABLE4]
-        runs += [Evaluation("proposed+ref+sub", "room_proposed+ref+sub", "room", light, p.table4_threshold)
-                 for light in TABLE4]
+        if "room" in p.conditions:
+            for v in ("proposed", "proposed+ref"):
+                runs += [Evaluation(v, f"room_{v}", "room", light) for light in TABLE4]
+            runs += [Evaluation("proposed+ref+sub", "room_proposed+ref+sub", "room", light, p.table4_threshold)
+                     for light in TABLE4]
         runs += [Evaluation(peer, peer, "lab", "curtain") for peer in p.peers]
         return runs
 
