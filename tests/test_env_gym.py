@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import lerobot_lhi  # noqa: F401  (registers the gym id)
 from lerobot_lhi.env import GYM_ID
 from lerobot_lhi.env.gym_env import TASK, V_MAX_MM_S, WireInsertionEnv, validate_action
 from lerobot_lhi.scene.world import P_END_M

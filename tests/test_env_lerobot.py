@@ -11,7 +11,6 @@ from lerobot.envs.configs import EnvConfig
 from lerobot.envs.factory import make_env
 from lerobot.envs.utils import preprocess_observation
 
-import lerobot_lhi  # noqa: F401
 from lerobot_lhi.env.lerobot_env import WireInsertionEnvConfig
 
 ENVS_DIR = Path(__file__).resolve().parents[1] / "envs"

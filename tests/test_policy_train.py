@@ -161,7 +161,7 @@ def test_policy_json_configs_parse():
 
     from lerobot.configs.train import TrainPipelineConfig
 
-    import lerobot_lhi  # noqa: F401  (registers --policy.type=lhi)
+    import lerobot_policy_lhi  # noqa: F401  (registers --policy.type=lhi, as LeRobot's plugin discovery does)
 
     files = sorted((REPO / "policies").glob("*.json"))
     assert len(files) >= 8

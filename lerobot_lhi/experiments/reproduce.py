@@ -320,6 +320,9 @@ class Pipeline:
 
     def evaluate(self, ev: Evaluation) -> None:
         from lerobot.scripts import lerobot_eval
+        from lerobot.utils.import_utils import register_third_party_plugins
+
+        register_third_party_plugins()  # what lerobot-eval's main() runs before eval_main(): our env and policy
 
         out = self.out / "eval" / ev.key
         if out.exists():

@@ -91,8 +91,9 @@ class WeakPolicy:
     def __init__(self, path: str | Path, image_size: int, camera_names: tuple[str, ...], device: str = "cpu"):
         from lerobot.configs.policies import PreTrainedConfig
         from lerobot.policies import make_policy, make_pre_post_processors
+        from lerobot.utils.import_utils import register_third_party_plugins
 
-        import lerobot_lhi  # noqa: F401  (registers --policy.type=lhi for checkpoints of our own policy)
+        register_third_party_plugins()  # as lerobot-eval does: --policy.type=lhi and other plugins' policies
 
         path = str(path)
         if not (Path(path) / "config.json").exists():
