@@ -18,7 +18,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 from lerobot_lhi.env.gym_env import WireInsertionEnv  # noqa: E402
-from lerobot_lhi.operators.oracle import OracleOperator, run_episode  # noqa: E402
+from lerobot_lhi.operators.oracle import OracleOperator  # noqa: E402
+from lerobot_lhi.operators.rollout import run_episode  # noqa: E402
 from lerobot_lhi.scene.world import CONDITIONS, ROOM_PRESETS  # noqa: E402
 
 

@@ -5,7 +5,8 @@ import json
 import numpy as np
 
 from lerobot_lhi.env.gym_env import WireInsertionEnv
-from lerobot_lhi.operators.oracle import OracleOperator, run_episode
+from lerobot_lhi.operators.oracle import OracleOperator
+from lerobot_lhi.operators.rollout import run_episode
 
 
 def test_oracle_episode_is_logged_as_success(tmp_path):

@@ -5,7 +5,8 @@ import pytest
 
 from lerobot_lhi.env.gym_env import WireInsertionEnv
 from lerobot_lhi.operators.base import OperatorCommand
-from lerobot_lhi.operators.oracle import OracleOperator, run_episode
+from lerobot_lhi.operators.oracle import OracleOperator
+from lerobot_lhi.operators.rollout import run_episode
 
 
 def test_oracle_succeeds_on_a_sample():

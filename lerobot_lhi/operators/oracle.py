@@ -139,26 +139,3 @@ def _yaw(theta: float) -> np.ndarray:
     c, s = np.cos(theta), np.sin(theta)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
-
-def run_episode(env, operator, seed: int | None = None, options: dict | None = None, on_step=None) -> dict:
-    """Roll out one episode of ``operator`` in a WireInsertionEnv (``gym.make`` or bare); returns a summary.
-
-    ``on_step(obs, command, info)`` is called after every step (e.g. to collect video frames).
-    """
-    obs, info = env.reset(seed=seed, options=options)
-    operator.reset(seed)
-    base = env.unwrapped
-    steps = interventions = 0
-    terminated = truncated = False
-    while not (terminated or truncated):
-        cmd = operator.act(obs, base.scene_state())
-        obs, _, terminated, truncated, info = env.step(cmd.velocity)
-        steps += 1
-        interventions += int(cmd.intervention)
-        if on_step is not None:
-            on_step(obs, cmd, info)
-    state = base.scene_state()
-    return {"seed": seed, "success": bool(info["is_success"]), "failure": info["failure"], "steps": steps,
-            "intervention_steps": interventions, "ever_outside_hole": info["ever_outside_hole"],
-            "ever_wire_bent": info["ever_wire_bent"], "max_bend_deg": base.world.monitor.max_bend_deg,
-            "theta_deg": float(np.degrees(state.theta)), "lighting": info["lighting"]}

@@ -24,7 +24,7 @@ import numpy as np
 
 from lerobot_lhi.recording import features as F
 from lerobot_lhi.recording.labels import intervention_segments, recovery_steps
-from lerobot_lhi.recording.manual import EpisodeResult, _clip, run_episode
+from lerobot_lhi.recording.manual import EpisodeResult, _clip, record_episode
 from lerobot_lhi.recording.writer import RecordingError
 
 logger = logging.getLogger(__name__)
@@ -180,7 +180,7 @@ def record_lhi_episode(env, operator, weak_policy, recorder, seed: int,
         o_ins = _clip(env, weak_policy(obs))
         return (v if button else o_ins), o_ins, (0.0, 0.0), button
 
-    result, labels = run_episode(env, operator, recorder, seed, switched, camera_names, on_step)
+    result, labels = record_episode(env, operator, recorder, seed, switched, camera_names, on_step)
     result.interventions = len(intervention_segments(labels))
     result.intervention_frames = int(sum(labels))
     if hasattr(operator, "trigger_used"):

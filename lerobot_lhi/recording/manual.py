@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from lerobot_lhi.operators.noise import RotationNoise
+from lerobot_lhi.operators.rollout import rollout
 from lerobot_lhi.recording import features as F
 
 
@@ -69,34 +70,35 @@ def _track(result: EpisodeResult, info: dict) -> None:
     result.wire_bent |= bool(info.get("wire_bent", False) or info.get("ever_wire_bent", False))
 
 
-def run_episode(env, operator, recorder, seed: int, command, camera_names: tuple[str, ...],
-                on_step=None) -> tuple[EpisodeResult, list[bool]]:
-    """The loop Algorithms 1 and 2 share: observe, ask the operator for ``v_t``, let ``command(obs, v_t, button)``
-    decide what moves the robot — it returns ``(executed, policy_action, angles, c_t)`` — step, record the frame.
-    Returns the episode's result and its labels ``c_t``; saving the episode is the caller's (LHI adds labels first)."""
-    obs, info = env.reset(seed=int(seed))
-    operator.reset(seed=int(seed))
+def record_episode(env, operator, recorder, seed: int, command, camera_names: tuple[str, ...],
+                   on_step=None) -> tuple[EpisodeResult, list[bool]]:
+    """What Algorithms 1 and 2 share, on the project's one episode loop (:func:`~lerobot_lhi.operators.rollout.
+    rollout`): the operator's command ``v_t`` (clipped to the action box) goes to ``command(obs, v_t, button)``,
+    which decides what moves the robot and returns ``(executed, policy_action, angles, c_t)``; each step is stored
+    as a frame. Returns the episode's result and its labels ``c_t``; saving the episode is the caller's (LHI adds
+    labels first)."""
     result = EpisodeResult(seed=int(seed))
     labels: list[bool] = []
-    while True:
-        cmd = operator.act(obs, env.unwrapped.scene_state())
+
+    def drive(obs, cmd):
         v = _clip(env, np.asarray(cmd.velocity, dtype=np.float32).reshape(3))
         v_exec, policy_action, angles, c = command(obs, v, bool(cmd.intervention))
-        next_obs, reward, terminated, truncated, info = env.step(v_exec)
-        done = bool(terminated or truncated)
-        success = bool(info.get("is_success", False)) and done
+        return v_exec, (v, policy_action, angles, c)
+
+    info: dict = {}
+    for step in rollout(env, operator, int(seed), drive=drive):
+        v, policy_action, angles, c = step.extra
+        info = step.info
+        success = bool(info.get("is_success", False)) and step.done
         _track(result, info)
         if recorder is not None:
             recorder.add_frame(make_frame(
-                obs, action=v, executed=v_exec, policy_action=policy_action, angles=angles, c=c,
-                reward=1.0 if success else 0.0, done=done, success=success, camera_names=camera_names))
+                step.obs, action=v, executed=step.action, policy_action=policy_action, angles=angles, c=c,
+                reward=1.0 if success else 0.0, done=step.done, success=success, camera_names=camera_names))
         labels.append(c)
         result.frames += 1
         if on_step is not None:
             on_step()
-        obs = next_obs
-        if done:
-            break
     result.success = bool(info.get("is_success", False))
     result.failure = info.get("failure")
     return result, labels
@@ -113,7 +115,7 @@ def record_manual_episode(env, operator, noise: RotationNoise, recorder, seed: i
         v_rot, angles = noise.apply(v)
         return _clip(env, v_rot), np.zeros(3), angles, False
 
-    result, _ = run_episode(env, operator, recorder, seed, rotated, camera_names, on_step)
+    result, _ = record_episode(env, operator, recorder, seed, rotated, camera_names, on_step)
     result.noisy = noise.noisy_episode
     result.noise_events = noise.alpha.events + noise.beta.events
     if recorder is not None:

@@ -17,6 +17,11 @@ from pathlib import Path
 import draccus
 import numpy as np
 
+from lerobot_lhi.env.gym_env import CONTROL_HZ, WireInsertionEnv
+from lerobot_lhi.operators.base import OperatorCommand
+from lerobot_lhi.operators.oracle import OracleOperator
+from lerobot_lhi.operators.rollout import rollout
+
 OPERATORS = ("oracle", "human_like", "blind", "lhi")
 VIEWER_CAMERAS = ("free", "left", "right")
 # the viewer's free camera: a ~4 cm field of view on the hole and the wire's approach (the model's default free
@@ -69,62 +74,65 @@ def write_mp4(frames: list[np.ndarray], path: Path, fps: int) -> None:
         container.mux(stream.encode())
 
 
-def _driver(cfg: RenderConfig):
-    """The operator that drives the episode (for ``lhi``: the weak stand-in, which the watching oracle corrects)."""
-    from lerobot_lhi.operators.oracle import OracleOperator
+class WatchedStandIn:
+    """``--operator=lhi``: a weak stand-in policy drives (the oracle misjudging the tip by ~1 mm) while the oracle
+    watches; while the watcher presses, its recovery command moves the robot, and after each release the stand-in
+    re-aims (a fresh misjudgement), as a weak policy would try again."""
 
-    if cfg.operator not in OPERATORS:
-        raise ValueError(f"--operator must be one of {OPERATORS}, got {cfg.operator!r}")
-    return OracleOperator(human_like=cfg.operator == "human_like", blind=cfg.operator == "blind",
-                          aim_error_mm=1.0 if cfg.operator == "lhi" else 0.0)
+    def __init__(self):
+        self.driver = OracleOperator(aim_error_mm=1.0)
+        self.watch = OracleOperator(watch=True)
+
+    def reset(self, seed: int | None = None) -> None:
+        self._seed, self._tries, self._was_pressed = seed or 0, 0, False
+        self.driver.reset(seed)
+        self.watch.reset(seed)
+
+    def act(self, observation, state) -> OperatorCommand:
+        cmd = self.driver.act(observation, state)
+        w = self.watch.act(observation, state)
+        if self._was_pressed and not w.intervention:  # released: the weak policy tries again
+            self._tries += 1
+            self.driver.reset(self._seed + 1000 * self._tries)
+            cmd = self.driver.act(observation, state)
+        self._was_pressed = w.intervention
+        return w if w.intervention else cmd
+
+
+def make_operator(name: str):
+    if name not in OPERATORS:
+        raise ValueError(f"--operator must be one of {OPERATORS}, got {name!r}")
+    if name == "lhi":
+        return WatchedStandIn()
+    return OracleOperator(human_like=name == "human_like", blind=name == "blind")
 
 
 def render_episode(cfg: RenderConfig) -> dict:
     """Roll out one episode and write the MP4 and PNG; returns the episode summary plus the paths."""
     import cv2
 
-    from lerobot_lhi.env.gym_env import CONTROL_HZ, WireInsertionEnv
-    from lerobot_lhi.operators.oracle import OracleOperator
-
-    driver = _driver(cfg)
+    operator = make_operator(cfg.operator)
     env = WireInsertionEnv(image_size=cfg.size, render_size=cfg.size, condition=cfg.condition, lighting=cfg.lighting,
                            reference_images=cfg.reference_images)
-    watch = OracleOperator(watch=True) if cfg.operator == "lhi" else None
-    obs, info = env.reset(seed=cfg.seed)
-    driver.reset(cfg.seed)
-    if watch:
-        watch.reset(cfg.seed)
-    frames, closest, best = [], None, np.inf
-    terminated = truncated = False
-    step = presses = tries = 0
 
-    def frame(status: str) -> np.ndarray:
+    def frame(obs: dict, status: str) -> np.ndarray:
         px = obs["pixels"]
         img = np.concatenate([px["left"], px["right"]], axis=1)
         if cfg.reference_images:
             img = np.concatenate([img, np.concatenate([px["left_ref"], px["right_ref"]], axis=1)], axis=0)
         return _label(img, status)
 
-    frames.append(frame(f"t=0 {env.world.params.lighting}"))
-    was_pressed = False
-    while not (terminated or truncated):
-        state = env.scene_state()
-        cmd = driver.act(obs, state)
-        if watch:
-            w = watch.act(obs, state)
-            if presses and not w.intervention and was_pressed:  # released: the weak policy tries again
-                tries += 1
-                driver.reset(cfg.seed + 1000 * tries)
-                cmd = driver.act(obs, state)
-            was_pressed = w.intervention
-            cmd = w if w.intervention else cmd
-            presses += int(w.intervention)
-        obs, _, terminated, truncated, info = env.step(cmd.velocity)
-        step += 1
-        flags = " INTERVENTION" if cmd.intervention else ""
+    frames, closest, best = [], None, np.inf
+    presses = 0
+    for step in rollout(env, operator, cfg.seed):
+        if step.t == 0:
+            frames.append(frame(step.obs, f"t=0 {env.world.params.lighting}"))
+        presses += int(step.command.intervention)
+        info = step.info
+        flags = " INTERVENTION" if step.command.intervention else ""
         flags += " outside" if info["outside_hole"] else ""
         flags += " bent" if info["wire_bent"] else ""
-        frames.append(frame(f"t={step / CONTROL_HZ:.2f}s{flags}"))
+        frames.append(frame(step.next_obs, f"t={(step.t + 1) / CONTROL_HZ:.2f}s{flags}"))
         gap = abs(env.scene_state().tip_in_block[0])
         if gap < best:
             best, closest = gap, frames[-1]
@@ -134,7 +142,7 @@ def render_episode(cfg: RenderConfig) -> dict:
     png = cfg.output.with_suffix(".png")
     cv2.imwrite(str(png), cv2.cvtColor(closest if closest is not None else frames[0], cv2.COLOR_RGB2BGR))
     env.close()
-    return {"mp4": str(cfg.output), "png": str(png), "frames": len(frames), "steps": step, "outcome": outcome,
+    return {"mp4": str(cfg.output), "png": str(png), "frames": len(frames), "steps": step.t + 1, "outcome": outcome,
             "intervention_steps": presses}
 
 
@@ -160,35 +168,31 @@ def frame_viewer_camera(cam, model, camera: str = "free") -> None:
 
 
 def open_viewer(cfg: RenderConfig) -> None:
-    """The MuJoCo viewer on an episode driven by ``--operator``'s driver, played at the control rate; when it
-    ends, the next seed's episode starts. Close the window to quit."""
+    """The MuJoCo viewer on an episode driven by ``--operator``, played at the control rate; when it ends, the next
+    seed's episode starts. Close the window to quit."""
     import mujoco.viewer
-
-    from lerobot_lhi.env.gym_env import CONTROL_HZ, WireInsertionEnv
 
     if not os.environ.get("DISPLAY") and sys.platform.startswith("linux"):
         sys.exit("lerobot-lhi render: error: --viewer=true needs a display (DISPLAY is not set)")
-    driver = _driver(cfg)
+    operator = make_operator(cfg.operator)
     # the viewer draws: no offscreen cameras
     env = WireInsertionEnv(condition=cfg.condition, lighting=cfg.lighting, render_images=False)
+    model, data = env.world.model, env.world.data  # one model for every episode (reset only re-poses it)
     seed = cfg.seed
-    obs, _ = env.reset(seed=seed)
-    driver.reset(seed)
-    model, data = env.world.model, env.world.data
     with mujoco.viewer.launch_passive(model, data, show_right_ui=False) as viewer:  # (joints, controls: none here)
         with viewer.lock():
             frame_viewer_camera(viewer.cam, model, cfg.viewer_camera)
         while viewer.is_running():
-            tick = time.monotonic()
-            with viewer.lock():
-                cmd = driver.act(obs, env.scene_state())
-                obs, _, terminated, truncated, _ = env.step(cmd.velocity)
-                if terminated or truncated:
-                    seed += 1
-                    obs, _ = env.reset(seed=seed)
-                    driver.reset(seed)
-            viewer.sync()
-            time.sleep(max(0.0, 1.0 / CONTROL_HZ - (time.monotonic() - tick)))
+            steps = rollout(env, operator, seed)
+            while viewer.is_running():
+                tick = time.monotonic()
+                with viewer.lock():
+                    step = next(steps, None)  # the first one resets the env to this seed's episode
+                if step is None:
+                    break
+                viewer.sync()
+                time.sleep(max(0.0, 1.0 / CONTROL_HZ - (time.monotonic() - tick)))
+            seed += 1
     env.close()
 
 
