@@ -109,11 +109,13 @@ class LHIConfig(PreTrainedConfig):
     trace_path: str | None = None
 
     n_obs_steps: int = 1
-    # lerobot's AMP switch: lerobot-train then trains under bf16 autocast (CPU). Default on where the CPU has native
-    # bf16: measured ~1.4x (CNN2) / ~2x (CNN) faster stage-1 steps at equal held-out RMSE (0.82 vs 0.83 mm/s,
-    # CNN2, 150 steps). Inference (select_action), the frozen extractor's feature cache and the stage-2 loss
-    # always run in float32 (faster at batch 1 and deterministic), whatever the caller's autocast.
-    use_amp: bool = field(default_factory=_fast_cpu_bf16)
+    # lerobot's AMP switch: lerobot-train then trains under bf16 autocast (CPU). "auto" (the default) resolves when
+    # the config is built, on the machine that runs it: on where the CPU has native bf16, measured ~1.4x (CNN2) /
+    # ~2x (CNN) faster stage-1 steps at equal held-out RMSE (0.82 vs 0.83 mm/s, CNN2, 150 steps). A saved config
+    # keeps "auto", so a checkpoint trained on one machine does not carry that machine's answer to another.
+    # Inference (select_action), the frozen extractor's feature cache and the stage-2 loss always run in float32
+    # (faster at batch 1 and deterministic), whatever the caller's autocast.
+    use_amp: bool | str = "auto"
 
     normalization_mapping: dict[str, NormalizationMode] = field(
         default_factory=lambda: {
@@ -174,6 +176,11 @@ class LHIConfig(PreTrainedConfig):
     optimizer_grad_clip_norm: float = 10.0
 
     def __post_init__(self):
+        self._use_amp_setting = self.use_amp
+        if self.use_amp == "auto":
+            self.use_amp = _fast_cpu_bf16()
+        elif not isinstance(self.use_amp, bool):
+            raise ValueError(f"use_amp must be true, false or 'auto', got {self.use_amp!r}")
         super().__post_init__()
         if self.stage not in STAGES:
             raise ValueError(f"stage must be one of {STAGES}, got {self.stage!r}")
@@ -187,6 +194,13 @@ class LHIConfig(PreTrainedConfig):
             raise ValueError(f"lstm_window must be >= 1, got {self.lstm_window}")
         if self.n_obs_steps != 1:
             raise ValueError("LHI keeps its own frame history: n_obs_steps must be 1 (use lstm_window)")
+
+    def _save_pretrained(self, save_directory) -> None:
+        resolved, self.use_amp = self.use_amp, self._use_amp_setting  # save "auto", not this machine's answer
+        try:
+            super()._save_pretrained(save_directory)
+        finally:
+            self.use_amp = resolved
 
     @property
     def submodules_enabled(self) -> bool:

@@ -9,14 +9,16 @@ Training (``forward``) follows the paper's two stages (see :mod:`configuration_l
     if k > 0:  Initialize LSTM;  o <- o_rec;  k <- k - 1
 
 The per-step classifier probability and k are exposed for Fig. 13-style plots: ``policy.last_info`` (the latest
-step, tensors of shape (B,)) and ``policy.step_history`` (one dict of python lists per step since ``reset()``).
+step, tensors of shape (B,)), ``policy.step_history`` (one dict of python lists per step since ``reset()``) and
+step hooks (``register_step_hook``; ``--policy.trace_path`` attaches :class:`~lerobot_lhi.policy.trace.StepTrace`).
+Stage 2 reads frozen features from a :class:`~lerobot_lhi.policy.feature_table.FeatureTable`.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import math
+from collections.abc import Callable
 from typing import Any
 
 import torch
@@ -36,7 +38,9 @@ from .configuration_lhi import (
     LHIConfig,
 )
 from .extractors import CNN2, BaselineCNN
+from .feature_table import FeatureTable, frame_batches, open_dataset
 from .heads import LSTMClassifier, MLPHead, window_valid_mask
+from .trace import StepTrace
 
 logger = logging.getLogger(__name__)
 
@@ -89,8 +93,11 @@ class LHIPolicy(PreTrainedPolicy):
         self.step_predictor = MLPHead(d, config.step_hidden_dim, 1, out_act="softplus")
 
         self.pos_weight = self._resolve_pos_weight(dataset_stats)
-        self._cache: dict[str, Tensor] | None = None
+        self._table: FeatureTable | None = None
         self._cache_checked = False
+        self._step_hooks: list[Callable[[int, dict[str, list]], None]] = []
+        if config.trace_path:
+            self.register_step_hook(StepTrace(config.trace_path))
         if config.stage == "recovery":
             self._freeze_stage1()
         self.reset()
@@ -138,9 +145,6 @@ class LHIPolicy(PreTrainedPolicy):
         self._k: Tensor | None = None
         self._hist: Tensor | None = None
         self._hist_valid: Tensor | None = None
-        # episode counter for the trace: advances on a reset() that follows at least one step (lerobot-eval
-        # resets once per rollout; the reset in __init__ does not count)
-        self._episode = getattr(self, "_episode", 0) + (1 if getattr(self, "step_history", None) else 0)
         self.last_info: dict[str, Tensor] = {}
         self.step_history: list[dict[str, list]] = []
 
@@ -174,70 +178,33 @@ class LHIPolicy(PreTrainedPolicy):
     def features(self, batch: dict[str, Tensor], t: int | None = None) -> Tensor:
         return self.extractor(*self._eye_inputs(batch, t))
 
-    # ------------------------------------------------------------------ stage-2 feature cache
+    def register_step_hook(self, hook: Callable[[int, dict[str, list]], None]) -> None:
+        """Call ``hook(t, info)`` after every ``select_action`` step: t counts steps since ``reset()``, info is
+        ``last_info`` as python lists (one entry per env)."""
+        self._step_hooks.append(hook)
+
+    # ------------------------------------------------------------------ stage-2 feature table
     @torch.no_grad()
     def build_feature_cache(self, dataset=None, batches=None) -> None:
-        """Compute the frozen extractor's feature of every frame (keyed by the absolute ``index``), with each
-        frame's episode index and intervention label, for the stage-2 window gathering.
+        """Fill the stage-2 feature table with the frozen extractor's feature of every frame.
 
         ``batches``: an iterable of single-frame batches (with ``index``, ``episode_index``, the labels and the
-        cameras); else a DataLoader over ``dataset``; else over the training dataset (``dataset_meta.root``)."""
+        cameras); else the frames of ``dataset``; else of the training dataset (``dataset_meta``, from lerobot-train)."""
+        cfg = self.config
         if batches is None:
-            if dataset is None:
-                from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-                meta = self._dataset_meta
-                dataset = LeRobotDataset(meta.repo_id, root=meta.root, video_backend=self.config.cache_video_backend)
-            batches = self._frame_batches(dataset)
+            dataset = dataset if dataset is not None else open_dataset(self._dataset_meta, cfg.cache_video_backend)
+            batches = frame_batches(dataset, cfg.image_keys, INTERVENTION, cfg.cache_batch_size)
         was_training = self.extractor.training
         self.extractor.eval()
         dev = next(self.parameters()).device
-        idx, ep, y, feats = [], [], [], []
-        for b in batches:
-            idx.append(b["index"].long().flatten().cpu())
-            ep.append(b["episode_index"].long().flatten().cpu())
-            lab = b[INTERVENTION]
-            y.append((lab[:, -1] if lab.ndim == 3 else lab).reshape(lab.shape[0], -1)[:, 0].float().cpu())
+
+        def encode(b: dict[str, Tensor]) -> Tensor:
             with torch.autocast(device_type=dev.type, enabled=False):
-                feats.append(self.features({k: b[k].to(dev) for k in self.config.image_keys}).float().cpu())
+                return self.features({k: b[k].to(dev) for k in cfg.image_keys})
+
+        self._table = FeatureTable.build(encode, batches, INTERVENTION).to(dev)
         self.extractor.train(was_training)
-        idx, ep_c, y_c, f_c = torch.cat(idx), torch.cat(ep), torch.cat(y), torch.cat(feats)
-        n = int(idx.max()) + 1
-        self._cache = {"feats": torch.zeros(n, f_c.shape[1]), "ep": torch.full((n,), -1, dtype=torch.long),
-                       "y": torch.zeros(n)}
-        self._cache["feats"][idx], self._cache["ep"][idx], self._cache["y"][idx] = f_c, ep_c, y_c
-        self._cache = {k: v.to(dev) for k, v in self._cache.items()}
         self._cache_checked = False
-        logger.info("LHI stage-2 feature cache: %d frames", len(idx))
-
-    def _frame_batches(self, dataset):
-        """Single-frame batches of the cameras + index/episode/label columns. Image (PNG-in-parquet) datasets are
-        read straight from the parquet table, decoding only the cameras this policy uses (measured ~4x faster
-        than LeRobotDataset.__getitem__ with 4 cameras); video datasets go through a DataLoader."""
-        bs = self.config.cache_batch_size
-        feats = dataset.meta.features
-        hf = getattr(dataset, "hf_dataset", None)
-        fmt = getattr(hf, "format", None) or {}
-        transform = (fmt.get("format_kwargs") or {}).get("transform")
-        if hf is None or transform is None or any(feats[k]["dtype"] != "image" for k in self.config.image_keys):
-            yield from torch.utils.data.DataLoader(dataset, batch_size=bs, shuffle=False, num_workers=0)
-            return
-        cols = [*self.config.image_keys, "index", "episode_index", INTERVENTION]
-        table = hf.select_columns(cols)
-        table.set_transform(transform)
-        for i in range(0, len(table), bs):
-            b = table[i : i + bs]
-            yield {k: torch.stack(list(v)) if isinstance(v, list) else torch.as_tensor(v) for k, v in b.items()}
-
-    def _cached_window(self, index: Tensor) -> tuple[Tensor, Tensor]:
-        c = self._cache
-        t = self.config.lstm_window
-        idx = index.long().view(-1, 1) + torch.arange(1 - t, 1, device=index.device).view(1, -1)  # (B, T)
-        inb = (idx >= 0) & (idx < c["ep"].shape[0])
-        idc = idx.clamp(0, c["ep"].shape[0] - 1)
-        not_pad = inb & (c["ep"][idc] == c["ep"][idc[:, -1:]])
-        valid = window_valid_mask(not_pad, c["y"][idc])
-        return c["feats"][idc], valid
 
     # ------------------------------------------------------------------ training
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
@@ -311,16 +278,16 @@ class LHIPolicy(PreTrainedPolicy):
         # stage 2 reads features from the frozen-extractor cache whenever it can (every classifier variant): no
         # extractor forward per step, and T-frame LSTM windows gathered by index instead of loaded by the dataset
         use_cache = (cfg.stage2_feature_cache and not windowed and "index" in batch
-                     and (self._cache is not None or self._dataset_meta is not None))
+                     and (self._table is not None or self._dataset_meta is not None))
         if cfg.classifier == "lstm" and not windowed and not use_cache:
             raise RuntimeError("LHI stage 2 with the LSTM classifier needs T-frame windows: train through "
                                "lerobot-train (feature cache), call policy.build_feature_cache(...) first, or set "
                                "stage2_feature_cache=false (observation_delta_indices windows).")
-        if use_cache and self._cache is None:
+        if use_cache and self._table is None:
             self.build_feature_cache()
         with torch.no_grad():
             if use_cache:
-                seq, valid = self._cached_window(batch["index"])
+                seq, valid = self._table.window(batch["index"], cfg.lstm_window)
                 f = seq[:, -1]
                 if not self._cache_checked:  # the cache must describe this very dataset
                     live = self.features(batch)
@@ -432,7 +399,6 @@ class LHIPolicy(PreTrainedPolicy):
                           "triggered": trigger, "recovery": rec}
         rec_info = {key: val.tolist() for key, val in self.last_info.items()}
         self.step_history.append(rec_info)
-        if cfg.trace_path:
-            with open(cfg.trace_path, "a") as fh:
-                fh.write(json.dumps({"episode": self._episode, "t": len(self.step_history) - 1, **rec_info}) + "\n")
+        for hook in self._step_hooks:
+            hook(len(self.step_history) - 1, rec_info)
         return (o * cfg.v_max).clamp(-cfg.v_max, cfg.v_max)

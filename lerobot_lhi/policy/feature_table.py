@@ -1,0 +1,93 @@
+"""Stage 2's feature table: the frozen extractor's feature f_t of every training frame, looked up by frame index.
+
+Stage 2 freezes the extractor, so a frame's f_t never changes: computed once, every training step becomes a table
+lookup, and the LSTM classifier's T-frame windows are gathered by the batch's ``index`` (the data loader then reads
+single frames instead of decoding T-frame windows).
+
+    table = FeatureTable.build(encode, frame_batches(dataset, image_keys, label_key, batch_size))
+    seq, valid = table.window(batch["index"], length=T)      # (B, T, D), (B, T)
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Iterable, Iterator
+
+import torch
+from torch import Tensor
+
+from .heads import window_valid_mask
+
+logger = logging.getLogger(__name__)
+
+
+def open_dataset(meta, video_backend: str):
+    """The LeRobotDataset that ``meta`` (the training dataset's metadata, as lerobot-train hands the policy)
+    describes, without image transforms: the table holds the frames as recorded."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    return LeRobotDataset(meta.repo_id, root=meta.root, video_backend=video_backend)
+
+
+def frame_batches(dataset, image_keys: tuple[str, ...], label_key: str, batch_size: int) -> Iterator[dict]:
+    """Single-frame batches of ``image_keys`` + ``index``, ``episode_index`` and ``label_key``, in dataset order.
+
+    Image (PNG-in-parquet) datasets are read straight from their table, decoding only these cameras (measured ~4x
+    faster than ``LeRobotDataset.__getitem__`` with 4 cameras); video datasets go through a DataLoader.
+    """
+    from lerobot.datasets.io_utils import hf_transform_to_torch
+
+    feats = dataset.meta.features
+    if not hasattr(dataset, "select_columns") or any(feats[k]["dtype"] != "image" for k in image_keys):
+        yield from torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
+        return
+    table = dataset.select_columns([*image_keys, "index", "episode_index", label_key])
+    table.set_transform(hf_transform_to_torch)  # what LeRobotDataset applies to its own rows: PIL -> CHW [0, 1]
+    for i in range(0, len(table), batch_size):
+        b = table[i : i + batch_size]
+        yield {k: torch.stack(list(v)) if isinstance(v, list) else torch.as_tensor(v) for k, v in b.items()}
+
+
+def _current(x: Tensor) -> Tensor:
+    """A per-frame label (B,), (B, 1) or windowed (B, T, 1) -> the current frame's value, (B,)."""
+    if x.ndim == 3:
+        x = x[:, -1]
+    return x.reshape(x.shape[0], -1)[:, 0]
+
+
+class FeatureTable:
+    """Rows indexed by the dataset's absolute frame ``index``: ``feats`` (N, D), ``episode`` (N,) (-1: no such
+    frame) and the intervention ``label`` (N,) that bounds the LSTM windows."""
+
+    def __init__(self, feats: Tensor, episode: Tensor, label: Tensor):
+        self.feats, self.episode, self.label = feats, episode, label
+
+    @classmethod
+    @torch.no_grad()
+    def build(cls, encode: Callable[[dict], Tensor], batches: Iterable[dict], label_key: str) -> FeatureTable:
+        """``encode(batch) -> (B, D)`` features of each batch (with ``index``, ``episode_index``, ``label_key``)."""
+        idx, ep, y, feats = [], [], [], []
+        for b in batches:
+            idx.append(b["index"].long().flatten().cpu())
+            ep.append(b["episode_index"].long().flatten().cpu())
+            y.append(_current(b[label_key]).float().cpu())
+            feats.append(encode(b).float().cpu())
+        idx_c, f_c = torch.cat(idx), torch.cat(feats)
+        n = int(idx_c.max()) + 1
+        table = cls(torch.zeros(n, f_c.shape[1]), torch.full((n,), -1, dtype=torch.long), torch.zeros(n))
+        table.feats[idx_c], table.episode[idx_c], table.label[idx_c] = f_c, torch.cat(ep), torch.cat(y)
+        logger.info("LHI stage-2 feature cache: %d frames", len(idx_c))
+        return table
+
+    def to(self, device) -> FeatureTable:
+        return FeatureTable(self.feats.to(device), self.episode.to(device), self.label.to(device))
+
+    def window(self, index: Tensor, length: int) -> tuple[Tensor, Tensor]:
+        """The ``length`` frames ending at each ``index`` (B,): features (B, T, D) and which of them the LSTM may
+        see (B, T): same episode, present, and not across the end of an earlier intervention segment."""
+        n = self.episode.shape[0]
+        idx = index.long().view(-1, 1) + torch.arange(1 - length, 1, device=index.device).view(1, -1)  # (B, T)
+        inb = (idx >= 0) & (idx < n)
+        idc = idx.clamp(0, n - 1)
+        not_pad = inb & (self.episode[idc] == self.episode[idc[:, -1:]])
+        return self.feats[idc], window_valid_mask(not_pad, self.label[idc])
