@@ -5,18 +5,15 @@ hard kill normally leaves an unreadable dataset. Here every episode is *committe
 
 1. files are capped at a tiny size (``data_files_size_in_mb`` / ``video_files_size_in_mb``), so each episode goes to
    its own data parquet, episode-metadata parquet and per-camera video file (nothing is appended in place);
-2. after ``save_episode()`` the data and metadata parquet writers are closed (footers written), so every finished
-   episode is a complete, readable file;
+2. each parquet file is closed (footer written) the moment LeRobot has written the episode into it, before the
+   video flush (``lerobot_compat.close_files_as_written``), so at every instant the files on disk are complete;
 3. a journal (``<root>/.lhi_pending.json``: the previous ``info.json``/``stats.json`` and the list of files) is
-   written before the save and removed after the commit. :func:`repair` (run by ``--resume``) rolls back a save
-   that was interrupted half-way (restores info/stats, deletes the files that save created) and removes the
-   in-progress episode's temporary frames.
+   written before the save and removed after the commit.
 
-Each parquet file is also closed the moment LeRobot has written an episode into it (before the video flush), so
-at every instant the files on disk are complete: after a kill -9 at any point, plain
-``LeRobotDataset(repo_id, root=root)`` loads the committed episodes (a half-saved episode's complete files may
-linger, uncounted by ``info.json``); :func:`repair`, run by ``lerobot-lhi record --resume=true`` before it
-appends, removes them and the in-progress episode's temporary frames.
+After a kill -9 at any point, plain ``LeRobotDataset(repo_id, root=root)`` loads the committed episodes (a
+half-saved episode's complete files may linger, uncounted by ``info.json``); :func:`repair`, run by
+``lerobot-lhi record --resume=true`` before it appends, rolls such a save back (restores info/stats, deletes the
+files it created) and removes the in-progress episode's temporary frames.
 """
 
 from __future__ import annotations
@@ -28,8 +25,7 @@ import os
 import shutil
 from pathlib import Path
 
-import numpy as np
-
+from lerobot_lhi.recording import lerobot_compat
 from lerobot_lhi.recording.features import TASK, schema_signature
 
 logger = logging.getLogger(__name__)
@@ -37,69 +33,6 @@ logger = logging.getLogger(__name__)
 JOURNAL = ".lhi_pending.json"
 # one file per episode: any positive size below one episode's files forces a new file for every episode
 _TINY_MB = 1e-6
-
-
-def _fast_embed_images(dataset):
-    """Same result as ``lerobot.datasets.io_utils.embed_images`` without its per-row ``map``.
-
-    LeRobot embeds PNG bytes row by row (``map(embed_table_storage, batched=False)``: ~7 ms per frame here, even
-    for video datasets, which have no image column at all). One batched call over the episode table is
-    equivalent (``embed_table_storage`` works on any Arrow table) and a no-op for video datasets.
-    """
-    import datasets
-    from datasets.table import embed_table_storage
-
-    if not any(isinstance(ft, datasets.Image) for ft in dataset.features.values()):
-        return dataset
-    fmt = dataset.format
-    dataset = dataset.with_format("arrow").map(embed_table_storage, batched=True, batch_size=None)
-    return dataset.with_format(**fmt)
-
-
-@contextlib.contextmanager
-def _patched_embed():
-    from lerobot.datasets import dataset_writer
-
-    orig = dataset_writer.embed_images
-    dataset_writer.embed_images = _fast_embed_images
-    try:
-        yield
-    finally:
-        dataset_writer.embed_images = orig
-
-
-_STATS_PATCH = {"depth": 0, "orig": None}
-
-
-def _stats_downsample(img, target_size: int = 150, max_size_threshold: int = 300):
-    """LeRobot's ``auto_downsample_height_width`` (CHW), plus: frames of 96-299 px are 2x-subsampled.
-
-    Used for the per-episode image statistics only: LeRobot's streaming encoder feeds every full frame to a
-    5000-bin histogram per channel, ~2.3 ms per 128² frame and camera, as much as the AV1 encoding itself. On a
-    2x-subsampled frame mean/std agree to ~0.01 but tail quantiles (q01/q99) can move by up to ~0.1, since the
-    thin wire is partly skipped; hence opt-in (``--dataset.fast_image_stats=true``). Frames below 96 px untouched.
-    """
-    _, h, w = img.shape
-    if max(h, w) >= max_size_threshold:
-        return _STATS_PATCH["orig"](img, target_size, max_size_threshold)
-    return img[:, ::2, ::2] if max(h, w) >= 96 else img
-
-
-def _enable_fast_stats() -> None:
-    from lerobot.datasets import compute_stats
-
-    if _STATS_PATCH["depth"] == 0:
-        _STATS_PATCH["orig"] = compute_stats.auto_downsample_height_width
-        compute_stats.auto_downsample_height_width = _stats_downsample
-    _STATS_PATCH["depth"] += 1
-
-
-def _disable_fast_stats() -> None:
-    from lerobot.datasets import compute_stats
-
-    _STATS_PATCH["depth"] -= 1
-    if _STATS_PATCH["depth"] == 0:
-        compute_stats.auto_downsample_height_width = _STATS_PATCH["orig"]
 
 
 class RecordingError(RuntimeError):
@@ -235,40 +168,15 @@ class DatasetRecorder:
                 data_files_size_in_mb=_TINY_MB, video_files_size_in_mb=_TINY_MB, metadata_buffer_size=1,
                 video_backend="pyav", **enc_kw,
             )
-        self.ds.meta._metadata_buffer_size = 1
         # one file per episode also when resuming a dataset recorded elsewhere with LeRobot's default file sizes
         # (otherwise the next episode would reopen, i.e. overwrite, the file the previous one was committed to)
         self.ds.meta.info.data_files_size_in_mb = _TINY_MB
         self.ds.meta.info.video_files_size_in_mb = _TINY_MB
-        self._close_files_as_written()
+        lerobot_compat.close_files_as_written(self.ds)
         self._finalized = False
-        self._fast_stats = fast_image_stats
+        self._patches = contextlib.ExitStack()  # held for the recorder's life, released by finalize()
         if fast_image_stats:
-            _enable_fast_stats()
-
-    def _close_files_as_written(self) -> None:
-        """Close each parquet file the moment LeRobot has written its episode into it.
-
-        LeRobot's ``save_episode`` writes the data parquet, then waits for the video encoders (the longest part),
-        then the episode-metadata parquet, then ``info.json``. Closing each parquet right away means that at
-        every instant of a save the files on disk are complete: a kill -9 mid-save leaves at worst complete
-        files of an episode that ``info.json`` does not count yet (plain loading still works; ``repair`` removes
-        them), never a footer-less parquet that breaks ``LeRobotDataset(root)``.
-        """
-        writer, meta = self.ds.writer, self.ds.meta
-        save_data, save_meta = writer._save_episode_data, meta._save_episode_metadata
-
-        def save_data_closed(episode_buffer):
-            out = save_data(episode_buffer)
-            writer.close_writer()
-            return out
-
-        def save_meta_closed(episode_dict):
-            save_meta(episode_dict)
-            meta._close_writer()
-
-        writer._save_episode_data = save_data_closed
-        meta._save_episode_metadata = save_meta_closed
+            self._patches.enter_context(lerobot_compat.fast_image_stats())
 
     @property
     def num_episodes(self) -> int:
@@ -283,13 +191,7 @@ class DatasetRecorder:
 
     def set_episode_column(self, key: str, values) -> None:
         """Overwrite a per-frame column of the episode in progress (labels known only at its end)."""
-        buf = self.ds.writer.episode_buffer
-        values = np.asarray(values)
-        if len(values) != buf["size"]:
-            raise ValueError(f"{key}: {len(values)} values for an episode of {buf['size']} frames")
-        dtype = np.dtype(self.features[key]["dtype"])
-        shape = tuple(self.features[key]["shape"])
-        buf[key] = [np.asarray(v, dtype=dtype).reshape(shape) for v in values]
+        lerobot_compat.set_episode_column(self.ds, key, values)
 
     def save_episode(self) -> None:
         """Commit the episode in progress (see the module docstring)."""
@@ -302,10 +204,8 @@ class DatasetRecorder:
             "files": _rel_files(self.root),
         }
         _atomic_write(self.root / JOURNAL, json.dumps(journal))
-        with _patched_embed():
-            self.ds.save_episode()
-        self.ds.writer.close_writer()  # data parquet footer
-        self.ds.meta._close_writer()  # episodes-metadata parquet footer
+        with lerobot_compat.batched_embed_images():
+            self.ds.save_episode()  # each parquet is closed (footer written) as soon as LeRobot has written it
         (self.root / JOURNAL).unlink()
 
     def discard_episode(self) -> None:
@@ -320,8 +220,7 @@ class DatasetRecorder:
             self.ds.finalize()
         finally:
             self._finalized = True
-            if self._fast_stats:
-                _disable_fast_stats()
+            self._patches.close()
         if not (self.root / JOURNAL).exists():  # leave the in-progress episode's temp folders to repair() otherwise
             for p in [self.root / "images", *self.root.glob("tmp*")]:
                 if p.is_dir():

@@ -1,0 +1,165 @@
+"""Every place the recorder reaches into LeRobot's internals, in one module (checked on lerobot ``CHECKED_ON``).
+
+Each patch says what it fixes and what it touches; before touching anything it checks that LeRobot still has it in
+the shape the patch was written for, and raises :class:`LeRobotChanged` naming the patch otherwise (a newer LeRobot
+must fail loudly here, never record a subtly broken dataset). tests/test_lerobot_compat.py shows each patch's effect.
+
+=========================  =======================================================  ===============================
+patch                      touches                                                  why
+=========================  =======================================================  ===============================
+``batched_embed_images``   ``lerobot.datasets.dataset_writer.embed_images``         speed: measured 1.4 ms (video) /
+                                                                                    1.6-2.1 ms (image) CPU per frame
+                                                                                    with 4 cameras at 128 px
+``fast_image_stats``       ``lerobot.datasets.compute_stats.                        speed, opt-in: 5.1 -> 3.1 ms CPU
+                           auto_downsample_height_width``                           per frame, 2 cameras at 128 px
+``close_files_as_written`` ``DatasetWriter._save_episode_data``,                    crash safety: no footer-less
+                           ``LeRobotDatasetMetadata._save_episode_metadata`` /      parquet after a kill -9
+                           ``._close_writer``
+``set_episode_column``     ``DatasetWriter.episode_buffer``                         Algorithm 2's labels, known only
+                                                                                    at the episode's end
+=========================  =======================================================  ===============================
+"""
+
+from __future__ import annotations
+
+import contextlib
+import inspect
+from importlib.metadata import version
+
+import numpy as np
+
+CHECKED_ON = ("0.6.1",)
+
+
+class LeRobotChanged(RuntimeError):
+    """LeRobot no longer has what a patch of this module relies on."""
+
+
+def _require(patch: str, owner, attr: str, params: tuple[str, ...]):
+    """``owner.attr`` as the patch expects it: present, callable, with exactly these parameter names."""
+    fn = getattr(owner, attr, None)
+    where = f"{getattr(owner, '__name__', type(owner).__name__)}.{attr}"
+    if not callable(fn):
+        found = "is missing"
+    else:
+        names = tuple(p for p in inspect.signature(fn).parameters if p != "self")
+        if names == params:
+            return fn
+        found = f"now takes ({', '.join(names)}), the patch was written for ({', '.join(params)})"
+    raise LeRobotChanged(
+        f"lerobot_compat.{patch}: {where} {found} in lerobot {version('lerobot')} (checked on {', '.join(CHECKED_ON)}). "
+        "Re-check the patch against this LeRobot (see lerobot_lhi/recording/lerobot_compat.py) or pin lerobot.")
+
+
+# ---------------------------------------------------------------------------------------------------- speed
+def _embed_batched(dataset):
+    """Same table as ``lerobot.datasets.io_utils.embed_images``, in one batched call instead of a per-row ``map``.
+
+    LeRobot embeds the PNG bytes row by row (``map(embed_table_storage, batched=False)``), even for video datasets,
+    which have no image column at all; ``embed_table_storage`` works on any Arrow table, so one call over the
+    episode is equivalent, and video datasets skip it.
+    """
+    import datasets
+    from datasets.table import embed_table_storage
+
+    if not any(isinstance(ft, datasets.Image) for ft in dataset.features.values()):
+        return dataset
+    fmt = dataset.format
+    dataset = dataset.with_format("arrow").map(embed_table_storage, batched=True, batch_size=None)
+    return dataset.with_format(**fmt)
+
+
+@contextlib.contextmanager
+def batched_embed_images():
+    """While inside, LeRobot's episode writer embeds images with :func:`_embed_batched`."""
+    from lerobot.datasets import dataset_writer
+
+    orig = _require("batched_embed_images", dataset_writer, "embed_images", ("dataset",))
+    dataset_writer.embed_images = _embed_batched
+    try:
+        yield
+    finally:
+        dataset_writer.embed_images = orig
+
+
+_STATS = {"depth": 0, "orig": None}
+
+
+def _downsample_for_stats(img, target_size: int = 150, max_size_threshold: int = 300):
+    """LeRobot's ``auto_downsample_height_width`` (CHW), plus: frames of 96-299 px are 2x-subsampled.
+
+    It only feeds the per-episode image statistics: LeRobot's streaming encoder puts every full frame through a
+    per-channel quantile histogram, as costly as the AV1 encoding itself at 128 px. On a 2x-subsampled frame mean
+    and std agree to ~0.01 but tail quantiles (q01/q99) can move by up to ~0.1, since the thin wire is partly
+    skipped; hence opt-in (``--dataset.fast_image_stats=true``). Frames below 96 px are untouched.
+    """
+    _, h, w = img.shape
+    if max(h, w) >= max_size_threshold:
+        return _STATS["orig"](img, target_size, max_size_threshold)
+    return img[:, ::2, ::2] if max(h, w) >= 96 else img
+
+
+@contextlib.contextmanager
+def fast_image_stats():
+    """While inside (re-entrant), LeRobot's image statistics read :func:`_downsample_for_stats`'s frames."""
+    from lerobot.datasets import compute_stats
+
+    if _STATS["depth"] == 0:
+        _STATS["orig"] = _require("fast_image_stats", compute_stats, "auto_downsample_height_width",
+                                  ("img", "target_size", "max_size_threshold"))
+        compute_stats.auto_downsample_height_width = _downsample_for_stats
+    _STATS["depth"] += 1
+    try:
+        yield
+    finally:
+        _STATS["depth"] -= 1
+        if _STATS["depth"] == 0:
+            compute_stats.auto_downsample_height_width = _STATS["orig"]
+
+
+# ---------------------------------------------------------------------------------------------------- crash safety
+def close_files_as_written(ds) -> None:
+    """Close each parquet file of ``ds`` (a LeRobotDataset in write mode) the moment LeRobot has written an
+    episode into it.
+
+    LeRobot keeps its data and episode-metadata parquet writers open across episodes (footers are written only by
+    ``finalize()``), and its ``save_episode`` writes the data parquet, then waits for the video encoders (the
+    longest part), then the episode-metadata parquet, then ``info.json``. Closing each parquet right after its
+    write means that at every instant of a save the files on disk are complete: a kill -9 leaves at worst complete
+    files of an episode that ``info.json`` does not count yet, never a footer-less parquet that breaks
+    ``LeRobotDataset(root)``. The next write opens a new file, as the recorder caps files at one episode each.
+    """
+    writer, meta = ds.writer, ds.meta
+    save_data = _require("close_files_as_written", writer, "_save_episode_data", ("episode_buffer",))
+    save_meta = _require("close_files_as_written", meta, "_save_episode_metadata", ("episode_dict",))
+    _require("close_files_as_written", writer, "close_writer", ())
+    _require("close_files_as_written", meta, "_close_writer", ())
+
+    def save_data_closed(episode_buffer):
+        out = save_data(episode_buffer)
+        writer.close_writer()
+        return out
+
+    def save_meta_closed(episode_dict):
+        save_meta(episode_dict)
+        meta._close_writer()  # flushes LeRobot's metadata buffer, then writes the footer
+
+    writer._save_episode_data = save_data_closed
+    meta._save_episode_metadata = save_meta_closed
+
+
+# ---------------------------------------------------------------------------------------------------- labels
+def set_episode_column(ds, key: str, values) -> None:
+    """Overwrite the per-frame column ``key`` of the episode in progress in ``ds`` (labels known only at its end:
+    Algorithm 2's recovery steps). LeRobot has no API for this; its writer keeps the episode as
+    ``episode_buffer = {"size": n, key: [one value per frame], ...}`` until ``save_episode``."""
+    buf = getattr(ds.writer, "episode_buffer", None)
+    if not isinstance(buf, dict) or not isinstance(buf.get("size"), int) or not isinstance(buf.get(key), list):
+        raise LeRobotChanged(
+            f"lerobot_compat.set_episode_column: DatasetWriter.episode_buffer is no longer a dict with 'size' and a "
+            f"list per feature ({key!r}) in lerobot {version('lerobot')} (checked on {', '.join(CHECKED_ON)}).")
+    values = np.asarray(values)
+    if len(values) != buf["size"]:
+        raise ValueError(f"{key}: {len(values)} values for an episode of {buf['size']} frames")
+    ft = ds.meta.features[key]
+    buf[key] = [np.asarray(v, dtype=np.dtype(ft["dtype"])).reshape(tuple(ft["shape"])) for v in values]
