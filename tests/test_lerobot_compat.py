@@ -1,0 +1,133 @@
+"""recording/lerobot_compat.py: each patch does what it is for, against the installed LeRobot, and fails loudly,
+naming itself, when LeRobot changes underneath it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from lerobot_lhi.recording import lerobot_compat as C
+
+FEATURES = {"observation.images.left": {"dtype": "image", "shape": (32, 32, 3), "names": ["height", "width", "channels"]},
+            "observation.recovery_steps": {"dtype": "float32", "shape": (1,), "names": None}}
+
+
+@pytest.fixture
+def ds(tmp_path, monkeypatch):
+    monkeypatch.setenv("HF_LEROBOT_HOME", str(tmp_path / "hf_lerobot"))
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    d = LeRobotDataset.create("local/compat", fps=20, features=FEATURES, root=tmp_path / "ds", use_videos=False,
+                              data_files_size_in_mb=1e-6)
+    yield d
+    d.finalize()
+
+
+def _add_episode(d, n=4, seed=0):
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        d.add_frame({"observation.images.left": rng.integers(0, 255, (32, 32, 3), dtype=np.uint8),
+                     "observation.recovery_steps": np.zeros(1, np.float32), "task": "t"})
+
+
+def test_batched_embed_is_one_call_with_lerobots_result(tmp_path, monkeypatch):
+    import datasets
+    import datasets.table
+    from PIL import Image
+    from lerobot.datasets import dataset_writer, io_utils
+
+    paths = []
+    for i in range(5):
+        paths.append(str(tmp_path / f"{i}.png"))
+        Image.fromarray(np.full((8, 8, 3), i * 40, np.uint8)).save(paths[-1])
+    table = datasets.Dataset.from_dict({"img": paths, "x": list(range(5))},
+                                       features=datasets.Features({"img": datasets.Image(), "x": datasets.Value("int64")}))
+    calls = {"lerobot": 0, "ours": 0}
+    real = datasets.table.embed_table_storage
+
+    def counting(who):
+        def f(*a, **k):
+            calls[who] += 1
+            return real(*a, **k)
+        return f
+
+    monkeypatch.setattr(io_utils, "embed_table_storage", counting("lerobot"))
+    monkeypatch.setattr(datasets.table, "embed_table_storage", counting("ours"))
+    theirs = io_utils.embed_images(table)
+    with C.batched_embed_images():
+        assert dataset_writer.embed_images is C._embed_batched
+        ours = dataset_writer.embed_images(table)
+    assert dataset_writer.embed_images is io_utils.embed_images
+    assert calls == {"lerobot": 5, "ours": 1}  # LeRobot: one call per row
+    assert ours.with_format("arrow")[:].equals(theirs.with_format("arrow")[:])
+
+
+def test_fast_image_stats_subsamples_mid_sized_frames_only_inside():
+    from lerobot.datasets import compute_stats
+
+    frame = np.zeros((3, 128, 128), np.uint8)
+    assert compute_stats.auto_downsample_height_width(frame).shape == (3, 128, 128)  # LeRobot keeps < 150 px whole
+    with C.fast_image_stats(), C.fast_image_stats():  # re-entrant: two recorders in one process
+        assert compute_stats.auto_downsample_height_width(frame).shape == (3, 64, 64)
+        assert compute_stats.auto_downsample_height_width(frame[:, :64, :64]).shape == (3, 64, 64)
+    assert compute_stats.auto_downsample_height_width(frame).shape == (3, 128, 128)
+
+
+def _readable(path) -> bool:
+    try:
+        pq.read_table(path)
+        return True
+    except Exception:  # noqa: BLE001  (pyarrow: "Parquet magic bytes not found in footer")
+        return False
+
+
+def _parquets(root):
+    return sorted(root.glob("data/*/*.parquet")) + sorted(root.glob("meta/episodes/*/*.parquet"))
+
+
+def test_files_are_complete_right_after_a_save(ds):
+    _add_episode(ds)
+    ds.save_episode()  # LeRobot alone: the data parquet stays open (no footer), the episode metadata is buffered
+    first = _parquets(ds.root)
+    assert [f.parent.parent.name for f in first] == ["data"] and not _readable(first[0])
+    C.close_files_as_written(ds)
+    _add_episode(ds, seed=1)
+    ds.save_episode()
+    new = [f for f in _parquets(ds.root) if f not in first]
+    assert [f.parent.parent.name for f in new] == ["data", "episodes"] and all(_readable(f) for f in new)
+
+
+def test_set_episode_column_reaches_the_saved_episode(ds):
+    _add_episode(ds, n=3)
+    C.set_episode_column(ds, "observation.recovery_steps", [[3], [2], [1]])
+    with pytest.raises(ValueError, match="2 values for an episode of 3 frames"):
+        C.set_episode_column(ds, "observation.recovery_steps", [[1], [2]])
+    ds.save_episode()
+    ds.finalize()
+    col = pq.read_table(next(ds.root.glob("data/*/*.parquet")))["observation.recovery_steps"].to_pylist()
+    assert col == [3.0, 2.0, 1.0]
+
+
+@pytest.mark.parametrize("patch, module, attr", [
+    ("batched_embed_images", "lerobot.datasets.dataset_writer", "embed_images"),
+    ("fast_image_stats", "lerobot.datasets.compute_stats", "auto_downsample_height_width"),
+])
+def test_module_patch_guards_name_themselves(monkeypatch, patch, module, attr):
+    import importlib
+
+    monkeypatch.setattr(importlib.import_module(module), attr, lambda img, *, new_arg=None: img)
+    with pytest.raises(C.LeRobotChanged, match=f"lerobot_compat.{patch}: .*{attr} now takes"), getattr(C, patch)():
+        pass
+
+
+def test_writer_patch_guards_name_themselves(ds, monkeypatch):
+    with monkeypatch.context() as m:
+        m.delattr(type(ds.meta), "_close_writer")
+        with pytest.raises(C.LeRobotChanged, match="close_files_as_written: .*_close_writer is missing"):
+            C.close_files_as_written(ds)
+    _add_episode(ds, n=1)
+    with monkeypatch.context() as m:
+        m.setattr(ds.writer, "episode_buffer", None)
+        with pytest.raises(C.LeRobotChanged, match="set_episode_column"):
+            C.set_episode_column(ds, "observation.recovery_steps", [[1]])
