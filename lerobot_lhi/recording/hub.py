@@ -16,6 +16,7 @@ import logging
 import string
 import sys
 from dataclasses import asdict, dataclass, field, is_dataclass
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -34,7 +35,6 @@ CITATION = (
 )
 URL = "https://github.com/huggingface/lerobot"
 RECORDING_META = "meta/lhi_recording.json"  # our recording runs (commands, configs); LeRobot ignores it
-CARDS_DIR = Path(__file__).resolve().parents[2] / "datasets_cards"
 
 
 def write_recording_meta(root: Path, command: str, config) -> None:
@@ -72,12 +72,19 @@ def dataset_stats(root: str | Path) -> dict:
     }
 
 
-def _template(mode: str, name: str | None = None) -> str:
-    path = CARDS_DIR / f"{name or mode}.md"
-    if path.exists():
-        return path.read_text()
-    logger.warning("card template %s not found (not an editable install?); using a minimal card", path)
-    return "# $repo_id\n\n$mode demonstrations of wire insertion ($episodes episodes, $frames frames).\n\n$features\n"
+def cards_dir() -> Path:
+    """The card templates: ``lerobot_lhi/datasets_cards/`` in an installed wheel (package data), the repository's
+    top-level ``datasets_cards/`` in a source checkout or an editable install."""
+    shipped = Path(str(resources.files("lerobot_lhi") / "datasets_cards"))
+    return shipped if shipped.is_dir() else Path(__file__).resolve().parents[2] / "datasets_cards"
+
+
+def _template(name: str) -> str:
+    path = cards_dir() / f"{name}.md"
+    if not path.exists():
+        raise FileNotFoundError(f"dataset-card template {path} is missing: reinstall lerobot-lhi (the wheel ships "
+                                "datasets_cards/ as lerobot_lhi/datasets_cards/)")
+    return path.read_text()
 
 
 def render_card_description(root: str | Path, repo_id: str, mode: str | None = None) -> str:
@@ -86,6 +93,8 @@ def render_card_description(root: str | Path, repo_id: str, mode: str | None = N
     info = json.loads((root / "meta" / "info.json").read_text())
     st = dataset_stats(root)
     mode = mode or st["mode"]
+    if mode not in ("manual", "lhi"):
+        raise ValueError(f"--mode must be manual or lhi, got {mode!r}")
     runs = json.loads((root / RECORDING_META).read_text()) if (root / RECORDING_META).exists() else []
     cfg = runs[-1]["config"] if runs else {}
     cams = [k.removeprefix(F.IMAGE_PREFIX) for k, ft in info["features"].items() if ft["dtype"] in ("image", "video")]
@@ -115,7 +124,7 @@ def render_card_description(root: str | Path, repo_id: str, mode: str | None = N
         "features": F.features_markdown(info["features"]),
         "mode": mode,
     }
-    values["scene"] = string.Template(_template(mode, "common_scene")).safe_substitute(values)
+    values["scene"] = string.Template(_template("common_scene")).safe_substitute(values)
     return string.Template(_template(mode)).safe_substitute(values)
 
 

@@ -1,0 +1,71 @@
+"""A wheel works without the source tree: it holds every package and the dataset-card templates, and an install
+of it renders the real card (no checkout, no editable install on the path)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import sysconfig
+import zipfile
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from policy_fixtures import make_dataset  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+BUILD_INPUTS = ("pyproject.toml", "README.md", "lerobot_lhi", "lerobot_policy_lhi", "datasets_cards")
+
+
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory) -> Path:
+    tmp = tmp_path_factory.mktemp("wheel")
+    src = tmp / "src"  # a clean copy: an in-tree build/ could carry stale modules into the wheel
+    src.mkdir()
+    for name in BUILD_INPUTS:
+        if (REPO / name).is_dir():
+            shutil.copytree(REPO / name, src / name, ignore=shutil.ignore_patterns("__pycache__"))
+        else:
+            shutil.copy2(REPO / name, src / name)
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "--no-index", "-q",
+                    "-w", str(tmp / "dist"), str(src)], check=True, capture_output=True, timeout=300)
+    return next((tmp / "dist").glob("lerobot_policy_lhi-*.whl"))
+
+
+def test_wheel_holds_every_package_and_the_card_templates(wheel):
+    names = set(zipfile.ZipFile(wheel).namelist())
+    packages = {str(p.parent.relative_to(REPO)) for top in ("lerobot_lhi", "lerobot_policy_lhi")
+                for p in (REPO / top).rglob("__init__.py")}
+    missing = sorted(p for p in packages if f"{p}/__init__.py" not in names)
+    assert not missing, f"add {missing} to [tool.setuptools] packages in pyproject.toml"
+    cards = {p.name for p in (REPO / "datasets_cards").glob("*.md")}
+    assert cards and {f"lerobot_lhi/datasets_cards/{c}" for c in cards} <= names
+    assert "lerobot_lhi/scene/assets/wire_insertion.xml" in names
+
+
+def test_installed_wheel_renders_the_real_card(wheel, tmp_path, monkeypatch):
+    monkeypatch.setenv("HF_LEROBOT_HOME", str(tmp_path / "hf_lerobot"))
+    site = tmp_path / "site"
+    subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--no-index", "-q", "--target", str(site),
+                    str(wheel)], check=True, capture_output=True, timeout=300)
+    data = make_dataset(tmp_path / "manual", n_episodes=1, ep_len=3).root
+    code = (
+        "import sys, lerobot_lhi\n"
+        "from lerobot_lhi.recording.hub import cards_dir, render_card_description\n"
+        "print(lerobot_lhi.__file__)\n"
+        "print(cards_dir())\n"
+        f"print(render_card_description({str(data)!r}, 'you/wire_manual', 'manual'))\n"
+    )
+    # -S: no site hooks, so neither the editable install's finder nor any .pth can reach the source tree
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    env["PYTHONPATH"] = os.pathsep.join([str(site), sysconfig.get_paths()["purelib"]])
+    out = subprocess.run([sys.executable, "-S", "-c", code], capture_output=True, text=True, env=env, cwd=tmp_path,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    module, cards, card = out.stdout.split("\n", 2)
+    assert Path(module).is_relative_to(site) and Path(cards) == site / "lerobot_lhi" / "datasets_cards"
+    assert "manual demonstrations (you/wire_manual)" in card and "## The scene (simulated, MuJoCo)" in card
+    assert "$" + "repo_id" not in card
