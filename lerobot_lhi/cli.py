@@ -8,7 +8,7 @@ import importlib
 import sys
 
 COMMANDS = {
-    "render": ("lerobot_lhi.operators.render", "write a side-by-side stereo video of an oracle episode (the operator's HMD view)"),
+    "render": ("lerobot_lhi.experiments.render", "write a side-by-side stereo video of an oracle episode (the operator's HMD view)"),
     "record": ("lerobot_lhi.recording.record", "record manual (Algorithm 1) or LHI (Algorithm 2) demonstrations"),
     "label": ("lerobot_lhi.recording.relabel", "add LHI labels to a dataset recorded with lerobot-rollout --strategy.type=dagger"),
     "push": ("lerobot_lhi.recording.hub", "publish a recorded dataset with its card to the Hugging Face Hub"),
