@@ -1,4 +1,4 @@
-"""Tiny synthetic LeRobotDataset v3 sets with the CONTRACT.md schema, for the policy tests and benchmarks.
+"""Tiny synthetic LeRobotDataset v3 sets with the project's dataset schema, for the policy tests and benchmarks.
 
 The images are a dark background with a bright square per eye whose position encodes the (synthetic) tip position,
 shifted between the eyes (a parallax), so a policy can actually learn ``action`` from them. ``lhi=True`` adds

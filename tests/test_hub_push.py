@@ -114,7 +114,7 @@ def test_card_content(manual_root):
 PUSH = textwrap.dedent("""
     import sys
     import huggingface_hub.repocard as rc
-    rc.RepoCard.validate = lambda self, repo_type=None: None   # hard-coded huggingface.co URL (LEROBOT_PLUGIN §5)
+    rc.RepoCard.validate = lambda self, repo_type=None: None   # hard-coded huggingface.co URL (docs/DESIGN.md)
     from lerobot_lhi.recording.hub import main
     main(["--repo_id=user/wire_manual", f"--root={sys.argv[1]}", "--private=true", "--tags=[mytag]"])
 """)

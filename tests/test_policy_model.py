@@ -1,4 +1,4 @@
-"""Unit tests of the LHI policy: blocks vs MODEL_SPEC, CM pooling, parallax path, stage-2 freeze, Algorithm 3,
+"""Unit tests of the LHI policy: blocks vs docs/MODEL.md, CM pooling, parallax path, stage-2 freeze, Algorithm 3,
 round trip, missing-key errors."""
 
 from __future__ import annotations
@@ -44,8 +44,8 @@ def obs(b=1, size=64, refs=False, seed=0):
     return {k: torch.rand(b, 3, size, size, generator=g) for k in keys}
 
 
-# ---------------------------------------------------------------- MODEL_SPEC shapes
-def test_cnn2_shapes_match_model_spec_1_7():
+# ---------------------------------------------------------------- docs/MODEL.md shapes
+def test_cnn2_shapes_match_the_model_doc():
     net = CNN2(3, (128, 128))
     x = torch.rand(1, 3, 128, 128)
     shapes = dict(net.trace_shapes(x, x))
@@ -58,16 +58,16 @@ def test_cnn2_shapes_match_model_spec_1_7():
     }
     assert shapes == expected
     per_path = sum(p.numel() for b in net.blocks for p in b.conv_left.parameters())
-    assert per_path == 192_676  # MODEL_SPEC §1.7
+    assert per_path == 192_676  # docs/MODEL.md §2.1
     assert sum(p.numel() for p in net.head.parameters()) == 101_584
     assert net(x, x).shape == (1, 256)
 
 
 def test_cnn2_64px_and_baseline_shapes():
     net = CNN2(3, (64, 64))
-    assert net.flat_dim == 16 * 7 * 7  # 784 (BUDGET.md: "64²: feature 784")
+    assert net.flat_dim == 16 * 7 * 7  # 784 (docs/MODEL.md §2.1)
     base = BaselineCNN(3, (128, 128))
-    # MODEL_SPEC §1.8: 290,944 conv parameters = 290,496 weights + 448 biases; ours has BN instead of biases
+    # docs/MODEL.md §2.2: 290,496 conv weights (+ 448 biases = 290,944 without BN); ours has BN instead of biases
     weights = sum(m.weight.numel() for m in base.convs.modules() if isinstance(m, torch.nn.Conv2d))
     assert weights + 448 == 290_944
     assert base.flat_dim == 128 * 16 * 16

@@ -1,4 +1,4 @@
-"""Real lerobot-train runs of the LHI policy on tiny synthetic datasets (CONTRACT.md schema):
+"""Real lerobot-train runs of the LHI policy on tiny synthetic datasets (the project's schema):
 stage 1 fresh, stage 2 from the stage-1 checkpoint (--policy.path and a policies/*.json with
 --policy.pretrained_path), --resume, the delta-window path, and missing-feature errors at start."""
 

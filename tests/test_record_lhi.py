@@ -103,7 +103,7 @@ def test_weak_policy_with_wrong_inputs_is_refused(weak_act, tmp_path):
 
 
 def test_labels_survive_lerobot_preprocessor_fresh_and_pretrained(lhi_set, weak_act):
-    """LEROBOT_PLUGIN §3.3 Fix B: the observation.* label columns pass lerobot-train's preprocessor, both when it is
+    """The observation.* label columns (docs/DESIGN.md) pass lerobot-train's preprocessor, both when it is
     built fresh (a new run) and when it is loaded from a checkpoint (--policy.path / --resume)."""
     import torch
     from lerobot.configs.policies import PreTrainedConfig

@@ -1,4 +1,4 @@
-"""``--env.type=wire_insertion`` for lerobot-eval / lerobot-train's in-training eval (LEROBOT_PLUGIN.md §4).
+"""``--env.type=wire_insertion`` for lerobot-eval / lerobot-train's in-training eval.
 
 The features map the env's observation keys to LeRobot's names: ``pixels/<cam>`` -> ``observation.images.<cam>``
 (left, right, and left_ref, right_ref when ``reference_images``), ``agent_pos`` -> ``observation.state``.

@@ -1,4 +1,4 @@
-"""Triangular rotation noise for manual recording (paper §3.3, Figs. 7-8; MODEL_SPEC §4.3).
+"""Triangular rotation noise for manual recording (paper §3.3, Figs. 7-8; docs/MODEL.md §6).
 
 The operator's command ``v_t`` is executed as ``M(α_t, β_t) · v_t`` where ``M = R_z(α) · R_y(β)`` is a rotation
 (``|M v| = |v|``, ``M(0, 0) = I``): α deflects the insertion direction (+x) sideways (yaw, towards ±y), β vertically
@@ -23,7 +23,7 @@ switches the noise off so that ``M = I`` always):
 field                default   meaning
 ===================  ========  =============================================================
 enable               True      master switch (False: α = β = 0 everywhere)
-episode_probability  0.5       probability that an episode is noisy (CIL uses 0.2, MODEL_SPEC 0.5)
+episode_probability  0.5       probability that an episode is noisy (conditional imitation learning uses 0.2)
 p_occurrence         0.06      per-step start probability while idle (≈ 1.2 events/s at 20 Hz)
 amplitude_min_deg    5.0       |A| lower bound, degrees
 amplitude_max_deg    20.0      |A| upper bound, degrees (a 20° peak over 12 steps at 10 mm/s drifts ≈ 1 mm

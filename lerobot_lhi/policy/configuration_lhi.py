@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamConfig
 
-# Feature names of the team's dataset schema (CONTRACT.md "Dataset schema"); policy/ knows only these strings.
+# Feature names of the dataset schema (recording/features.py); policy/ knows only these strings, never imports it.
 LEFT = "observation.images.left"
 RIGHT = "observation.images.right"
 LEFT_REF = "observation.images.left_ref"
@@ -74,13 +74,13 @@ class LHIConfig(PreTrainedConfig):
         recovery_threshold: c_th of Algorithm 3 (``--policy.recovery_threshold=0.7`` in lerobot-eval).
         min_recovery_steps: [OURS] when the classifier fires, k = max(min_recovery_steps, round(k_hat)).
         lstm_require_full_window: [OURS] if True the LSTM classifier cannot fire until T frames are in its
-            history (MODEL_SPEC §2.4 variant); default False = partial windows, exactly as trained.
-        v_max: action scale in mm/s (actions are regressed as action / v_max); CONTRACT: v_max = 20 mm/s.
+            history; default False = partial windows, exactly as trained.
+        v_max: action scale in mm/s (actions are regressed as action / v_max); the env's velocity limit is 20 mm/s.
         recovery_steps_scale: the step predictor regresses k / recovery_steps_scale.
         stage2_feature_cache: stage 2 only. The extractor is frozen, so its features are computed once for every
             frame of the training dataset (at the first forward) and the LSTM windows are gathered from that cache by
             the batch's ``index``: the data loader then reads single frames instead of T-frame windows (which are
-            data-bound at ~60-100 items/s, BUDGET.md). False = classic ``observation_delta_indices`` windows.
+            data-bound at ~60-100 items/s, measured). False = classic ``observation_delta_indices`` windows.
     """
 
     # --- the paper's switches
@@ -125,7 +125,7 @@ class LHIConfig(PreTrainedConfig):
         }
     )
 
-    # --- architecture (MODEL_SPEC §1.7, §1.8, §2.1)
+    # --- architecture (docs/MODEL.md §2-3)
     feature_dim: int = 256
     cnn2_channels: tuple[int, ...] = (12, 24, 40)
     cnn2_kernel: int = 5

@@ -1,10 +1,10 @@
-"""Feature extractors E(x_L, x_R) -> f_t in R^feature_dim (MODEL_SPEC §1).
+"""Feature extractors E(x_L, x_R) -> f_t in R^feature_dim (docs/MODEL.md §2).
 
 * :class:`BaselineCNN` - the paper's baseline ([15]-style): a standard 6-layer CNN on the stereo pair concatenated
-  along channels (MODEL_SPEC §1.8, [OURS] layer widths).
+  along channels ([OURS] layer widths).
 * :class:`CNN2` - CNN² (Chen & Wu, NeurIPS 2019): dual feed-forward pathways (separate weights for the left and
   right eye), the parallax difference concatenated at every layer (``h~_L = h_L || (h_R - h_L)``), concentric
-  multi-scale (CM) pooling before every conv, then a merged conv head (MODEL_SPEC §1.2-§1.7).
+  multi-scale (CM) pooling before every conv, then a merged conv head.
 
 Both take float images in [0, 1], shape (B, C, H, W) per eye, where C = 3 or 6 (current image, optionally
 concatenated with the no-wire reference image, paper §4.6 / Fig. 16).
@@ -20,7 +20,7 @@ from torch import Tensor, nn
 
 
 def cm_pool_reference(x: Tensor, scales: Sequence[int] = (1, 3, 5), stride: int = 1) -> Tensor:
-    """Concentric multi-scale pooling (CNN² ``cmpooling``; MODEL_SPEC §1.4), written like the official code.
+    """Concentric multi-scale pooling (CNN² ``cmpooling``), written like the official code.
 
     For every scale s (processed in descending order), crop the map by ``(s_max - s) // 2`` on each border and
     max-pool with kernel s, the shared stride and no padding. All windows of one output pixel are centred on the
@@ -113,7 +113,7 @@ class DFPBlock(nn.Module):
 
 
 class CNN2(nn.Module):
-    """CNN² feature extractor (MODEL_SPEC §1.7 recommended variant).
+    """CNN² feature extractor (docs/MODEL.md §2.1).
 
     3 DFP blocks (default 12/24/40 filters, k=5, CM strides 2/2/1, diff at every layer), merge by channel
     concatenation, a merged conv head (conv3 valid 128 -> 1x1 64 -> 1x1 16 = 6 conv layers in total),
@@ -154,7 +154,7 @@ class CNN2(nn.Module):
         return self.head(m)
 
     def trace_shapes(self, x_l: Tensor, x_r: Tensor) -> list[tuple[str, tuple[int, ...]]]:
-        """Per-stage shapes of the left pathway (for tests against MODEL_SPEC §1.7)."""
+        """Per-stage shapes of the left pathway (tested against docs/MODEL.md §2.1)."""
         out = [("input", tuple(x_l.shape[1:]))]
         h_l, h_r = x_l, x_r
         for i, blk in enumerate(self.blocks, 1):
@@ -180,7 +180,7 @@ class CNN2(nn.Module):
 
 
 class BaselineCNN(nn.Module):
-    """The baseline: a standard 6-layer CNN on ``concat(x_L, x_R)`` (MODEL_SPEC §1.8, [OURS] widths).
+    """The baseline: a standard 6-layer CNN on ``concat(x_L, x_R)`` ([OURS] widths, docs/MODEL.md §2.2).
 
     c32 k5 s2 -> c32 k3 -> c64 k3 s2 -> c64 k3 -> c128 k3 s2 -> c128 k3 (BN + ReLU each), then flatten (or global
     average pool) -> FC -> ReLU -> ``feature_dim``.

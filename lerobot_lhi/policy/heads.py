@@ -1,4 +1,4 @@
-"""Heads on top of the shared feature f_t (MODEL_SPEC §2.1; sizes are [OURS]).
+"""Heads on top of the shared feature f_t (docs/MODEL.md §3; sizes are [OURS]).
 
 * insertion / recovery modules: MLP feature_dim -> hidden -> ReLU -> 3 (velocity normalised by v_max)
 * recovery classifier, baseline: MLP on the current frame's feature -> 1 logit

@@ -2,7 +2,7 @@
 
 The normalisation mapping is IDENTITY for every feature (LHIConfig): pixels arrive in [0, 1] and actions in mm/s;
 the model scales them with fixed constants, so stage-1 and stage-2 datasets with different statistics cannot
-silently change the meaning of a frozen module's output. Label columns are named ``observation.*`` (CONTRACT.md),
+silently change the meaning of a frozen module's output. Label columns are named ``observation.*`` (docs/DESIGN.md),
 so the stock ``batch_to_transition`` keeps them in fresh, ``--policy.path`` and ``--resume`` runs alike: no custom
 converter is needed and the saved processor JSON loads with plain LeRobot.
 """

@@ -1,7 +1,7 @@
-"""The ONE dataset schema shared by manual (Algorithm 1) and LHI (Algorithm 2) recordings (CONTRACT.md).
+"""The ONE dataset schema shared by manual (Algorithm 1) and LHI (Algorithm 2) recordings.
 
 Both modes write exactly the same features, so manual and LHI sets merge. Label columns are named
-``observation.*`` on purpose (LEROBOT_PLUGIN.md §3.3 Fix B): they survive lerobot-train's preprocessor in
+``observation.*`` on purpose (docs/DESIGN.md): they survive lerobot-train's preprocessor in
 fresh, ``--policy.path`` and ``--resume`` runs; a policy pops them from ``config.input_features``
 (:data:`LABEL_KEYS` lists them). ``intervention`` (bool) is the column LeRobot's DAgger tools write.
 

@@ -9,7 +9,8 @@
 <mujoco model="wire_insertion">
   <compiler angle="radian" autolimits="true"/>
   <!-- Flex rod bending needs the discrete integrator and Newton; pyramidal cone + friction 0.3 keep
-       flex contact stiff (SIM.md). Gravity off: a real 0.8 mm copper wire's sag is negligible. -->
+       flex contact stiff (an elliptic cone or friction >= 0.6 measured 3-4x softer). Gravity off: a real
+       0.8 mm copper wire's sag is negligible. -->
   <option timestep="0.001" integrator="discrete" solver="Newton" cone="pyramidal" gravity="0 0 0"
           iterations="50" tolerance="1e-8"/>
   <visual>
