@@ -134,3 +134,32 @@ def test_sigint_and_sigterm_stop_cleanly(tmp_path, sig):
     assert not (root / JOURNAL).exists() and not list(root.glob("tmp*")) and not (root / "images").exists()
     ds = _load(root)
     assert ds.meta.total_episodes >= 2 and len(ds) == ds.meta.total_frames
+
+
+def test_a_signal_during_a_save_waits_for_the_commit(tmp_path, monkeypatch):
+    """Ctrl-C / SIGTERM landing inside save_episode is delivered after the commit: the episode is kept, no journal
+    is left behind, and finalize still works (LeRobot's half-consumed episode buffer is never seen)."""
+    from lerobot_lhi.recording import features as F
+    from lerobot_lhi.recording.manual import make_frame
+    from lerobot_lhi.recording.writer import DatasetRecorder
+
+    monkeypatch.setenv("HF_LEROBOT_HOME", str(tmp_path / "hf_lerobot"))
+    rec = DatasetRecorder("local/crash", tmp_path / "ds", F.dataset_features(16, False, use_videos=False), fps=20,
+                          use_videos=False)
+    cams = F.camera_names(False)
+    obs = {"pixels": {c: np.zeros((16, 16, 3), np.uint8) for c in cams}, "agent_pos": np.zeros(3)}
+    for t in range(3):
+        rec.add_frame(make_frame(obs, action=np.zeros(3), executed=np.zeros(3), policy_action=np.zeros(3),
+                                 angles=(0, 0), c=False, reward=0.0, done=t == 2, success=False, camera_names=cams))
+    real = rec.ds.save_episode
+
+    def interrupted_save():
+        signal.raise_signal(signal.SIGINT)  # Ctrl-C as LeRobot starts writing
+        real()
+
+    monkeypatch.setattr(rec.ds, "save_episode", interrupted_save)
+    with pytest.raises(KeyboardInterrupt):
+        rec.save_episode()
+    assert rec.num_episodes == 1 and not (rec.root / JOURNAL).exists()
+    rec.finalize()
+    assert _load(rec.root).meta.total_episodes == 1

@@ -23,6 +23,8 @@ import json
 import logging
 import os
 import shutil
+import signal
+import threading
 from pathlib import Path
 
 from lerobot_lhi.recording import lerobot_compat
@@ -33,6 +35,25 @@ logger = logging.getLogger(__name__)
 JOURNAL = ".lhi_pending.json"
 # one file per episode: any positive size below one episode's files forces a new file for every episode
 _TINY_MB = 1e-6
+
+
+@contextlib.contextmanager
+def _signals_held():
+    """Hold SIGINT / SIGTERM until the block is done, then deliver them: Ctrl-C or a kill never cuts a commit
+    half-way (LeRobot's half-consumed episode buffer would break ``finalize``); kill -9 still can, which the journal
+    covers. Outside the main thread, where Python cannot set handlers, nothing is held."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    prev = {s: signal.signal(s, lambda signum, frame: caught.append(signum)) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, handler in prev.items():
+            signal.signal(s, handler)
+    for signum in dict.fromkeys(caught):
+        signal.raise_signal(signum)  # now handled as if it arrived here (KeyboardInterrupt, exit, ...)
 
 
 class RecordingError(RuntimeError):
@@ -197,16 +218,17 @@ class DatasetRecorder:
         """Commit the episode in progress (see the module docstring)."""
         meta_dir = self.root / "meta"
         stats = meta_dir / "stats.json"
-        journal = {
-            "episode_index": self.num_episodes,
-            "info": (meta_dir / "info.json").read_text(),
-            "stats": stats.read_text() if stats.exists() else None,
-            "files": _rel_files(self.root),
-        }
-        _atomic_write(self.root / JOURNAL, json.dumps(journal))
-        with lerobot_compat.batched_embed_images():
-            self.ds.save_episode()  # each parquet is closed (footer written) as soon as LeRobot has written it
-        (self.root / JOURNAL).unlink()
+        with _signals_held():
+            journal = {
+                "episode_index": self.num_episodes,
+                "info": (meta_dir / "info.json").read_text(),
+                "stats": stats.read_text() if stats.exists() else None,
+                "files": _rel_files(self.root),
+            }
+            _atomic_write(self.root / JOURNAL, json.dumps(journal))
+            with lerobot_compat.batched_embed_images():
+                self.ds.save_episode()  # each parquet is closed (footer written) as soon as LeRobot has written it
+            (self.root / JOURNAL).unlink()
 
     def discard_episode(self) -> None:
         if self.ds.has_pending_frames():
