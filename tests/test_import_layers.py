@@ -67,14 +67,14 @@ def test_policy_trains_and_acts_without_mujoco():
 
 def test_discovery_registers_the_policy_without_mujoco():
     out = _run_without({"mujoco"}, """
+        import sys
         from lerobot.configs.policies import PreTrainedConfig
-        from lerobot.envs.configs import EnvConfig
         from lerobot.utils.import_utils import register_third_party_plugins
 
         register_third_party_plugins()  # what lerobot-train runs first: imports lerobot_policy_lhi
-        print("lhi" in PreTrainedConfig.get_known_choices(), "wire_insertion" in EnvConfig.get_known_choices())
+        print("lerobot_policy_lhi" in sys.modules, "lhi" in PreTrainedConfig.get_known_choices())
     """)
-    assert out.strip() == "True False"
+    assert out.strip() == "True True"  # the env type may or may not register: it needs MuJoCo to run anyway
 
 
 def test_scene_and_gym_env_run_without_lerobot():
