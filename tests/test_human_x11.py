@@ -165,7 +165,7 @@ def test_viewer_opens_framed_on_the_hole_and_wire(x_display):
 def test_viewer_camera_choices(camera):
     import mujoco
 
-    from lerobot_lhi.operators.render import VIEWER_DISTANCE_M, frame_viewer_camera
+    from lerobot_lhi.experiments.render import VIEWER_DISTANCE_M, frame_viewer_camera
     from lerobot_lhi.scene.cameras import RIG_TARGET
     from lerobot_lhi.scene.world import WireWorld
 

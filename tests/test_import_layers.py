@@ -65,16 +65,36 @@ def test_policy_trains_and_acts_without_mujoco():
     assert out.strip() == "loaded: []"
 
 
-def test_discovery_registers_the_policy_without_mujoco():
+def test_discovery_registers_policy_and_hardware_without_mujoco():
     out = _run_without({"mujoco"}, """
         import sys
+        from lerobot.cameras.configs import CameraConfig
         from lerobot.configs.policies import PreTrainedConfig
+        from lerobot.robots.config import RobotConfig
+        from lerobot.teleoperators.config import TeleoperatorConfig
         from lerobot.utils.import_utils import register_third_party_plugins
 
-        register_third_party_plugins()  # what lerobot-train runs first: imports lerobot_policy_lhi
-        print("lerobot_policy_lhi" in sys.modules, "lhi" in PreTrainedConfig.get_known_choices())
+        register_third_party_plugins()  # what lerobot-train / lerobot-record run first: imports lerobot_policy_lhi
+        print("lerobot_policy_lhi" in sys.modules, "lhi" in PreTrainedConfig.get_known_choices(),
+              "lhi_xarm6" in RobotConfig.get_known_choices(), "geomagic_touch" in TeleoperatorConfig.get_known_choices(),
+              "zed_mini" in CameraConfig.get_known_choices())
     """)
-    assert out.strip() == "True True"  # the env type may or may not register: it needs MuJoCo to run anyway
+    assert out.split() == ["True"] * 5  # the scene's types may or may not register: they need MuJoCo to run anyway
+
+
+def test_discovery_registers_everything_with_mujoco():
+    out = _run_without(set(), """
+        import gymnasium as gym
+        from lerobot.envs.configs import EnvConfig
+        from lerobot.robots.config import RobotConfig
+        from lerobot.teleoperators.config import TeleoperatorConfig
+        from lerobot.utils.import_utils import register_third_party_plugins
+
+        register_third_party_plugins()
+        print("wire_insertion" in EnvConfig.get_known_choices(), "lerobot_lhi/WireInsertion-v0" in gym.registry,
+              "lhi_sim_wire" in RobotConfig.get_known_choices(), "lhi_sim_oracle" in TeleoperatorConfig.get_known_choices())
+    """)
+    assert out.split() == ["True"] * 4
 
 
 def test_scene_and_gym_env_run_without_lerobot():

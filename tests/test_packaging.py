@@ -37,9 +37,9 @@ def wheel(tmp_path_factory) -> Path:
 
 def test_wheel_holds_every_package_and_the_card_templates(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
-    packages = {str(p.parent.relative_to(REPO)) for top in ("lerobot_lhi", "lerobot_policy_lhi")
+    packages = {p.parent.relative_to(REPO).as_posix() for top in ("lerobot_lhi", "lerobot_policy_lhi")
                 for p in (REPO / top).rglob("__init__.py")}
-    missing = sorted(p for p in packages if f"{p}/__init__.py" not in names)
+    missing = sorted(p.replace("/", ".") for p in packages if f"{p}/__init__.py" not in names)
     assert not missing, f"add {missing} to [tool.setuptools] packages in pyproject.toml"
     cards = {p.name for p in (REPO / "datasets_cards").glob("*.md")}
     assert cards and {f"lerobot_lhi/datasets_cards/{c}" for c in cards} <= names

@@ -384,6 +384,9 @@ def main(argv: list[str] | None = None) -> Summary | None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
         args = sys.argv[1:] if argv is None else list(argv)
+        from lerobot.utils.import_utils import register_third_party_plugins
+
+        register_third_party_plugins()  # as lerobot-record does: every plugin's --robot.type / --teleop.type
         cfg = draccus.parse(RecordConfig, args=args)
         summary = record(cfg, command=" ".join(["lerobot-lhi record", *args]))
     except RecordingError as e:

@@ -7,7 +7,7 @@
 - camera ``type: zed_mini``: the ZED mini's UVC side-by-side stream, rectified (OpenCV only, no vendor SDK).
 
 Every robot speaks the Cartesian interface of :mod:`lerobot_lhi.robots.cartesian`. The device class of each
-config lives in the module named like the config's without ``config_`` (LeRobot's plugin lookup).
+config lives in the module named like the config's without ``config_`` (LeRobot's plugin lookup). The configs
+register when ``lerobot_policy_lhi`` (what LeRobot's discovery imports) imports them; only ``lhi_sim_wire`` needs
+MuJoCo, so a robot computer without it still gets the hardware types.
 """
-
-from lerobot_lhi.robots import cameras, config_sim_wire, config_xarm6, teleoperators  # noqa: F401
