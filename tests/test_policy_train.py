@@ -116,6 +116,7 @@ def test_lerobot_eval_in_bundled_env(data, stage2):
     out_dir = tmp / "eval"
     r = subprocess.run([str(Path(sys.executable).parent / "lerobot-eval"), f"--policy.path={ck}",
                         "--policy.device=cpu", "--policy.recovery_threshold=0.7", "--env.type=wire_insertion",
+                        "--env.image_size=64",  # what the synthetic training sets have (the scene's default is 128)
                         f"--policy.trace_path={tmp / 'trace.jsonl'}",
                         "--env.episode_length=40", "--eval.n_episodes=1", "--eval.batch_size=1",
                         f"--output_dir={out_dir}"], capture_output=True, text=True, env=_env(tmp), cwd=REPO,
