@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lerobot_lhi.errors import UserError
 from lerobot_lhi.operators.base import OperatorCommand
 
 DELTA_KEYS = ("delta_x", "delta_y", "delta_z")
@@ -52,7 +53,7 @@ def parse_axes(spec: str) -> list[tuple[int, float]]:
     return out
 
 
-class TeleopSetupError(RuntimeError):
+class TeleopSetupError(UserError, RuntimeError):
     """A person's set-up is incomplete (no display, a missing optional package); the message says what to do."""
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import shutil
 import signal
 import sys
 import threading
@@ -22,13 +23,16 @@ import time
 from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import draccus
 
 from lerobot_lhi.operators.noise import NoiseConfig, RotationNoise
 from lerobot_lhi.recording import features as F
+from lerobot_lhi.errors import UserError, check_checkpoint, in_range, one_of, run_main
 from lerobot_lhi.recording.robot_record import RobotLoopOptions
-from lerobot_lhi.recording.writer import DatasetRecorder, RecordingError
+from lerobot_lhi.recording.writer import (DatasetRecorder, RecordingError, unfinished_creation,
+                                          video_size_problem)
 
 try:  # register LeRobot's Cartesian-delta teleoperators as --teleop.type choices
     from lerobot.robots.config import RobotConfig
@@ -41,6 +45,10 @@ except ImportError:  # pragma: no cover
 logger = logging.getLogger(__name__)
 
 ENV_ID = "lerobot_lhi/WireInsertion-v0"
+# WireInsertionEnv keyword arguments --env.kwargs may set (the others have their own flags), with their types
+ENV_KWARGS = {"render_size": int, "start_noise": bool, "render_images": bool, "outcome_log": str}
+DEFAULT_RENDER_SIZE = 128
+MAX_RENDER_SIZE = 256  # the stereo pair is rendered side by side into the MJCF's 512 px offscreen buffer
 
 
 @dataclass
@@ -71,6 +79,15 @@ class DatasetOptions:
     # Push: license identifier for the card.
     license: str = "apache-2.0"
 
+    def __post_init__(self) -> None:
+        if self.vcodec is not None:
+            from lerobot.configs.video import RGBEncoderConfig
+
+            try:
+                RGBEncoderConfig(vcodec=self.vcodec)
+            except ValueError as e:  # an unknown name, or a codec this ffmpeg build lacks
+                raise UserError("--dataset.vcodec", self.vcodec, fix=str(e)) from None
+
 
 @dataclass
 class EnvOptions:
@@ -86,8 +103,32 @@ class EnvOptions:
     reference_images: bool = True
     # Truncate episodes after this many control steps (default: the registered 200 = 10 s).
     max_episode_steps: int | None = None
-    # Extra WireInsertionEnv kwargs as JSON, e.g. '{"render_size": 128}'.
-    kwargs: str = "{}"
+    # Extra WireInsertionEnv kwargs as a JSON object: render_size (px rendered before the area-downsample to
+    # image_size, image_size..256, default 128), start_noise (bool), render_images (bool), outcome_log (a path),
+    # e.g. '{"render_size": 256}'.
+    kwargs: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        from lerobot_lhi.scene.world import CONDITION_CHOICES, LIGHTING_CHOICES
+
+        one_of("--env.condition", self.condition, CONDITION_CHOICES)
+        if self.lighting is not None:
+            one_of("--env.lighting", self.lighting, LIGHTING_CHOICES)
+        unknown = sorted(set(self.kwargs) - set(ENV_KWARGS))
+        if unknown:
+            raise UserError("--env.kwargs", unknown, "keys among " + ", ".join(ENV_KWARGS),
+                            "image_size, condition, lighting, reference_images and max_episode_steps have their own --env.* flags")
+        for key, kind in ENV_KWARGS.items():
+            if key in self.kwargs and not (isinstance(self.kwargs[key], kind) and
+                                           (kind is bool or not isinstance(self.kwargs[key], bool))):
+                raise UserError(f"--env.kwargs {key}", self.kwargs[key], f"a {kind.__name__}")
+        render_size = self.kwargs.get("render_size", DEFAULT_RENDER_SIZE)
+        in_range("--env.kwargs render_size", render_size, 1, MAX_RENDER_SIZE, integer=True)
+        in_range("--env.image_size", self.image_size, 1, render_size, integer=True,
+                 fix=f"images are area-downsampled from render_size={render_size} (set it with "
+                     "--env.kwargs='{\"render_size\": 256}' for larger images)" if self.image_size > render_size else None)
+        if self.max_episode_steps is not None:
+            in_range("--env.max_episode_steps", self.max_episode_steps, 1, integer=True)
 
 
 @dataclass
@@ -143,14 +184,21 @@ class RecordConfig:
     progress: bool = True
 
     def __post_init__(self) -> None:
-        if self.mode not in ("manual", "lhi"):
-            raise RecordingError(f"--mode must be manual or lhi, got {self.mode!r}")
-        if self.operator not in ("oracle", "human"):
-            raise RecordingError(f"--operator must be oracle or human, got {self.operator!r}")
-        if self.dataset.storage not in ("video", "image"):
-            raise RecordingError(f"--dataset.storage must be video or image, got {self.dataset.storage!r}")
-        if self.episodes < 0:
-            raise RecordingError(f"--episodes must be >= 0, got {self.episodes}")
+        from lerobot_lhi.recording.lhi import LHI_TRIGGERS
+
+        one_of("--mode", self.mode, ("manual", "lhi"))
+        one_of("--operator", self.operator, ("oracle", "human"))
+        one_of("--lhi_trigger", self.lhi_trigger, LHI_TRIGGERS)
+        one_of("--dataset.storage", self.dataset.storage, ("video", "image"))
+        in_range("--episodes", self.episodes, 1, integer=True, fix="record at least one episode")
+        in_range("--seed", self.seed, 0, 2**32 - 1, integer=True)
+        in_range("--dataset.image_writer_threads", self.dataset.image_writer_threads, 0, integer=True)
+        in_range("--teleop_speed", self.teleop_speed, 0.0)
+        if self.dataset.storage == "video":
+            problem = video_size_problem(self.env.image_size, self.dataset.vcodec)
+            if problem:
+                raise UserError("--env.image_size", self.env.image_size, problem,
+                                "choose another size, or --dataset.storage=image (PNG frames, any size)")
 
 
 def dataset_root(cfg: RecordConfig) -> Path:
@@ -167,9 +215,10 @@ def make_env(cfg: RecordConfig):
     import lerobot_lhi.env  # noqa: F401  (registers the gym id)
 
     kwargs = dict(image_size=cfg.env.image_size, condition=cfg.env.condition, lighting=cfg.env.lighting,
-                  reference_images=cfg.env.reference_images, **json.loads(cfg.env.kwargs or "{}"))
+                  reference_images=cfg.env.reference_images, **cfg.env.kwargs)
     if cfg.env.max_episode_steps:
-        kwargs["max_episode_steps"] = cfg.env.max_episode_steps
+        # the TimeLimit (gym.make consumes max_episode_steps) and the env's own timeout, which names the failure
+        kwargs["max_episode_steps"] = kwargs["timeout_steps"] = cfg.env.max_episode_steps
     return gym.make(ENV_ID, disable_env_checker=True, **kwargs)
 
 
@@ -287,15 +336,11 @@ def record(cfg: RecordConfig, command: str | None = None) -> Summary:
 
         return record_on_robot(cfg, command)
     root = dataset_root(cfg)
-    if root.exists() and not cfg.resume:
-        raise RecordingError(f"--dataset.root={root} already exists; pass --resume=true to append episodes to it, "
-                             "or choose a new --dataset.root (nothing was changed)")
-    if cfg.resume and not (root / "meta" / "info.json").exists():
-        raise RecordingError(f"--resume: {root} does not exist; nothing to resume (drop --resume to create it)"
-                             if not root.exists() else
-                             f"--resume: {root} is not a LeRobot dataset (no meta/info.json); nothing to resume")
+    resume = _check_root(root, cfg.resume)
     if cfg.mode == "lhi" and not cfg.policy.path:
         raise RecordingError("--mode=lhi needs the weak model: --policy.path=<LeRobot policy checkpoint folder>")
+    if cfg.mode == "lhi":
+        check_checkpoint(cfg.policy.path, error=RecordingError)
     if cfg.operator == "human":
         from lerobot_lhi.operators.teleop import require_display
 
@@ -314,10 +359,68 @@ def record(cfg: RecordConfig, command: str | None = None) -> Summary:
 
     datasets.disable_progress_bars()
     feats = F.dataset_features(cfg.env.image_size, cfg.env.reference_images, cfg.dataset.storage == "video")
-    rec = DatasetRecorder(cfg.dataset.repo_id, root, feats, env_fps(env), use_videos=cfg.dataset.storage == "video",
-                          resume=cfg.resume, streaming_encoding=cfg.dataset.streaming_encoding,
-                          image_writer_threads=cfg.dataset.image_writer_threads, vcodec=cfg.dataset.vcodec,
-                          fast_image_stats=cfg.dataset.fast_image_stats)
+    # what this run creates (root, or the first missing folder above it): removed again if no episode gets saved
+    created = None if resume else next(p for p in (*reversed(root.parents), root) if not p.exists())
+    rec = None
+    try:
+        rec = DatasetRecorder(cfg.dataset.repo_id, root, feats, env_fps(env), use_videos=cfg.dataset.storage == "video",
+                              resume=resume, streaming_encoding=cfg.dataset.streaming_encoding,
+                              image_writer_threads=cfg.dataset.image_writer_threads, vcodec=cfg.dataset.vcodec,
+                              fast_image_stats=cfg.dataset.fast_image_stats)
+        summary = _record_episodes(cfg, command, root, rec, env, operator, weak, cams)
+    except BaseException:
+        env.close()
+        if created is not None and (rec is None or rec.num_episodes == 0):
+            shutil.rmtree(created, ignore_errors=True)
+        raise
+    if created is not None and rec.num_episodes == 0:
+        logger.warning("no episode was saved: removed %s again", created)
+        shutil.rmtree(created, ignore_errors=True)
+    if cfg.summary_path:
+        Path(cfg.summary_path).parent.mkdir(parents=True, exist_ok=True)
+        Path(cfg.summary_path).write_text(json.dumps(asdict(summary), indent=2))
+    if cfg.dataset.push_to_hub and not summary.interrupted:
+        from lerobot_lhi.recording.hub import push_dataset
+
+        push_dataset(root, cfg.dataset.repo_id, mode=cfg.mode, private=cfg.dataset.private,
+                     tags=cfg.dataset.tags, license=cfg.dataset.license, record_config=cfg)
+    return summary
+
+
+def _check_root(root: Path, resume: bool) -> bool:
+    """Refuse a --dataset.root that cannot be used; returns whether to append to it (False: create it).
+
+    A folder left by a recording killed while creating the dataset (no episode saved, see
+    :func:`~lerobot_lhi.recording.writer.unfinished_creation`) is named as such; ``--resume`` starts it over.
+    """
+    if root.exists() and not root.is_dir():
+        raise RecordingError(f"--dataset.root={root} is a file", fix="choose a folder path (it is created)")
+    if not root.exists():
+        if resume:
+            raise RecordingError(f"--resume: {root} does not exist; nothing to resume (drop --resume to create it)")
+        return False
+    broken = unfinished_creation(root)
+    if broken and resume:
+        logger.warning("--resume: %s holds no episode (%s, a recording killed while creating it): starting it over",
+                       root, broken)
+        shutil.rmtree(root)
+        return False
+    if broken:
+        raise RecordingError(
+            f"--dataset.root={root} was left by a recording killed while it created the dataset ({broken}; no "
+            f"episode was saved), so it does not load", fix=f"pass --resume=true to start it over, or remove it "
+            f"(rm -r {root}) and run again")
+    if not resume:
+        raise RecordingError(f"--dataset.root={root} already exists; pass --resume=true to append episodes to it, "
+                             "or choose a new --dataset.root (nothing was changed)")
+    if not (root / "meta" / "info.json").exists():
+        raise RecordingError(f"--resume: {root} is not a LeRobot dataset (no meta/info.json); nothing to resume")
+    return True
+
+
+def _record_episodes(cfg: RecordConfig, command: str | None, root: Path, rec: DatasetRecorder, env, operator, weak,
+                     cams) -> Summary:
+    """The episode loop: each finished episode is committed; Ctrl-C / SIGTERM drop only the one in progress."""
     from lerobot_lhi.recording.hub import write_recording_meta
 
     write_recording_meta(root, command or f"lerobot_lhi.recording.record.record({cfg.mode!r} mode)", cfg)
@@ -367,36 +470,20 @@ def record(cfg: RecordConfig, command: str | None = None) -> Summary:
     summary.dataset_episodes, summary.dataset_frames = rec.num_episodes, rec.num_frames
     if cfg.operator == "human":
         summary.pacing = operator.pacing_report()
-    if cfg.summary_path:
-        Path(cfg.summary_path).parent.mkdir(parents=True, exist_ok=True)
-        Path(cfg.summary_path).write_text(json.dumps(asdict(summary), indent=2))
-    if cfg.dataset.push_to_hub and not summary.interrupted:
-        from lerobot_lhi.recording.hub import push_dataset
-
-        push_dataset(root, cfg.dataset.repo_id, mode=cfg.mode, private=cfg.dataset.private,
-                     tags=cfg.dataset.tags, license=cfg.dataset.license, record_config=cfg)
     return summary
 
 
-def main(argv: list[str] | None = None) -> Summary | None:
+def main(argv: list[str] | None = None) -> Summary:
+    """``lerobot-lhi record``: parse ``argv`` (default: ``sys.argv[1:]``), record, print the summary."""
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1: errors only (it prints a banner per encoded video otherwise)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    try:
-        args = sys.argv[1:] if argv is None else list(argv)
-        cfg = draccus.parse(RecordConfig, args=args)
-        summary = record(cfg, command=" ".join(["lerobot-lhi record", *args]))
-    except RecordingError as e:
-        sys.exit(f"lerobot-lhi record: error: {e}")
-    except Exception as e:  # noqa: BLE001
-        from lerobot_lhi.operators.teleop import TeleopSetupError
-
-        if isinstance(e, TeleopSetupError):
-            sys.exit(f"lerobot-lhi record: error: {e}")
-        raise
+    args = sys.argv[1:] if argv is None else list(argv)
+    cfg = draccus.parse(RecordConfig, args=args, prog="lerobot-lhi record")
+    summary = record(cfg, command=" ".join(["lerobot-lhi record", *args]))
     print(summary.text())
     return summary
 
 
 if __name__ == "__main__":
-    main()
+    run_main("lerobot-lhi record", main, sys.argv[1:])

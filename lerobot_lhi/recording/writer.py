@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lerobot_lhi.errors import UserError, read_json
 from lerobot_lhi.recording.features import TASK, schema_signature
 
 logger = logging.getLogger(__name__)
@@ -102,8 +103,56 @@ def _disable_fast_stats() -> None:
         compute_stats.auto_downsample_height_width = _STATS_PATCH["orig"]
 
 
-class RecordingError(RuntimeError):
+class RecordingError(UserError):
     """A bad recording request (existing root, schema mismatch, ...). Raised before anything is written."""
+
+
+def video_size_problem(size: int, vcodec: str | None) -> str | None:
+    """What frame sizes ``vcodec`` (None: LeRobot's libsvtav1) encodes, if ``size`` x ``size`` is not one of them.
+
+    Measured with LeRobot's own encoder settings (yuv420p, crf 30, g 2; 30 frames per size, pyav 0.x): libsvtav1
+    dies with SIGFPE inside the encoder (the process exits 136, printing nothing) for 4-24 px and refuses 1-2 px;
+    25 px and up work. libx264 refuses odd sizes, libx265 odd ones and 8 px (16 works); libaom-av1 took 2-25 px.
+    """
+    codec = {None: "libsvtav1", "auto": "libsvtav1", "av1": "libsvtav1"}.get(vcodec, vcodec)
+    if codec == "libsvtav1" and size < 25:
+        return "at least 25 px with the AV1 encoder libsvtav1 (it crashes with SIGFPE on smaller frames)"
+    if codec == "h264" and size % 2:
+        return "an even size with --dataset.vcodec=h264 (yuv420p)"
+    if codec == "hevc" and (size % 2 or size < 16):
+        return "an even size of at least 16 px with --dataset.vcodec=hevc (yuv420p)"
+    return None
+
+
+# what LeRobotDataset.create and our recorder write before the first episode is committed
+_CREATION_FILES = {"meta/info.json", "meta/stats.json", "meta/tasks.parquet", "meta/lhi_recording.json", JOURNAL}
+
+
+def unfinished_creation(root: str | Path) -> str | None:
+    """Why ``root`` is a dataset whose creation was killed before its first episode was committed, else None.
+
+    LeRobot writes ``meta/info.json`` in place, so a kill at that instant leaves it empty (or cut short); such a
+    folder loads nowhere and blocks a new recording. It is recognised only when it holds nothing but the files a
+    creation writes (no data, video or episode files), so removing it can lose no recorded episode.
+    """
+    root = Path(root)
+    info = root / "meta" / "info.json"
+    try:
+        parsed = json.loads(info.read_text())
+        if isinstance(parsed, dict) and "features" in parsed:
+            return None
+        reason = "meta/info.json is not a LeRobot info file"
+    except FileNotFoundError:
+        reason = "meta/info.json is missing"
+    except (json.JSONDecodeError, UnicodeDecodeError, IsADirectoryError):
+        reason = "meta/info.json is empty" if info.is_file() and info.stat().st_size == 0 else \
+            "meta/info.json is cut short (not valid JSON)"
+    files = [f.relative_to(root).as_posix() for f in root.rglob("*") if f.is_file()]
+    if not files:
+        return "the folder is empty"
+    if any(f not in _CREATION_FILES and not f.endswith(".tmp") for f in files):
+        return None
+    return reason
 
 
 def _rel_files(root: Path) -> list[str]:
@@ -170,7 +219,9 @@ def check_resumable(root: Path, features: dict, fps: int) -> dict:
     info_path = root / "meta" / "info.json"
     if not info_path.exists():
         raise RecordingError(f"--resume: {root} is not a LeRobot dataset (no meta/info.json); nothing to resume")
-    info = json.loads(info_path.read_text())
+    info = read_json(info_path, f"--resume: meta/info.json of {root}",
+                     fix="the folder holds recorded data, so it is left as it is: restore that file from a copy, "
+                         "or record into a new --dataset.root")
     theirs, ours = schema_signature(info["features"]), schema_signature(features)
     if theirs != ours:
         diff = sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k))

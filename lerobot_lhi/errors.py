@@ -1,0 +1,144 @@
+"""The one error a user's mistake raises, and helpers that read user-supplied files into it.
+
+A :class:`UserError` is a bad flag, option or file, never a bug: ``lerobot-lhi`` prints its message alone (no
+traceback, exit code 2; ``--debug`` or ``LEROBOT_LHI_DEBUG=1`` shows the traceback). Every message has the same
+shape: what was wrong, the value, what is allowed, what to do. It is a ``ValueError``, so library callers that
+catch ``ValueError`` (gymnasium's conventions, LeRobot's config checks) keep working.
+
+Imports nothing of ours, so every layer may raise it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+_UNSET: Any = object()
+
+
+class UserError(ValueError):
+    """``UserError(what, value, allowed, fix)`` -> "what: got value; expected allowed. fix".
+
+    ``what`` names the flag, option or file (``--env.image_size``, ``meta/info.json of data/x``); ``value`` is what
+    was given (omit it when ``what`` says it all); ``allowed`` what would be accepted; ``fix`` what to do now.
+    """
+
+    def __init__(self, what: str, value: Any = _UNSET, allowed: str | None = None, fix: str | None = None):
+        self.what, self.value, self.allowed, self.fix = what, value, allowed, fix
+        msg = what if value is _UNSET else f"{what}: got {_show(value)}"
+        if allowed:
+            msg += f"; expected {allowed}"
+        if fix:
+            msg += f". {fix[:1].upper()}{fix[1:]}"
+        super().__init__(msg)
+
+
+def _show(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 200 else text[:200] + "..."
+
+
+def one_of(what: str, value: Any, choices, fix: str | None = None) -> None:
+    """Raise a UserError unless ``value`` is one of ``choices``."""
+    choices = tuple(choices)
+    if value not in choices:
+        raise UserError(what, value, "one of " + ", ".join(map(str, choices)), fix)
+
+
+def in_range(what: str, value: Any, lo: float | None = None, hi: float | None = None, fix: str | None = None,
+             integer: bool = False) -> None:
+    """Raise a UserError unless ``lo <= value <= hi`` (either bound may be None) and finite (an int if asked)."""
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    ok = ok and (not integer or float(value).is_integer())
+    ok = ok and (lo is None or value >= lo) and (hi is None or value <= hi)
+    if not ok:
+        kind = "an integer" if integer else "a finite number"
+        bounds = (f" in [{lo}, {hi}]" if lo is not None and hi is not None else f" >= {lo}" if lo is not None
+                  else f" <= {hi}" if hi is not None else "")
+        raise UserError(what, value, kind + bounds, fix)
+
+
+def read_json(path: str | Path, what: str | None = None, fix: str | None = None) -> Any:
+    """``json.loads`` of a file, or a UserError naming the file (missing, empty or not JSON)."""
+    path = Path(path)
+    what = what or str(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise UserError(f"{what} ({path}) does not exist", fix=fix) from None
+    except (IsADirectoryError, PermissionError, UnicodeDecodeError) as e:
+        raise UserError(f"{what} ({path}) cannot be read ({e.__class__.__name__})", fix=fix) from None
+    if not text.strip():
+        raise UserError(f"{what} ({path}) is empty", fix=fix)
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise UserError(f"{what} ({path}) is not valid JSON ({e})", fix=fix) from None
+
+
+def debug_enabled() -> bool:
+    """``LEROBOT_LHI_DEBUG=1`` (or ``lerobot-lhi --debug``): user errors show their traceback too."""
+    import os
+
+    return os.environ.get("LEROBOT_LHI_DEBUG", "").lower() not in ("", "0", "false", "no")
+
+
+def user_error(exc: BaseException) -> BaseException | None:
+    """The user error behind ``exc``, if it is one: a UserError (draccus wraps those raised in a config's
+    ``__post_init__``: the UserError is then its cause), or draccus refusing a flag's value (``--episodes=abc``,
+    its message names the flag). None for anything else: a bug."""
+    seen = exc
+    while seen is not None:
+        if isinstance(seen, UserError):
+            return seen
+        seen = seen.__cause__ or seen.__context__
+    if any(c.__module__.startswith("draccus") and c.__name__ == "DraccusException" for c in type(exc).__mro__):
+        return exc
+    return None
+
+
+def run_main(prog: str, main, argv: list[str]):
+    """Run a command's ``main(argv)``: a user error prints ``prog: error: <message>`` to stderr and exits 2; a bug
+    keeps its traceback (so does every error under ``--debug`` / ``LEROBOT_LHI_DEBUG=1``)."""
+    import sys
+
+    try:
+        return main(argv)
+    except Exception as e:  # noqa: BLE001
+        err = user_error(e)
+        if err is None or debug_enabled():
+            raise
+        print(f"{prog}: error: {err}", file=sys.stderr)
+        sys.exit(2)
+
+
+def check_checkpoint(path: str | Path, what: str = "--policy.path", error: type[UserError] = UserError) -> dict:
+    """A LeRobot policy checkpoint folder: ``config.json`` is a JSON object with a ``type`` and ``model.safetensors``
+    has a readable header (a truncated copy fails here, naming the file, instead of deep inside the loader).
+    Returns the parsed config. Reads only the safetensors header, never the weights. Raises ``error``."""
+    path = Path(path)
+    fix = "point it at a pretrained_model folder written by lerobot-train (config.json + model.safetensors)"
+    if not path.is_dir():
+        raise error(f"{what}={path} is not a folder", fix=fix)
+    if not (path / "config.json").is_file():
+        raise error(f"{what}={path}: no config.json there", fix=fix)
+    try:
+        cfg = read_json(path / "config.json", f"{what}: config.json", fix=fix)
+    except UserError as e:
+        raise error(str(e)) from None
+    if not isinstance(cfg, dict) or not isinstance(cfg.get("type"), str):
+        raise error(f"{what}: {path / 'config.json'} is not a LeRobot policy config (no \"type\" key)", fix=fix)
+    weights = path / "model.safetensors"
+    if not weights.is_file():
+        raise error(f"{what}: {weights} does not exist", fix=fix)
+    from safetensors import SafetensorError, safe_open
+
+    try:
+        with safe_open(str(weights), framework="pt") as f:
+            f.keys()
+    except (SafetensorError, OSError) as e:
+        raise error(f"{what}: {weights} is unreadable ({e}); the file is truncated or not a safetensors file",
+                        fix="copy it again or use another checkpoint") from None
+    return cfg
