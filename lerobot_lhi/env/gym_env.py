@@ -27,7 +27,9 @@ exposure, white balance and sensor noise. ``lighting=None`` takes the condition'
 ``reset(seed=..., options=...)`` draws every random quantity from the seeded generator (scene/world.py lists the
 ranges). ``options`` may pin any of them for tests and demos: ``theta_deg``, ``grasp_offset_mm`` (y, z),
 ``start_mm`` (gripper x, y, z), ``tilt_deg`` (about y, z), ``reach_mm``, ``block_offset_mm`` (x, y, z),
-``tip_load_n`` (x, y, z), ``lighting``; other keys are ignored.
+``tip_load_n`` (x, y, z), ``lighting``, each within the range it is drawn from (``start_mm``: the gripper
+workspace; the posture options: the widest condition's); other keys are ignored. A bad action or option raises
+``ValueError`` and changes nothing.
 """
 
 from __future__ import annotations
@@ -39,9 +41,11 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from lerobot_lhi.errors import UserError
 from lerobot_lhi.scene.cameras import SensorModel, StereoCamera
 from lerobot_lhi.scene.world import (
-    CONDITION_CHOICES, CONDITIONS, LIGHTING_CHOICES, EpisodeParams, SceneState, WireWorld,
+    CONDITION_CHOICES, CONDITIONS, GRASP_OFFSET_MM, LIGHTING_CHOICES, PLACEMENT_MM, THETA_RANGE_DEG,
+    TIP_COMPLIANCE_M_PER_N, TIP_LOAD_N, WORKSPACE_M, EpisodeParams, SceneState, WireWorld,
 )
 
 TASK = "insert the wire into the screw terminal hole"
@@ -109,13 +113,12 @@ class WireInsertionEnv(gym.Env):
 
     # --- gym API ---------------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        lighting, pinned = _override(self.lighting, options)  # a bad option changes nothing, not even the rng
         super().reset(seed=seed)
         self._seed = seed
         self._pullbacks, self._retreating = 0, False
-        options = dict(options or {})
-        lighting = options.pop("lighting", self.lighting)
         params = EpisodeParams.sample(self.np_random, lighting, self.start_noise, self.condition)
-        params = _override(params, options)
+        params = dataclasses.replace(params, **pinned)
         self.world.reset(params)
         self._done = False
         self._refs = {}
@@ -209,9 +212,27 @@ class WireInsertionEnv(gym.Env):
         }
 
 
+def _real_array(value) -> np.ndarray | None:
+    """``value`` as a float64 array if it is real numbers (ints or floats, any shape), else None.
+
+    Stricter than ``np.asarray``, which turns ``"1"``, ``True`` or ``1+0j`` into numbers and integers beyond int64
+    into objects."""
+    if isinstance(value, (str, bytes, dict, bool, np.bool_)) or (isinstance(value, (list, tuple)) and any(
+            isinstance(x, (str, bytes, dict, bool, np.bool_, complex)) for x in value)):
+        return None
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError, OverflowError):  # ragged lists, objects numpy cannot read
+        return None
+    return arr.astype(np.float64) if arr.dtype.kind in "iuf" else None
+
+
 def validate_action(action) -> np.ndarray:
-    """(3,) finite velocity in mm/s, clipped to +-V_MAX_MM_S; anything else raises ValueError."""
-    v = np.asarray(action, dtype=np.float64)
+    """(3,) finite real velocity in mm/s, clipped to +-V_MAX_MM_S; anything else raises ValueError (numeric strings,
+    booleans, complex numbers, dicts and integers too large for a float included)."""
+    v = _real_array(action)
+    if v is None:
+        raise ValueError(f"action must be 3 real numbers (tip velocity in mm/s), got {action!r:.200}")
     if v.shape != (3,):
         raise ValueError(f"action must have shape (3,) (tip velocity in mm/s), got shape {v.shape}")
     if not np.all(np.isfinite(v)):
@@ -219,21 +240,49 @@ def validate_action(action) -> np.ndarray:
     return np.clip(v, -V_MAX_MM_S, V_MAX_MM_S)
 
 
-def _override(params: EpisodeParams, options: dict) -> EpisodeParams:
-    changes = {}
+def _option(options: dict, key: str, n: int, lo, hi) -> np.ndarray:
+    """``options.pop(key)`` as n finite reals within [lo, hi] per component (a scalar when n == 1), else a
+    ValueError naming the option."""
+    value = options.pop(key)
+    arr = _real_array(value)
+    lo, hi = np.broadcast_to(np.asarray(lo, float), (n,)), np.broadcast_to(np.asarray(hi, float), (n,))
+    allowed = ("a real number" if n == 1 else f"{n} real numbers") + " within " + \
+        ", ".join(f"[{a:g}, {b:g}]" for a, b in zip(lo, hi))
+    if arr is None or arr.shape != ((n,) if n > 1 else ()):
+        raise UserError(f"reset option {key!r}", value, allowed)
+    arr = arr.reshape(n)
+    if not (np.all(np.isfinite(arr)) and np.all(arr >= lo) and np.all(arr <= hi)):
+        raise UserError(f"reset option {key!r}", value, allowed)
+    return arr
+
+
+def _override(lighting: str, options: dict | None) -> tuple[str, dict]:
+    """The episode's lighting and the EpisodeParams fields pinned by ``reset(options=...)``, each within the range
+    the scene samples it from (the gripper start: within its workspace). NaN, wrong shapes and out-of-range values
+    raise ValueError before anything reaches MuJoCo."""
+    if options is not None and not isinstance(options, dict):
+        raise UserError("reset options", options, "a dict (theta_deg, grasp_offset_mm, start_mm, lighting)")
+    options = dict(options or {})
+    lighting = options.pop("lighting", lighting)
+    if not isinstance(lighting, str) or lighting not in LIGHTING_CHOICES:
+        raise UserError("reset option 'lighting'", lighting, "one of " + ", ".join(LIGHTING_CHOICES))
+    pinned = {}
     if "theta_deg" in options:
-        changes["theta"] = float(np.radians(options.pop("theta_deg")))
+        pinned["theta"] = float(np.radians(_option(options, "theta_deg", 1, *THETA_RANGE_DEG)[0]))
     if "grasp_offset_mm" in options:
-        changes["grasp_offset"] = np.asarray(options.pop("grasp_offset_mm"), float) * 1e-3
+        pinned["grasp_offset"] = _option(options, "grasp_offset_mm", 2, -GRASP_OFFSET_MM, GRASP_OFFSET_MM) * 1e-3
     if "start_mm" in options:
-        changes["start"] = np.asarray(options.pop("start_mm"), float) * 1e-3
+        pinned["start"] = _option(options, "start_mm", 3, *(np.round(b * 1e3, 3) for b in WORKSPACE_M)) * 1e-3
+    # the posture draws: within the widest condition's ranges
+    tilt, reach = max(c.tilt_deg for c in CONDITIONS.values()), max(c.reach_mm for c in CONDITIONS.values())
+    load = TIP_LOAD_N + max(c.bend_mm for c in CONDITIONS.values()) * 1e-3 / TIP_COMPLIANCE_M_PER_N
     if "tilt_deg" in options:
-        changes["tilt"] = np.radians(np.asarray(options.pop("tilt_deg"), float))
+        pinned["tilt"] = np.radians(_option(options, "tilt_deg", 2, -tilt, tilt))
     if "reach_mm" in options:
-        changes["reach"] = float(options.pop("reach_mm")) * 1e-3
+        pinned["reach"] = float(_option(options, "reach_mm", 1, -reach, reach)[0]) * 1e-3
     if "block_offset_mm" in options:
-        changes["block_offset"] = np.asarray(options.pop("block_offset_mm"), float) * 1e-3
+        pinned["block_offset"] = _option(options, "block_offset_mm", 3, -PLACEMENT_MM, PLACEMENT_MM) * 1e-3
     if "tip_load_n" in options:
-        changes["tip_load"] = np.asarray(options.pop("tip_load_n"), float)
+        pinned["tip_load"] = _option(options, "tip_load_n", 3, -round(load, 4), round(load, 4))
     # other keys are ignored, as gymnasium envs do (lerobot-eval passes its own, e.g. "lerobot_new_rollout")
-    return dataclasses.replace(params, **changes)
+    return lighting, pinned
