@@ -17,17 +17,21 @@ from pathlib import Path
 import draccus
 import numpy as np
 
+from lerobot_lhi.errors import UserError, in_range, one_of, run_main
+
 OPERATORS = ("oracle", "human_like", "blind", "lhi")
 VIEWER_CAMERAS = ("free", "left", "right")
 # the viewer's free camera: a ~4 cm field of view on the hole and the wire's approach (the model's default free
 # camera, from 1.5 model extents off the model's centre, shows the 1.8 mm hole as a speck)
 VIEWER_DISTANCE_M = 0.05
+MIN_SIZE, MAX_SIZE = 8, 256
 
 
 @dataclass
 class RenderConfig:
     # MP4 to write; a PNG of the frame where the tip is closest to the face goes next to it (same stem)
     output: Path = Path("outputs/render/episode.mp4")
+    # episode seed (the scene's random draws: hole angle, grasp offset, start, lighting jitter)
     seed: int = 0
     # lab (curtains, wire attached by hand) | room (no curtains, automatic picking: more posture noise)
     condition: str = "lab"
@@ -36,7 +40,7 @@ class RenderConfig:
     # oracle | human_like | blind (ignores the grasp offset: fails) | lhi (a weak stand-in policy that misjudges the
     # tip by ~1 mm, re-aiming after every intervention, + the watching oracle)
     operator: str = "oracle"
-    # pixels per camera image in the video
+    # pixels per camera image in the video (8-256)
     size: int = 256
     # add the no-wire reference pair (L^-1, R^-1) as a second row
     reference_images: bool = False
@@ -45,6 +49,21 @@ class RenderConfig:
     # the viewer's camera: free (framed on the hole and wire; drag to orbit) | left | right (a stereo eye);
     # in the viewer, [ and ] cycle through the cameras, Esc returns to the free one
     viewer_camera: str = "free"
+
+    def __post_init__(self) -> None:
+        from lerobot_lhi.scene.world import CONDITION_CHOICES, LIGHTING_CHOICES
+
+        one_of("--operator", self.operator, OPERATORS)
+        one_of("--condition", self.condition, CONDITION_CHOICES)
+        if self.lighting is not None:
+            one_of("--lighting", self.lighting, LIGHTING_CHOICES)
+        in_range("--seed", self.seed, 0, 2**32 - 1, integer=True)
+        one_of("--viewer_camera", self.viewer_camera, VIEWER_CAMERAS)
+        # 8 px is the smallest tried; at 256 px the two eyes side by side fill the MJCF's 512 px offscreen buffer
+        in_range("--size", self.size, MIN_SIZE, MAX_SIZE, integer=True)
+        self.output = Path(self.output)
+        if self.output.suffix.lower() != ".mp4":
+            raise UserError("--output", str(self.output), "a path ending in .mp4 (the PNG goes next to it)")
 
 
 def _label(frame: np.ndarray, text: str) -> np.ndarray:
@@ -73,8 +92,6 @@ def _driver(cfg: RenderConfig):
     """The operator that drives the episode (for ``lhi``: the weak stand-in, which the watching oracle corrects)."""
     from lerobot_lhi.operators.oracle import OracleOperator
 
-    if cfg.operator not in OPERATORS:
-        raise ValueError(f"--operator must be one of {OPERATORS}, got {cfg.operator!r}")
     return OracleOperator(human_like=cfg.operator == "human_like", blind=cfg.operator == "blind",
                           aim_error_mm=1.0 if cfg.operator == "lhi" else 0.0)
 
@@ -167,7 +184,7 @@ def open_viewer(cfg: RenderConfig) -> None:
     from lerobot_lhi.env.gym_env import CONTROL_HZ, WireInsertionEnv
 
     if not os.environ.get("DISPLAY") and sys.platform.startswith("linux"):
-        sys.exit("lerobot-lhi render: error: --viewer=true needs a display (DISPLAY is not set)")
+        raise UserError("--viewer=true needs a display (DISPLAY is not set)", fix="run it on a desktop session")
     driver = _driver(cfg)
     # the viewer draws: no offscreen cameras
     env = WireInsertionEnv(condition=cfg.condition, lighting=cfg.lighting, render_images=False)
@@ -193,8 +210,9 @@ def open_viewer(cfg: RenderConfig) -> None:
 
 
 def main(argv: list[str] | None = None) -> dict | None:
+    """``lerobot-lhi render``: parse ``argv`` (default: ``sys.argv[1:]``), write the video (or open the viewer)."""
     args = sys.argv[1:] if argv is None else list(argv)
-    cfg = draccus.parse(RenderConfig, args=args)
+    cfg = draccus.parse(RenderConfig, args=args, prog="lerobot-lhi render")
     if cfg.viewer:
         open_viewer(cfg)
         return None
@@ -205,4 +223,4 @@ def main(argv: list[str] | None = None) -> dict | None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main("lerobot-lhi render", main, sys.argv[1:])
