@@ -142,3 +142,19 @@ def check_checkpoint(path: str | Path, what: str = "--policy.path", error: type[
         raise error(f"{what}: {weights} is unreadable ({e}); the file is truncated or not a safetensors file",
                         fix="copy it again or use another checkpoint") from None
     return cfg
+
+
+def check_dataset(root: str | Path, what: str) -> dict:
+    """A local LeRobotDataset folder: ``meta/info.json`` exists and is a LeRobot info file. Returns it."""
+    root = Path(root)
+    fix = "point it at a folder written by lerobot-lhi record (or any LeRobotDataset v3)"
+    if not root.is_dir():
+        raise UserError(f"{what}={root} is not a LeRobot dataset (no such folder)", fix=fix)
+    if not (root / "meta" / "info.json").is_file():
+        raise UserError(f"{what}={root} is not a LeRobot dataset (no meta/info.json)", fix=fix)
+    info = read_json(root / "meta" / "info.json", f"{what}: meta/info.json",
+                     fix="the dataset's metadata is damaged: restore the file from a copy, or record the set again")
+    if not isinstance(info, dict) or not isinstance(info.get("features"), dict) or "total_episodes" not in info:
+        raise UserError(f"{what}: {root / 'meta' / 'info.json'} is not a LeRobot info file (no features / "
+                        "total_episodes)", fix="restore the file from a copy, or record the set again")
+    return info

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from lerobot_lhi.errors import UserError
 from lerobot_lhi.recording.hub import build_card, dataset_stats, render_card_description
 from lerobot_lhi.recording.record import DatasetOptions, EnvOptions, RecordConfig, record
 
@@ -153,5 +154,5 @@ def test_push_cli_dry_run_prints_card(manual_root, capsys):
     main(["--repo_id=user/wire_manual", f"--root={manual_root}", "--dry_run=true"])
     out = capsys.readouterr().out
     assert "Algorithm 1" in out and "- LeRobot" in out
-    with pytest.raises(SystemExit, match="not a LeRobot dataset"):
+    with pytest.raises(UserError, match="not a LeRobot dataset"):
         main(["--repo_id=user/x", f"--root={manual_root / 'nope'}"])

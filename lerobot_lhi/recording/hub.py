@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lerobot_lhi.errors import UserError, check_dataset, one_of, read_json, run_main
 from lerobot_lhi.recording import features as F
 
 logger = logging.getLogger(__name__)
@@ -40,7 +41,7 @@ CARDS_DIR = Path(__file__).resolve().parents[2] / "datasets_cards"
 def write_recording_meta(root: Path, command: str, config) -> None:
     """Append this run (command line + config) to ``meta/lhi_recording.json`` (atomic rewrite)."""
     path = Path(root) / RECORDING_META
-    runs = json.loads(path.read_text()) if path.exists() else []
+    runs = read_json(path, RECORDING_META) if path.exists() else []
     cfg = asdict(config) if is_dataclass(config) else dict(config or {})
     runs.append({"command": command, "config": json.loads(json.dumps(cfg, default=str))})
     tmp = path.with_name(path.name + ".tmp")
@@ -83,10 +84,10 @@ def _template(mode: str, name: str | None = None) -> str:
 def render_card_description(root: str | Path, repo_id: str, mode: str | None = None) -> str:
     """The Markdown body of our card (LeRobot's template wraps it with the YAML header and info.json)."""
     root = Path(root)
-    info = json.loads((root / "meta" / "info.json").read_text())
+    info = check_dataset(root, "--root")
     st = dataset_stats(root)
     mode = mode or st["mode"]
-    runs = json.loads((root / RECORDING_META).read_text()) if (root / RECORDING_META).exists() else []
+    runs = read_json(root / RECORDING_META, RECORDING_META) if (root / RECORDING_META).exists() else []
     cfg = runs[-1]["config"] if runs else {}
     cams = [k.removeprefix(F.IMAGE_PREFIX) for k, ft in info["features"].items() if ft["dtype"] in ("image", "video")]
     size = next((ft["shape"][0] for ft in info["features"].values() if ft["dtype"] in ("image", "video")), "?")
@@ -176,16 +177,34 @@ class PushConfig:
     # Print the card and upload nothing.
     dry_run: bool = False
 
+    def __post_init__(self) -> None:
+        from huggingface_hub.errors import HFValidationError
+        from huggingface_hub.utils import validate_repo_id
+
+        if not self.repo_id or not self.root:
+            raise UserError("--repo_id and --root are required", fix="e.g. --repo_id=you/wire_manual --root=data/manual")
+        try:
+            validate_repo_id(self.repo_id)
+        except HFValidationError:
+            ok = False
+        else:
+            ok = "/" in self.repo_id
+        if not ok:
+            raise UserError("--repo_id", self.repo_id, "<user or org>/<name>, each of letters, digits, '-', '_', '.' "
+                            "(not starting or ending with '-' or '.', at most 96 characters)", "e.g. you/wire_manual")
+        if self.mode is not None:
+            one_of("--mode", self.mode, ("manual", "lhi"))
+        if self.branch is not None and not self.branch.strip():
+            raise UserError("--branch", self.branch, "a branch name (or leave it unset for main)")
+
 
 def main(argv: list[str] | None = None) -> None:
+    """``lerobot-lhi push``: parse ``argv`` (default: ``sys.argv[1:]``), then publish (or print the card)."""
     import draccus
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    cfg = draccus.parse(PushConfig, args=sys.argv[1:] if argv is None else argv)
-    if not cfg.repo_id or not cfg.root:
-        sys.exit("lerobot-lhi push: error: --repo_id and --root are required")
-    if not (Path(cfg.root) / "meta" / "info.json").exists():
-        sys.exit(f"lerobot-lhi push: error: {cfg.root} is not a LeRobot dataset (no meta/info.json)")
+    cfg = draccus.parse(PushConfig, args=sys.argv[1:] if argv is None else argv, prog="lerobot-lhi push")
+    check_dataset(cfg.root, "--root")
     if cfg.dry_run:
         print(build_card(cfg.root, cfg.repo_id, cfg.mode, cfg.tags, cfg.license).content)
         return
@@ -193,4 +212,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_main("lerobot-lhi push", main, sys.argv[1:])
