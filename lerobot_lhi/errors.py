@@ -158,3 +158,21 @@ def check_dataset(root: str | Path, what: str) -> dict:
         raise UserError(f"{what}: {root / 'meta' / 'info.json'} is not a LeRobot info file (no features / "
                         "total_episodes)", fix="restore the file from a copy, or record the set again")
     return info
+
+
+def check_device(what: str, device: str) -> None:
+    """A torch device string that this machine has (``cpu``, ``cuda``, ``cuda:1``, ``mps``)."""
+    import torch
+
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, ValueError, TypeError):
+        raise UserError(what, device, "a torch device: cpu, cuda, cuda:<index> or mps") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise UserError(what, device, "a device this machine has", "no CUDA GPU is visible here: use cpu")
+    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
+        raise UserError(what, device, f"cuda:0 .. cuda:{torch.cuda.device_count() - 1}")
+    if dev.type == "mps" and not torch.backends.mps.is_available():
+        raise UserError(what, device, "a device this machine has", "MPS is not available here: use cpu")
+    if dev.type not in ("cpu", "cuda", "mps"):
+        raise UserError(what, device, "cpu, cuda, cuda:<index> or mps")

@@ -57,7 +57,7 @@ class RenderConfig:
         one_of("--condition", self.condition, CONDITION_CHOICES)
         if self.lighting is not None:
             one_of("--lighting", self.lighting, LIGHTING_CHOICES)
-        in_range("--seed", self.seed, 0, 2**32 - 1, integer=True)
+        in_range("--seed", self.seed, 0, 2**31 - 1, integer=True)
         one_of("--viewer_camera", self.viewer_camera, VIEWER_CAMERAS)
         # 8 px is the smallest tried; at 256 px the two eyes side by side fill the MJCF's 512 px offscreen buffer
         in_range("--size", self.size, MIN_SIZE, MAX_SIZE, integer=True)

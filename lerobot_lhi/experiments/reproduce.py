@@ -27,6 +27,7 @@ from pathlib import Path
 import draccus
 from tqdm import tqdm
 
+from lerobot_lhi.errors import UserError, check_device, in_range, one_of, run_main
 from lerobot_lhi.experiments import report
 
 log = logging.getLogger(__name__)
@@ -160,14 +161,19 @@ class ReproduceConfig:
     output_dir: Path = Path("outputs/reproduce")
     # recording seed of the first manual episode; training seeds; evaluation seeds are fixed (100000+, validation 200000+)
     seed: int = 0
-    # torch device for training and evaluation: cpu | cuda | mps
+    # torch device for training and evaluation: cpu | cuda | cuda:<index> | mps
     device: str = "cpu"
     # dataloader workers for lerobot-train (0 = main process; fastest on 2 cores with image storage)
     num_workers: int = 0
 
     def __post_init__(self):
-        if self.preset not in PRESETS:
-            raise ValueError(f"--preset={self.preset!r} is not one of {sorted(PRESETS)}")
+        one_of("--preset", self.preset, PRESETS)
+        in_range("--seed", self.seed, 0, 2**31 - 1, integer=True)
+        check_device("--device", self.device)
+        in_range("--num_workers", self.num_workers, 0, integer=True)
+        self.output_dir = Path(self.output_dir)
+        if self.output_dir.exists() and not self.output_dir.is_dir():
+            raise UserError(f"--output_dir={self.output_dir} is a file", fix="choose a folder (it is created)")
 
 
 class Pipeline:
@@ -455,11 +461,12 @@ def peer_policy_args(peer: str, image_size: int) -> list[str]:
     raise ValueError(f"unknown peer policy {peer!r}: expected 'act' or 'diffusion'")
 
 
-@draccus.wrap()
-def main(cfg: ReproduceConfig) -> None:
+def main(argv: list[str] | None = None) -> Path:
+    """``lerobot-lhi reproduce``: parse ``argv`` (default: ``sys.argv[1:]``) and run the pipeline."""
+    cfg = draccus.parse(ReproduceConfig, args=sys.argv[1:] if argv is None else argv, prog="lerobot-lhi reproduce")
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    Pipeline(cfg).run()
+    return Pipeline(cfg).run()
 
 
 if __name__ == "__main__":
-    main()
+    run_main("lerobot-lhi reproduce", main, sys.argv[1:])

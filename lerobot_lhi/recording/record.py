@@ -29,7 +29,7 @@ import draccus
 
 from lerobot_lhi.operators.noise import NoiseConfig, RotationNoise
 from lerobot_lhi.recording import features as F
-from lerobot_lhi.errors import UserError, check_checkpoint, in_range, one_of, run_main
+from lerobot_lhi.errors import UserError, check_checkpoint, check_device, in_range, one_of, run_main
 from lerobot_lhi.recording.robot_record import RobotLoopOptions
 from lerobot_lhi.recording.writer import (DatasetRecorder, RecordingError, unfinished_creation,
                                           video_size_problem)
@@ -135,8 +135,12 @@ class EnvOptions:
 class PolicyOptions:
     # LHI mode: the weak model, any LeRobot policy checkpoint folder (config.json + model.safetensors + processors).
     path: str | None = None
-    # Device the weak model runs on (cpu, cuda, mps).
+    # Device the weak model runs on: cpu | cuda | cuda:<index> | mps.
     device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        if self.path is not None:
+            check_device("--policy.device", self.device)
 
 
 @dataclass
@@ -191,7 +195,7 @@ class RecordConfig:
         one_of("--lhi_trigger", self.lhi_trigger, LHI_TRIGGERS)
         one_of("--dataset.storage", self.dataset.storage, ("video", "image"))
         in_range("--episodes", self.episodes, 1, integer=True, fix="record at least one episode")
-        in_range("--seed", self.seed, 0, 2**32 - 1, integer=True)
+        in_range("--seed", self.seed, 0, 2**31 - 1, integer=True)
         in_range("--dataset.image_writer_threads", self.dataset.image_writer_threads, 0, integer=True)
         in_range("--teleop_speed", self.teleop_speed, 0.0)
         if self.dataset.storage == "video":
