@@ -17,7 +17,7 @@ Stage 2 (frozen extractor + insertion; recovery module, classifier, step predict
 
 Model selection (smallest validation loss over the saved checkpoints; writes OUT/s2/selected.json)::
 
-    python -m lerobot_lhi.policy.validate --run_dir=OUT/s2 --dataset_root=DATA/lhi \\
+    lerobot-lhi validate --run_dir=OUT/s2 --dataset_root=DATA/lhi \\
         --dataset_repo_id=local/lhi --episodes='[90,91,92]'
 
 Evaluation (Algorithm 3; c_th from the CLI)::

@@ -161,7 +161,7 @@ class LHIConfig(PreTrainedConfig):
     # --- training presets: Adam and batch 32 as in the paper. The paper's lrs (1e-6 stage 1, 1e-5 / 1e-4 stage 2)
     # are for ~60k steps on its real data; with this project's budget (hundreds to a few thousand steps) they do not
     # converge. Measured (lower is better; single seed):
-    #  * bundled scene, 40 manual + 40 LHI oracle episodes at 64 px, lerobot-train + lerobot_lhi.policy.validate on
+    #  * bundled scene, 40 manual + 40 LHI oracle episodes at 64 px, lerobot-train + lerobot-lhi validate on
     #    the last 4 episodes: stage 1 CNN2, 300 steps: val RMSE 0.0937 (lr 3e-4) / 0.0847 (1e-3);
     #    stage 2 CNN2 + LSTM5, 300 steps: val loss 1.264 / 1.136 / 0.856 / 0.964 (acc 0.47 / 0.49 / 0.87 / 0.51) at
     #    lr 3e-4 / 1e-3 / 3e-3 / 1e-2
