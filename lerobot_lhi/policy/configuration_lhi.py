@@ -221,6 +221,9 @@ class LHIConfig(PreTrainedConfig):
                 hint = " (use_reference_images=True needs the no-wire reference images)" if "ref" in key else ""
                 raise ValueError(f"LHI policy: required feature '{key}' is missing from the "
                                  f"{'dataset' if dataset_features is not None else 'input features'}{hint}.")
+        shapes = {key: tuple(feats[key].shape) for key in self.image_keys if key in feats}
+        if len(set(shapes.values())) > 1:
+            raise ValueError(f"LHI policy: every camera must have the same (C, H, W) shape, got {shapes}.")
         if self.stage == "recovery" and dataset_features is not None:
             for key in (INTERVENTION, RECOVERY_STEPS, ACTION):
                 if key not in dataset_features:

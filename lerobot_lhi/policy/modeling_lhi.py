@@ -25,6 +25,8 @@ from torch import Tensor, nn
 
 from lerobot.policies.pretrained import PreTrainedPolicy
 
+from lerobot_lhi.errors import UserError
+
 from .configuration_lhi import (
     ACTION,
     INTERVENTION,
@@ -70,6 +72,7 @@ class LHIPolicy(PreTrainedPolicy):
         self._dataset_meta = dataset_meta
 
         shape = self._image_shape()
+        self._input_shape = tuple(int(d) for d in shape)  # (C, H, W) of every camera, checked at each call
         in_ch = shape[0] * (2 if config.use_reference_images else 1)
         size = tuple(shape[1:])
         if config.extractor == "cnn2":
@@ -94,6 +97,20 @@ class LHIPolicy(PreTrainedPolicy):
         if config.stage == "recovery":
             self._freeze_stage1()
         self.reset()
+
+    @classmethod
+    def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
+        """LeRobot's loader, after checking the file's header: a truncated or foreign model.safetensors is named
+        here instead of failing inside safetensors."""
+        from safetensors import SafetensorError, safe_open
+
+        try:
+            with safe_open(model_file, framework="pt") as f:
+                f.keys()
+        except (SafetensorError, OSError) as e:
+            raise UserError(f"LHI policy: {model_file} is unreadable ({e})",
+                            fix="the file is truncated or not a safetensors file: copy the checkpoint again") from None
+        return super()._load_as_safetensor(model, model_file, map_location, strict)
 
     # ------------------------------------------------------------------ setup helpers
     def _image_shape(self) -> tuple[int, int, int]:
@@ -153,6 +170,12 @@ class LHIPolicy(PreTrainedPolicy):
             if key not in batch:
                 raise KeyError(f"LHI policy: required feature '{key}' is missing from the batch.")
             x = batch[key]
+            if tuple(x.shape[-3:]) != self._input_shape:
+                c, h, w = self._input_shape
+                raise UserError(f"LHI policy: input '{key}'", f"shape {tuple(x.shape)} (C, H, W last)",
+                                f"(..., {c}, {h}, {w}): this policy was built for {h}x{w} images",
+                                f"evaluate with --env.image_size={h} (this checkpoint's size), or train a policy "
+                                f"on {x.shape[-2]}x{x.shape[-1]} images")
             if x.dtype == torch.uint8:
                 x = x.float() / 255.0
             if x.ndim == 5:
