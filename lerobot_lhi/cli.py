@@ -7,7 +7,6 @@ broken file) prints one line, ``lerobot-lhi <command>: error: ...``, and exits 2
 """
 
 import importlib
-import os
 import sys
 
 from lerobot_lhi.errors import run_main
@@ -32,9 +31,8 @@ def _usage() -> str:
 
 def main(argv: list[str] | None = None):
     argv = list(sys.argv[1:] if argv is None else argv)
-    while argv and argv[0] == "--debug":
-        os.environ["LEROBOT_LHI_DEBUG"] = "1"
-        argv = argv[1:]
+    debug = bool(argv) and argv[0] == "--debug"
+    argv = argv[debug:]
     if not argv or argv[0] in ("-h", "--help"):
         print(_usage())
         return None
@@ -44,7 +42,7 @@ def main(argv: list[str] | None = None):
               file=sys.stderr)
         sys.exit(2)
     module = importlib.import_module(COMMANDS[name][0])
-    return run_main(f"lerobot-lhi {name}", module.main, rest)
+    return run_main(f"lerobot-lhi {name}", module.main, rest, debug=debug)
 
 
 if __name__ == "__main__":

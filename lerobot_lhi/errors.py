@@ -99,16 +99,16 @@ def user_error(exc: BaseException) -> BaseException | None:
     return None
 
 
-def run_main(prog: str, main, argv: list[str]):
+def run_main(prog: str, main, argv: list[str], debug: bool = False):
     """Run a command's ``main(argv)``: a user error prints ``prog: error: <message>`` to stderr and exits 2; a bug
-    keeps its traceback (so does every error under ``--debug`` / ``LEROBOT_LHI_DEBUG=1``)."""
+    keeps its traceback (so does every error with ``debug`` or ``LEROBOT_LHI_DEBUG=1``)."""
     import sys
 
     try:
         return main(argv)
     except Exception as e:  # noqa: BLE001
         err = user_error(e)
-        if err is None or debug_enabled():
+        if err is None or debug or debug_enabled():
             raise
         print(f"{prog}: error: {err}", file=sys.stderr)
         sys.exit(2)

@@ -2,6 +2,7 @@
 
 import pytest
 
+from lerobot_lhi.cli import main as cli_main
 from lerobot_lhi.recording.record import main
 
 
@@ -19,8 +20,8 @@ def test_help_lists_options_with_defaults(capsys):
 
 
 @pytest.mark.parametrize("args,msg", [
-    (["--mode=auto"], "--mode must be manual or lhi"),
-    (["--dataset.storage=gif"], "--dataset.storage must be video or image"),
+    (["--mode=auto"], "--mode: got 'auto'; expected one of manual, lhi"),
+    (["--dataset.storage=gif"], "--dataset.storage: got 'gif'; expected one of video, image"),
     (["--mode=lhi", "--dataset.root={root}/new"], "needs the weak model: --policy.path"),
     (["--dataset.root={root}"], "already exists; pass --resume=true"),
     (["--resume=true", "--dataset.root={root}/missing"], "does not exist; nothing to resume"),
@@ -30,7 +31,8 @@ def test_bad_input_is_a_clear_error(tmp_path, capsys, args, msg):
     (tmp_path / "meta" / "keep.txt").write_text("untouched")
     args = [a.format(root=tmp_path) for a in args]
     with pytest.raises(SystemExit) as e:
-        main(["--progress=false", *args])
-    assert msg in str(e.value.code) + capsys.readouterr().err
+        cli_main(["record", "--progress=false", *args])
+    assert e.value.code == 2
+    assert msg in capsys.readouterr().err
     assert (tmp_path / "meta" / "keep.txt").read_text() == "untouched"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["meta"]
