@@ -75,14 +75,19 @@ class LHIPolicy(PreTrainedPolicy):
         self._input_shape = tuple(int(d) for d in shape)  # (C, H, W) of every camera, checked at each call
         in_ch = shape[0] * (2 if config.use_reference_images else 1)
         size = tuple(shape[1:])
-        if config.extractor == "cnn2":
-            self.extractor = CNN2(in_ch, size, config.cnn2_channels, config.cnn2_kernel, config.cnn2_strides,
-                                  config.cnn2_head_channels, config.cnn2_scales, config.cnn2_diff_every_layer,
-                                  config.cnn2_merge, config.cnn2_batchnorm, config.feature_dim,
-                                  config.channels_last)
-        else:
-            self.extractor = BaselineCNN(in_ch, size, config.cnn_channels, config.cnn_kernels, config.cnn_strides,
-                                         True, config.cnn_pool, config.feature_dim, config.channels_last)
+        try:  # the extractors size their heads with a dummy forward: too small an image fails inside torch
+            if config.extractor == "cnn2":
+                self.extractor = CNN2(in_ch, size, config.cnn2_channels, config.cnn2_kernel, config.cnn2_strides,
+                                      config.cnn2_head_channels, config.cnn2_scales, config.cnn2_diff_every_layer,
+                                      config.cnn2_merge, config.cnn2_batchnorm, config.feature_dim,
+                                      config.channels_last)
+            else:
+                self.extractor = BaselineCNN(in_ch, size, config.cnn_channels, config.cnn_kernels, config.cnn_strides,
+                                             True, config.cnn_pool, config.feature_dim, config.channels_last)
+        except (RuntimeError, ValueError) as e:
+            raise UserError(f"LHI policy: {size[0]}x{size[1]} images are too small for the {config.extractor!r} "
+                            f"extractor ({e})", fix="record and train on larger images (64 px, as in the "
+                            "reproduction), or use --policy.extractor=cnn") from None
         d = config.feature_dim
         self.insertion = MLPHead(d, config.action_hidden_dim, 3)
         self.recovery = MLPHead(d, config.action_hidden_dim, 3)
