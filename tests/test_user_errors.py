@@ -162,43 +162,53 @@ def test_smallest_av1_size_and_render_size_kwarg_record(tmp_path):
         _tiny(tmp_path / "no", storage="video", size=24)
 
 
-# --- a kill -9 while LeRobot writes meta/info.json (it writes in place): the folder it leaves behind ------------
-KILL_AT_CREATION = textwrap.dedent("""
+# --- a kill -9 before the first episode is saved: the folder it leaves behind -------------------------------
+KILL = textwrap.dedent("""
     import os, signal, sys
     from lerobot.datasets import dataset_metadata
+    from lerobot_lhi.recording import manual
     from lerobot_lhi.recording.record import DatasetOptions, EnvOptions, RecordConfig, record
 
-    def write_info_then_die(info, root):
+    def write_info_then_die(info, root):  # LeRobot writes info.json in place: killed right after opening it
         (root / "meta").mkdir(parents=True, exist_ok=True)
-        open(root / "meta" / "info.json", "w").close()  # the file is created (empty), then the process is killed
+        open(root / "meta" / "info.json", "w").close()
         os.kill(os.getpid(), signal.SIGKILL)
 
-    dataset_metadata.write_info = write_info_then_die
+    def die(*args, **kwargs):
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    if sys.argv[2] == "creation":
+        dataset_metadata.write_info = write_info_then_die
+    else:
+        manual.record_manual_episode = die
     record(RecordConfig(episodes=1, progress=False, env=EnvOptions(image_size=32, max_episode_steps=3),
-                        dataset=DatasetOptions(repo_id="local/tiny", root=sys.argv[1], storage="image")))
+                        dataset=DatasetOptions(repo_id="local/tiny", root=sys.argv[1], storage="video")))
 """)
 
 
-def test_kill_at_creation_is_detected_and_resume_starts_over(tmp_path, capsys):
+@pytest.mark.parametrize("moment,reason", [("creation", "meta/info.json is empty"),
+                                           ("first_episode", "meta/info.json counts 0 episodes")])
+def test_kill_before_the_first_episode_is_named_and_resume_starts_over(moment, reason, tmp_path, capsys):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     root = tmp_path / "ds"
     env = {**os.environ, "PYTHONPATH": str(REPO), "HF_HUB_OFFLINE": "1"}
-    proc = subprocess.run([sys.executable, "-c", KILL_AT_CREATION, str(root)], env=env, cwd=tmp_path,
+    proc = subprocess.run([sys.executable, "-c", KILL, str(root), moment], env=env, cwd=tmp_path,
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == -signal.SIGKILL, proc.stderr
-    assert (root / "meta" / "info.json").stat().st_size == 0  # the state a real kill at that instant leaves
+    if moment == "creation":
+        assert (root / "meta" / "info.json").stat().st_size == 0  # the state a real kill at that instant leaves
     before = _snapshot(root)
     with pytest.raises(SystemExit) as exc:
         cli.main(["record", "--progress=false", f"--dataset.root={root}", "--env.image_size=32"])
     err = capsys.readouterr().err
     assert exc.value.code == 2 and "Traceback" not in err
-    assert "killed while it created the dataset (meta/info.json is empty" in err
+    assert f"holds no recorded episode ({reason}): left by a recording killed" in err
     assert "Pass --resume=true to start it over" in err and f"rm -r {root}" in err
     assert _snapshot(root) == before
-    s = record(RecordConfig(**{**_tiny(root).__dict__, "resume": True}))
+    s = record(RecordConfig(**{**_tiny(root, storage="video").__dict__, "resume": True}))
     assert s.dataset_episodes == 1
-    assert LeRobotDataset("local/tiny", root=root).meta.total_episodes == 1
+    assert LeRobotDataset("local/tiny", root=root, video_backend="pyav").meta.total_episodes == 1
 
 
 # --- the env's action / option contract ---------------------------------------------------------------------

@@ -394,7 +394,7 @@ def record(cfg: RecordConfig, command: str | None = None) -> Summary:
 def _check_root(root: Path, resume: bool) -> bool:
     """Refuse a --dataset.root that cannot be used; returns whether to append to it (False: create it).
 
-    A folder left by a recording killed while creating the dataset (no episode saved, see
+    A folder left by a recording killed before it saved its first episode (see
     :func:`~lerobot_lhi.recording.writer.unfinished_creation`) is named as such; ``--resume`` starts it over.
     """
     if root.exists() and not root.is_dir():
@@ -405,14 +405,13 @@ def _check_root(root: Path, resume: bool) -> bool:
         return False
     broken = unfinished_creation(root)
     if broken and resume:
-        logger.warning("--resume: %s holds no episode (%s, a recording killed while creating it): starting it over",
-                       root, broken)
+        logger.warning("--resume: %s holds no recorded episode (%s): starting it over", root, broken)
         shutil.rmtree(root)
         return False
     if broken:
         raise RecordingError(
-            f"--dataset.root={root} was left by a recording killed while it created the dataset ({broken}; no "
-            f"episode was saved), so it does not load", fix=f"pass --resume=true to start it over, or remove it "
+            f"--dataset.root={root} holds no recorded episode ({broken}): left by a recording killed before it "
+            "saved one, it does not load", fix=f"pass --resume=true to start it over, or remove it "
             f"(rm -r {root}) and run again")
     if not resume:
         raise RecordingError(f"--dataset.root={root} already exists; pass --resume=true to append episodes to it, "

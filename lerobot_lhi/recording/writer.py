@@ -129,19 +129,23 @@ _CREATION_FILES = {"meta/info.json", "meta/stats.json", "meta/tasks.parquet", "m
 
 
 def unfinished_creation(root: str | Path) -> str | None:
-    """Why ``root`` is a dataset whose creation was killed before its first episode was committed, else None.
+    """Why ``root`` holds no recorded episode (a recording killed before it saved its first one), else None.
 
     LeRobot writes ``meta/info.json`` in place, so a kill at that instant leaves it empty (or cut short); such a
-    folder loads nowhere and blocks a new recording. It is recognised only when it holds nothing but the files a
-    creation writes (no data, video or episode files), so removing it can lose no recorded episode.
+    folder loads nowhere and blocks a new recording; a kill during the first episode leaves a dataset of 0
+    episodes. Either is recognised only when the folder holds nothing but what a creation writes and the unsaved
+    episode's temporary frames (no data, video or episode files), so starting it over loses nothing.
     """
     root = Path(root)
     info = root / "meta" / "info.json"
     try:
         parsed = json.loads(info.read_text())
-        if isinstance(parsed, dict) and "features" in parsed:
+        if not isinstance(parsed, dict) or "features" not in parsed:
+            reason = "meta/info.json is not a LeRobot info file"
+        elif parsed.get("total_episodes") == 0:
+            reason = "meta/info.json counts 0 episodes"
+        else:
             return None
-        reason = "meta/info.json is not a LeRobot info file"
     except FileNotFoundError:
         reason = "meta/info.json is missing"
     except (json.JSONDecodeError, UnicodeDecodeError, IsADirectoryError):
@@ -150,7 +154,8 @@ def unfinished_creation(root: str | Path) -> str | None:
     files = [f.relative_to(root).as_posix() for f in root.rglob("*") if f.is_file()]
     if not files:
         return "the folder is empty"
-    if any(f not in _CREATION_FILES and not f.endswith(".tmp") for f in files):
+    temporary = lambda f: f.endswith(".tmp") or f.split("/")[0] == "images" or f.startswith("tmp")  # noqa: E731
+    if any(f not in _CREATION_FILES and not temporary(f) for f in files):
         return None
     return reason
 
