@@ -95,7 +95,9 @@ def user_error(exc: BaseException) -> BaseException | None:
             return seen
         seen = seen.__cause__ or seen.__context__
     if any(c.__module__.startswith("draccus") and c.__name__ == "DraccusException" for c in type(exc).__mro__):
-        return exc
+        cause = exc.__cause__
+        # a config's own ValueError (e.g. LeRobot's): draccus says only "Couldn't instantiate"; keep the reason
+        return UserError(f"{exc} ({cause})") if isinstance(cause, (ValueError, TypeError)) else exc
     return None
 
 

@@ -73,6 +73,7 @@ CASES = [
     ("record --env.kwargs={{\"bogus\":1}}", "--env.kwargs: got ['bogus']"),
     ("record --env.kwargs={{\"render_size\":\"big\"}}", "--env.kwargs render_size: got 'big'"),
     ("record --dataset.vcodec=xyz", "--dataset.vcodec: got 'xyz'"),
+    ("record --dataset.repo_id=a/b/c", "--dataset.repo_id: got 'a/b/c'"),
     ("record --mode=lhi --policy.path={in}/garbage_config", "garbage_config/config.json) is not valid JSON"),
     ("record --mode=lhi --policy.path={in}/truncated", "truncated/model.safetensors is unreadable"),
     ("record --mode=lhi --policy.path={in}/ckpt --policy.device=gpu", "--policy.device: got 'gpu'"),
@@ -269,7 +270,8 @@ def test_policy_names_both_image_sizes_and_a_truncated_checkpoint(files):
     ok = {k: torch.rand(1, 3, n, n) for k in ("observation.images.left", "observation.images.right")}
     assert policy.select_action(ok).shape == (1, 3)
     bigger = {k: torch.rand(1, 3, 64, 64) for k in ok}
-    with pytest.raises(UserError, match=rf"shape \(1, 3, 64, 64\).*\(\.\.\., 3, {n}, {n}\).*--env.image_size={n}"):
+    named = rf"input 'observation.images.left': got \(1, 3, 64, 64\); expected \(\.\.\., 3, {n}, {n}\).*image_size={n}"
+    with pytest.raises(UserError, match=named):
         policy.select_action(bigger)
     with pytest.raises(UserError, match="truncated/model.safetensors is unreadable"):
         LHIPolicy.from_pretrained(str(files / "truncated"))

@@ -177,7 +177,7 @@ class LHIPolicy(PreTrainedPolicy):
             x = batch[key]
             if tuple(x.shape[-3:]) != self._input_shape:
                 c, h, w = self._input_shape
-                raise UserError(f"LHI policy: input '{key}'", f"shape {tuple(x.shape)} (C, H, W last)",
+                raise UserError(f"LHI policy: the shape of input '{key}'", tuple(x.shape),
                                 f"(..., {c}, {h}, {w}): this policy was built for {h}x{w} images",
                                 f"evaluate with --env.image_size={h} (this checkpoint's size), or train a policy "
                                 f"on {x.shape[-2]}x{x.shape[-1]} images")

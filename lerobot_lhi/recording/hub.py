@@ -38,6 +38,22 @@ RECORDING_META = "meta/lhi_recording.json"  # our recording runs (commands, conf
 CARDS_DIR = Path(__file__).resolve().parents[2] / "datasets_cards"
 
 
+def check_repo_id(what: str, repo_id: str) -> None:
+    """A Hub dataset id, ``<user or org>/<name>`` (huggingface_hub's own rules), else a UserError."""
+    from huggingface_hub.errors import HFValidationError
+    from huggingface_hub.utils import validate_repo_id
+
+    try:
+        validate_repo_id(repo_id)
+    except HFValidationError:
+        ok = False
+    else:
+        ok = "/" in repo_id
+    if not ok:
+        raise UserError(what, repo_id, "<user or org>/<name>, each of letters, digits, '-', '_', '.' (not starting "
+                        "or ending with '-' or '.', at most 96 characters)", "e.g. you/wire_manual")
+
+
 def write_recording_meta(root: Path, command: str, config) -> None:
     """Append this run (command line + config) to ``meta/lhi_recording.json`` (atomic rewrite)."""
     path = Path(root) / RECORDING_META
@@ -178,20 +194,9 @@ class PushConfig:
     dry_run: bool = False
 
     def __post_init__(self) -> None:
-        from huggingface_hub.errors import HFValidationError
-        from huggingface_hub.utils import validate_repo_id
-
         if not self.repo_id or not self.root:
             raise UserError("--repo_id and --root are required", fix="e.g. --repo_id=you/wire_manual --root=data/manual")
-        try:
-            validate_repo_id(self.repo_id)
-        except HFValidationError:
-            ok = False
-        else:
-            ok = "/" in self.repo_id
-        if not ok:
-            raise UserError("--repo_id", self.repo_id, "<user or org>/<name>, each of letters, digits, '-', '_', '.' "
-                            "(not starting or ending with '-' or '.', at most 96 characters)", "e.g. you/wire_manual")
+        check_repo_id("--repo_id", self.repo_id)
         if self.mode is not None:
             one_of("--mode", self.mode, ("manual", "lhi"))
         if self.branch is not None and not self.branch.strip():

@@ -188,7 +188,10 @@ class RecordConfig:
     progress: bool = True
 
     def __post_init__(self) -> None:
+        from lerobot_lhi.recording.hub import check_repo_id
         from lerobot_lhi.recording.lhi import LHI_TRIGGERS
+
+        check_repo_id("--dataset.repo_id", self.dataset.repo_id)  # also the folder name under $HF_LEROBOT_HOME
 
         one_of("--mode", self.mode, ("manual", "lhi"))
         one_of("--operator", self.operator, ("oracle", "human"))
