@@ -67,6 +67,7 @@ CASES = [
     ("record --episodes=0", "--episodes: got 0"),
     ("record --episodes=abc", "`episodes`: Couldn't parse 'abc'"),
     ("record --env.lighting=foo", "--env.lighting: got 'foo'; expected one of curtain"),
+    ("record --env.condition=space", "--env.condition: got 'space'; expected one of lab, room"),
     ("record --mode=foo", "--mode: got 'foo'"),
     ("record --lhi_trigger=never", "--lhi_trigger: got 'never'"),
     ("record --env.max_episode_steps=0", "--env.max_episode_steps: got 0"),
@@ -84,6 +85,7 @@ CASES = [
     ("render --size=0", "--size: got 0"),
     ("render --lighting=foo", "--lighting: got 'foo'"),
     ("render --operator=me", "--operator: got 'me'"),
+    ("render --condition=space", "--condition: got 'space'"),
     # push
     ("push --repo_id=not_a_valid_id!! --root={in}/ds --dry_run=true", "--repo_id: got 'not_a_valid_id!!'"),
     ("push --repo_id=a/b/c --root={in}/ds --dry_run=true", "--repo_id: got 'a/b/c'"),
@@ -239,7 +241,9 @@ def test_bad_action_raises_value_error_before_physics(env, action):
 
 BAD_OPTIONS = [{"start_mm": [np.nan, 0, 0]}, {"start_mm": [1e9, 0, 0]}, {"start_mm": [-50, 0]},
                {"start_mm": ["-50", 0, 0]}, {"theta_deg": 45.0}, {"theta_deg": np.inf}, {"theta_deg": True},
-               {"grasp_offset_mm": (6.0, 0.0)}, {"grasp_offset_mm": 1.0}, {"lighting": "foo"}, "start_mm"]
+               {"grasp_offset_mm": (6.0, 0.0)}, {"grasp_offset_mm": 1.0}, {"lighting": "foo"}, "start_mm",
+               {"tilt_deg": (10.0, 0.0)}, {"reach_mm": np.nan}, {"block_offset_mm": (0.0, 0.0, 5.0)},
+               {"tip_load_n": (1.0, 0.0, 0.0)}, {"tip_load_n": "0.003"}]
 
 
 @pytest.mark.parametrize("options", BAD_OPTIONS, ids=[repr(o)[:30] for o in BAD_OPTIONS])
