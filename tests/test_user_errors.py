@@ -2,7 +2,6 @@
 nothing on disk changed (no dataset folder created, nothing pre-existing touched, no MUJOCO_LOG.TXT)."""
 
 import hashlib
-import json
 import os
 import shutil
 import signal

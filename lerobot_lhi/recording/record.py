@@ -20,7 +20,6 @@ import signal
 import sys
 import threading
 import time
-from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -116,17 +115,18 @@ class EnvOptions:
             one_of("--env.lighting", self.lighting, LIGHTING_CHOICES)
         unknown = sorted(set(self.kwargs) - set(ENV_KWARGS))
         if unknown:
-            raise UserError("--env.kwargs", unknown, "keys among " + ", ".join(ENV_KWARGS),
-                            "image_size, condition, lighting, reference_images and max_episode_steps have their own --env.* flags")
+            raise UserError("--env.kwargs", unknown, "keys among " + ", ".join(ENV_KWARGS), "image_size, condition, "
+                            "lighting, reference_images and max_episode_steps have their own --env.* flags")
         for key, kind in ENV_KWARGS.items():
             if key in self.kwargs and not (isinstance(self.kwargs[key], kind) and
                                            (kind is bool or not isinstance(self.kwargs[key], bool))):
                 raise UserError(f"--env.kwargs {key}", self.kwargs[key], f"a {kind.__name__}")
         render_size = self.kwargs.get("render_size", DEFAULT_RENDER_SIZE)
         in_range("--env.kwargs render_size", render_size, 1, MAX_RENDER_SIZE, integer=True)
+        bigger = "--env.kwargs='{\"render_size\": 256}'"
         in_range("--env.image_size", self.image_size, 1, render_size, integer=True,
-                 fix=f"images are area-downsampled from render_size={render_size} (set it with "
-                     "--env.kwargs='{\"render_size\": 256}' for larger images)" if self.image_size > render_size else None)
+                 fix=f"images are area-downsampled from render_size={render_size}: set {bigger} for larger ones"
+                 if self.image_size > render_size else None)
         if self.max_episode_steps is not None:
             in_range("--env.max_episode_steps", self.max_episode_steps, 1, integer=True)
 
