@@ -50,8 +50,8 @@ def one_of(what: str, value: Any, choices, fix: str | None = None) -> None:
 def in_range(what: str, value: Any, lo: float | None = None, hi: float | None = None, fix: str | None = None,
              integer: bool = False) -> None:
     """Raise a UserError unless ``lo <= value <= hi`` (either bound may be None) and finite (an int if asked)."""
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    ok = ok and (not integer or float(value).is_integer())
+    ok = isinstance(value, int) and not isinstance(value, bool) or isinstance(value, float) and math.isfinite(value)
+    ok = ok and (not integer or isinstance(value, int) or value.is_integer())
     ok = ok and (lo is None or value >= lo) and (hi is None or value <= hi)
     if not ok:
         kind = "an integer" if integer else "a finite number"

@@ -63,6 +63,7 @@ CASES = [
     ("record --env.image_size=200", "render_size"),
     ("record --dataset.vcodec=h264 --env.image_size=33", "an even size with --dataset.vcodec=h264"),
     ("record --seed=-1", "--seed: got -1"),
+    ("record --seed=" + "9" * 400, "--seed: got 999"),
     ("record --episodes=0", "--episodes: got 0"),
     ("record --episodes=abc", "`episodes`: Couldn't parse 'abc'"),
     ("record --env.lighting=foo", "--env.lighting: got 'foo'; expected one of curtain"),
