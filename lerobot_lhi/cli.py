@@ -29,20 +29,21 @@ def _usage() -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None):
+def main(argv: list[str] | None = None) -> None:
+    """The console script. Returns None: the installed script exits with ``main()``'s return value."""
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = bool(argv) and argv[0] == "--debug"
     argv = argv[debug:]
     if not argv or argv[0] in ("-h", "--help"):
         print(_usage())
-        return None
+        return
     name, rest = argv[0], argv[1:]
     if name not in COMMANDS:
         print(f"lerobot-lhi: error: unknown command {name!r}; expected one of {', '.join(COMMANDS)}\n\n{_usage()}",
               file=sys.stderr)
         sys.exit(2)
     module = importlib.import_module(COMMANDS[name][0])
-    return run_main(f"lerobot-lhi {name}", module.main, rest, debug=debug)
+    run_main(f"lerobot-lhi {name}", module.main, rest, debug=debug)
 
 
 if __name__ == "__main__":

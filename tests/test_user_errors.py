@@ -123,6 +123,16 @@ def test_bad_input_is_one_named_error_and_changes_nothing(line, message, files, 
     assert sorted(os.listdir(tmp_path)) == []
 
 
+def test_installed_console_script_exits_0_on_success(files, tmp_path):
+    """The script pip installs exits with main()'s return value: a command that worked must exit 0."""
+    exe = Path(sys.executable).parent / "lerobot-lhi"
+    env = {**os.environ, "PYTHONPATH": str(REPO), "HF_HUB_OFFLINE": "1"}
+    out = subprocess.run([str(exe), "push", "--dry_run=true", "--repo_id=you/tiny", f"--root={files / 'ds'}"],
+                         capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "you/tiny" in out.stdout
+
+
 def test_record_removes_what_it_created_when_no_episode_is_saved(tmp_path, monkeypatch):
     """A failure (or Ctrl-C) before the first episode is committed leaves no folder behind, parents included."""
     from lerobot_lhi.recording import manual
@@ -156,8 +166,11 @@ def test_user_limits_are_honoured(tmp_path):
 def test_smallest_av1_size_and_render_size_kwarg_record(tmp_path):
     """25 px is the smallest frame libsvtav1 encodes (24 px dies with SIGFPE, so it is refused up front); the
     --env.kwargs example of the help works."""
+    import draccus
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    parsed = draccus.parse(RecordConfig, args=['--env.kwargs={"render_size": 128}'])  # the help's own example
+    assert parsed.env.kwargs == {"render_size": 128}
     s = record(_tiny(tmp_path / "ds", storage="video", size=25, kwargs={"render_size": 50}))
     ds = LeRobotDataset("local/tiny", root=tmp_path / "ds", video_backend="pyav")
     assert s.dataset_episodes == 1 and ds[len(ds) - 1]["observation.images.left"].shape == (3, 25, 25)
