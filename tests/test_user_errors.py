@@ -123,14 +123,16 @@ def test_bad_input_is_one_named_error_and_changes_nothing(line, message, files, 
     assert sorted(os.listdir(tmp_path)) == []
 
 
-def test_installed_console_script_exits_0_on_success(files, tmp_path):
-    """The script pip installs exits with main()'s return value: a command that worked must exit 0."""
+def test_installed_console_script_exits_0_on_success(tmp_path):
+    """The script pip installs exits with main()'s return value: a command that worked must exit 0 (record's
+    own main returns its Summary)."""
     exe = Path(sys.executable).parent / "lerobot-lhi"
     env = {**os.environ, "PYTHONPATH": str(REPO), "HF_HUB_OFFLINE": "1"}
-    out = subprocess.run([str(exe), "push", "--dry_run=true", "--repo_id=you/tiny", f"--root={files / 'ds'}"],
+    out = subprocess.run([str(exe), "record", "--episodes=1", f"--env.image_size={SIZE}", "--env.max_episode_steps=3",
+                          "--dataset.storage=image", f"--dataset.root={tmp_path / 'ds'}", "--progress=false"],
                          capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
-    assert "you/tiny" in out.stdout
+    assert "recorded 1 manual episodes" in out.stdout
 
 
 def test_record_removes_what_it_created_when_no_episode_is_saved(tmp_path, monkeypatch):
