@@ -117,7 +117,7 @@ def test_lerobot_eval_in_bundled_env(data, stage2):
     r = subprocess.run([str(Path(sys.executable).parent / "lerobot-eval"), f"--policy.path={ck}",
                         "--policy.device=cpu", "--policy.recovery_threshold=0.7", "--env.type=wire_insertion",
                         f"--policy.trace_path={tmp / 'trace.jsonl'}",
-                        "--env.episode_length=40", "--eval.n_episodes=1", "--eval.batch_size=1",
+                        "--env.image_size=64", "--env.episode_length=40", "--eval.n_episodes=1", "--eval.batch_size=1",
                         f"--output_dir={out_dir}"], capture_output=True, text=True, env=_env(tmp), cwd=REPO,
                        timeout=300)
     assert r.returncode == 0, (r.stdout + r.stderr)[-4000:]
