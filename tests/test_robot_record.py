@@ -80,18 +80,22 @@ def test_lhi_on_the_sim_robot_is_the_env_recording(tmp_path, weak):
     assert f[F.RECOVERY_STEPS].max() >= 1
 
 
-def test_robot_path_errors_before_writing(tmp_path, weak):
+def test_robot_path_errors_before_writing(tmp_path, weak, capsys):
+    from lerobot_lhi import cli
+
     root = tmp_path / "x"
-    with pytest.raises(SystemExit, match="teleoperator"):
-        record_main(["--robot.type=lhi_sim_wire", f"--dataset.root={root}"])
-    with pytest.raises(SystemExit, match="weak model"):
-        record_main(["--mode=lhi", "--robot.type=lhi_sim_wire", "--teleop.type=lhi_sim_oracle",
-                     f"--dataset.root={root}"])
-    with pytest.raises(SystemExit, match="intervention_key"):
-        record_main(["--mode=lhi", f"--policy.path={weak}", "--robot.type=lhi_sim_wire",
-                     "--robot.env.reference_images=false", "--robot.env.image_size=64",
-                     "--teleop.type=lhi_sim_oracle", "--robot_loop.intervention_key=button", "--episodes=1",
-                     f"--dataset.root={root}"])
+
+    def refused(args, message):
+        with pytest.raises(SystemExit) as e:
+            cli.main(["record", *args])
+        assert e.value.code == 2 and message in capsys.readouterr().err
+
+    refused(["--robot.type=lhi_sim_wire", f"--dataset.root={root}"], "teleoperator")
+    refused(["--mode=lhi", "--robot.type=lhi_sim_wire", "--teleop.type=lhi_sim_oracle", f"--dataset.root={root}"],
+            "weak model")
+    refused(["--mode=lhi", f"--policy.path={weak}", "--robot.type=lhi_sim_wire", "--robot.env.reference_images=false",
+             "--robot.env.image_size=64", "--teleop.type=lhi_sim_oracle", "--robot_loop.intervention_key=button",
+             "--episodes=1", f"--dataset.root={root}"], "intervention_key")
     assert not root.exists()
 
 

@@ -108,19 +108,21 @@ def test_stereo_preview_compose():
 
 @pytest.mark.parametrize("teleop_type, package, extra", [("keyboard_ee", "pynput", "keyboard"),
                                                          ("gamepad", "pygame", "gamepad")])
-def test_missing_teleop_package_is_one_line_naming_the_extra(tmp_path, monkeypatch, teleop_type, package, extra):
+def test_missing_teleop_package_is_one_line_naming_the_extra(tmp_path, monkeypatch, capsys, teleop_type, package,
+                                                            extra):
     """A fresh install without the teleoperator's package: LeRobot's own check fails, we print one line."""
     from lerobot.utils import import_utils
 
-    from lerobot_lhi.recording import record as R
+    from lerobot_lhi import cli
 
     monkeypatch.setitem(import_utils._require_package_cache, package, False)  # as if not installed
     monkeypatch.setattr(T, "has_display", lambda: True)
     root = tmp_path / "never"
     with pytest.raises(SystemExit) as e:
-        R.main(["--mode=manual", "--operator=human", f"--teleop.type={teleop_type}", f"--dataset.root={root}",
-                "--progress=false"])
-    msg = str(e.value)
+        cli.main(["record", "--mode=manual", "--operator=human", f"--teleop.type={teleop_type}",
+                  f"--dataset.root={root}", "--progress=false"])
+    assert e.value.code == 2
+    msg = capsys.readouterr().err.strip()
     assert msg.startswith(f"lerobot-lhi record: error: --teleop.type={teleop_type} needs {package}")
     assert f"pip install 'lerobot_policy_lhi[{extra}]'" in msg and "\n" not in msg
     assert not root.exists()
