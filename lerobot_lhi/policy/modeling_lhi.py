@@ -27,6 +27,8 @@ from torch import Tensor, nn
 
 from lerobot.policies.pretrained import PreTrainedPolicy
 
+from lerobot_lhi.errors import UserError
+
 from .configuration_lhi import (
     ACTION,
     INTERVENTION,
@@ -74,16 +76,22 @@ class LHIPolicy(PreTrainedPolicy):
         self._dataset_meta = dataset_meta
 
         shape = self._image_shape()
+        self._input_shape = tuple(int(d) for d in shape)  # (C, H, W) of every camera, checked at each call
         in_ch = shape[0] * (2 if config.use_reference_images else 1)
         size = tuple(shape[1:])
-        if config.extractor == "cnn2":
-            self.extractor = CNN2(in_ch, size, config.cnn2_channels, config.cnn2_kernel, config.cnn2_strides,
-                                  config.cnn2_head_channels, config.cnn2_scales, config.cnn2_diff_every_layer,
-                                  config.cnn2_merge, config.cnn2_batchnorm, config.feature_dim,
-                                  config.channels_last)
-        else:
-            self.extractor = BaselineCNN(in_ch, size, config.cnn_channels, config.cnn_kernels, config.cnn_strides,
-                                         True, config.cnn_pool, config.feature_dim, config.channels_last)
+        try:  # the extractors size their heads with a dummy forward: too small an image fails inside torch
+            if config.extractor == "cnn2":
+                self.extractor = CNN2(in_ch, size, config.cnn2_channels, config.cnn2_kernel, config.cnn2_strides,
+                                      config.cnn2_head_channels, config.cnn2_scales, config.cnn2_diff_every_layer,
+                                      config.cnn2_merge, config.cnn2_batchnorm, config.feature_dim,
+                                      config.channels_last)
+            else:
+                self.extractor = BaselineCNN(in_ch, size, config.cnn_channels, config.cnn_kernels, config.cnn_strides,
+                                             True, config.cnn_pool, config.feature_dim, config.channels_last)
+        except (RuntimeError, ValueError) as e:
+            raise UserError(f"LHI policy: {size[0]}x{size[1]} images are too small for the {config.extractor!r} "
+                            f"extractor ({e})", fix="record and train on larger images (64 px, as in the "
+                            "reproduction), or use --policy.extractor=cnn") from None
         d = config.feature_dim
         self.insertion = MLPHead(d, config.action_hidden_dim, 3)
         self.recovery = MLPHead(d, config.action_hidden_dim, 3)
@@ -101,6 +109,20 @@ class LHIPolicy(PreTrainedPolicy):
         if config.stage == "recovery":
             self._freeze_stage1()
         self.reset()
+
+    @classmethod
+    def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
+        """LeRobot's loader, after checking the file's header: a truncated or foreign model.safetensors is named
+        here instead of failing inside safetensors."""
+        from safetensors import SafetensorError, safe_open
+
+        try:
+            with safe_open(model_file, framework="pt") as f:
+                f.keys()
+        except (SafetensorError, OSError) as e:
+            raise UserError(f"LHI policy: {model_file} is unreadable ({e})",
+                            fix="the file is truncated or not a safetensors file: copy the checkpoint again") from None
+        return super()._load_as_safetensor(model, model_file, map_location, strict)
 
     # ------------------------------------------------------------------ setup helpers
     def _image_shape(self) -> tuple[int, int, int]:
@@ -157,6 +179,12 @@ class LHIPolicy(PreTrainedPolicy):
             if key not in batch:
                 raise KeyError(f"LHI policy: required feature '{key}' is missing from the batch.")
             x = batch[key]
+            if tuple(x.shape[-3:]) != self._input_shape:
+                c, h, w = self._input_shape
+                raise UserError(f"LHI policy: the shape of input '{key}'", tuple(x.shape),
+                                f"(..., {c}, {h}, {w}): this policy was built for {h}x{w} images",
+                                f"evaluate with --env.image_size={h} (this checkpoint's size), or train a policy "
+                                f"on {x.shape[-2]}x{x.shape[-1]} images")
             if x.dtype == torch.uint8:
                 x = x.float() / 255.0
             if x.ndim == 5:
