@@ -3,22 +3,12 @@ and every ``lerobot-*`` script) imports each installed distribution named ``lero
 
 Importing it registers everything this plugin adds to LeRobot: ``--policy.type=lhi``; the hardware
 ``--robot.type=lhi_xarm6``, ``--teleop.type=geomagic_touch`` and camera ``zed_mini`` (their SDKs load only when a
-device connects); the scene's oracle as ``--teleop.type=lhi_sim_oracle``; and, where MuJoCo is installed, the
-bundled scene: ``--env.type=wire_insertion``, the gymnasium id ``lerobot_lhi/WireInsertion-v0`` and
-``--robot.type=lhi_sim_wire``. Nothing here needs MuJoCo but the scene, so a training box or a robot computer
+device connects); the scene's oracle as ``--teleop.type=lhi_sim_oracle``; and the bundled scene:
+``--env.type=wire_insertion``, the gymnasium id ``lerobot_lhi/WireInsertion-v0`` and ``--robot.type=lhi_sim_wire``.
+None of it loads MuJoCo (the scene's types load it when an env is made), so a training box or a robot computer
 without it still trains, runs the policy and drives the hardware.
 """
 
-import logging
-
+from lerobot_lhi.env import lerobot_env  # noqa: F401
 from lerobot_lhi.policy import configuration_lhi  # noqa: F401
-from lerobot_lhi.robots import cameras, config_xarm6, teleoperators  # noqa: F401
-
-try:
-    from lerobot_lhi.env import lerobot_env  # noqa: F401
-    from lerobot_lhi.robots import config_sim_wire  # noqa: F401
-except ModuleNotFoundError as e:
-    if e.name != "mujoco":
-        raise
-    logging.getLogger(__name__).info("MuJoCo is not installed: the bundled scene (--env.type=wire_insertion, "
-                                     "--robot.type=lhi_sim_wire) is not available")
+from lerobot_lhi.robots import cameras, config_sim_wire, config_xarm6, teleoperators  # noqa: F401

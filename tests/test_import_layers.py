@@ -74,12 +74,14 @@ def test_discovery_registers_policy_and_hardware_without_mujoco():
         from lerobot.teleoperators.config import TeleoperatorConfig
         from lerobot.utils.import_utils import register_third_party_plugins
 
+        from lerobot.envs.configs import EnvConfig
+
         register_third_party_plugins()  # what lerobot-train / lerobot-record run first: imports lerobot_policy_lhi
         print("lerobot_policy_lhi" in sys.modules, "lhi" in PreTrainedConfig.get_known_choices(),
               "lhi_xarm6" in RobotConfig.get_known_choices(), "geomagic_touch" in TeleoperatorConfig.get_known_choices(),
-              "zed_mini" in CameraConfig.get_known_choices())
+              "zed_mini" in CameraConfig.get_known_choices(), "wire_insertion" in EnvConfig.get_known_choices())
     """)
-    assert out.split() == ["True"] * 5  # the scene's types may or may not register: they need MuJoCo to run anyway
+    assert out.split() == ["True"] * 6  # the scene's EnvConfig registers too: only gym.make loads MuJoCo
 
 
 def test_discovery_registers_everything_with_mujoco():

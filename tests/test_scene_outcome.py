@@ -2,6 +2,7 @@
 
 import numpy as np
 
+from lerobot_lhi.contract import Failure
 from lerobot_lhi.env.gym_env import WireInsertionEnv
 from lerobot_lhi.scene import outcome
 
@@ -67,4 +68,5 @@ def test_penetration_guard_ends_the_episode():
     # the tip starts 0.3 mm in front of the face; teleport the wire 2 mm forward: its centre jumps into the plate
     w.model.body_pos[w._wire_root, 0] += 2.0e-3
     _, _, term, _, info = env.step(np.zeros(3))
-    assert term and info["failure"] in ("penetration", "unstable") and not info["is_success"]
+    assert term and info["failure"] in (Failure.PENETRATION, Failure.UNSTABLE) and not info["is_success"]
+    assert type(info["failure"]) is Failure  # the contract's member, not a look-alike string

@@ -1,10 +1,11 @@
-"""The scene's faces for other programs: the gymnasium env (registered here) and the lerobot EnvConfig."""
+"""The scene's faces for other programs: the gymnasium env (registered here) and the lerobot EnvConfig.
+
+The id is registered by entry-point string, so importing this package (and the EnvConfig) does not load MuJoCo;
+``gym.make`` does."""
 
 import gymnasium as gym
 
-from lerobot_lhi.env.gym_env import MAX_EPISODE_STEPS
-
-GYM_ID = "lerobot_lhi/WireInsertion-v0"
+from lerobot_lhi.contract import GYM_ID, MAX_EPISODE_STEPS
 
 if GYM_ID not in gym.registry:
     gym.register(id=GYM_ID, entry_point="lerobot_lhi.env.gym_env:WireInsertionEnv", max_episode_steps=MAX_EPISODE_STEPS)

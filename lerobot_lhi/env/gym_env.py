@@ -41,6 +41,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from lerobot_lhi.contract import CAMERAS, CONTROL_HZ, MAX_EPISODE_STEPS, REF_CAMERAS, TASK, V_MAX_MM_S, Failure
 from lerobot_lhi.errors import UserError
 from lerobot_lhi.scene.cameras import SensorModel, StereoCamera
 from lerobot_lhi.scene.world import (
@@ -48,11 +49,8 @@ from lerobot_lhi.scene.world import (
     TIP_COMPLIANCE_M_PER_N, TIP_LOAD_N, WORKSPACE_M, EpisodeParams, SceneState, WireWorld,
 )
 
-TASK = "insert the wire into the screw terminal hole"
-V_MAX_MM_S = 20.0
-CONTROL_HZ = 20
+# TASK, V_MAX_MM_S, CONTROL_HZ and MAX_EPISODE_STEPS are the contract's (lerobot_lhi/contract.py); importable here too
 SUBSTEPS = 50  # x 1 ms physics = 1 / CONTROL_HZ
-MAX_EPISODE_STEPS = 200
 POS_BOUND_MM = 200.0
 # a commanded x-velocity below this is a pull-back (recovery); each run of such steps counts once
 PULLBACK_MM_S = -2.0
@@ -101,7 +99,7 @@ class WireInsertionEnv(gym.Env):
         self.world = WireWorld(substeps=SUBSTEPS)
         self.camera = StereoCamera(self.world.model, image_size, render_size) if render_images else None
         img = spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
-        names = ["left", "right"] + (["left_ref", "right_ref"] if reference_images else [])
+        names = CAMERAS + (REF_CAMERAS if reference_images else ())
         self.observation_space = spaces.Dict({
             "pixels": spaces.Dict({n: img for n in names}),
             "agent_pos": spaces.Box(-POS_BOUND_MM, POS_BOUND_MM, (3,), np.float32),
@@ -127,7 +125,7 @@ class WireInsertionEnv(gym.Env):
                                              np.random.default_rng(params.noise_seed))
         if self.camera is not None and self.reference_images:
             left, right = self.camera.render_pair(self.world.data, wire=False)
-            self._refs = {"left_ref": left, "right_ref": right}
+            self._refs = dict(zip(REF_CAMERAS, (left, right)))
         return self._obs(), self._info(failure=None, success=False)
 
     def step(self, action):
@@ -146,7 +144,7 @@ class WireInsertionEnv(gym.Env):
             failure = self.world.final_failure()
             success = failure is None
         elif self.world.n_steps >= self.timeout_steps:
-            truncated, failure = True, "timeout"
+            truncated, failure = True, Failure.TIMEOUT
         self._done = terminated or truncated
         if self._done and self.outcome_log:
             self._log_outcome(success, failure)
@@ -172,7 +170,7 @@ class WireInsertionEnv(gym.Env):
         return self.world.state()
 
     def reference_pair(self) -> tuple[np.ndarray, np.ndarray] | None:
-        return (self._refs["left_ref"], self._refs["right_ref"]) if self._refs else None
+        return tuple(self._refs[c] for c in REF_CAMERAS) if self._refs else None
 
     def _obs(self) -> dict:
         self._full_pair = None
@@ -182,12 +180,11 @@ class WireInsertionEnv(gym.Env):
             left, right = (self.camera.downsample(img) for img in self._full_pair)
         else:
             left = right = np.zeros((self.image_size, self.image_size, 3), np.uint8)
-        pixels = {"left": left, "right": right}
+        pixels = dict(zip(CAMERAS, (left, right)))
         if self.reference_images:
             # copies: gymnasium requires fresh arrays per observation (callers may keep or modify them)
             blank = np.zeros_like(left)
-            pixels["left_ref"] = self._refs.get("left_ref", blank).copy()
-            pixels["right_ref"] = self._refs.get("right_ref", blank).copy()
+            pixels.update({c: self._refs.get(c, blank).copy() for c in REF_CAMERAS})
         return {"pixels": pixels, "agent_pos": (self.world.gripper_pos() * 1e3).astype(np.float32)}
 
     def _log_outcome(self, success: bool, failure: str | None) -> None:

@@ -12,16 +12,13 @@ from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
-from lerobot_lhi.env.gym_env import CONTROL_HZ, MAX_EPISODE_STEPS
-
-CAMERAS = ("left", "right")
-REF_CAMERAS = ("left_ref", "right_ref")
+from lerobot_lhi.contract import CAMERAS, CONTROL_HZ, GYM_PACKAGE, GYM_TASK, MAX_EPISODE_STEPS, REF_CAMERAS
 
 
 @EnvConfig.register_subclass("wire_insertion")
 @dataclass
 class WireInsertionEnvConfig(EnvConfig):
-    task: str | None = "WireInsertion-v0"
+    task: str | None = GYM_TASK
     fps: int = CONTROL_HZ
     episode_length: int = MAX_EPISODE_STEPS
     image_size: int = 128
@@ -53,7 +50,7 @@ class WireInsertionEnvConfig(EnvConfig):
 
     @property
     def package_name(self) -> str:
-        return "lerobot_lhi"
+        return GYM_PACKAGE
 
     @property
     def gym_kwargs(self) -> dict:

@@ -8,7 +8,7 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
-LABEL_KEY = "observation.intervention"
+from lerobot_lhi.contract import INTERVENTION_LABEL
 
 
 @torch.no_grad()
@@ -39,7 +39,7 @@ def classifier_trace(checkpoint: Path, dataset, device: str = "cpu") -> tuple[li
         batch = {k: v.unsqueeze(0) for k, v in item.items() if k.startswith("observation.") and torch.is_tensor(v)}
         batch = pre(batch)
         probs.append(float(policy.recovery_probability(batch)[0]))
-        labels.append(float(item[LABEL_KEY].reshape(-1)[-1]))
+        labels.append(float(item[INTERVENTION_LABEL].reshape(-1)[-1]))
     return probs, labels, starts
 
 

@@ -17,7 +17,8 @@ from pathlib import Path
 import draccus
 import numpy as np
 
-from lerobot_lhi.env.gym_env import CONTROL_HZ, WireInsertionEnv
+from lerobot_lhi.contract import CAMERAS, CONTROL_HZ, REF_CAMERAS
+from lerobot_lhi.env.gym_env import WireInsertionEnv
 from lerobot_lhi.errors import UserError, in_range, one_of, run_main
 from lerobot_lhi.operators.base import OperatorCommand
 from lerobot_lhi.operators.oracle import OracleOperator
@@ -134,9 +135,9 @@ def render_episode(cfg: RenderConfig) -> dict:
 
     def frame(obs: dict, status: str) -> np.ndarray:
         px = obs["pixels"]
-        img = np.concatenate([px["left"], px["right"]], axis=1)
+        img = np.concatenate([px[c] for c in CAMERAS], axis=1)
         if cfg.reference_images:
-            img = np.concatenate([img, np.concatenate([px["left_ref"], px["right_ref"]], axis=1)], axis=0)
+            img = np.concatenate([img, np.concatenate([px[c] for c in REF_CAMERAS], axis=1)], axis=0)
         return _label(img, status)
 
     frames, closest, best = [], None, np.inf

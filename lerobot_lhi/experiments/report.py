@@ -11,6 +11,8 @@ import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from lerobot_lhi.contract import Failure
+
 # The paper's own figures (k, n), beside which ours are printed.
 PAPER = {
     "table1": {"baseline": (27, 36), "proposed": (30, 36)},
@@ -23,8 +25,8 @@ PAPER = {
     },
 }
 TABLE4_LIGHTING = ("sunny", "cloudy", "night")
-# every failure reason the env reports (lerobot_lhi/env/gym_env.py), in the breakdown's column order
-FAILURES = ("outside_hole", "wire_bent", "not_inserted", "timeout", "penetration", "unstable")
+# every failure reason the env reports, in the breakdown's column order
+FAILURES = tuple(Failure)
 
 
 @dataclass

@@ -21,11 +21,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from lerobot_lhi.contract import CONTROL_HZ
+from lerobot_lhi.contract import V_MAX_MM_S as V_MAX  # mm/s, the env's velocity limit
 from lerobot_lhi.operators.base import OperatorCommand
 from lerobot_lhi.scene.outcome import PLATE_HALF_T, WIRE_R
 from lerobot_lhi.scene.world import WIRE_REACH_M, SceneState
 
-V_MAX = 20.0  # mm/s, the env's velocity limit
 FACE_X = -(PLATE_HALF_T + WIRE_R) * 1e3  # tip-centre x (block frame, mm) at which the tip touches the face
 
 
@@ -45,7 +46,7 @@ class OracleOperator:
     warn_lateral: float = 0.5  # mm off the hole's line
     warn_bend_deg: float = 4.0
     warn_force: float = 1.0  # N
-    control_hz: float = 20.0
+    control_hz: float = float(CONTROL_HZ)
     pressed: bool = field(default=False, init=False)
 
     def __post_init__(self) -> None:

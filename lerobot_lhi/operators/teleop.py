@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lerobot_lhi.contract import CAMERAS, CONTROL_HZ, REF_CAMERAS, V_MAX_MM_S
 from lerobot_lhi.errors import UserError
 from lerobot_lhi.operators.base import OperatorCommand
 
@@ -277,7 +278,7 @@ class StereoPreview:
 class TeleopOperator:
     """Operator protocol around a LeRobot ``Teleoperator`` (``reset(seed)``, ``act(observation, state)``)."""
 
-    def __init__(self, teleop, speed_mm_s: float = 10.0, v_max: float = 20.0, preview: StereoPreview | None = None,
+    def __init__(self, teleop, speed_mm_s: float = 10.0, v_max: float = V_MAX_MM_S, preview: StereoPreview | None = None,
                  realtime_hz: float | None = None, axes: str = "x,y,z", lhi: bool = False):
         """``realtime_hz``: pace ``act`` to this control rate (a person needs the sim at wall-clock speed).
         ``axes``: which teleop delta drives each world axis (:func:`parse_axes`). ``lhi``: the preview's banner
@@ -351,8 +352,8 @@ class TeleopOperator:
         if self._env is not None:
             return self._env.render(), self._refs
         px = observation["pixels"]
-        refs = np.concatenate([px["left_ref"], px["right_ref"]], axis=1) if "left_ref" in px else None
-        return np.concatenate([px["left"], px["right"]], axis=1), refs
+        refs = np.concatenate([px[c] for c in REF_CAMERAS], axis=1) if REF_CAMERAS[0] in px else None
+        return np.concatenate([px[c] for c in CAMERAS], axis=1), refs
 
     def _read(self) -> tuple[np.ndarray, bool]:
         from lerobot.teleoperators.utils import TeleopEvents
@@ -394,7 +395,7 @@ class TeleopOperator:
 
 
 def make_teleop_operator(teleop_config, speed_mm_s: float = 10.0, preview: bool = True,
-                         realtime_hz: float | None = 20.0, axes: str | None = None, lhi: bool = False,
+                         realtime_hz: float | None = float(CONTROL_HZ), axes: str | None = None, lhi: bool = False,
                          preview_reference: bool = False) -> TeleopOperator:
     """Build and connect the teleoperator from a LeRobot ``TeleoperatorConfig`` (``--teleop.type=...``).
 

@@ -25,23 +25,12 @@ from dataclasses import dataclass, field
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamConfig
 
-# Feature names of the dataset schema (recording/features.py); policy/ knows only these strings, never imports it.
-LEFT = "observation.images.left"
-RIGHT = "observation.images.right"
-LEFT_REF = "observation.images.left_ref"
-RIGHT_REF = "observation.images.right_ref"
-STATE = "observation.state"
-ACTION = "action"
-INTERVENTION = "observation.intervention"
-RECOVERY_STEPS = "observation.recovery_steps"
-# label / analysis columns named observation.* (they survive lerobot-train's preprocessor); never policy inputs
-LABEL_KEYS = (
-    INTERVENTION,
-    RECOVERY_STEPS,
-    "observation.executed_action",
-    "observation.policy_action",
-    "observation.noise_angles",
-)
+from lerobot_lhi.contract import ACTION, CAMERAS, IMAGE_PREFIX, LABEL_KEYS, RECOVERY_STEPS, REF_CAMERAS, V_MAX_MM_S
+from lerobot_lhi.contract import INTERVENTION_LABEL as INTERVENTION  # the policy's one intervention key: c_t, float
+
+# the policy's image inputs, in the order the extractor stacks them
+LEFT, RIGHT = (IMAGE_PREFIX + c for c in CAMERAS)
+LEFT_REF, RIGHT_REF = (IMAGE_PREFIX + c for c in REF_CAMERAS)
 
 STAGES = ("insertion", "recovery")
 
@@ -147,7 +136,7 @@ class LHIConfig(PreTrainedConfig):
     channels_last: bool = True  # NHWC activations in the extractors (same values, faster on a CPU)
 
     # --- scales / losses
-    v_max: float = 20.0
+    v_max: float = V_MAX_MM_S
     recovery_steps_scale: float = 20.0
     recovery_loss_weight: float = 1.0
     classifier_loss_weight: float = 1.0

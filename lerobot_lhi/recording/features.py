@@ -26,27 +26,13 @@ next.success                        bool       (1,)     True on the last frame o
 
 from __future__ import annotations
 
-TASK = "insert the wire into the screw terminal hole"
+# the keys come from the contract; re-exported so the recording layer reads them as F.<NAME>
+from lerobot_lhi.contract import (  # noqa: F401
+    ACTION, CAMERAS, DONE, EXECUTED_ACTION, IMAGE_PREFIX, INTERVENTION, INTERVENTION_LABEL, LABEL_KEYS, NOISE_ANGLES,
+    POLICY_ACTION, RECOVERY_STEPS, REF_CAMERAS, REWARD, STATE, SUCCESS, TASK,
+)
+
 ROBOT_TYPE = "wire_insertion_sim"
-
-CAMERAS = ("left", "right")
-REF_CAMERAS = ("left_ref", "right_ref")
-
-IMAGE_PREFIX = "observation.images."
-STATE = "observation.state"
-ACTION = "action"
-EXECUTED_ACTION = "observation.executed_action"
-POLICY_ACTION = "observation.policy_action"
-NOISE_ANGLES = "observation.noise_angles"
-INTERVENTION_LABEL = "observation.intervention"
-RECOVERY_STEPS = "observation.recovery_steps"
-INTERVENTION = "intervention"
-REWARD = "next.reward"
-DONE = "next.done"
-SUCCESS = "next.success"
-
-# per-frame label / bookkeeping columns a policy must NOT treat as inputs (pop from config.input_features)
-LABEL_KEYS = (EXECUTED_ACTION, POLICY_ACTION, NOISE_ANGLES, INTERVENTION_LABEL, RECOVERY_STEPS)
 
 _XYZ = ["x", "y", "z"]
 _VXYZ = ["vx", "vy", "vz"]

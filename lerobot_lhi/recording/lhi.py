@@ -55,7 +55,7 @@ def _scene_env_config(image_size: int, camera_names: tuple[str, ...]):
         from lerobot_lhi.env.lerobot_env import WireInsertionEnvConfig
     except ImportError:  # pragma: no cover
         return env_policy_features(image_size, camera_names)
-    cfg = WireInsertionEnvConfig(image_size=image_size, reference_images="left_ref" in camera_names)
+    cfg = WireInsertionEnvConfig(image_size=image_size, reference_images=F.REF_CAMERAS[0] in camera_names)
     if set(cfg.features_map.values()) != set(env_policy_features(image_size, camera_names).features):
         return env_policy_features(image_size, camera_names)
     return cfg

@@ -27,6 +27,7 @@ from typing import Any
 import draccus
 
 from lerobot_lhi.operators.noise import NoiseConfig, RotationNoise
+from lerobot_lhi.contract import CONTROL_HZ, GYM_ID
 from lerobot_lhi.recording import features as F
 from lerobot_lhi.errors import UserError, check_checkpoint, check_device, in_range, one_of, run_main
 from lerobot_lhi.recording.robot_record import RobotLoopOptions
@@ -43,7 +44,6 @@ except ImportError:  # pragma: no cover
 
 logger = logging.getLogger(__name__)
 
-ENV_ID = "lerobot_lhi/WireInsertion-v0"
 # WireInsertionEnv keyword arguments --env.kwargs may set (the others have their own flags), with their types
 ENV_KWARGS = {"render_size": int, "start_noise": bool, "render_images": bool, "outcome_log": str}
 DEFAULT_RENDER_SIZE = 128
@@ -226,12 +226,12 @@ def make_env(cfg: RecordConfig):
     if cfg.env.max_episode_steps:
         # the TimeLimit (gym.make consumes max_episode_steps) and the env's own timeout, which names the failure
         kwargs["max_episode_steps"] = kwargs["timeout_steps"] = cfg.env.max_episode_steps
-    return gym.make(ENV_ID, disable_env_checker=True, **kwargs)
+    return gym.make(GYM_ID, disable_env_checker=True, **kwargs)
 
 
 def env_fps(env) -> int:
     meta = getattr(env.unwrapped, "metadata", {}) or {}
-    fps = meta.get("render_fps") or getattr(env.unwrapped, "control_hz", None) or 20
+    fps = meta.get("render_fps") or getattr(env.unwrapped, "control_hz", None) or CONTROL_HZ
     return int(round(fps))
 
 
@@ -243,7 +243,7 @@ def make_operator(cfg: RecordConfig):
         if cfg.teleop is None:
             raise RecordingError("--operator=human needs a teleoperator: --teleop.type=keyboard_ee (or gamepad, ...)")
         return make_teleop_operator(cfg.teleop, speed_mm_s=cfg.teleop_speed, preview=cfg.preview,
-                                    realtime_hz=20.0 if cfg.realtime else None, axes=cfg.teleop_axes,
+                                    realtime_hz=CONTROL_HZ if cfg.realtime else None, axes=cfg.teleop_axes,
                                     lhi=cfg.mode == "lhi", preview_reference=cfg.preview_reference)
     if cfg.mode == "manual":
         from lerobot_lhi.operators.oracle import OracleOperator

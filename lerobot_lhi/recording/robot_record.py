@@ -35,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lerobot_lhi.contract import CONTROL_HZ, V_MAX_MM_S  # the bundled scene's limit; robots enforce their own too
 from lerobot_lhi.operators.base import OperatorCommand
 from lerobot_lhi.recording import features as F
 from lerobot_lhi.recording.labels import intervention_segments, recovery_steps
@@ -44,12 +45,11 @@ from lerobot_lhi.robots.cartesian import POS_KEYS, VEL_KEYS
 
 logger = logging.getLogger(__name__)
 
-V_MAX_MM_S = 20.0  # the command limit of the bundled scene; robots enforce their own speed limit too
-
 
 @dataclass
 class RobotLoopOptions:
-    # Control rate in Hz (default: the robot's control_hz, else 20 — the rate the policies were trained at).
+    # Control rate in Hz (default: the robot's control_hz, else CONTROL_HZ = 20, the rate the policies were
+    # trained at).
     fps: float | None = None
     # Longest episode, seconds.
     episode_time_s: float = 20.0
@@ -118,15 +118,15 @@ class TeleopCommand:
 def robot_cameras(robot) -> tuple[tuple[str, ...], tuple[int, ...]]:
     """The stereo cameras the robot gives (``left``, ``right`` [, refs]) and their HWC shape; raises if it lacks any."""
     feats = robot.observation_features
-    missing = [k for k in (*POS_KEYS, "left", "right") if k not in feats]
+    missing = [k for k in (*POS_KEYS, *F.CAMERAS) if k not in feats]
     acts = [k for k in VEL_KEYS if k not in robot.action_features]
     if missing or acts:
         raise RecordingError(
             f"--robot.type={robot.name}: lerobot-lhi records Cartesian robots with a stereo pair: observation "
             f"{list(POS_KEYS)} + cameras 'left', 'right', action {list(VEL_KEYS)}; missing observation {missing}, "
             f"action {acts} (it has {sorted(feats)} / {sorted(robot.action_features)})")
-    cams = F.camera_names("left_ref" in feats and "right_ref" in feats)
-    shape = tuple(feats["left"])
+    cams = F.camera_names(all(c in feats for c in F.REF_CAMERAS))
+    shape = tuple(feats[F.CAMERAS[0]])
     if any(tuple(feats[c]) != shape for c in cams):
         raise RecordingError(f"--robot.type={robot.name}: cameras {cams} differ in shape: {[feats[c] for c in cams]}")
     return cams, shape
@@ -234,10 +234,10 @@ def record_on_robot(cfg, command: str | None = None):
         from lerobot_lhi.recording.lhi import WeakPolicy
 
         weak = WeakPolicy(cfg.policy.path, shape[0], cams, device=cfg.policy.device)
-    fps = float(opts.fps or getattr(robot, "control_hz", None) or 20.0)
+    fps = float(opts.fps or getattr(robot, "control_hz", None) or CONTROL_HZ)
     realtime = opts.realtime if opts.realtime is not None else not getattr(robot, "simulated", False)
     datasets.disable_progress_bars()
-    feats = F.dataset_features(shape[0], "left_ref" in cams, cfg.dataset.storage == "video")
+    feats = F.dataset_features(shape[0], F.REF_CAMERAS[0] in cams, cfg.dataset.storage == "video")
     teleop = make_teleoperator_from_config(cfg.teleop)
     robot.connect()
     summary = Summary(mode=cfg.mode, root=str(root))

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 
 from lerobot.robots.config import RobotConfig
 
+from lerobot_lhi.contract import CONTROL_HZ, V_MAX_MM_S
 from lerobot_lhi.robots.cameras.config_zed_mini import ZedMiniCameraConfig
 
 
@@ -18,10 +19,10 @@ class LHIXArm6Config(RobotConfig):
     stereo: ZedMiniCameraConfig | None = None
     # Control rate in Hz; each velocity command expires after watchdog_periods control periods (the SDK's
     # per-command duration), so a killed process stops the arm within that time.
-    control_hz: float = 20.0
+    control_hz: float = float(CONTROL_HZ)
     watchdog_periods: float = 1.0
     # Speed limit, mm/s: a faster command is scaled down to it (direction kept).
-    max_speed_mm_s: float = 20.0
+    max_speed_mm_s: float = V_MAX_MM_S
     # Workspace box of the tool tip, base frame, mm: a command component that would leave it is zeroed
     # (the arm stops at the wall and can still move back in).
     workspace_min_mm: list[float] = field(default_factory=lambda: [200.0, -150.0, 100.0])

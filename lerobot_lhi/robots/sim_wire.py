@@ -20,6 +20,7 @@ import weakref
 import numpy as np
 from lerobot.robots.robot import Robot
 
+from lerobot_lhi.contract import CAMERAS, CONTROL_HZ, REF_CAMERAS
 from lerobot_lhi.robots.cartesian import (
     VEL_KEYS,
     NoCalibration,
@@ -64,7 +65,7 @@ class LHISimWire(NoCalibration, Robot):
 
     @property
     def cameras_names(self) -> tuple[str, ...]:
-        return ("left", "right") + (("left_ref", "right_ref") if self.config.env.reference_images else ())
+        return CAMERAS + (REF_CAMERAS if self.config.env.reference_images else ())
 
     @property
     def observation_features(self) -> dict:
@@ -81,8 +82,6 @@ class LHISimWire(NoCalibration, Robot):
 
     @property
     def control_hz(self) -> float:
-        from lerobot_lhi.env.gym_env import CONTROL_HZ
-
         return float(CONTROL_HZ)
 
     def connect(self, calibrate: bool = True) -> None:

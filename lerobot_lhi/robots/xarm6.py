@@ -24,6 +24,7 @@ import logging
 import numpy as np
 from lerobot.robots.robot import Robot
 
+from lerobot_lhi.contract import CAMERAS
 from lerobot_lhi.robots.cartesian import (
     POS_KEYS,
     VEL_KEYS,
@@ -82,7 +83,7 @@ class LHIXArm6(NoCalibration, Robot):
     def observation_features(self) -> dict:
         feats = cartesian_state_features()
         if self.stereo is not None:
-            feats.update(dict.fromkeys(("left", "right"), self.stereo.eye_shape))
+            feats.update(dict.fromkeys(CAMERAS, self.stereo.eye_shape))
         return feats
 
     @property
@@ -167,7 +168,7 @@ class LHIXArm6(NoCalibration, Robot):
         self._tip = self._read_tip()
         obs = dict(zip(POS_KEYS, (float(x) for x in self._tip)))
         if self.stereo is not None:
-            obs["left"], obs["right"] = self.stereo.read_pair()
+            obs.update(zip(CAMERAS, self.stereo.read_pair()))
         return obs
 
     def send_action(self, action: dict) -> dict:

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from lerobot_lhi.contract import Failure
+
 # block geometry (metres, block frame) -- keep in sync with the MJCF
 PLATE_HALF_T = 0.5e-3
 HOLE_R = 0.9e-3  # inradius of the octagonal hole (1.8 mm across flats)
@@ -102,8 +104,8 @@ class OutcomeMonitor:
     wire_bent: bool = False
     ever_outside_hole: bool = False
     ever_wire_bent: bool = False
-    first_failure: str | None = None  # "outside_hole" / "wire_bent", whichever happened first
-    guard: str | None = None  # "penetration" / "unstable": the episode must end
+    first_failure: Failure | None = None  # OUTSIDE_HOLE / WIRE_BENT, whichever happened first
+    guard: Failure | None = None  # PENETRATION / UNSTABLE: the episode must end
     max_bend_deg: float = 0.0
     max_face_force: float = 0.0
     bend_deg: float = 0.0
@@ -116,7 +118,7 @@ class OutcomeMonitor:
     def update(self, model: mujoco.MjModel, data: mujoco.MjData, verts: np.ndarray, tip_b: np.ndarray,
                vert_speed: float) -> None:
         if not (np.all(np.isfinite(verts)) and vert_speed < MAX_VERTEX_SPEED):
-            self.guard = "unstable"
+            self.guard = Failure.UNSTABLE
             return
         contacts = wire_contacts(model, data)
         self.bend_deg = bend_angle_deg(verts)
@@ -128,17 +130,17 @@ class OutcomeMonitor:
         if contacts.max_depth > WIRE_R + PENETRATION_M or (
             self._prev_tip_b is not None and crossed_plate_outside_hole(self._prev_tip_b, tip_b)
         ):
-            self.guard = "penetration"
+            self.guard = Failure.PENETRATION
         self._prev_tip_b = tip_b.copy()
         if outside_hole(tip_b):
             self.outside_hole = self.ever_outside_hole = True
-            self.first_failure = self.first_failure or "outside_hole"
+            self.first_failure = self.first_failure or Failure.OUTSIDE_HOLE
         if self.bend_deg > BEND_DEG or self.face_force > FACE_FORCE_N:
             self.wire_bent = self.ever_wire_bent = True
-            self.first_failure = self.first_failure or "wire_bent"
+            self.first_failure = self.first_failure or Failure.WIRE_BENT
 
 
-def final_failure(tip_b: np.ndarray, monitor: OutcomeMonitor) -> str | None:
+def final_failure(tip_b: np.ndarray, monitor: OutcomeMonitor) -> Failure | None:
     """Reason an episode that reached p_end did not succeed (None = success).
 
     The first failure event wins: with friction 0.3 a wire bent on the face slides along it and off its edge, so
@@ -149,5 +151,5 @@ def final_failure(tip_b: np.ndarray, monitor: OutcomeMonitor) -> str | None:
     if monitor.first_failure:
         return monitor.first_failure
     if outside_hole(tip_b):
-        return "outside_hole"
-    return "wire_bent" if not past_face(tip_b) else "not_inserted"
+        return Failure.OUTSIDE_HOLE
+    return Failure.WIRE_BENT if not past_face(tip_b) else Failure.NOT_INSERTED

@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 from lerobot.teleoperators.config import TeleoperatorConfig
 
+from lerobot_lhi.contract import V_MAX_MM_S
+
 
 @TeleoperatorConfig.register_subclass("geomagic_touch")
 @dataclass(kw_only=True)
@@ -20,7 +22,7 @@ class GeomagicTouchConfig(TeleoperatorConfig):
     # Stylus speeds below this (mm/s) command zero: the hand's tremor does not move the robot.
     deadband_mm_s: float = 2.0
     # Clamp of the command, mm/s per axis (the robot enforces its own limit too).
-    max_speed_mm_s: float = 20.0
+    max_speed_mm_s: float = V_MAX_MM_S
     # The stylus button that is the intervention switch: 1 (front, dark grey) or 2 (rear, light grey).
     intervention_button: int = 1
     # A button that ends the episode as a success (TeleopEvents.SUCCESS: the operator saw the wire go in); unset:

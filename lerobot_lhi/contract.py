@@ -1,0 +1,55 @@
+"""The names and numbers every layer agrees on: the task, the env's interface, the cameras, the dataset's keys and
+the failure reasons.
+
+Plain constants and nothing but the standard library, so the scene, the operators, the recording, the policy, the
+robots and the experiments can all import it without loading each other's dependencies. Change a value here and
+every layer follows; the dataset schema built from these keys is in ``recording/features.py``.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+
+# --- the task and its gymnasium id
+TASK = "insert the wire into the screw terminal hole"  # the dataset's task string and the env's task description
+GYM_PACKAGE = "lerobot_lhi"  # lerobot's EnvConfig builds the gym id as f"{package_name}/{task}"
+GYM_TASK = "WireInsertion-v0"
+GYM_ID = f"{GYM_PACKAGE}/{GYM_TASK}"
+
+# --- control: the action is the tip velocity in mm/s, each component clipped to +-V_MAX_MM_S
+V_MAX_MM_S = 20.0
+CONTROL_HZ = 20
+MAX_EPISODE_STEPS = 200  # 10 s at CONTROL_HZ; the env truncates with Failure.TIMEOUT after it
+
+# --- cameras: the stereo pair, and the no-wire reference pair (paper §4.6)
+CAMERAS = ("left", "right")
+REF_CAMERAS = ("left_ref", "right_ref")
+
+# --- dataset / policy keys (LeRobot's names where LeRobot has one)
+IMAGE_PREFIX = "observation.images."
+STATE = "observation.state"
+ACTION = "action"
+EXECUTED_ACTION = "observation.executed_action"
+POLICY_ACTION = "observation.policy_action"
+NOISE_ANGLES = "observation.noise_angles"
+INTERVENTION_LABEL = "observation.intervention"  # c_t as float32: the recovery classifier's label
+RECOVERY_STEPS = "observation.recovery_steps"
+INTERVENTION = "intervention"  # c_t as bool: the column LeRobot's DAgger tools write
+REWARD = "next.reward"
+DONE = "next.done"
+SUCCESS = "next.success"
+# per-frame label / bookkeeping columns, named observation.* so they survive lerobot-train's preprocessor; a policy
+# must not treat them as inputs
+LABEL_KEYS = (EXECUTED_ACTION, POLICY_ACTION, NOISE_ANGLES, INTERVENTION_LABEL, RECOVERY_STEPS)
+
+
+class Failure(StrEnum):
+    """Why an episode did not succeed (``info["failure"]``). Members are strings: they compare equal to their
+    values and serialise to them in JSON."""
+
+    OUTSIDE_HOLE = "outside_hole"  # pattern 1: the tip missed the hole
+    WIRE_BENT = "wire_bent"  # pattern 2: the wire bent on the face
+    NOT_INSERTED = "not_inserted"  # reached the end past the face, but the tip is not in the chamber
+    TIMEOUT = "timeout"  # MAX_EPISODE_STEPS (the env's timeout_steps) ran out
+    PENETRATION = "penetration"  # guard: the wire went through solid geometry
+    UNSTABLE = "unstable"  # guard: the simulation diverged
