@@ -278,8 +278,8 @@ class StereoPreview:
 class TeleopOperator:
     """Operator protocol around a LeRobot ``Teleoperator`` (``reset(seed)``, ``act(observation, state)``)."""
 
-    def __init__(self, teleop, speed_mm_s: float = 10.0, v_max: float = V_MAX_MM_S, preview: StereoPreview | None = None,
-                 realtime_hz: float | None = None, axes: str = "x,y,z", lhi: bool = False):
+    def __init__(self, teleop, speed_mm_s: float = 10.0, v_max: float = V_MAX_MM_S,
+                 preview: StereoPreview | None = None, realtime_hz: float | None = None, axes: str = "x,y,z", lhi: bool = False):
         """``realtime_hz``: pace ``act`` to this control rate (a person needs the sim at wall-clock speed).
         ``axes``: which teleop delta drives each world axis (:func:`parse_axes`). ``lhi``: the preview's banner
         shows the intervention button (in manual mode the button means nothing)."""
