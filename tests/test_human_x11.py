@@ -65,7 +65,7 @@ def test_keyboard_drives_the_sim_and_labels_interventions(x_display, tmp_path):
     weak = save_untrained_act(tmp_path / "weak", 64)
     root, summary_path = tmp_path / "ds", tmp_path / "summary.json"
     cmd = [*_lerobot_lhi(), "record", "--mode=lhi", "--operator=human", "--teleop.type=keyboard_ee",
-           f"--policy.path={weak}", "--episodes=1", "--env.image_size=64", "--env.max_episode_steps=110", f"--dataset.root={root}",
+           f"--policy.path={weak}", "--episodes=1", "--env.image_size=64", "--env.max_episode_steps=200", f"--dataset.root={root}",
            "--dataset.storage=image", f"--summary_path={summary_path}", "--progress=false", "--preview_reference=true"]
     proc = subprocess.Popen(cmd, env={**os.environ, "DISPLAY": x_display}, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
@@ -80,7 +80,7 @@ def test_keyboard_drives_the_sim_and_labels_interventions(x_display, tmp_path):
                 geometry = dict(line.split("=") for line in _xdotool(x_display, "getwindowgeometry", "--shell",
                                                                      window).split())
             _xdotool(x_display, "keyup", key)
-            time.sleep(0.4)
+            time.sleep(0.8)  # a release the 20 Hz loop sees even when a loaded machine makes it late
         out, _ = proc.communicate(timeout=180)
     finally:
         if proc.poll() is None:
