@@ -213,9 +213,12 @@ def render_markdown(tables: dict, header: str = "") -> str:
     L += ["",
           "## Table 4 — lighting × no-wire images × sub-modules", "",
           "| policy | lighting | ours | paper |", "|---|---|---|---|"]
+    if not any(r["ours"]["n"] for by in tables["table4"].values() for r in by.values()):
+        L.append("| (not run: Table 4 needs the room's own demonstrations; see the standard and paper presets) | | | |")
     for v, by_light in tables["table4"].items():
         for light, r in by_light.items():
-            L.append(f"| {names[v]} | {light} | {fmt_rate(r['ours'])} | {fmt_rate(r['paper'])} |")
+            if r["ours"]["n"] or any(x["ours"]["n"] for by in tables["table4"].values() for x in by.values()):
+                L.append(f"| {names[v]} | {light} | {fmt_rate(r['ours'])} | {fmt_rate(r['paper'])} |")
     L += ["", tables["verdicts"]["table4"], ""]
     if tables["peers"]:
         L += ["## LeRobot peers on the same seeds", "", "| policy | lighting | success |", "|---|---|---|"]
