@@ -144,18 +144,24 @@ def test_viewer_opens_framed_on_the_hole_and_wire(x_display):
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         window = _xdotool(x_display, "search", "--sync", "--name", "MuJoCo").split()[0]
-        time.sleep(2.0)  # a few frames drawn
-        assert proc.poll() is None, proc.communicate()[0]
-        geometry = dict(line.split("=") for line in _xdotool(x_display, "getwindowgeometry", "--shell", window).split())
-        shot = np.asarray(ImageGrab.grab(xdisplay=x_display).convert("RGB")).astype(int)
+        # wait for drawn frames: a loaded machine can take seconds before the first one
+        deadline = time.monotonic() + 60
+        while True:
+            time.sleep(1.0)
+            assert proc.poll() is None, proc.communicate()[0]
+            geometry = dict(line.split("=") for line in _xdotool(x_display, "getwindowgeometry", "--shell",
+                                                                 window).split())
+            shot = np.asarray(ImageGrab.grab(xdisplay=x_display).convert("RGB")).astype(int)
+            x, y, w, h = (int(geometry[k]) for k in ("X", "Y", "WIDTH", "HEIGHT"))
+            view = shot[y:y + h, x + w // 3:x + w]  # right of the viewer's left panel
+            r, g, b = view[..., 0], view[..., 1], view[..., 2]
+            block = (g > r + 30) & (g > b + 20)  # the green terminal block
+            wire = (r > g + 40) & (r > b + 60)  # the orange wire
+            if block.mean() > 0.04 or time.monotonic() > deadline:
+                break
     finally:
         proc.terminate()
         proc.wait(30)
-    x, y, w, h = (int(geometry[k]) for k in ("X", "Y", "WIDTH", "HEIGHT"))
-    view = shot[y:y + h, x + w // 3:x + w]  # right of the viewer's left panel
-    r, g, b = view[..., 0], view[..., 1], view[..., 2]
-    block = (g > r + 30) & (g > b + 20)  # the green terminal block
-    wire = (r > g + 40) & (r > b + 60)  # the orange wire
     # framed: the block fills a good part of the view (with the model's default free camera: < 0.01 %)
     assert block.mean() > 0.04, block.mean()
     assert wire.sum() > 200
