@@ -38,6 +38,11 @@ INTERVENTION = "intervention"  # c_t as bool: the column LeRobot's DAgger tools 
 REWARD = "next.reward"
 DONE = "next.done"
 SUCCESS = "next.success"
+# the scene's conditions (paper §4.3-4.5 and §4.6; their ranges live in scene/world.py) and the room's lights, which
+# "mixed" draws from and Table 4 reports
+CONDITION_NAMES = ("lab", "room")
+ROOM_LIGHTING = ("sunny", "cloudy", "night")
+
 # per-frame label / bookkeeping columns, named observation.* so they survive lerobot-train's preprocessor; a policy
 # must not treat them as inputs
 LABEL_KEYS = (EXECUTED_ACTION, POLICY_ACTION, NOISE_ANGLES, INTERVENTION_LABEL, RECOVERY_STEPS)

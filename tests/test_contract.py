@@ -74,3 +74,11 @@ def test_gym_id_is_the_env_configs():
 
     cfg = WireInsertionEnvConfig()
     assert cfg.gym_id == contract.GYM_ID and cfg.fps == contract.CONTROL_HZ
+
+
+def test_condition_names_are_the_scenes():
+    from lerobot_lhi.contract import CONDITION_NAMES, ROOM_LIGHTING
+    from lerobot_lhi.scene import world
+
+    assert tuple(world.CONDITIONS) == CONDITION_NAMES
+    assert set(ROOM_LIGHTING) < set(world.LIGHTING)

@@ -11,7 +11,7 @@ import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from lerobot_lhi.contract import Failure
+from lerobot_lhi.contract import ROOM_LIGHTING, Failure
 
 # The paper's own figures (k, n), beside which ours are printed.
 PAPER = {
@@ -24,7 +24,7 @@ PAPER = {
         "proposed+ref+sub": {"sunny": (35, 36), "cloudy": (35, 36), "night": (34, 36)},
     },
 }
-TABLE4_LIGHTING = ("sunny", "cloudy", "night")
+TABLE4_LIGHTING = ROOM_LIGHTING
 # every failure reason the env reports, in the breakdown's column order
 FAILURES = tuple(Failure)
 

@@ -27,6 +27,7 @@ from pathlib import Path
 import draccus
 from tqdm import tqdm
 
+from lerobot_lhi.contract import CONDITION_NAMES
 from lerobot_lhi.errors import UserError, check_device, in_range, one_of, run_main
 from lerobot_lhi.experiments import report
 
@@ -35,7 +36,7 @@ log = logging.getLogger(__name__)
 TABLE4 = report.TABLE4_LIGHTING
 EVAL_SEED = 100_000  # evaluation seeds start here; recording seeds start at the preset's seed (far below)
 VAL_SEED = 200_000  # validation seeds: every threshold is chosen on these, never on the evaluation seeds
-CONDITIONS = ("lab", "room")  # §4.3-4.5 (Tables 1-3) and §4.6 (Table 4); each records its own demonstrations
+CONDITIONS = CONDITION_NAMES  # §4.3-4.5 (Tables 1-3) and §4.6 (Table 4); each records its own demonstrations
 
 
 @dataclass

@@ -43,6 +43,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from lerobot_lhi.contract import ROOM_LIGHTING
 from lerobot_lhi.scene import outcome
 from lerobot_lhi.scene.cameras import configure_stereo_rig
 
@@ -110,7 +111,7 @@ LIGHTING: dict[str, dict] = {
         exposure=(1.4, 1.9), white_balance=0.05, noise=3.5),
 }
 PRESETS = tuple(LIGHTING)
-ROOM_PRESETS = ("sunny", "cloudy", "night")  # what "mixed" draws from: §4.6's room has no curtains
+ROOM_PRESETS = ROOM_LIGHTING  # what "mixed" draws from: §4.6's room has no curtains
 LIGHTING_CHOICES = (*PRESETS, "mixed")
 CONDITION_CHOICES = tuple(CONDITIONS)
 N_CLUTTER = 6
