@@ -131,3 +131,27 @@ def test_writer_patch_guards_name_themselves(ds, monkeypatch):
         m.setattr(ds.writer, "episode_buffer", None)
         with pytest.raises(C.LeRobotChanged, match="set_episode_column"):
             C.set_episode_column(ds, "observation.recovery_steps", [[1]])
+
+
+def _zlib_level_bits(png: bytes) -> int:
+    """FLEVEL of the first IDAT chunk's zlib header (0: fastest, as level 1 writes; 2: default, as level 6)."""
+    i = png.index(b"IDAT") + 4
+    return png[i + 1] >> 6
+
+
+def test_fast_png_writes_level_1_with_the_same_pixels(ds, tmp_path):
+    from PIL import Image
+
+    _add_episode(ds, n=1, seed=3)
+    slow = sorted((tmp_path / "ds" / "images").rglob("*.png"))[0]
+    slow_bytes, slow_pixels = slow.read_bytes(), np.asarray(Image.open(slow))
+    ds.clear_episode_buffer()
+    C.fast_png(ds)
+    _add_episode(ds, n=1, seed=3)
+    fast = sorted((tmp_path / "ds" / "images").rglob("*.png"))[0]
+    assert _zlib_level_bits(slow_bytes) == 2 and _zlib_level_bits(fast.read_bytes()) == 0
+    assert np.array_equal(np.asarray(Image.open(fast)), slow_pixels)
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(ds.writer, "_save_image", lambda image, fpath: None)
+        with pytest.raises(C.LeRobotChanged, match="fast_png: .*_save_image now takes"):
+            C.fast_png(ds)

@@ -228,7 +228,10 @@ class Pipeline:
                f"--dataset.repo_id=local/lhi_{name}", f"--dataset.root={self.dataset(name)}",
                f"--env.image_size={self.p.image_size}", f"--env.condition={condition}",
                # PNG frames in parquet: ~10x faster to read back than video, and reading is what bounds training here
-               "--dataset.storage=image"]
+               "--dataset.storage=image",
+               # PNG encoding on a second core while the scene steps; image statistics on 2x-subsampled frames (our
+               # policy does not normalise images; the peers' mean/std agree to ~0.01): 17 -> 10 s per 6 episodes
+               "--dataset.image_writer_threads=2", "--dataset.fast_image_stats=true"]
         if policy_path is not None:
             cmd += [f"--policy.path={policy_path}", f"--policy.device={self.cfg.device}"]
         if self.dataset(name).exists():  # a killed earlier try: record it again from scratch

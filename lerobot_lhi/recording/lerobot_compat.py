@@ -15,6 +15,11 @@ patch                      touches                                              
 ``close_files_as_written`` ``DatasetWriter._save_episode_data``,                    crash safety: no footer-less
                            ``LeRobotDatasetMetadata._save_episode_metadata`` /      parquet after a kill -9
                            ``._close_writer``
+``fast_png``               ``DatasetWriter._save_image``                            speed: image storage writes PNG
+                                                                                    at zlib level 1 (LeRobot's own
+                                                                                    level for video frames) instead
+                                                                                    of 6: 9 -> ~2 ms CPU per 128 px
+                                                                                    image; lossless, same pixels
 ``set_episode_column``     ``DatasetWriter.episode_buffer``                         Algorithm 2's labels, known only
                                                                                     at the episode's end
 =========================  =======================================================  ===============================
@@ -115,6 +120,22 @@ def fast_image_stats():
         _STATS["depth"] -= 1
         if _STATS["depth"] == 0:
             compute_stats.auto_downsample_height_width = _STATS["orig"]
+
+
+def fast_png(ds) -> None:
+    """Make ``ds`` (a LeRobotDataset in write mode) write its PNG frames at zlib level 1.
+
+    LeRobot's ``add_frame`` picks level 6 for image features (level 1 for the temporary frames of video ones); at
+    128 px the level-6 encode is ~80 % of a recorded frame's CPU time with four cameras. PNG is lossless at every
+    level: the stored pixels are the same, the files ~20 % larger.
+    """
+    writer = ds.writer
+    save_image = _require("fast_png", writer, "_save_image", ("image", "fpath", "compress_level"))
+
+    def save_image_fast(image, fpath, compress_level=1):
+        return save_image(image, fpath, min(compress_level, 1))
+
+    writer._save_image = save_image_fast
 
 
 # ---------------------------------------------------------------------------------------------------- crash safety

@@ -250,6 +250,7 @@ class DatasetRecorder:
         self.ds.meta.info.data_files_size_in_mb = _TINY_MB
         self.ds.meta.info.video_files_size_in_mb = _TINY_MB
         lerobot_compat.close_files_as_written(self.ds)
+        lerobot_compat.fast_png(self.ds)
         self._finalized = False
         self._patches = contextlib.ExitStack()  # held for the recorder's life, released by finalize()
         if fast_image_stats:
