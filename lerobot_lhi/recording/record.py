@@ -367,7 +367,7 @@ def record(cfg: RecordConfig, command: str | None = None) -> Summary:
     datasets.disable_progress_bars()
     feats = F.dataset_features(cfg.env.image_size, cfg.env.reference_images, cfg.dataset.storage == "video")
     # what this run creates (root, or the first missing folder above it): removed again if no episode gets saved
-    created = None if resume else next(p for p in (*reversed(root.parents), root) if not p.exists())
+    created = None if resume else next((p for p in (*reversed(root.parents), root) if not p.exists()), None)
     rec = None
     try:
         rec = DatasetRecorder(cfg.dataset.repo_id, root, feats, env_fps(env), use_videos=cfg.dataset.storage == "video",
