@@ -15,13 +15,16 @@ Hole position (both conditions)
 
 Wire posture (per ``Condition``: the lab of §4.3-4.5, wire attached by hand; the room of §4.6, automatic picking)
 - grasp offset of the wire in the fingers ~ U[-5, 5] mm in y and z (paper §4.1), both conditions;
-- tilt of the wire in the fingers about y and z ~ U[-t, t] each: lab t = 2 deg, room t = 4 deg (at the 38.5 mm
+- tilt of the wire in the fingers about y and z ~ U[-t, t] each: lab t = 3 deg, room t = 4 deg (at the 38.5 mm
   reach, 4 deg moves the tip 2.7 mm and turns its axis);
 - pre-bend: the wire is rarely straight. A static lateral load on the tip in a random direction bends the free
-  35 mm like a cantilever, tip deflection ~ U[0, b]: lab b = 0.3 mm, room b = 1.0 mm (the load also breaks the
+  35 mm like a cantilever, tip deflection ~ U[0, b]: lab b = 0.6 mm, room b = 1.0 mm (the load also breaks the
   symmetry of a perfectly straight column, which pushed head-on would never buckle but tunnel through the plate);
-- grasp position along the wire (the reach: where the tip is along the insertion axis) ~ U[-r, r]: lab r = 0.5 mm,
+- grasp position along the wire (the reach: where the tip is along the insertion axis) ~ U[-r, r]: lab r = 1.0 mm,
   room r = 1.5 mm.
+  The lab's ranges are two thirds of the room's: a person attaching the wire by hand places it more carefully than
+  the automatic picking does, but not to a tenth of a millimetre. (At t = 2 deg, b = 0.3 mm, r = 0.5 mm the baseline
+  CNN inserted 36/36 from p_home: too little uncertainty to rank models.)
 
 Start, light and camera
 - gripper start p_home + p_noise (Algorithm 1 l.3): p_home puts a straight, centred wire's tip 12 mm in front of the
@@ -81,7 +84,7 @@ class Condition:
 
 CONDITIONS: dict[str, Condition] = {
     # §4.3-4.5: blackout curtains, one fixed light, wire attached to the fingers by hand
-    "lab": Condition(tilt_deg=2.0, bend_mm=0.3, reach_mm=0.5, clutter=False, lighting="curtain"),
+    "lab": Condition(tilt_deg=3.0, bend_mm=0.6, reach_mm=1.0, clutter=False, lighting="curtain"),
     # §4.6: no curtains (sunny / cloudy / night), the wire picked automatically: more posture, random grasp position
     "room": Condition(tilt_deg=4.0, bend_mm=1.0, reach_mm=1.5, clutter=True, lighting="mixed"),
 }
