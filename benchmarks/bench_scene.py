@@ -87,7 +87,7 @@ def main() -> None:
                 e = WireInsertionEnv(render_images=not args.headless and mode == "oracle", lighting=preset, condition=cond)
                 results, steps, t = rollouts(e, OracleOperator(**kwargs), range(args.episodes))
                 ok = sum(r["success"] for r in results)
-                fails = collections.Counter(r["failure"] for r in results if not r["success"])
+                fails = collections.Counter(str(r["failure"]) for r in results if not r["success"])
                 bend = np.mean([r["max_bend_deg"] for r in results if r["success"]] or [np.nan])
                 print(f"  {cond:<4} {mode:<10} {preset:<8} {ok:3d}/{len(results)} = {100 * ok / len(results):5.1f} %  "
                       f"failures {dict(fails)}  mean steps {steps / len(results):.1f}  mean max bend (successes) "
@@ -124,7 +124,7 @@ def random_policy(n: int = 60) -> None:
             v = 0.8 * v + rng.normal(0, 8, 3) + np.array([3.0, 0, 0])
             _, _, term, trunc, info = env.step(v)
             done = term or trunc
-        counts[info["failure"] or "success"] += 1
+        counts[str(info["failure"] or "success")] += 1
     print(f"  random     curtain  outcomes over {n} episodes: {dict(counts)}")
 
 
