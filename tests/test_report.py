@@ -99,3 +99,33 @@ def test_validation_sweep_runs_are_never_table_cells():
     t = build_tables(res)
     assert t["table3"]["proposed+sub"]["ours"]["threshold"] != 0.9
     assert [x["threshold"] for x in t["threshold_sweep"]["proposed+sub"]] == [0.9]
+
+
+def _write_run(train_dir, run, batch, steps_losses, chosen, stage="insertion"):
+    """A run folder as lerobot-train and validate leave it: checkpoints/<step>/pretrained_model + selected.json."""
+    scores = []
+    for step, loss in steps_losses:
+        ck = train_dir / run / "checkpoints" / f"{step:06d}" / "pretrained_model"
+        ck.mkdir(parents=True)
+        (ck / "train_config.json").write_text(json.dumps({"batch_size": batch, "steps": steps_losses[-1][0]}))
+        scores.append({"checkpoint": str(ck), "val_loss": loss, **({"stage": stage} if stage else {})})
+    (train_dir / run / "selected.json").write_text(json.dumps(
+        {"checkpoint": scores[chosen]["checkpoint"], "val_loss": scores[chosen]["val_loss"], "scores": scores}))
+
+
+def test_validation_curves_from_the_runs_files(tmp_path):
+    from lerobot_lhi.experiments.report import plot_curves, render_markdown, validation_curves
+
+    train = tmp_path / "train"
+    _write_run(train, "proposed", 32, [(100, 0.2), (200, 0.1), (300, 0.12)], chosen=1)
+    _write_run(train, "act", 16, [(200, 0.9), (400, 0.5), (600, 0.45)], chosen=2, stage=None)
+    _write_run(train, "proposed+sub", 32, [(100, 1.0), (200, 0.8)], chosen=1, stage="recovery")  # stage 2: not drawn
+    (train / "weak").mkdir()  # no selected.json: never scored, not drawn
+    curves = validation_curves(train)
+    assert set(curves) == {"act", "proposed"}
+    assert curves["proposed"] == {"samples": [3200, 6400, 9600], "val_loss": [0.2, 0.1, 0.12], "selected": 6400}
+    assert curves["act"]["samples"] == [3200, 6400, 9600] and curves["act"]["selected"] == 9600
+    md = render_markdown({**build_tables([]), "curves": curves})
+    assert "![validation loss against samples seen](curves.png)" in md and "divided by its value at the first" in md
+    assert "| LeRobot ACT (manual) | 3200, 6400, 9600 | 0.9 → 0.5 → 0.45 | 9600 |" in md
+    assert plot_curves(curves, tmp_path / "curves.png").stat().st_size > 1000

@@ -1,10 +1,12 @@
-"""The whole reproduction, end to end, at the micro preset: record → train (both stages, a LeRobot peer) → eval → tables.
+"""The whole reproduction, end to end, at the micro preset: record → train (both stages, a LeRobot peer, the peer on
+manual + intervention frames) → eval → tables.
 
 This is the default suite's end-to-end run: real MuJoCo episodes, real LeRobotDataset v3 sets, real lerobot-train
 processes and lerobot-eval rollouts in the bundled env. It checks the plumbing and the bookkeeping, not success.
 """
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -44,7 +46,7 @@ def test_every_table_is_computed_from_the_eval_outputs(micro_run):
     md = (out / "results.md").read_text()
     for title in ("Table 1", "Table 2", "Table 3", "Table 4", "LeRobot peers", "Failure breakdown"):
         assert title in md
-    for fig in ("fig13.png", "success.png"):
+    for fig in ("fig13.png", "success.png", "curves.png"):
         assert (out / fig).stat().st_size > 1000
     assert list((out / "videos").glob("*.mp4"))
 
@@ -54,6 +56,32 @@ def test_stage2_starts_from_the_selected_stage1_checkpoint(micro_run):
     selected = json.loads((micro_run.out / "train" / "proposed" / "selected.json").read_text())
     assert f"--policy.path={selected['checkpoint']}" in log
     assert len(selected["scores"]) >= 2  # several checkpoints were scored on held-out episodes
+
+
+def test_every_model_is_selected_by_validation_loss(micro_run):
+    """One checkpoint rule: ours and LeRobot's peers (the HG-DAgger one too) are each evaluated at their best."""
+    curves = json.loads((micro_run.out / "results.json").read_text())["tables"]["curves"]
+    for run in ("baseline", "proposed", "act", "act+hg"):
+        selected = json.loads((micro_run.out / "train" / run / "selected.json").read_text())
+        assert len(selected["scores"]) >= 2 and selected["val_loss"] == min(s["val_loss"] for s in selected["scores"])
+        assert curves[run]["val_loss"] == [s["val_loss"] for s in selected["scores"]]
+        ev = next(e for e in micro_run.evaluations() if e.run == run)
+        assert micro_run.checkpoint(run) == Path(selected["checkpoint"]) and ev.validation is False
+    assert "ACT (manual + interventions, HG-DAgger)" in (micro_run.out / "results.md").read_text()
+
+
+def test_the_hg_set_is_the_manual_set_plus_the_lhi_intervention_frames(micro_run):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    data = micro_run.out / "data"
+    lhi = LeRobotDataset("local/lhi_lhi_lab", root=data / "lhi_lab")
+    _, l_val, l_test = micro_run.split(micro_run.p.lhi_episodes, 0.1, 0.1)
+    labels = lhi.hf_dataset.data.column("observation.intervention").to_pylist()
+    episodes = lhi.hf_dataset.data.column("episode_index").to_pylist()
+    n_interventions = sum(1 for c, e in zip(labels, episodes) if c[0] == 1.0 and e not in l_test)
+    manual = LeRobotDataset("local/lhi_manual_lab", root=data / "manual_lab")
+    hg = LeRobotDataset("local/lhi_hg_lab", root=data / "hg_lab")
+    assert hg.meta.total_frames == manual.meta.total_frames + n_interventions
 
 
 def test_a_finished_pipeline_is_not_redone(micro_run):

@@ -1,5 +1,8 @@
 """The pipeline's plan (what it runs, on which episodes) — the end-to-end run is tests/test_reproduce_micro.py."""
 
+import json
+from pathlib import Path
+
 import pytest
 
 from lerobot_lhi.experiments.reproduce import PRESETS, Pipeline, ReproduceConfig, peer_policy_args
@@ -78,3 +81,63 @@ def test_quick_runs_the_lab_tables_only(tmp_path):
     assert all(e.validation for e in evals if isinstance(e.threshold, float))
     names = [n for n, _ in pipe.steps()]
     assert "record_manual_room" not in names and "record_lhi_lab" in names
+
+
+@pytest.mark.parametrize("preset", ["standard", "paper", "micro"])
+def test_the_hg_dagger_peer_trains_on_the_lhi_set_and_is_evaluated_on_the_same_seeds(tmp_path, preset):
+    pipe = Pipeline(ReproduceConfig(preset=preset, output_dir=tmp_path))
+    assert pipe.hg_peers() == ("act+hg",)
+    names = [n for n, _ in pipe.steps()]
+    assert (names.index("record_lhi_lab") < names.index("build_hg_lab") < names.index("train_act+hg")
+            < names.index("eval_act+hg_curtain_None"))
+    evals = {e.variant: e for e in pipe.evaluations() if not e.validation}
+    # the same scene, lighting and seeds as the manual-only peer and our stage-1 models
+    assert (evals["act+hg"].condition, evals["act+hg"].lighting) == (evals["act"].condition, evals["act"].lighting)
+    assert evals["act+hg"].run == "act+hg"
+
+
+def test_quick_has_no_hg_dagger_peer(tmp_path):
+    pipe = Pipeline(ReproduceConfig(preset="quick", output_dir=tmp_path))
+    assert pipe.hg_peers() == () and "build_hg_lab" not in [n for n, _ in pipe.steps()]
+
+
+def _flags(cmd: list[str]) -> dict[str, str]:
+    return dict(a[2:].split("=", 1) for a in cmd if a.startswith("--") and "=" in a)
+
+
+@pytest.mark.parametrize("preset", list(PRESETS))
+def test_one_budget_and_one_checkpoint_rule_for_every_manual_set_model(tmp_path, preset, monkeypatch):
+    """The training commands the pipeline would run (not run): the same samples seen, the same number of saved
+    checkpoints and a validation split for every model trained on a manual set, ours and LeRobot's alike; the
+    HG-DAgger peer reads the manual split plus the LHI training episodes' segments and never the LHI test split."""
+    import lerobot_lhi.policy.validate as validate
+
+    p = PRESETS[preset]
+    pipe = Pipeline(ReproduceConfig(preset=preset, output_dir=tmp_path))
+    cmds, selected = {}, {}
+    monkeypatch.setattr(pipe, "_run", lambda step, cmd: cmds.__setitem__(step, cmd))
+    monkeypatch.setattr(validate, "select_best",
+                        lambda run_dir, root, repo, episodes, **kw: selected.__setitem__(Path(run_dir).name, episodes))
+    m_train, m_val, _ = pipe.split(p.manual_episodes, 0.1)
+    l_train, l_val, l_test = pipe.split(p.lhi_episodes, 0.1, 0.1)
+    n = p.manual_episodes  # the HG set's index as build_hg_set writes it: one segment per LHI split
+    segs = [{"episode": e, "start": 1, "stop": 4} for e in (l_train[0], l_val[0], l_test[0])]
+    pipe.dataset("hg_lab").mkdir(parents=True)
+    (pipe.dataset("hg_lab") / "hg_set.json").write_text(json.dumps({"manual_episodes": n, "segments": segs}))
+    runs = [v.run for v in pipe.stage1_variants() if v.condition in p.conditions] + [*p.peers, *pipe.hg_peers()]
+    for name, fn in pipe.steps():
+        if name.removeprefix("train_") in runs:
+            fn()
+    ours, n_checkpoints = p.stage1_steps * p.batch_size, set()
+    for run in runs:
+        f = _flags(cmds[f"train_{run}"])
+        steps, batch, freq = int(f["steps"]), int(f["batch_size"]), int(f["save_freq"])
+        assert ours <= steps * batch < ours + batch, run
+        n_checkpoints.add(len([s for s in range(1, steps + 1) if s % freq == 0 or s == steps]))
+        train = json.loads(f["dataset.episodes"])
+        assert selected[run] and not set(selected[run]) & set(train), run  # selected on held-out episodes
+    assert len(n_checkpoints) == 1
+    for hg in pipe.hg_peers():
+        assert json.loads(_flags(cmds[f"train_{hg}"])["dataset.episodes"]) == m_train + [n]
+        assert selected[hg] == m_val + [n + 1]  # the LHI test episode's segment (n + 2) is never read
+        assert _flags(cmds[f"train_{hg}"])["dataset.root"].endswith("hg_lab")

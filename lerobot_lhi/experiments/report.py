@@ -27,6 +27,14 @@ PAPER = {
 TABLE4_LIGHTING = ROOM_LIGHTING
 # every failure reason the env reports, in the breakdown's column order
 FAILURES = tuple(Failure)
+# the tables' names of every model (training-run names for the peers)
+NAMES = {"baseline": "Baseline (6-layer CNN)", "proposed": "Proposed (CNN²)", "baseline+sub": "Baseline + sub-modules",
+         "proposed+sub": "Proposed + sub-modules (LSTM)", "proposed+ref": "Proposed + (L⁻¹, R⁻¹)",
+         "proposed+ref+sub": "Proposed + (L⁻¹, R⁻¹) + sub-modules",
+         "proposed-mono": "Ablation: CNN² fed one eye (no parallax)",
+         "act": "LeRobot ACT (manual)", "diffusion": "LeRobot Diffusion (manual)",
+         "act+hg": "LeRobot ACT (manual + interventions, HG-DAgger)",
+         "diffusion+hg": "LeRobot Diffusion (manual + interventions, HG-DAgger)"}
 
 
 @dataclass
@@ -186,10 +194,7 @@ def render_markdown(tables: dict, header: str = "") -> str:
     L = [header] if header else []
     L += ["## Table 1 — success without sub-modules (curtain)", "",
           "| policy | ours | paper |", "|---|---|---|"]
-    names = {"baseline": "Baseline (6-layer CNN)", "proposed": "Proposed (CNN²)", "baseline+sub": "Baseline + sub-modules",
-             "proposed+sub": "Proposed + sub-modules (LSTM)", "proposed+ref": "Proposed + (L⁻¹, R⁻¹)",
-             "proposed+ref+sub": "Proposed + (L⁻¹, R⁻¹) + sub-modules",
-             "proposed-mono": "Ablation: CNN² fed one eye (no parallax)"}
+    names = NAMES
     for v, r in tables["table1"].items():
         if r["ours"]["n"]:
             L.append(f"| {names[v]} | {fmt_rate(r['ours'])} | {fmt_rate(r['paper'])} |")
@@ -224,8 +229,10 @@ def render_markdown(tables: dict, header: str = "") -> str:
         L += ["## LeRobot peers on the same seeds", "", "| policy | lighting | success |", "|---|---|---|"]
         for p, by_light in tables["peers"].items():
             for light, r in by_light.items():
-                L.append(f"| {p} | {light} | {fmt_rate(r)} |")
+                L.append(f"| {names.get(p, p)} | {light} | {fmt_rate(r)} |")
         L.append("")
+    if tables.get("curves"):
+        L += curves_markdown(tables["curves"])
     L += ["## Failure breakdown", "",
           "False triggers: recovery fired in an episode the same model without sub-modules inserted on the same seed; "
           "saves: it fired where that model failed, and the episode succeeded.", "",
@@ -240,6 +247,69 @@ def render_markdown(tables: dict, header: str = "") -> str:
                 L.append(f"| {tname} | {label} | {light} | {cells} | {r['recovery_fired']} | {r['recovery_then_success']} "
                          f"| {extra} |")
     return "\n".join(L) + "\n"
+
+
+def validation_curves(train_dir: Path) -> dict[str, dict]:
+    """Each stage-1-style run's validation loss at every scored checkpoint, from the files the pipeline wrote: its
+    ``selected.json`` (the scores, in checkpoint order) and each checkpoint's ``train_config.json`` (the batch
+    size). ``{run: {"samples": [step × batch, ...], "val_loss": [...], "selected": samples of the evaluated one}}``;
+    stage-2 runs (another loss on another set) are left out."""
+    curves = {}
+    for sel in sorted(Path(train_dir).glob("*/selected.json")):
+        chosen = json.loads(sel.read_text())
+        scores = [s for s in chosen["scores"] if s.get("stage") != "recovery"]
+        if not scores:
+            continue
+        samples = []
+        for s in scores:
+            step = Path(s["checkpoint"]).parent.name  # checkpoints/<step>/pretrained_model
+            cfg = json.loads((sel.parent / "checkpoints" / step / "pretrained_model" / "train_config.json").read_text())
+            samples.append(int(step) * int(cfg["batch_size"]))
+        pick = next(i for i, s in enumerate(scores) if s["checkpoint"] == chosen["checkpoint"])
+        curves[sel.parent.name] = {"samples": samples, "val_loss": [float(s["val_loss"]) for s in scores],
+                                   "selected": samples[pick]}
+    return curves
+
+
+CURVES_CAPTION = ("Validation loss of every model trained on a manual set, at each saved checkpoint, against samples "
+                  "seen (step × batch size). Each model's loss is its own training loss in eval mode on its held-out "
+                  "episodes (ours: RMSE of the scaled action; ACT: L1 of the action chunk; Diffusion: the denoising "
+                  "MSE under one fixed noise draw), divided by its value at the first checkpoint so that all share "
+                  "one axis; the circled point is the checkpoint evaluated (the smallest validation loss).")
+
+
+def curves_markdown(curves: dict[str, dict]) -> list[str]:
+    """results.md's section on ``curves.png``: the figure, its caption and the numbers it draws."""
+    L = ["## Validation-loss curves", "", "![validation loss against samples seen](curves.png)", "", CURVES_CAPTION,
+         "", "| model | samples seen at each checkpoint | validation loss | evaluated at (samples) |",
+         "|---|---|---|---|"]
+    for run, c in curves.items():
+        L.append(f"| {NAMES.get(run, run)} | {', '.join(map(str, c['samples']))} | "
+                 f"{' → '.join(f'{v:.4g}' for v in c['val_loss'])} | {c['selected']} |")
+    return L + [""]
+
+
+def plot_curves(curves: dict[str, dict], path: Path) -> Path:
+    """``curves.png``: each model's validation loss / its first, against samples seen (see CURVES_CAPTION)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for run, c in curves.items():
+        rel = [v / c["val_loss"][0] if c["val_loss"][0] else float("nan") for v in c["val_loss"]]
+        (line,) = ax.plot(c["samples"], rel, marker=".", lw=1, label=NAMES.get(run, run))
+        i = c["samples"].index(c["selected"])
+        ax.plot([c["selected"]], [rel[i]], "o", mfc="none", ms=9, color=line.get_color())
+    ax.set_xlabel("samples seen (step × batch size)")
+    ax.set_ylabel("validation loss / loss at the first checkpoint")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
 
 
 def _breakdown_rows(tables: dict):

@@ -3,8 +3,9 @@
 Per condition (the lab of §4.3-4.5 for Tables 1-3, the room of §4.6 for Table 4): record the manual set → stage 1
 (lab: baseline CNN, CNN², CNN² fed one eye; room: CNN², CNN² + no-wire images) → weak model (one epoch) → LHI set →
 stage 2 (lab: one-frame vs LSTM classifier; room: LSTM10 + no-wire). Then LeRobot ACT and Diffusion on the lab's
-manual set under the same budget (standard / paper presets), thresholds chosen on validation seeds, and every
-variant evaluated on held-out seeds → Tables 1-4, Fig. 13, plots.
+manual set under the same budget (standard / paper presets), and ACT again on the manual set plus the LHI set's
+intervention frames (LeRobot's own HG-DAgger route, ``intervention_set``); thresholds chosen on validation seeds,
+and every variant evaluated on held-out seeds → Tables 1-4, Fig. 13, plots.
 
 Training runs `lerobot-train` as a command (one process per run, like a user would); evaluation calls
 `lerobot-eval`'s own entry point in this process (its start-up would otherwise dominate the quick preset).
@@ -30,6 +31,7 @@ from tqdm import tqdm
 from lerobot_lhi.contract import CONDITION_NAMES
 from lerobot_lhi.errors import UserError, check_device, in_range, one_of, run_main
 from lerobot_lhi.experiments import report
+from lerobot_lhi.experiments.intervention_set import build_hg_set
 
 log = logging.getLogger(__name__)
 
@@ -37,16 +39,20 @@ TABLE4 = report.TABLE4_LIGHTING
 EVAL_SEED = 100_000  # evaluation seeds start here; recording seeds start at the preset's seed (far below)
 VAL_SEED = 200_000  # validation seeds: every threshold is chosen on these, never on the evaluation seeds
 CONDITIONS = CONDITION_NAMES  # §4.3-4.5 (Tables 1-3) and §4.6 (Table 4); each records its own demonstrations
+HG_SET = "hg_lab"  # the lab's manual set + the intervention frames of its LHI set (LeRobot's HG-DAgger route)
+HG_SUFFIX = "+hg"  # a peer trained on it: "act+hg"
 
 
 @dataclass
 class Preset:
     """Sizes of one reproduction. Episode counts are per set and condition; steps are optimizer steps at batch_size.
 
-    The budget rule, the same for every model trained on a manual set (ours and LeRobot's peers): the same samples
-    seen, ``stage1_steps * batch_size``; a peer with a smaller batch gets proportionally more steps (``peer_steps``).
-    Our models are evaluated at the checkpoint with the smallest validation loss on the held-out episodes; the
-    peers at their last one (lerobot_lhi.policy.validate scores our policy's loss only).
+    The budget rule, the same for every model trained on a manual set (ours and LeRobot's peers, the HG-DAgger peers
+    included): the same samples seen, ``stage1_steps * batch_size``; a peer with a smaller batch gets proportionally
+    more steps (``peer_steps``). The checkpoint rule, the same for every model: of its ``checkpoints`` saved
+    checkpoints, the one with the smallest validation loss on the held-out episodes is evaluated (its own training
+    loss in eval mode, lerobot_lhi.policy.validate; a HG-DAgger peer's held-out episodes are the manual ones plus the
+    intervention segments of the LHI validation episodes).
     """
 
     manual_episodes: int
@@ -61,6 +67,10 @@ class Preset:
     thresholds: tuple[float, ...] = (0.5, 0.6, 0.7, 0.8)
     table4_threshold: float = 0.5  # §4.6 used 0.5
     peers: tuple[str, ...] = ("act", "diffusion")
+    # LeRobot's HG-DAgger route: each of these peers (if in ``peers``) is trained again on the manual set plus the
+    # LHI set's intervention frames. Not Diffusion: its sampler drops the last horizon - n_action_steps frames of
+    # every episode, most of a few-frame intervention segment.
+    hg_peers: tuple[str, ...] = ("act",)
     ablation: bool = True  # CNN² fed one eye: what stereo parallax buys
     conditions: tuple[str, ...] = CONDITIONS  # lab: Tables 1-3; room: Table 4
     checkpoints: int = 3  # checkpoints kept per run; the one with the smallest validation loss is evaluated
@@ -287,15 +297,51 @@ class Pipeline:
                 steps.append((f"train_{v.run}", lambda v=v, c=cond: self.train(
                     v.run, f"lhi_{c}", l_train, p.stage2_steps,
                     [f"--policy.path={self.checkpoint(v.base)}", "--policy.stage=recovery", *v.policy_args()], l_val)))
-        for peer in p.peers:  # the budget rule: the same samples seen as stage 1 (their last checkpoint: see results.md)
+        for peer in p.peers:  # the budget rule: the same samples seen as stage 1, and the same checkpoint rule
             steps.append((f"train_{peer}", lambda peer=peer: self.train(
-                peer, "manual_lab", m_train, p.peer_steps, peer_policy_args(peer, p.image_size),
+                peer, "manual_lab", m_train, p.peer_steps, peer_policy_args(peer, p.image_size), m_val,
                 batch_size=p.peer_batch_size)))
+        if self.hg_peers():
+            steps.append((f"build_{HG_SET}", lambda: build_hg_set(
+                self.dataset("manual_lab"), "local/lhi_manual_lab", self.dataset("lhi_lab"), "local/lhi_lhi_lab",
+                l_train + l_val, self.dataset(HG_SET), f"local/lhi_{HG_SET}")))
+            for peer in self.hg_peers():
+                steps.append((f"train_{peer}", lambda peer=peer: self.train(
+                    peer, HG_SET, *self.hg_train_args(m_train, m_val, l_train, l_val, peer),
+                    batch_size=p.peer_batch_size)))
         steps.append(("classifier", lambda: self.classifier_accuracy(l_test)))
         for ev in self.evaluations():
             steps.append((f"eval_{ev.key}", lambda ev=ev: self.evaluate(ev)))
         steps.append(("report", self.report))
         return steps
+
+    def hg_peers(self) -> tuple[str, ...]:
+        """The HG-DAgger peers' run and table names (``act+hg``): ``hg_peers`` that this preset trains at all."""
+        return tuple(f"{peer}{HG_SUFFIX}" for peer in self.p.hg_peers if peer in self.p.peers)
+
+    def hg_train_args(self, m_train: list[int], m_val: list[int], l_train: list[int], l_val: list[int],
+                 peer: str) -> tuple[list[int], int, list[str], list[int]]:
+        """A HG-DAgger peer's ``train`` arguments (read when the step runs): training episodes, steps, policy,
+        validation episodes. Its episodes are the manual split, then the intervention segments of the LHI training
+        (or validation) episodes; the LHI test split is never used."""
+        info = json.loads((self.dataset(HG_SET) / "hg_set.json").read_text())
+        n, segs = info["manual_episodes"], info["segments"]
+        pick = lambda eps: [n + i for i, s in enumerate(segs) if s["episode"] in eps]  # noqa: E731
+        return (m_train + pick(l_train), self.p.peer_steps,
+                peer_policy_args(peer.removesuffix(HG_SUFFIX), self.p.image_size), m_val + pick(l_val))
+
+    def _hg_note(self) -> str:
+        """The header's sentence on the HG-DAgger peers' data, counted from the set the pipeline built."""
+        path = self.dataset(HG_SET) / "hg_set.json"
+        if not self.hg_peers() or not path.exists():
+            return ""
+        segs = json.loads(path.read_text())["segments"]
+        frames = sum(s["stop"] - s["start"] for s in segs)
+        names = ", ".join(f"`{p}`" for p in self.hg_peers())
+        return (f"{names}: LeRobot's own human-in-the-loop route (HG-DAgger), the peer trained on the manual set plus "
+                f"the LHI set's intervention frames (observation.intervention = 1; {frames} frames in {len(segs)} "
+                "segments of the LHI training and validation episodes), held out on the manual validation episodes "
+                "plus the LHI validation episodes' segments, under the same budget. ")
 
     def _epoch_steps(self, dataset: str, episodes: list[int]) -> int:
         """Optimizer steps in one epoch over ``episodes`` of a recorded set (read when the step runs)."""
@@ -319,7 +365,7 @@ class Pipeline:
                 runs += [Evaluation(v, f"room_{v}", "room", light) for light in TABLE4]
             runs += [Evaluation("proposed+ref+sub", "room_proposed+ref+sub", "room", light, p.table4_threshold)
                      for light in TABLE4]
-        runs += [Evaluation(peer, peer, "lab", "curtain") for peer in p.peers]
+        runs += [Evaluation(peer, peer, "lab", "curtain") for peer in (*p.peers, *self.hg_peers())]
         return runs
 
     def selected_threshold(self, variant: str) -> float:
@@ -395,7 +441,8 @@ class Pipeline:
         results = self.collect()
         clf_path = self.out / "classifier.json"
         clf = json.loads(clf_path.read_text()) if clf_path.exists() else {}
-        tables = report.build_tables(results, clf.get("accuracy"), peers=self.p.peers)
+        tables = report.build_tables(results, clf.get("accuracy"), peers=(*self.p.peers, *self.hg_peers()))
+        tables["curves"] = report.validation_curves(self.out / "train")
         header = (f"# lerobot-lhi reproduction — preset `{self.cfg.preset}`\n\n"
                   f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC on {platform.node()} "
                   f"({os.cpu_count()} CPUs, {platform.machine()}, device {self.cfg.device}). "
@@ -404,8 +451,11 @@ class Pipeline:
                   "Tables 1-3 run in the `lab` condition (§4.3-4.5: curtains, one fixed light, wire attached by hand) "
                   "on demonstrations recorded there; Table 4 in the `room` condition (§4.6: sunny / cloudy / night, "
                   "automatic picking) on demonstrations recorded in the room, as the paper re-recorded them. "
-                  f"Every model trained on a manual set saw {self.p.stage1_steps * self.p.batch_size} samples "
-                  "and is evaluated at the checkpoint with the smallest loss on the same held-out episodes. "
+                  "Every model trained on a manual set (ours and LeRobot's) saw "
+                  f"{self.p.stage1_steps * self.p.batch_size} samples, and every model is evaluated at the checkpoint "
+                  "with the smallest validation loss (its own training loss, eval mode) on held-out episodes "
+                  "(curves.png). "
+                  f"{self._hg_note()}"
                   f"Table 3's threshold is chosen on {self.p.val_episodes} validation seeds per threshold "
                   f"({VAL_SEED}…) from {list(self.p.thresholds)}, then evaluated on the evaluation seeds; Table 4 uses "
                   f"{self.p.table4_threshold} as §4.6 did. Every success rate is k/n with a 95 % Wilson interval; "
@@ -413,6 +463,7 @@ class Pipeline:
                   "or for any choice.\n")
         report.write_results(tables, results, self.out, header)
         report.plot_success(tables, self.out / "success.png")
+        report.plot_curves(tables["curves"], self.out / "curves.png")
         if clf.get("trace"):
             t = clf["trace"]
             report.plot_fig13(t["labels"], t["probabilities"], self.out / "fig13.png", t.get("episode_starts"))
