@@ -119,13 +119,15 @@ def test_validation_curves_from_the_runs_files(tmp_path):
     train = tmp_path / "train"
     _write_run(train, "proposed", 32, [(100, 0.2), (200, 0.1), (300, 0.12)], chosen=1)
     _write_run(train, "act", 16, [(200, 0.9), (400, 0.5), (600, 0.45)], chosen=2, stage=None)
+    _write_run(train, "room_proposed", 32, [(100, 0.3), (200, 0.2)], chosen=1)
     _write_run(train, "proposed+sub", 32, [(100, 1.0), (200, 0.8)], chosen=1, stage="recovery")  # stage 2: not drawn
     (train / "weak").mkdir()  # no selected.json: never scored, not drawn
     curves = validation_curves(train)
-    assert set(curves) == {"act", "proposed"}
+    assert set(curves) == {"act", "proposed", "room_proposed"}
     assert curves["proposed"] == {"samples": [3200, 6400, 9600], "val_loss": [0.2, 0.1, 0.12], "selected": 6400}
     assert curves["act"]["samples"] == [3200, 6400, 9600] and curves["act"]["selected"] == 9600
     md = render_markdown({**build_tables([]), "curves": curves})
     assert "![validation loss against samples seen](curves.png)" in md and "divided by its value at the first" in md
     assert "| LeRobot ACT (manual) | 3200, 6400, 9600 | 0.9 → 0.5 → 0.45 | 9600 |" in md
+    assert "| Proposed (CNN²), room | 3200, 6400 | 0.3 → 0.2 | 6400 |" in md
     assert plot_curves(curves, tmp_path / "curves.png").stat().st_size > 1000

@@ -8,6 +8,7 @@ processes and lerobot-eval rollouts in the bundled env. It checks the plumbing a
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from lerobot_lhi.experiments.reproduce import Pipeline, ReproduceConfig
@@ -74,13 +75,14 @@ def test_the_hg_set_is_the_manual_set_plus_the_lhi_intervention_frames(micro_run
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     data = micro_run.out / "data"
-    lhi = LeRobotDataset("local/lhi_lhi_lab", root=data / "lhi_lab")
+    lhi = LeRobotDataset("local/lhi_lhi_lab", root=data / "lhi_lab", video_backend="pyav")
     *_, l_test = micro_run.split(micro_run.p.lhi_episodes, 0.1, 0.1)
-    labels = lhi.hf_dataset.data.column("observation.intervention").to_pylist()
-    episodes = lhi.hf_dataset.data.column("episode_index").to_pylist()
-    n_interventions = sum(1 for c, e in zip(labels, episodes) if c[0] == 1.0 and e not in l_test)
-    manual = LeRobotDataset("local/lhi_manual_lab", root=data / "manual_lab")
-    hg = LeRobotDataset("local/lhi_hg_lab", root=data / "hg_lab")
+    labels = np.asarray(lhi.hf_dataset.data.column("observation.intervention").to_pylist()).reshape(-1)
+    episodes = np.asarray(lhi.hf_dataset.data.column("episode_index").to_pylist())
+    n_interventions = int(((labels == 1.0) & ~np.isin(episodes, l_test)).sum())
+    assert n_interventions > 0  # the weak model needed help: the set is not the manual set alone
+    manual = LeRobotDataset("local/lhi_manual_lab", root=data / "manual_lab", video_backend="pyav")
+    hg = LeRobotDataset("local/lhi_hg_lab", root=data / "hg_lab", video_backend="pyav")
     assert hg.meta.total_frames == manual.meta.total_frames + n_interventions
 
 

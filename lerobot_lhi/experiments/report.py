@@ -37,6 +37,12 @@ NAMES = {"baseline": "Baseline (6-layer CNN)", "proposed": "Proposed (CNN²)", "
          "diffusion+hg": "LeRobot Diffusion (manual + interventions, HG-DAgger)"}
 
 
+def run_name(run: str) -> str:
+    """A training run's name in the tables: Table 4's runs are the room's (``room_proposed``)."""
+    model = run.removeprefix("room_")
+    return NAMES.get(model, model) + (", room" if model != run else "")
+
+
 @dataclass
 class EvalResult:
     """One lerobot-eval run: a variant under one lighting preset (and threshold, for models with sub-modules)."""
@@ -271,8 +277,8 @@ def validation_curves(train_dir: Path) -> dict[str, dict]:
     return curves
 
 
-CURVES_CAPTION = ("Validation loss of every model trained on a manual set, at each saved checkpoint, against samples "
-                  "seen (step × batch size). Each model's loss is its own training loss in eval mode on its held-out "
+CURVES_CAPTION = ("Validation loss of every model trained from scratch (our stage 1 and LeRobot's peers), at each "
+                  "saved checkpoint, against samples seen (step × batch size). Each model's loss is its own training loss in eval mode on its held-out "
                   "episodes (ours: RMSE of the scaled action; ACT: L1 of the action chunk; Diffusion: the denoising "
                   "MSE under one fixed noise draw), divided by its value at the first checkpoint so that all share "
                   "one axis; the circled point is the checkpoint evaluated (the smallest validation loss).")
@@ -284,7 +290,7 @@ def curves_markdown(curves: dict[str, dict]) -> list[str]:
          "", "| model | samples seen at each checkpoint | validation loss | evaluated at (samples) |",
          "|---|---|---|---|"]
     for run, c in curves.items():
-        L.append(f"| {NAMES.get(run, run)} | {', '.join(map(str, c['samples']))} | "
+        L.append(f"| {run_name(run)} | {', '.join(map(str, c['samples']))} | "
                  f"{' → '.join(f'{v:.4g}' for v in c['val_loss'])} | {c['selected']} |")
     return L + [""]
 
@@ -299,7 +305,7 @@ def plot_curves(curves: dict[str, dict], path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(7, 4))
     for run, c in curves.items():
         rel = [v / c["val_loss"][0] if c["val_loss"][0] else float("nan") for v in c["val_loss"]]
-        (line,) = ax.plot(c["samples"], rel, marker=".", lw=1, label=NAMES.get(run, run))
+        (line,) = ax.plot(c["samples"], rel, marker=".", lw=1, label=run_name(run))
         i = c["samples"].index(c["selected"])
         ax.plot([c["selected"]], [rel[i]], "o", mfc="none", ms=9, color=line.get_color())
     ax.set_xlabel("samples seen (step × batch size)")
