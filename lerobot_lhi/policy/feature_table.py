@@ -4,8 +4,12 @@ Stage 2 freezes the extractor, so a frame's f_t never changes: computed once, ev
 lookup, and the LSTM classifier's T-frame windows are gathered by the batch's ``index`` (the data loader then reads
 single frames instead of decoding T-frame windows).
 
-    table = FeatureTable.build(encode, frame_batches(dataset, image_keys, label_key, batch_size))
+    table = FeatureTable.build(encode, frame_batches(dataset, image_keys, label_key, batch_size), label_key)
     seq, valid = table.window(batch["index"], length=T)      # (B, T, D), (B, T)
+
+Under data-parallel training every process needs the whole table (its batches index any frame); each encodes
+one contiguous share of the frames (``frame_batches(..., shard=(rank, n))``) and ``build(..., gather=True)``
+assembles the processes' rows, so the table costs 1/n of the frames per process instead of all of them.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import torch
 from torch import Tensor
 
 from .heads import window_valid_mask
+from .parallel import gather_over_ranks
 
 logger = logging.getLogger(__name__)
 
@@ -29,22 +34,27 @@ def open_dataset(meta, video_backend: str):
     return LeRobotDataset(meta.repo_id, root=meta.root, video_backend=video_backend)
 
 
-def frame_batches(dataset, image_keys: tuple[str, ...], label_key: str, batch_size: int) -> Iterator[dict]:
-    """Single-frame batches of ``image_keys`` + ``index``, ``episode_index`` and ``label_key``, in dataset order.
+def frame_batches(dataset, image_keys: tuple[str, ...], label_key: str, batch_size: int,
+                  shard: tuple[int, int] = (0, 1)) -> Iterator[dict]:
+    """Single-frame batches of ``image_keys`` + ``index``, ``episode_index`` and ``label_key``, in dataset order;
+    ``shard=(i, n)``: only the i-th of n contiguous shares of the frames.
 
     Image (PNG-in-parquet) datasets are read straight from their table, decoding only these cameras (measured ~4x
     faster than ``LeRobotDataset.__getitem__`` with 4 cameras); video datasets go through a DataLoader.
     """
     from lerobot.datasets.io_utils import hf_transform_to_torch
 
+    i, n = shard
+    lo, hi = len(dataset) * i // n, len(dataset) * (i + 1) // n
     feats = dataset.meta.features
     if not hasattr(dataset, "select_columns") or any(feats[k]["dtype"] != "image" for k in image_keys):
-        yield from torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
+        part = dataset if (lo, hi) == (0, len(dataset)) else torch.utils.data.Subset(dataset, range(lo, hi))
+        yield from torch.utils.data.DataLoader(part, batch_size=batch_size, shuffle=False, num_workers=0)
         return
     table = dataset.select_columns([*image_keys, "index", "episode_index", label_key])
     table.set_transform(hf_transform_to_torch)  # what LeRobotDataset applies to its own rows: PIL -> CHW [0, 1]
-    for i in range(0, len(table), batch_size):
-        b = table[i : i + batch_size]
+    for start in range(lo, hi, batch_size):
+        b = table[start : min(start + batch_size, hi)]
         yield {k: torch.stack(list(v)) if isinstance(v, list) else torch.as_tensor(v) for k, v in b.items()}
 
 
@@ -64,19 +74,23 @@ class FeatureTable:
 
     @classmethod
     @torch.no_grad()
-    def build(cls, encode: Callable[[dict], Tensor], batches: Iterable[dict], label_key: str) -> FeatureTable:
-        """``encode(batch) -> (B, D)`` features of each batch (with ``index``, ``episode_index``, ``label_key``)."""
-        idx, ep, y, feats = [], [], [], []
+    def build(cls, encode: Callable[[dict], Tensor], batches: Iterable[dict], label_key: str,
+              gather: bool = False) -> FeatureTable:
+        """``encode(batch) -> (B, D)`` features of each batch (with ``index``, ``episode_index``, ``label_key``).
+        ``gather``: the rows of every data-parallel process's ``batches`` (a collective; one process: no-op)."""
+        rows = [], [], [], []  # index, episode, label, feature
         for b in batches:
-            idx.append(b["index"].long().flatten().cpu())
-            ep.append(b["episode_index"].long().flatten().cpu())
-            y.append(_current(b[label_key]).float().cpu())
-            feats.append(encode(b).float().cpu())
-        idx_c, f_c = torch.cat(idx), torch.cat(feats)
-        n = int(idx_c.max()) + 1
-        table = cls(torch.zeros(n, f_c.shape[1]), torch.full((n,), -1, dtype=torch.long), torch.zeros(n))
-        table.feats[idx_c], table.episode[idx_c], table.label[idx_c] = f_c, torch.cat(ep), torch.cat(y)
-        logger.info("LHI stage-2 feature cache: %d frames", len(idx_c))
+            for col, x in zip(rows, (b["index"].long().flatten(), b["episode_index"].long().flatten(),
+                                     _current(b[label_key]).float(), encode(b).float())):
+                col.append(x.cpu())
+        rows = [torch.cat(col) if col else None for col in rows]  # None: this process had no frame
+        shares = gather_over_ranks(rows) if gather else [rows]
+        idx, ep, y, f = (torch.cat([s[c] for s in shares if s[0] is not None]) for c in range(4))
+        n = int(idx.max()) + 1
+        table = cls(torch.zeros(n, f.shape[1]), torch.full((n,), -1, dtype=torch.long), torch.zeros(n))
+        table.feats[idx], table.episode[idx], table.label[idx] = f, ep, y
+        logger.info("LHI stage-2 feature cache: %d frames%s", len(idx),
+                    f" (encoded over {len(shares)} processes)" if len(shares) > 1 else "")
         return table
 
     def to(self, device) -> FeatureTable:

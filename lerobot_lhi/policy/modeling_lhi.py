@@ -42,19 +42,23 @@ from .configuration_lhi import (
 from .extractors import CNN2, BaselineCNN
 from .feature_table import FeatureTable, frame_batches, open_dataset
 from .heads import LSTMClassifier, MLPHead, window_valid_mask
+from .parallel import sum_over_ranks, world
 from .trace import StepTrace
 
 logger = logging.getLogger(__name__)
 
 
-def _rmse(se: Tensor, mask: Tensor, dims: int = 3) -> Tensor:
-    """sqrt(sum(mask * se) / (sum(mask) * dims)): RMSE over the masked rows of per-row summed squared errors
-    (0 if no row is selected)."""
-    m = mask.to(se.dtype)
-    n = m.sum() * dims
+def _totals(total: Callable[[Tensor], Tensor] | None, **parts: Tensor) -> dict[str, Tensor]:
+    """Each part summed over its rows, then through ``total`` (one all-reduce for all of them) when given."""
+    v = torch.stack([p.float().sum() for p in parts.values()])
+    return dict(zip(parts, (total(v) if total is not None else v).unbind()))
+
+
+def _rmse(se: Tensor, n: Tensor) -> Tensor:
+    """sqrt(se / n) from a sum of squared errors over n values (0 if there is none)."""
     if n.item() == 0:
-        return se.sum() * 0.0
-    return torch.sqrt((se * m).sum() / n + 1e-8)
+        return se * 0.0
+    return torch.sqrt(se / n + 1e-8)
 
 
 def _fp32(x: Tensor):
@@ -219,9 +223,13 @@ class LHIPolicy(PreTrainedPolicy):
         ``batches``: an iterable of single-frame batches (with ``index``, ``episode_index``, the labels and the
         cameras); else the frames of ``dataset``; else of the training dataset (``dataset_meta``, from lerobot-train)."""
         cfg = self.config
+        # data-parallel training: each process encodes its share of the frames and they swap rows (a collective,
+        # run by every process's first training forward); batches given by the caller are encoded here in full
+        shared = self.training and batches is None and world()[1] > 1
         if batches is None:
             dataset = dataset if dataset is not None else open_dataset(self._dataset_meta, cfg.cache_video_backend)
-            batches = frame_batches(dataset, cfg.image_keys, INTERVENTION, cfg.cache_batch_size)
+            batches = frame_batches(dataset, cfg.image_keys, INTERVENTION, cfg.cache_batch_size,
+                                    shard=world() if shared else (0, 1))
         was_training = self.extractor.training
         self.extractor.eval()
         dev = next(self.parameters()).device
@@ -230,7 +238,7 @@ class LHIPolicy(PreTrainedPolicy):
             with torch.autocast(device_type=dev.type, enabled=False):
                 return self.features({k: b[k].to(dev) for k in cfg.image_keys})
 
-        self._table = FeatureTable.build(encode, batches, INTERVENTION).to(dev)
+        self._table = FeatureTable.build(encode, batches, INTERVENTION, gather=shared).to(dev)
         self.extractor.train(was_training)
         self._cache_checked = False
 
@@ -239,7 +247,8 @@ class LHIPolicy(PreTrainedPolicy):
         terms = self.loss_terms(batch)
         if reduction == "none":  # per-sample (squared-error) losses, for lerobot's sample weighting
             return self.per_sample_loss(terms), {}
-        return self.combine_loss_terms(terms)
+        # data-parallel training: the global batch's loss on every process (see parallel.py)
+        return self.combine_loss_terms(terms, total=sum_over_ranks if self.training else None)
 
     def loss_terms(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
         """Per-sample loss ingredients of this stage, shape (B,) each. Concatenating them over batches and calling
@@ -250,19 +259,25 @@ class LHIPolicy(PreTrainedPolicy):
         with _fp32(batch[LEFT]):  # stage 2: frozen extractor + tiny heads, no gain from bf16
             return self._terms_recovery(batch)
 
-    def combine_loss_terms(self, t: dict[str, Tensor]) -> tuple[Tensor, dict]:
+    def combine_loss_terms(self, t: dict[str, Tensor], total: Callable[[Tensor], Tensor] | None = None
+                           ) -> tuple[Tensor, dict]:
+        """The loss and logged metrics from :meth:`loss_terms`, through sums of the terms: ``total`` (a sum over
+        the data-parallel processes, from ``forward``) makes them the global batch's."""
         cfg = self.config
         if cfg.stage == "insertion":
-            loss = _rmse(t["se_ins"], t["mask_ins"])
+            s = _totals(total, se=t["se_ins"] * t["mask_ins"], n=t["mask_ins"] * 3)
+            loss = _rmse(s["se"], s["n"])
             return loss, {"rmse_ins": loss.item(), "rmse_ins_mm_s": loss.item() * cfg.v_max}
-        rmse_rec = _rmse(t["se_rec"], t["pos"])
-        rmse_k = _rmse(t["se_k"], t["pos"], dims=1)
-        bce = t["bce"].mean()
+        pos, neg = t["pos"], 1 - t["pos"]
+        s = _totals(total, se_rec=t["se_rec"] * pos, se_k=t["se_k"] * pos, se_ins=t["se_ins"] * neg, n_pos=pos,
+                    n_neg=neg, bce=t["bce"], correct=t["correct"], n=torch.ones_like(pos))
+        rmse_rec, rmse_k = _rmse(s["se_rec"], s["n_pos"] * 3), _rmse(s["se_k"], s["n_pos"])
+        bce = s["bce"] / s["n"]
         loss = cfg.recovery_loss_weight * rmse_rec + cfg.classifier_loss_weight * bce + cfg.step_loss_weight * rmse_k
         return loss, {
             "bce": bce.item(), "rmse_rec": rmse_rec.item(), "rmse_k": rmse_k.item(),
-            "acc": t["correct"].float().mean().item(), "frac_rec": t["pos"].mean().item(),
-            "rmse_ins": _rmse(t["se_ins"], 1 - t["pos"]).item(), "labels_seen": 1.0,
+            "acc": (s["correct"] / s["n"]).item(), "frac_rec": (s["n_pos"] / s["n"]).item(),
+            "rmse_ins": _rmse(s["se_ins"], s["n_neg"] * 3).item(), "labels_seen": 1.0,
         }
 
     def per_sample_loss(self, t: dict[str, Tensor]) -> Tensor:
