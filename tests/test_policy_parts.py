@@ -49,6 +49,10 @@ def test_fast_image_read_equals_lerobot_dataset_items(tmp_path):
         got = torch.cat([b[key].reshape(len(b["index"]), -1) for b in fast])
         want = torch.stack([it[key].reshape(-1) for it in items])
         assert torch.equal(got.to(want.dtype), want), key
+    # data-parallel build: three processes' contiguous shares cover every frame once, in order
+    shares = [list(frame_batches(ds, (LEFT, RIGHT), INTERVENTION, batch_size=4, shard=(i, 3))) for i in range(3)]
+    assert [len(b["index"]) for s in shares for b in s] == [3, 3, 4]
+    assert torch.cat([b["index"] for s in shares for b in s]).tolist() == list(range(10))
 
 
 def test_step_trace_numbers_episodes_from_reset(tmp_path):
