@@ -1,6 +1,7 @@
 """The pipeline's plan (what it runs, on which episodes) — the end-to-end run is tests/test_reproduce_micro.py."""
 
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -141,3 +142,54 @@ def test_one_budget_and_one_checkpoint_rule_for_every_manual_set_model(tmp_path,
         assert json.loads(_flags(cmds[f"train_{hg}"])["dataset.episodes"]) == m_train + [n]
         assert selected[hg] == m_val + [n + 1]  # the LHI test episode's segment (n + 2) is never read
         assert _flags(cmds[f"train_{hg}"])["dataset.root"].endswith("hg_lab")
+
+
+@pytest.mark.parametrize("preset", list(PRESETS))
+def test_steps_run_at_once_only_when_independent(tmp_path, preset):
+    """A batch of steps that run at once holds training runs of one kind only, never one that builds on another
+    of the batch, and every group's steps are consecutive (one batch each)."""
+    from lerobot_lhi.experiments.reproduce import STAGE2
+
+    pipe = Pipeline(ReproduceConfig(preset=preset, output_dir=tmp_path))
+    batches = pipe.batches(pipe.steps())
+    groups = [pipe.groups.get(b[0][0]) for b in batches]
+    assert len([g for g in groups if g]) == len(set(g for g in groups if g)), "a group split in two"
+    bases = {f"train_{v.run}": f"train_{v.base}" for v in STAGE2}
+    for batch in batches:
+        names = [n for n, _ in batch]
+        if len(names) > 1:
+            assert all(n.startswith("train_") for n in names)
+            assert not any(bases.get(n) in names for n in names)
+    assert any(len(b) > 1 for b in batches)
+
+
+def test_a_batch_runs_at_once_and_a_failure_waits_for_its_siblings(tmp_path):
+    import threading
+    import time
+
+    pipe = Pipeline(ReproduceConfig(preset="micro", output_dir=tmp_path, parallel_runs=2))
+    barrier, seen = threading.Barrier(2, timeout=20), []
+
+    def together(name, fail=False):
+        def fn():
+            seen.append((name, pipe._lane.threads))
+            barrier.wait()  # BrokenBarrierError unless both runs of the batch are running at the same time
+            if fail:
+                raise RuntimeError(f"{name} failed")
+            time.sleep(0.2)
+        return fn
+
+    pipe.steps = lambda: [("a", together("a")), ("b", together("b")), ("c", lambda: seen.append(("c", None)))]
+    pipe.groups = {"a": "g", "b": "g"}
+    pipe.run()
+    assert sorted(seen[:2]) == [("a", max(1, (os.cpu_count() or 1) // 2)), ("b", max(1, (os.cpu_count() or 1) // 2))]
+    assert seen[2] == ("c", None) and all(pipe._done(n).exists() for n in "abc")
+
+    for n in "abc":
+        pipe._done(n).unlink()
+    seen.clear()
+    barrier.reset()
+    pipe.steps = lambda: [("a", together("a", fail=True)), ("b", together("b")), ("c", lambda: seen.append(("c", None)))]
+    with pytest.raises(RuntimeError, match="a failed"):
+        pipe.run()
+    assert pipe._done("b").exists() and not pipe._done("a").exists() and ("c", None) not in seen

@@ -19,8 +19,10 @@ import platform
 import shutil
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -176,12 +178,16 @@ class ReproduceConfig:
     device: str = "cpu"
     # dataloader workers for lerobot-train (0 = main process; fastest on 2 cores with image storage)
     num_workers: int = 0
+    # independent training runs at once (the stage-1 models, the stage-2 models, the peers), each with
+    # cores / parallel_runs torch threads: on a 2-core CPU two one-thread runs finish ~1.6x sooner than one after another
+    parallel_runs: int = 2
 
     def __post_init__(self):
         one_of("--preset", self.preset, PRESETS)
         in_range("--seed", self.seed, 0, 2**31 - 1, integer=True)
         check_device("--device", self.device)
         in_range("--num_workers", self.num_workers, 0, integer=True)
+        in_range("--parallel_runs", self.parallel_runs, 1, integer=True)
         self.output_dir = Path(self.output_dir)
         if self.output_dir.exists() and not self.output_dir.is_dir():
             raise UserError(f"--output_dir={self.output_dir} is a file", fix="choose a folder (it is created)")
@@ -195,6 +201,9 @@ class Pipeline:
         for sub in ("data", "train", "eval", "logs", "done"):
             (self.out / sub).mkdir(parents=True, exist_ok=True)
         self.bin = Path(sys.executable).parent
+        self.groups: dict[str, str] = {}  # step -> its group of independent steps that may run at once (see run)
+        self._lane = threading.local()  # the torch threads of the step this thread runs, inside a group
+        self._scoring = threading.Lock()
 
     # ---------------------------------------------------------------- plumbing
     def _done(self, step: str) -> Path:
@@ -204,6 +213,8 @@ class Pipeline:
         """Run one command, its output to logs/<step>.log; raise with the log's tail when it fails."""
         log_path = self.out / "logs" / f"{step}.log"
         env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+        if getattr(self._lane, "threads", None):
+            env["OMP_NUM_THREADS"] = env["MKL_NUM_THREADS"] = str(self._lane.threads)
         with open(log_path, "w") as f:
             f.write(" ".join(cmd) + "\n\n")
             f.flush()
@@ -267,7 +278,8 @@ class Pipeline:
         if val_episodes:
             from lerobot_lhi.policy.validate import select_best
 
-            select_best(out, self.dataset(dataset), f"local/lhi_{dataset}", val_episodes, device=self.cfg.device)
+            with self._scoring:  # one at a time: scoring seeds torch's global generator (Diffusion's noise draws)
+                select_best(out, self.dataset(dataset), f"local/lhi_{dataset}", val_episodes, device=self.cfg.device)
 
     def stage1_variants(self) -> tuple[Variant, ...]:
         return STAGE1 + ((ABLATION,) if self.p.ablation else ())
@@ -287,6 +299,7 @@ class Pipeline:
             for v in (v for v in self.stage1_variants() if v.condition == cond):
                 steps.append((f"train_{v.run}", lambda v=v, c=cond: self.train(
                     v.run, f"manual_{c}", m_train, p.stage1_steps, stage1(v), m_val)))
+                self.groups[f"train_{v.run}"] = f"stage1_{cond}"  # each reads only the manual set
             # the weak model: the extractor and insertion module after one epoch on the manual set (§3.4)
             weak = WEAK[cond]
             steps.append((f"train_{weak.run}", lambda w=weak, c=cond: self.train(
@@ -297,10 +310,12 @@ class Pipeline:
                 steps.append((f"train_{v.run}", lambda v=v, c=cond: self.train(
                     v.run, f"lhi_{c}", l_train, p.stage2_steps,
                     [f"--policy.path={self.checkpoint(v.base)}", "--policy.stage=recovery", *v.policy_args()], l_val)))
+                self.groups[f"train_{v.run}"] = f"stage2_{cond}"  # each from its own stage-1 run, on the LHI set
         for peer in p.peers:  # the budget rule: the same samples seen as stage 1, and the same checkpoint rule
             steps.append((f"train_{peer}", lambda peer=peer: self.train(
                 peer, "manual_lab", m_train, p.peer_steps, peer_policy_args(peer, p.image_size), m_val,
                 batch_size=p.peer_batch_size)))
+            self.groups[f"train_{peer}"] = "peers"
         if self.hg_peers():
             steps.append((f"build_{HG_SET}", lambda: build_hg_set(
                 self.dataset("manual_lab"), "local/lhi_manual_lab", self.dataset("lhi_lab"), "local/lhi_lhi_lab",
@@ -479,17 +494,46 @@ class Pipeline:
             for i, src in enumerate(found):
                 shutil.copy(src, dest / f"{ev.variant}_{ev.lighting}_{i}.mp4")
 
+    def _step(self, name: str, fn: Callable, threads: int | None = None) -> None:
+        self._lane.threads = threads
+        try:
+            t0 = time.time()
+            fn()
+            self._done(name).write_text(json.dumps({"seconds": round(time.time() - t0, 1)}))
+        finally:
+            self._lane.threads = None
+
+    def batches(self, todo: list[tuple[str, Callable]]) -> list[list[tuple[str, Callable]]]:
+        """``todo`` in order, consecutive steps of one group (``self.groups``) together: a batch runs at once."""
+        out: list[list[tuple[str, Callable]]] = []
+        for name, fn in todo:
+            group = self.groups.get(name)
+            if out and group is not None and self.groups.get(out[-1][0][0]) == group:
+                out[-1].append((name, fn))
+            else:
+                out.append([(name, fn)])
+        return out
+
     def run(self) -> Path:
         steps = self.steps()
         todo = [(n, f) for n, f in steps if not self._done(n).exists()]
         log.info("%d of %d steps to do (%s)", len(todo), len(steps), self.out)
         bar = tqdm(total=len(steps), initial=len(steps) - len(todo), desc="reproduce", unit="step")
-        for name, fn in todo:
-            bar.set_postfix_str(name)
-            t0 = time.time()
-            fn()
-            self._done(name).write_text(json.dumps({"seconds": round(time.time() - t0, 1)}))
-            bar.update()
+        for batch in self.batches(todo):
+            bar.set_postfix_str(" + ".join(n for n, _ in batch))
+            if len(batch) == 1 or self.cfg.parallel_runs == 1:
+                for name, fn in batch:
+                    self._step(name, fn)
+                    bar.update()
+                continue
+            lanes = min(self.cfg.parallel_runs, len(batch))
+            threads = max(1, (os.cpu_count() or 1) // lanes)
+            with ThreadPoolExecutor(lanes) as pool:  # every run of the batch finishes (or fails) before the next step
+                futures = [pool.submit(self._step, name, fn, threads) for name, fn in batch]
+                for f in as_completed(futures):
+                    bar.update()
+            for f in futures:
+                f.result()  # the first failure, after its siblings have finished and marked themselves done
         bar.close()
         timing = {n: json.loads(self._done(n).read_text())["seconds"] for n, _ in steps}
         (self.out / "timing.json").write_text(json.dumps(timing, indent=2))
