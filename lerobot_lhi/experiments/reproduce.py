@@ -96,6 +96,10 @@ PRESETS: dict[str, Preset] = {
     "quick": Preset(manual_episodes=120, lhi_episodes=40, image_size=128, stage1_steps=300, stage2_steps=300,
                     eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), peers=(), ablation=False,
                     conditions=("lab",)),
+    # quick's lab data and budget + the parallax ablation and LeRobot's ACT, Diffusion and ACT + interventions
+    # (HG-DAgger) under the same budget and checkpoint rule: the fair comparison at the quick scale
+    "quick-peers": Preset(manual_episodes=120, lhi_episodes=40, image_size=128, stage1_steps=300, stage2_steps=300,
+                          eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), conditions=("lab",)),
     # the fair comparison with LeRobot's ACT and Diffusion (same samples seen), ~2 h on a 2-core CPU machine
     "standard": Preset(manual_episodes=240, lhi_episodes=80, image_size=128, stage1_steps=800, stage2_steps=500,
                        eval_episodes=36, val_episodes=20),
@@ -167,6 +171,7 @@ class Evaluation:
 @dataclass
 class ReproduceConfig:
     # micro (the test suite's end-to-end run, ~3 min) | quick (~25-35 min on 2 CPU cores, 128² per eye, no peers) |
+    # quick-peers (quick + the parallax ablation + LeRobot's ACT, Diffusion, ACT + interventions, same budget) |
     # standard (~2 h on 2 CPU cores: + LeRobot ACT and Diffusion at the same training budget) | paper (the paper's
     # scale: 600 + 300 demonstrations, 50 epochs; for a GPU, --device=cuda)
     preset: str = "quick"
