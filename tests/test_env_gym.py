@@ -76,7 +76,10 @@ def test_velocity_is_clipped():
 
 def test_episode_ends_at_p_end_and_timeout():
     e = gym.make(GYM_ID, render_images=False, max_episode_steps=30, timeout_steps=30)
-    obs, _ = e.reset(seed=0, options=dict(theta_deg=0.0, grasp_offset_mm=(0.0, 0.0), start_mm=(-50.5, 0.0, 0.0)))
+    obs, _ = e.reset(seed=0, options=dict(theta_deg=0.0, grasp_offset_mm=(0.0, 0.0), start_mm=(-50.5, 0.0, 0.0),
+                                          # a straight wire (3 µm of pre-bend) held square in the fingers
+                                          tilt_deg=(0.0, 0.0), reach_mm=0.0, block_offset_mm=(0.0, 0.0, 0.0),
+                                          tip_load_n=(0.0, 0.003, 0.0)))
     term = trunc = False
     while not (term or trunc):
         assert obs["agent_pos"][0] < P_END_M * 1e3 + 1e-3  # the loop condition of Algorithms 1-3 (float32 obs)
