@@ -87,7 +87,8 @@ def test_the_hg_set_is_the_manual_set_plus_the_lhi_intervention_frames(micro_run
 
 
 def test_a_finished_pipeline_is_not_redone(micro_run):
-    before = {p.name: p.stat().st_mtime_ns for p in (micro_run.out / "done").iterdir()}
+    before = {p.name: p.stat().st_mtime_ns for p in (micro_run.out / "done").iterdir() if p.name != "report"}
     Pipeline(micro_run.cfg).run()
-    after = {p.name: p.stat().st_mtime_ns for p in (micro_run.out / "done").iterdir()}
+    after = {p.name: p.stat().st_mtime_ns for p in (micro_run.out / "done").iterdir() if p.name != "report"}
     assert before == after
+    assert (micro_run.out / "results.md").stat().st_mtime_ns > max(before.values())  # only the report is rebuilt

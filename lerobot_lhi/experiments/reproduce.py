@@ -90,7 +90,7 @@ PRESETS: dict[str, Preset] = {
     "micro": Preset(manual_episodes=4, lhi_episodes=4, image_size=48, stage1_steps=4, stage2_steps=4,
                     eval_episodes=1, val_episodes=1, batch_size=4, peer_batch_size=4, thresholds=(0.5, 0.7),
                     peers=("act",), checkpoints=2, videos=1, eval_batch_size=1, eval_episode_length=40),
-    # the lab's Tables 1-3 at the paper's 128² per eye and its 36 evaluations per condition, ~60 min on a 2-core CPU
+    # the lab's Tables 1-3 at the paper's 128² per eye and its 36 evaluations per condition, ~30-37 min on a 2-core CPU
     # machine; what it trades for its time: few demonstrations, ~2.5 epochs per model, no room (Table 4), no
     # parallax ablation and no LeRobot peers (they do not fit the budget rule in this time): the standard preset
     "quick": Preset(manual_episodes=120, lhi_episodes=40, image_size=128, stage1_steps=300, stage2_steps=300,
@@ -170,7 +170,7 @@ class Evaluation:
 
 @dataclass
 class ReproduceConfig:
-    # micro (the test suite's end-to-end run, ~3 min) | quick (~25-35 min on 2 CPU cores, 128² per eye, no peers) |
+    # micro (the test suite's end-to-end run, ~3 min) | quick (~30-37 min on 2 CPU cores, 128² per eye, no peers) |
     # quick-peers (quick + the parallax ablation + LeRobot's ACT, Diffusion, ACT + interventions, same budget) |
     # standard (~2 h on 2 CPU cores: + LeRobot ACT and Diffusion at the same training budget) | paper (the paper's
     # scale: 600 + 300 demonstrations, 50 epochs; for a GPU, --device=cuda)
@@ -521,7 +521,9 @@ class Pipeline:
 
     def run(self) -> Path:
         steps = self.steps()
-        todo = [(n, f) for n, f in steps if not self._done(n).exists()]
+        # the report is rebuilt every run (1-2 s, from files the steps wrote): a preset run into a folder another
+        # preset finished (quick-peers after quick) reports every table, not the first preset's
+        todo = [(n, f) for n, f in steps if n == "report" or not self._done(n).exists()]
         log.info("%d of %d steps to do (%s)", len(todo), len(steps), self.out)
         bar = tqdm(total=len(steps), initial=len(steps) - len(todo), desc="reproduce", unit="step")
         for batch in self.batches(todo):
