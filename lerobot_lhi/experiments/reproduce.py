@@ -92,7 +92,7 @@ PRESETS: dict[str, Preset] = {
                     peers=("act",), checkpoints=2, videos=1, eval_batch_size=1, eval_episode_length=40),
     # the lab's Tables 1-3 at the paper's 128² per eye and its 36 evaluations per condition, ~30-37 min on a 2-core CPU
     # machine; what it trades for its time: few demonstrations, ~2.5 epochs per model, no room (Table 4), no
-    # parallax ablation and no LeRobot peers (they do not fit the budget rule in this time): the standard preset
+    # parallax ablation and no LeRobot peers (they do not fit the budget rule in this time): quick-peers, standard
     "quick": Preset(manual_episodes=120, lhi_episodes=40, image_size=128, stage1_steps=300, stage2_steps=300,
                     eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), peers=(), ablation=False,
                     conditions=("lab",)),
