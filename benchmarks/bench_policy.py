@@ -225,6 +225,54 @@ def _train_batch(b, refs=False, t=None):
 
 
 THREADS = (1, 2)
+PEER_BATCH = 16  # the pipeline's peer_batch_size
+
+
+def peer_config(peer: str):
+    """LeRobot's ACT / Diffusion exactly as ``lerobot-lhi reproduce`` trains them (its ``peer_policy_args``, parsed
+    by draccus like lerobot-train does), on the four cameras the pipeline gives them."""
+    import draccus
+    from lerobot.policies.act.configuration_act import ACTConfig
+    from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
+
+    from lerobot_lhi.experiments.reproduce import peer_policy_args
+
+    args = [a.replace("--policy.", "--", 1) for a in peer_policy_args(peer, SIZE) if not a.startswith("--policy.type")]
+    cfg = draccus.parse({"act": ACTConfig, "diffusion": DiffusionConfig}[peer], args=args)
+    cfg.input_features = {k: IMG for k in (LEFT, RIGHT, LEFT_REF, RIGHT_REF)} | {"observation.state": STATE}
+    cfg.output_features, cfg.device = dict(ACT_F), "cpu"
+    return cfg
+
+
+def _peer_batch(cfg, b: int) -> dict:
+    """A normalised training batch of the shapes lerobot-train feeds the peer (observation and action windows)."""
+    g = torch.Generator().manual_seed(0)
+    diffusion = hasattr(cfg, "horizon")  # Diffusion stacks n_obs_steps frames; ACT reads one
+    horizon = cfg.horizon if diffusion else cfg.chunk_size
+    obs = (b, cfg.n_obs_steps) if diffusion else (b,)
+    batch = {k: torch.rand(*obs, 3, SIZE, SIZE, generator=g) for k in cfg.image_features}
+    return batch | {"observation.state": torch.randn(*obs, 3, generator=g), "action": torch.randn(b, horizon, 3, generator=g),
+                    "action_is_pad": torch.zeros(b, horizon, dtype=torch.bool)}
+
+
+def bench_train_peers(n: int) -> dict:
+    """One optimizer step of each peer at the pipeline's peer batch (samples/s comparable with ours at 32)."""
+    from lerobot.policies.act.modeling_act import ACTPolicy
+    from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
+
+    rows = {}
+    for threads in THREADS:
+        torch.set_num_threads(threads)
+        for name, peer, cls in (("LeRobot ACT pipeline peer", "act", ACTPolicy),
+                                ("LeRobot Diffusion pipeline peer", "diffusion", DiffusionPolicy)):
+            torch.manual_seed(0)
+            cfg = peer_config(peer)
+            pol = cls(cfg).train()
+            opt = torch.optim.AdamW(pol.parameters(), lr=1e-4)
+            _time_train_step(rows, f"{name}, fp32 [{threads} thr]", pol, opt, _peer_batch(cfg, PEER_BATCH),
+                             PEER_BATCH, n)
+    torch.set_num_threads(1)
+    return rows
 
 
 def bench_train(batch_size: int, n: int) -> dict:
@@ -424,6 +472,7 @@ def main():
             res.setdefault("latency", {})[size] = bench_latency(a.n, not a.with_diffusion_default)
         if a.only in (None, "train"):
             res.setdefault("train", {})[size] = bench_train(a.batch_size, max(5, a.n // 5))
+            res["train"][size] |= bench_train_peers(max(3, a.n // 10))
     if a.only in (None, "data"):
         res["data"] = bench_data(200)
     if a.only in (None, "e2e"):

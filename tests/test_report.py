@@ -131,3 +131,26 @@ def test_validation_curves_from_the_runs_files(tmp_path):
     assert "| LeRobot ACT (manual) | 3200, 6400, 9600 | 0.9 → 0.5 → 0.45 | 9600 |" in md
     assert "| Proposed (CNN²), room | 3200, 6400 | 0.3 → 0.2 | 6400 |" in md
     assert plot_curves(curves, tmp_path / "curves.png").stat().st_size > 1000
+
+
+def test_size_curve_table_verdict_and_plot(tmp_path):
+    from lerobot_lhi.experiments.report import plot_sizes, render_markdown
+
+    res = [_run("baseline", "curtain", 6, 10), _run("proposed", "curtain", 9, 10),  # the run's own 128²
+           _run("baseline_64px", "curtain", 8, 10), _run("proposed_64px", "curtain", 7, 10),
+           _run("baseline_96px", "curtain", 7, 10), _run("proposed_96px", "curtain", 8, 10, failure="wire_bent")]
+    t = build_tables(res, image_size=128)
+    assert list(t["sizes"]) == [64, 96, 128]
+    assert [(t["sizes"][s]["baseline"]["k"], t["sizes"][s]["proposed"]["k"]) for s in (64, 96, 128)] == [
+        (8, 7), (7, 8), (6, 9)]
+    assert t["sizes"][96]["proposed"]["failures"]["wire_bent"] == 2
+    assert "64²: -10.0 points" in t["verdicts"]["sizes"] and "grows with the image size at every step" in t["verdicts"]["sizes"]
+    md = render_markdown(t)
+    assert "## Success against image size" in md and "| 64² | 80.0 % (8/10" in md
+    assert plot_sizes(t["sizes"], tmp_path / "size.png").stat().st_size > 1000
+    # a gap that shrinks is said plainly; no size results: no section, no plot
+    res[-1] = _run("proposed_96px", "curtain", 5, 10)
+    assert "does NOT grow" in build_tables(res, image_size=128)["verdicts"]["sizes"]
+    none = build_tables(res[:2], image_size=128)
+    assert none["sizes"] == {} and "image size" not in render_markdown(none)
+    assert plot_sizes({}, tmp_path / "none.png") is None and not (tmp_path / "none.png").exists()

@@ -126,6 +126,7 @@ def test_one_budget_and_one_checkpoint_rule_for_every_manual_set_model(tmp_path,
     pipe.dataset("hg_lab").mkdir(parents=True)
     (pipe.dataset("hg_lab") / "hg_set.json").write_text(json.dumps({"manual_episodes": n, "segments": segs}))
     runs = [v.run for v in pipe.stage1_variants() if v.condition in p.conditions] + [*p.peers, *pipe.hg_peers()]
+    runs += [f"{model}_{size}px" for size in p.sizes for model in ("baseline", "proposed")]  # the size curve
     for name, fn in pipe.steps():
         if name.removeprefix("train_") in runs:
             fn()
@@ -193,3 +194,56 @@ def test_a_batch_runs_at_once_and_a_failure_waits_for_its_siblings(tmp_path):
     with pytest.raises(RuntimeError, match="a failed"):
         pipe.run()
     assert pipe._done("b").exists() and not pipe._done("a").exists() and ("c", None) not in seen
+
+
+@pytest.mark.parametrize("preset", ["standard", "quick-peers"])
+def test_the_size_curve_rerenders_the_same_episodes_and_keeps_every_rule(tmp_path, preset, monkeypatch):
+    """Each size of the curve: the lab's manual seeds recorded again at that size, the baseline CNN and CNN² trained
+    on it with the stage-1 budget and validation split, and evaluated at that size on the evaluation seeds."""
+    import sys
+
+    import lerobot.scripts.lerobot_eval as lerobot_eval
+
+    import lerobot_lhi.policy.validate as validate
+
+    p = PRESETS[preset]
+    assert p.sizes and p.image_size not in p.sizes
+    pipe = Pipeline(ReproduceConfig(preset=preset, output_dir=tmp_path))
+    cmds, argvs = {}, {}
+    monkeypatch.setattr(pipe, "_run", lambda step, cmd: cmds.__setitem__(step, cmd))
+    monkeypatch.setattr(validate, "select_best", lambda *a, **kw: None)
+    monkeypatch.setattr(lerobot_eval, "eval_main", lambda: argvs.__setitem__(_flags(sys.argv)["output_dir"], sys.argv))
+    steps = dict(pipe.steps())
+    steps["record_manual_lab"]()
+    evals = {e.key: e for e in pipe.evaluations()}
+    lab = _flags(cmds["record_manual_lab"])
+    for size in p.sizes:
+        steps[f"record_manual_lab_{size}px"]()
+        rec = _flags(cmds[f"record_manual_lab_{size}px"])
+        assert rec["env.image_size"] == str(size) and rec["dataset.root"].endswith(f"manual_lab_{size}px")
+        assert {k: v for k, v in rec.items() if k not in ("env.image_size", "dataset.root", "dataset.repo_id")} == {
+            k: v for k, v in lab.items() if k not in ("env.image_size", "dataset.root", "dataset.repo_id")}
+        for model, extractor in (("baseline", "cnn"), ("proposed", "cnn2")):
+            steps[f"train_{model}_{size}px"]()
+            f = _flags(cmds[f"train_{model}_{size}px"])
+            assert f["policy.extractor"] == extractor and f["dataset.root"].endswith(f"manual_lab_{size}px")
+            assert int(f["steps"]) * int(f["batch_size"]) == p.stage1_steps * p.batch_size
+            ev = evals[f"{model}_{size}px_curtain_None"]
+            steps[f"eval_{ev.key}"]()
+            flags = _flags(argvs[str(tmp_path / "eval" / ev.key)])
+            assert flags["env.image_size"] == str(size) and flags["seed"] == str(100_000)
+            assert flags["policy.path"].startswith(str(tmp_path / "train" / f"{model}_{size}px"))
+
+
+def test_only_runs_the_named_steps_then_the_report(tmp_path):
+    from lerobot_lhi.errors import UserError
+
+    ran = []
+    pipe = Pipeline(ReproduceConfig(preset="micro", output_dir=tmp_path, only="hg, px"))
+    pipe.steps = lambda: [(n, lambda n=n: ran.append(n)) for n in (
+        "record_manual_lab", "train_act", "build_hg_lab", "train_act+hg", "train_baseline_32px", "report")]
+    pipe.run()
+    assert ran == ["build_hg_lab", "train_act+hg", "train_baseline_32px", "report"]
+    assert set(json.loads((tmp_path / "timing.json").read_text())) == set(ran)
+    with pytest.raises(UserError, match="--only: got 'nothing'.*runs: record_manual_lab, train_baseline"):
+        Pipeline(ReproduceConfig(preset="micro", output_dir=tmp_path, only="nothing")).run()

@@ -136,9 +136,37 @@ def _verdict(ours_hi: dict, ours_lo: dict, hi_name: str, lo_name: str) -> str:
             f"{lo_name} {ours_lo['pct']:.1f} %.")
 
 
+SIZE_MODELS = ("baseline", "proposed")  # the size curve: Table 1's two models at other per-eye sizes
+
+
+def sized_variant(variant: str, size: int, image_size: int | None) -> str:
+    """The result name of ``variant`` at ``size`` per eye: itself at the run's own image size, else ``<v>_<size>px``."""
+    return variant if size == image_size else f"{variant}_{size}px"
+
+
+def size_sizes(results: list[EvalResult], image_size: int | None) -> list[int]:
+    """The per-eye sizes the size curve has results for (``baseline_64px`` ...), plus the run's own image size."""
+    found = {int(r.variant.rsplit("_", 1)[1][:-2]) for r in results if not r.validation
+             and r.variant.rsplit("_", 1)[0] in SIZE_MODELS and r.variant.endswith("px")}
+    return sorted(found | ({image_size} if found and image_size else set()))
+
+
+def _size_verdict(sizes: dict) -> str:
+    gaps = {s: by["proposed"]["pct"] - by["baseline"]["pct"] for s, by in sizes.items()
+            if by["proposed"]["n"] and by["baseline"]["n"]}
+    if len(gaps) < 2:
+        return "Not measured here."
+    text = "CNN² minus the baseline CNN: " + ", ".join(f"{s}²: {g:+.1f} points" for s, g in gaps.items()) + ". "
+    ordered = [gaps[s] for s in sorted(gaps)]
+    if all(b > a for a, b in zip(ordered, ordered[1:])):
+        return text + "The gap grows with the image size at every step, as 'parallax needs resolution' predicts."
+    return text + "The gap does NOT grow with the image size at every step: 'parallax needs resolution' does not hold here."
+
+
 def build_tables(results: list[EvalResult], classifier: dict[str, dict] | None = None,
-                 peers: tuple[str, ...] = ()) -> dict:
-    """All four tables (ours beside the paper's), the peers' rows and per-run breakdowns, as plain data."""
+                 peers: tuple[str, ...] = (), image_size: int | None = None) -> dict:
+    """All four tables (ours beside the paper's), the peers' rows, the size curve (``image_size``: the per-eye size of
+    the unsuffixed runs) and per-run breakdowns, as plain data."""
     classifier = classifier or {}
 
     def row(variant: str, lighting: str, best: bool = False) -> dict:
@@ -173,6 +201,8 @@ def build_tables(results: list[EvalResult], classifier: dict[str, dict] | None =
         return rate(k, n)
 
     t4_pooled = {v: pooled(v) for v in PAPER["table4"]}
+    sizes = {size: {v: row(sized_variant(v, size, image_size), "curtain") for v in SIZE_MODELS}
+             for size in size_sizes(results, image_size)}
     acc = {v: t2[v]["ours"].get("accuracy_pct") for v in t2}
     verdicts = {
         "table1": _verdict(t1["proposed"]["ours"], t1["baseline"]["ours"], "CNN²", "the baseline CNN") + (
@@ -191,9 +221,10 @@ def build_tables(results: list[EvalResult], classifier: dict[str, dict] | None =
             _verdict(t4_pooled["proposed+ref"], t4_pooled["proposed"], "no-wire images", "without them"),
             _verdict(t4_pooled["proposed+ref+sub"], t4_pooled["proposed+ref"], "with sub-modules", "without them"),
         ]),
+        "sizes": _size_verdict(sizes),
     }
     return {"table1": t1, "table2": t2, "table3": t3, "threshold_sweep": sweep, "table4": t4, "table4_pooled": t4_pooled,
-            "peers": peer_rows, "verdicts": verdicts}
+            "peers": peer_rows, "sizes": sizes, "verdicts": verdicts}
 
 
 def render_markdown(tables: dict, header: str = "") -> str:
@@ -237,6 +268,14 @@ def render_markdown(tables: dict, header: str = "") -> str:
             for light, r in by_light.items():
                 L.append(f"| {names.get(p, p)} | {light} | {fmt_rate(r)} |")
         L.append("")
+    if tables.get("sizes"):
+        L += ["## Success against image size (lab, stage 1, curtain)", "",
+              "The same demonstrations (the same seeds, rendered at the same size and area-averaged to each), the same "
+              "budget and checkpoint rule and the same evaluation seeds at every size.", "",
+              "| per-eye size | " + " | ".join(NAMES[v] for v in SIZE_MODELS) + " |", "|---|" + "---|" * len(SIZE_MODELS)]
+        for size, by in tables["sizes"].items():
+            L.append(f"| {size}² | " + " | ".join(fmt_rate(by[v]) for v in SIZE_MODELS) + " |")
+        L += ["", tables["verdicts"]["sizes"], ""]
     if tables.get("curves"):
         L += curves_markdown(tables["curves"])
     L += ["## Failure breakdown", "",
@@ -323,6 +362,7 @@ def _breakdown_rows(tables: dict):
     yield "3", [(v, "curtain", r["ours"]) for v, r in tables["table3"].items()]
     yield "4", [(v, light, r["ours"]) for v, by in tables["table4"].items() for light, r in by.items()]
     yield "peers", [(p, light, r) for p, by in tables["peers"].items() for light, r in by.items()]
+    yield "size", [(f"{v} {size}²", "curtain", r) for size, by in tables.get("sizes", {}).items() for v, r in by.items()]
 
 
 def write_results(tables: dict, results: list[EvalResult], out_dir: Path, header: str = "") -> tuple[Path, Path]:
@@ -354,6 +394,33 @@ def plot_success(tables: dict, path: Path) -> Path:
     ax.bar([x + 0.2 for x in xs], [b[2]["pct"] if b[2] else 0 for b in bars], width=0.4, label="paper (real robot)", alpha=0.6)
     ax.set_xticks(list(xs), [b[0] for b in bars], rotation=60, ha="right", fontsize=7)
     ax.set_ylabel("success %")
+    ax.set_ylim(0, 105)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_sizes(sizes: dict, path: Path) -> Path | None:
+    """Success against per-eye image size for the baseline CNN and CNN², with Wilson intervals; None without data."""
+    if not sizes:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.6))
+    xs = list(sizes)
+    for i, v in enumerate(SIZE_MODELS):
+        pts = [sizes[s][v] for s in xs]
+        ys = [p["pct"] for p in pts]
+        err = [[y - p["ci95"][0] for y, p in zip(ys, pts)], [p["ci95"][1] - y for y, p in zip(ys, pts)]]
+        ax.errorbar([x + (i - 0.5) * 1.5 for x in xs], ys, yerr=err, marker="os"[i], capsize=3, label=NAMES[v])
+    ax.set_xticks(xs, [f"{s}²" for s in xs])
+    ax.set_xlabel("per-eye image size")
+    ax.set_ylabel("success % (95 % Wilson CI)")
     ax.set_ylim(0, 105)
     ax.legend(fontsize=8)
     fig.tight_layout()

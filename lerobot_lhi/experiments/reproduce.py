@@ -23,7 +23,7 @@ import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor, as_completed
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -79,6 +79,10 @@ class Preset:
     videos: int = 2  # rollout videos kept per evaluated variant
     eval_batch_size: int = 2  # parallel envs per evaluation (gymnasium's AsyncVectorEnv, one EGL context each)
     eval_episode_length: int | None = None  # control steps before a timeout (None: the env's 200 = 10 s)
+    # success against image size: the lab's manual set recorded again at each of these per-eye sizes (the same seeds,
+    # so the same episodes, rendered at the same render size and area-averaged to each), the baseline CNN and CNN²
+    # trained on each under the same budget and checkpoint rule and evaluated on the same seeds as at image_size
+    sizes: tuple[int, ...] = ()
 
     @property
     def peer_steps(self) -> int:
@@ -96,13 +100,15 @@ PRESETS: dict[str, Preset] = {
     "quick": Preset(manual_episodes=120, lhi_episodes=40, image_size=128, stage1_steps=300, stage2_steps=300,
                     eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), peers=(), ablation=False,
                     conditions=("lab",)),
-    # quick's lab data and budget + the parallax ablation and LeRobot's ACT, Diffusion and ACT + interventions
-    # (HG-DAgger) under the same budget and checkpoint rule: the fair comparison at the quick scale
+    # quick's lab data and budget + the parallax ablation, LeRobot's ACT, Diffusion and ACT + interventions
+    # (HG-DAgger) under the same budget and checkpoint rule, and success against image size: the fair comparison at
+    # the quick scale
     "quick-peers": Preset(manual_episodes=120, lhi_episodes=40, image_size=128, stage1_steps=300, stage2_steps=300,
-                          eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), conditions=("lab",)),
+                          eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), conditions=("lab",),
+                          sizes=(64, 96)),
     # the fair comparison with LeRobot's ACT and Diffusion (same samples seen), ~2 h on a 2-core CPU machine
     "standard": Preset(manual_episodes=240, lhi_episodes=80, image_size=128, stage1_steps=800, stage2_steps=500,
-                       eval_episodes=36, val_episodes=20),
+                       eval_episodes=36, val_episodes=20, sizes=(64, 96)),
     # the paper's scale (§4.2-4.6: 600 manual + 300 LHI insertions, 36 trials per condition, 50 epochs), for a GPU
     "paper": Preset(manual_episodes=600, lhi_episodes=300, image_size=128, stage1_steps=60_000, stage2_steps=25_000,
                     eval_episodes=36, val_episodes=36, peer_batch_size=32, checkpoints=10, videos=4),
@@ -122,11 +128,14 @@ class Variant:
     base: str | None = None  # the stage-1 run a stage-2 variant starts from
     condition: str = "lab"
     stereo: bool = True
+    image_size: int | None = None  # None: the preset's; else a point of the size curve (``Preset.sizes``)
 
     @property
     def run(self) -> str:
-        """Training run / checkpoint name: Table 4's models are trained on the room's data under their own names."""
-        return self.name if self.condition == "lab" else f"room_{self.name}"
+        """Training run / checkpoint name: Table 4's models are trained on the room's data under their own names,
+        a size-curve point under ``<name>_<size>px`` (``sized``)."""
+        name = self.name if self.image_size is None else sized(self.name, self.image_size)
+        return name if self.condition == "lab" else f"room_{name}"
 
     def policy_args(self) -> list[str]:
         args = [f"--policy.extractor={self.extractor}", f"--policy.use_reference_images={str(self.reference_images).lower()}"]
@@ -150,6 +159,12 @@ STAGE2 = (
             base="room_proposed+ref", condition="room"),
 )
 WEAK = {c: Variant("weak", "cnn2", condition=c) for c in CONDITIONS}
+SIZE_CURVE = STAGE1[:2]  # the baseline CNN and CNN² in the lab: does parallax need resolution?
+
+
+def sized(name: str, image_size: int) -> str:
+    """The run, table and dataset name of ``name`` at another per-eye size: ``baseline_64px``, ``manual_lab_64px``."""
+    return f"{name}_{image_size}px"
 
 
 @dataclass(frozen=True)
@@ -162,6 +177,7 @@ class Evaluation:
     lighting: str
     threshold: float | str | None = None
     validation: bool = False  # on the validation seeds (threshold sweep)
+    image_size: int | None = None  # None: the preset's (a size-curve point otherwise)
 
     @property
     def key(self) -> str:
@@ -186,6 +202,10 @@ class ReproduceConfig:
     # independent training runs at once (the stage-1 models, the stage-2 models, the peers), each with
     # cores / parallel_runs torch threads: on a 2-core CPU two one-thread runs finish ~1.6x sooner than one after another
     parallel_runs: int = 2
+    # comma-separated: run only the steps whose names contain one of these, then the report (which leaves out what
+    # has not run); e.g. after a quick run, `--preset=quick-peers --only=hg,px` into a copy of its folder adds the
+    # HG-DAgger peer and the size curve. What the chosen steps build on must be done already.
+    only: str = ""
 
     def __post_init__(self):
         one_of("--preset", self.preset, PRESETS)
@@ -248,11 +268,12 @@ class Pipeline:
         return idx[: n - n_val - n_test], idx[n - n_val - n_test: n - n_test], idx[n - n_test:]
 
     # ---------------------------------------------------------------- steps
-    def record(self, mode: str, condition: str, episodes: int, seed: int, policy_path: Path | None = None) -> None:
-        name = f"{mode}_{condition}"
+    def record(self, mode: str, condition: str, episodes: int, seed: int, policy_path: Path | None = None,
+               image_size: int | None = None) -> None:
+        name = f"{mode}_{condition}" if image_size is None else sized(f"{mode}_{condition}", image_size)
         cmd = [str(self.bin / "lerobot-lhi"), "record", f"--mode={mode}", f"--episodes={episodes}", f"--seed={seed}",
                f"--dataset.repo_id=local/lhi_{name}", f"--dataset.root={self.dataset(name)}",
-               f"--env.image_size={self.p.image_size}", f"--env.condition={condition}",
+               f"--env.image_size={image_size or self.p.image_size}", f"--env.condition={condition}",
                # PNG frames in parquet: ~10x faster to read back than video, and reading is what bounds training here
                "--dataset.storage=image",
                # PNG encoding on a second core while the scene steps; image statistics on 2x-subsampled frames (our
@@ -329,6 +350,14 @@ class Pipeline:
                 steps.append((f"train_{peer}", lambda peer=peer: self.train(
                     peer, HG_SET, *self.hg_train_args(m_train, m_val, l_train, l_val, peer),
                     batch_size=p.peer_batch_size)))
+        for size in p.sizes:  # the same episodes at another image size: the lab's manual seeds again
+            data = sized("manual_lab", size)
+            steps.append((f"record_{data}", lambda s=size: self.record(
+                "manual", "lab", p.manual_episodes, cfg.seed + 10_000 * CONDITIONS.index("lab"), image_size=s)))
+            for v in (replace(v, image_size=size) for v in SIZE_CURVE):
+                steps.append((f"train_{v.run}", lambda v=v, d=data: self.train(
+                    v.run, d, m_train, p.stage1_steps, stage1(v), m_val)))
+                self.groups[f"train_{v.run}"] = f"stage1_lab_{size}px"
         steps.append(("classifier", lambda: self.classifier_accuracy(l_test)))
         for ev in self.evaluations():
             steps.append((f"eval_{ev.key}", lambda ev=ev: self.evaluate(ev)))
@@ -386,6 +415,8 @@ class Pipeline:
             runs += [Evaluation("proposed+ref+sub", "room_proposed+ref+sub", "room", light, p.table4_threshold)
                      for light in TABLE4]
         runs += [Evaluation(peer, peer, "lab", "curtain") for peer in (*p.peers, *self.hg_peers())]
+        runs += [Evaluation(sized(v.name, size), sized(v.name, size), "lab", "curtain", image_size=size)
+                 for size in p.sizes for v in SIZE_CURVE]
         return runs
 
     def selected_threshold(self, variant: str) -> float:
@@ -411,7 +442,7 @@ class Pipeline:
         batch = max(1, min(self.p.eval_batch_size, n))
         args = [f"--policy.path={self.checkpoint(ev.run)}", f"--policy.device={self.cfg.device}",
                 "--env.type=wire_insertion", f"--env.condition={ev.condition}", f"--env.lighting={ev.lighting}",
-                f"--env.image_size={self.p.image_size}", f"--env.outcome_log={outcomes}",
+                f"--env.image_size={ev.image_size or self.p.image_size}", f"--env.outcome_log={outcomes}",
                 "--env.start_noise=false",  # Algorithm 3 starts at p_home
                 f"--eval.n_episodes={n}", f"--eval.batch_size={batch}",
                 f"--eval.use_async_envs={str(batch > 1).lower()}",
@@ -444,6 +475,8 @@ class Pipeline:
         results = []
         for ev in self.evaluations():
             out = self.out / "eval" / ev.key
+            if not (self._done(f"eval_{ev.key}").exists() and (out / "eval_info.json").exists()):
+                continue  # not run (--only, or a step that failed): the tables leave it out
             successes = self._successes(ev)
             # only the seeded episodes lerobot-eval counted: a vector env's autoreset runs unseeded extra episodes
             # while the other envs of its batch finish
@@ -461,11 +494,12 @@ class Pipeline:
         results = self.collect()
         clf_path = self.out / "classifier.json"
         clf = json.loads(clf_path.read_text()) if clf_path.exists() else {}
-        tables = report.build_tables(results, clf.get("accuracy"), peers=(*self.p.peers, *self.hg_peers()))
+        tables = report.build_tables(results, clf.get("accuracy"), peers=(*self.p.peers, *self.hg_peers()),
+                                     image_size=self.p.image_size)
         tables["curves"] = report.validation_curves(self.out / "train")
         header = (f"# lerobot-lhi reproduction — preset `{self.cfg.preset}`\n\n"
-                  f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC on {platform.node()} "
-                  f"({os.cpu_count()} CPUs, {platform.machine()}, device {self.cfg.device}). "
+                  f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC on {platform.node()} ({machine()}, "
+                  f"device {self.cfg.device}). "
                   f"Preset: {json.dumps(asdict(self.p))}.\n\n"
                   "Simulation, not the paper's real robot: the paper's numbers are printed beside ours for orientation. "
                   "Tables 1-3 run in the `lab` condition (§4.3-4.5: curtains, one fixed light, wire attached by hand) "
@@ -484,6 +518,7 @@ class Pipeline:
         report.write_results(tables, results, self.out, header)
         report.plot_success(tables, self.out / "success.png")
         report.plot_curves(tables["curves"], self.out / "curves.png")
+        report.plot_sizes(tables["sizes"], self.out / "size.png")
         if clf.get("trace"):
             t = clf["trace"]
             report.plot_fig13(t["labels"], t["probabilities"], self.out / "fig13.png", t.get("episode_starts"))
@@ -524,6 +559,12 @@ class Pipeline:
         # the report is rebuilt every run (1-2 s, from files the steps wrote): a preset run into a folder another
         # preset finished (quick-peers after quick) reports every table, not the first preset's
         todo = [(n, f) for n, f in steps if n == "report" or not self._done(n).exists()]
+        if self.cfg.only:
+            keys = [k.strip() for k in self.cfg.only.split(",") if k.strip()]
+            if not any(k in n for n, _ in steps for k in keys):
+                raise UserError("--only", self.cfg.only, "part of a step's name (comma-separated)",
+                                f"--preset={self.cfg.preset} runs: " + ", ".join(n for n, _ in steps))
+            todo = [(n, f) for n, f in todo if n == "report" or any(k in n for k in keys)]
         log.info("%d of %d steps to do (%s)", len(todo), len(steps), self.out)
         bar = tqdm(total=len(steps), initial=len(steps) - len(todo), desc="reproduce", unit="step")
         for batch in self.batches(todo):
@@ -542,10 +583,24 @@ class Pipeline:
             for f in futures:
                 f.result()  # the first failure, after its siblings have finished and marked themselves done
         bar.close()
-        timing = {n: json.loads(self._done(n).read_text())["seconds"] for n, _ in steps}
+        timing = {n: json.loads(self._done(n).read_text())["seconds"] for n, _ in steps if self._done(n).exists()}
         (self.out / "timing.json").write_text(json.dumps(timing, indent=2))
         print(f"results: {self.out / 'results.md'}")
         return self.out / "results.md"
+
+
+def machine() -> str:
+    """The CPU the timings were measured on: model, cores, and whether our policy trains in bf16 there (its
+    ``use_amp=auto``: only where the CPU runs bf16 natively, several times faster than fp32)."""
+    from lerobot_lhi.policy.configuration_lhi import _fast_cpu_bf16
+
+    model = platform.processor() or platform.machine()
+    try:
+        model = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                     if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return f"{model}, {os.cpu_count()} CPUs, {platform.machine()}, bf16 training {'on' if _fast_cpu_bf16() else 'off'}"
 
 
 def peer_policy_args(peer: str, image_size: int) -> list[str]:
