@@ -156,7 +156,9 @@ def _size_verdict(sizes: dict) -> str:
             if by["proposed"]["n"] and by["baseline"]["n"]}
     if len(gaps) < 2:
         return "Not measured here."
-    text = "CNN² minus the baseline CNN: " + ", ".join(f"{s}²: {g:+.1f} points" for s, g in gaps.items()) + ". "
+    text = "; ".join(f"{NAMES[v]}: " + " → ".join(f"{by[v]['pct']:.0f} %" for by in sizes.values()) for v in SIZE_MODELS)
+    text += f" (at {' → '.join(f'{s}²' for s in sizes)}). "
+    text += "CNN² minus the baseline CNN: " + ", ".join(f"{s}²: {g:+.1f} points" for s, g in gaps.items()) + ". "
     ordered = [gaps[s] for s in sorted(gaps)]
     if all(b > a for a, b in zip(ordered, ordered[1:])):
         return text + "The gap grows with the image size at every step, as 'parallax needs resolution' predicts."

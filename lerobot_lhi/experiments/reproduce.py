@@ -94,7 +94,7 @@ PRESETS: dict[str, Preset] = {
     "micro": Preset(manual_episodes=4, lhi_episodes=4, image_size=48, stage1_steps=4, stage2_steps=4,
                     eval_episodes=1, val_episodes=1, batch_size=4, peer_batch_size=4, thresholds=(0.5, 0.7),
                     peers=("act",), checkpoints=2, videos=1, eval_batch_size=1, eval_episode_length=40),
-    # the lab's Tables 1-3 at the paper's 128² per eye and its 36 evaluations per condition, ~30-37 min on a 2-core CPU
+    # the lab's Tables 1-3 at the paper's 128² per eye and its 36 evaluations per condition, 36-40 min on a 2-core CPU
     # machine; what it trades for its time: few demonstrations, ~2.5 epochs per model, no room (Table 4), no
     # parallax ablation and no LeRobot peers (they do not fit the budget rule in this time): quick-peers, standard
     "quick": Preset(manual_episodes=120, lhi_episodes=40, image_size=128, stage1_steps=300, stage2_steps=300,
@@ -106,7 +106,8 @@ PRESETS: dict[str, Preset] = {
     "quick-peers": Preset(manual_episodes=120, lhi_episodes=40, image_size=128, stage1_steps=300, stage2_steps=300,
                           eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), conditions=("lab",),
                           sizes=(64, 96)),
-    # the fair comparison with LeRobot's ACT and Diffusion (same samples seen), ~2 h on a 2-core CPU machine
+    # the fair comparison with LeRobot's ACT and Diffusion (same samples seen) at 2.7x quick's budget, lab and room:
+    # ~9 h on a 2-core CPU (estimated from measured step costs: ACT 4.7 s per 16 samples at 128² in fp32)
     "standard": Preset(manual_episodes=240, lhi_episodes=80, image_size=128, stage1_steps=800, stage2_steps=500,
                        eval_episodes=36, val_episodes=20, sizes=(64, 96)),
     # the paper's scale (§4.2-4.6: 600 manual + 300 LHI insertions, 36 trials per condition, 50 epochs), for a GPU
@@ -186,9 +187,9 @@ class Evaluation:
 
 @dataclass
 class ReproduceConfig:
-    # micro (the test suite's end-to-end run, ~3 min) | quick (~30-37 min on 2 CPU cores, 128² per eye, no peers) |
+    # micro (the test suite's end-to-end run, ~3 min) | quick (36-40 min on 2 CPU cores, 128² per eye, no peers) |
     # quick-peers (quick + the parallax ablation + LeRobot's ACT, Diffusion, ACT + interventions, same budget) |
-    # standard (~2 h on 2 CPU cores: + LeRobot ACT and Diffusion at the same training budget) | paper (the paper's
+    # standard (~9 h on 2 CPU cores: lab + room, LeRobot ACT and Diffusion at the same training budget) | paper (the paper's
     # scale: 600 + 300 demonstrations, 50 epochs; for a GPU, --device=cuda)
     preset: str = "quick"
     # where every dataset, checkpoint, log, evaluation and results.md go; rerunning with the same folder resumes
