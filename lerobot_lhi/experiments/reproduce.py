@@ -107,7 +107,8 @@ PRESETS: dict[str, Preset] = {
                           eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), conditions=("lab",),
                           sizes=(64, 96)),
     # the fair comparison with LeRobot's ACT and Diffusion (same samples seen) at 2.7x quick's budget, lab and room:
-    # ~9 h on a 2-core CPU (estimated from measured step costs: ACT 4.7 s per 16 samples at 128² in fp32)
+    # ~15 h on a 2-core CPU without native bf16 (estimated from measured step costs: ACT 8.6 s per 16 samples at
+    # 128² in fp32, ~11 h of it the three peers)
     "standard": Preset(manual_episodes=240, lhi_episodes=80, image_size=128, stage1_steps=800, stage2_steps=500,
                        eval_episodes=36, val_episodes=20, sizes=(64, 96)),
     # the paper's scale (§4.2-4.6: 600 manual + 300 LHI insertions, 36 trials per condition, 50 epochs), for a GPU
@@ -189,7 +190,7 @@ class Evaluation:
 class ReproduceConfig:
     # micro (the test suite's end-to-end run, ~3 min) | quick (36-40 min on 2 CPU cores, 128² per eye, no peers) |
     # quick-peers (quick + the parallax ablation + LeRobot's ACT, Diffusion, ACT + interventions, same budget) |
-    # standard (~9 h on 2 CPU cores: lab + room, LeRobot ACT and Diffusion at the same training budget) | paper (the paper's
+    # standard (~15 h on 2 CPU cores: lab + room, LeRobot ACT and Diffusion at the same training budget) | paper (the paper's
     # scale: 600 + 300 demonstrations, 50 epochs; for a GPU, --device=cuda)
     preset: str = "quick"
     # where every dataset, checkpoint, log, evaluation and results.md go; rerunning with the same folder resumes
