@@ -139,7 +139,7 @@ def test_size_curve_table_verdict_and_plot(tmp_path):
     res = [_run("baseline", "curtain", 6, 10), _run("proposed", "curtain", 9, 10),  # the run's own 128²
            _run("baseline_64px", "curtain", 8, 10), _run("proposed_64px", "curtain", 7, 10),
            _run("baseline_96px", "curtain", 7, 10), _run("proposed_96px", "curtain", 8, 10, failure="wire_bent")]
-    t = build_tables(res, image_size=128)
+    t = build_tables(res, image_size=128, sizes=(64, 96))
     assert list(t["sizes"]) == [64, 96, 128]
     assert [(t["sizes"][s]["baseline"]["k"], t["sizes"][s]["proposed"]["k"]) for s in (64, 96, 128)] == [
         (8, 7), (7, 8), (6, 9)]
@@ -150,7 +150,7 @@ def test_size_curve_table_verdict_and_plot(tmp_path):
     assert plot_sizes(t["sizes"], tmp_path / "size.png").stat().st_size > 1000
     # a gap that shrinks is said plainly; no size results: no section, no plot
     res[-1] = _run("proposed_96px", "curtain", 5, 10)
-    assert "does NOT grow" in build_tables(res, image_size=128)["verdicts"]["sizes"]
-    none = build_tables(res[:2], image_size=128)
+    assert "does NOT grow" in build_tables(res, image_size=128, sizes=(64, 96))["verdicts"]["sizes"]
+    none = build_tables(res[:2], image_size=128, sizes=(64, 96))
     assert none["sizes"] == {} and "image size" not in render_markdown(none)
     assert plot_sizes({}, tmp_path / "none.png") is None and not (tmp_path / "none.png").exists()

@@ -139,16 +139,14 @@ def _verdict(ours_hi: dict, ours_lo: dict, hi_name: str, lo_name: str) -> str:
 SIZE_MODELS = ("baseline", "proposed")  # the size curve: Table 1's two models at other per-eye sizes
 
 
+def sized(name: str, image_size: int) -> str:
+    """The run, table and dataset name of ``name`` at another per-eye size: ``baseline_64px``, ``manual_lab_64px``."""
+    return f"{name}_{image_size}px"
+
+
 def sized_variant(variant: str, size: int, image_size: int | None) -> str:
-    """The result name of ``variant`` at ``size`` per eye: itself at the run's own image size, else ``<v>_<size>px``."""
-    return variant if size == image_size else f"{variant}_{size}px"
-
-
-def size_sizes(results: list[EvalResult], image_size: int | None) -> list[int]:
-    """The per-eye sizes the size curve has results for (``baseline_64px`` ...), plus the run's own image size."""
-    found = {int(r.variant.rsplit("_", 1)[1][:-2]) for r in results if not r.validation
-             and r.variant.rsplit("_", 1)[0] in SIZE_MODELS and r.variant.endswith("px")}
-    return sorted(found | ({image_size} if found and image_size else set()))
+    """The result name of ``variant`` at ``size`` per eye: itself at the run's own image size, else ``sized``."""
+    return variant if size == image_size else sized(variant, size)
 
 
 def _size_verdict(sizes: dict) -> str:
@@ -166,9 +164,9 @@ def _size_verdict(sizes: dict) -> str:
 
 
 def build_tables(results: list[EvalResult], classifier: dict[str, dict] | None = None,
-                 peers: tuple[str, ...] = (), image_size: int | None = None) -> dict:
-    """All four tables (ours beside the paper's), the peers' rows, the size curve (``image_size``: the per-eye size of
-    the unsuffixed runs) and per-run breakdowns, as plain data."""
+                 peers: tuple[str, ...] = (), image_size: int | None = None, sizes: tuple[int, ...] = ()) -> dict:
+    """All four tables (ours beside the paper's), the peers' rows, the size curve (``sizes``: its other per-eye sizes,
+    ``image_size``: the per-eye size of the unsuffixed runs) and per-run breakdowns, as plain data."""
     classifier = classifier or {}
 
     def row(variant: str, lighting: str, best: bool = False) -> dict:
@@ -203,8 +201,10 @@ def build_tables(results: list[EvalResult], classifier: dict[str, dict] | None =
         return rate(k, n)
 
     t4_pooled = {v: pooled(v) for v in PAPER["table4"]}
-    sizes = {size: {v: row(sized_variant(v, size, image_size), "curtain") for v in SIZE_MODELS}
-             for size in size_sizes(results, image_size)}
+    names = {r.variant for r in results if not r.validation}
+    measured = [s for s in sizes if any(sized(v, s) in names for v in SIZE_MODELS)]
+    curve = {size: {v: row(sized_variant(v, size, image_size), "curtain") for v in SIZE_MODELS}
+             for size in sorted({*measured, *([image_size] if measured and image_size else [])})}
     acc = {v: t2[v]["ours"].get("accuracy_pct") for v in t2}
     verdicts = {
         "table1": _verdict(t1["proposed"]["ours"], t1["baseline"]["ours"], "CNN²", "the baseline CNN") + (
@@ -223,10 +223,10 @@ def build_tables(results: list[EvalResult], classifier: dict[str, dict] | None =
             _verdict(t4_pooled["proposed+ref"], t4_pooled["proposed"], "no-wire images", "without them"),
             _verdict(t4_pooled["proposed+ref+sub"], t4_pooled["proposed+ref"], "with sub-modules", "without them"),
         ]),
-        "sizes": _size_verdict(sizes),
+        "sizes": _size_verdict(curve),
     }
     return {"table1": t1, "table2": t2, "table3": t3, "threshold_sweep": sweep, "table4": t4, "table4_pooled": t4_pooled,
-            "peers": peer_rows, "sizes": sizes, "verdicts": verdicts}
+            "peers": peer_rows, "sizes": curve, "verdicts": verdicts}
 
 
 def render_markdown(tables: dict, header: str = "") -> str:
@@ -336,13 +336,26 @@ def curves_markdown(curves: dict[str, dict]) -> list[str]:
     return L + [""]
 
 
-def plot_curves(curves: dict[str, dict], path: Path) -> Path:
-    """``curves.png``: each model's validation loss / its first, against samples seen (see CURVES_CAPTION)."""
+def _pyplot():
+    """matplotlib's pyplot on the file-only Agg backend (no display needed)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def _save(plt, fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_curves(curves: dict[str, dict], path: Path) -> Path:
+    """``curves.png``: each model's validation loss / its first, against samples seen (see CURVES_CAPTION)."""
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 4))
     for run, c in curves.items():
         rel = [v / c["val_loss"][0] if c["val_loss"][0] else float("nan") for v in c["val_loss"]]
@@ -353,10 +366,7 @@ def plot_curves(curves: dict[str, dict], path: Path) -> Path:
     ax.set_ylabel("validation loss / loss at the first checkpoint")
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return _save(plt, fig, path)
 
 
 def _breakdown_rows(tables: dict):
@@ -379,11 +389,7 @@ def write_results(tables: dict, results: list[EvalResult], out_dir: Path, header
 
 def plot_success(tables: dict, path: Path) -> Path:
     """A bar chart of every success rate in the tables, ours beside the paper's, with Wilson error bars."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     bars = [(f"T1 {v}", r["ours"], r["paper"]) for v, r in tables["table1"].items()]
     bars += [(f"T3 {v}", r["ours"], r["paper"]) for v, r in tables["table3"].items()]
     bars += [(f"T4 {v} {light}", r["ours"], r["paper"]) for v, by in tables["table4"].items() for light, r in by.items()]
@@ -398,21 +404,14 @@ def plot_success(tables: dict, path: Path) -> Path:
     ax.set_ylabel("success %")
     ax.set_ylim(0, 105)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return _save(plt, fig, path)
 
 
 def plot_sizes(sizes: dict, path: Path) -> Path | None:
     """Success against per-eye image size for the baseline CNN and CNN², with Wilson intervals; None without data."""
     if not sizes:
         return None
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5, 3.6))
     xs = list(sizes)
     for i, v in enumerate(SIZE_MODELS):
@@ -425,20 +424,13 @@ def plot_sizes(sizes: dict, path: Path) -> Path | None:
     ax.set_ylabel("success % (95 % Wilson CI)")
     ax.set_ylim(0, 105)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return _save(plt, fig, path)
 
 
 def plot_fig13(labels: list[float], probabilities: dict[str, list[float]], path: Path,
                episode_starts: list[int] | None = None) -> Path:
     """The paper's Fig. 13: each classifier's recovery probability vs the ground-truth label over consecutive test frames."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=(10, 3.2))
     xs = list(range(len(labels)))
     ax.plot(xs, labels, color="black", lw=1.2, label="ground truth (1 = recovery)")
@@ -453,7 +445,4 @@ def plot_fig13(labels: list[float], probabilities: dict[str, list[float]], path:
     ax.set_ylabel("recovery probability")
     ax.set_ylim(-0.05, 1.05)
     ax.legend(fontsize=7, loc="upper right")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return _save(plt, fig, path)

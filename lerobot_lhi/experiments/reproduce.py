@@ -34,6 +34,7 @@ from lerobot_lhi.contract import CONDITION_NAMES
 from lerobot_lhi.errors import UserError, check_device, in_range, one_of, run_main
 from lerobot_lhi.experiments import report
 from lerobot_lhi.experiments.intervention_set import build_hg_set
+from lerobot_lhi.experiments.report import sized
 
 log = logging.getLogger(__name__)
 
@@ -162,11 +163,6 @@ STAGE2 = (
 )
 WEAK = {c: Variant("weak", "cnn2", condition=c) for c in CONDITIONS}
 SIZE_CURVE = STAGE1[:2]  # the baseline CNN and CNN² in the lab: does parallax need resolution?
-
-
-def sized(name: str, image_size: int) -> str:
-    """The run, table and dataset name of ``name`` at another per-eye size: ``baseline_64px``, ``manual_lab_64px``."""
-    return f"{name}_{image_size}px"
 
 
 @dataclass(frozen=True)
@@ -309,6 +305,11 @@ class Pipeline:
             with self._scoring:  # one at a time: scoring seeds torch's global generator (Diffusion's noise draws)
                 select_best(out, self.dataset(dataset), f"local/lhi_{dataset}", val_episodes, device=self.cfg.device)
 
+    def manual_seed(self, condition: str) -> int:
+        """Recording seed of a condition's first manual episode: the room's demonstrations are other episodes than
+        the lab's; the size curve records the lab's again."""
+        return self.cfg.seed + 10_000 * CONDITIONS.index(condition)
+
     def stage1_variants(self) -> tuple[Variant, ...]:
         return STAGE1 + ((ABLATION,) if self.p.ablation else ())
 
@@ -318,10 +319,10 @@ class Pipeline:
         l_train, l_val, l_test = self.split(p.lhi_episodes, 0.1, 0.1)
         stage1 = lambda v: ["--policy.type=lhi", "--policy.stage=insertion", *v.policy_args()]  # noqa: E731
         steps: list[tuple[str, Callable]] = []
-        for i, cond in enumerate(CONDITIONS):
+        for cond in CONDITIONS:
             if cond not in p.conditions:
                 continue
-            seed = cfg.seed + 10_000 * i  # the room's demonstrations are other episodes than the lab's
+            seed = self.manual_seed(cond)
             steps.append((f"record_manual_{cond}",
                           lambda c=cond, s=seed: self.record("manual", c, p.manual_episodes, s)))
             for v in (v for v in self.stage1_variants() if v.condition == cond):
@@ -355,7 +356,7 @@ class Pipeline:
         for size in p.sizes:  # the same episodes at another image size: the lab's manual seeds again
             data = sized("manual_lab", size)
             steps.append((f"record_{data}", lambda s=size: self.record(
-                "manual", "lab", p.manual_episodes, cfg.seed + 10_000 * CONDITIONS.index("lab"), image_size=s)))
+                "manual", "lab", p.manual_episodes, self.manual_seed("lab"), image_size=s)))
             for v in (replace(v, image_size=size) for v in SIZE_CURVE):
                 steps.append((f"train_{v.run}", lambda v=v, d=data: self.train(
                     v.run, d, m_train, p.stage1_steps, stage1(v), m_val)))
@@ -497,7 +498,7 @@ class Pipeline:
         clf_path = self.out / "classifier.json"
         clf = json.loads(clf_path.read_text()) if clf_path.exists() else {}
         tables = report.build_tables(results, clf.get("accuracy"), peers=(*self.p.peers, *self.hg_peers()),
-                                     image_size=self.p.image_size)
+                                     image_size=self.p.image_size, sizes=self.p.sizes)
         tables["curves"] = report.validation_curves(self.out / "train")
         header = (f"# lerobot-lhi reproduction — preset `{self.cfg.preset}`\n\n"
                   f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC on {platform.node()} ({machine()}, "
