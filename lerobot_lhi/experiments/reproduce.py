@@ -198,7 +198,8 @@ class ReproduceConfig:
     # dataloader workers for lerobot-train (0 = main process; fastest on 2 cores with image storage)
     num_workers: int = 0
     # independent training runs at once (the stage-1 models, the stage-2 models, the peers), each with
-    # cores / parallel_runs torch threads: on a 2-core CPU two one-thread runs finish ~1.6x sooner than one after another
+    # cores / parallel_runs torch threads: on a 2-core CPU with native bf16 two one-thread runs finished ~1.6x sooner
+    # than one after another; on a 2-core AVX2-only EPYC (fp32) about as soon
     parallel_runs: int = 2
     # comma-separated: run only the steps whose names contain one of these, then the report (which leaves out what
     # has not run); e.g. after a quick run, `--preset=quick-peers --only=hg,px` into a copy of its folder adds the
