@@ -92,3 +92,49 @@ def test_a_finished_pipeline_is_not_redone(micro_run):
     after = {p.name: p.stat().st_mtime_ns for p in (micro_run.out / "done").iterdir() if p.name != "report"}
     assert before == after
     assert (micro_run.out / "results.md").stat().st_mtime_ns > max(before.values())  # only the report is rebuilt
+
+
+def _weights(ckpt: Path) -> dict:
+    from safetensors.torch import load_file
+
+    return load_file(ckpt / "pretrained_model" / "model.safetensors")
+
+
+def test_a_run_kept_on_the_way_is_the_run_it_would_have_been(micro_run):
+    """The weak model is the CNN² run's weights after one epoch, kept on the way: the run stops there and resumes.
+    Both must be the runs they would have been on their own (LeRobot's resume is sample-exact, our learning rate
+    constant), and the resumed run keeps exactly the unbroken run's checkpoints."""
+    import torch
+
+    pipe, p = micro_run, micro_run.p
+    m_train, m_val, _ = pipe.split(p.manual_episodes, 0.1)
+    policy = ["--policy.type=lhi", "--policy.stage=insertion", "--policy.extractor=cnn2"]
+    steps, at = 6, 2  # save_freq 6 // 2 checkpoints = 3: step 2 is not one of the unbroken run's checkpoints
+    pipe.train("k_main", "manual_lab", m_train, steps, policy, m_val, branch=("k_kept", lambda: at))
+    pipe.train("k_unbroken", "manual_lab", m_train, steps, policy, m_val)
+    pipe.train("k_alone", "manual_lab", m_train, at, policy)
+    train = pipe.out / "train"
+    names = lambda run: sorted(c.name for c in (train / run / "checkpoints").iterdir())  # noqa: E731
+    assert names("k_main") == names("k_unbroken") == ["000003", "000006", "last"]
+    assert names("k_kept") == ["000002", "last"] and pipe.checkpoint("k_kept").resolve().parent.name == "000002"
+    for a, b in ((train / "k_main/checkpoints/000006", train / "k_unbroken/checkpoints/000006"),
+                 (train / "k_kept/checkpoints/000002", train / "k_alone/checkpoints/000002")):
+        wa, wb = _weights(a), _weights(b)
+        assert wa.keys() == wb.keys()
+        for k in wa:
+            torch.testing.assert_close(wa[k], wb[k], rtol=1e-5, atol=1e-6, msg=k)
+    # the kept run's log is its own; the resumed run selected its checkpoint among the unbroken run's
+    assert (pipe.out / "logs" / f"train_k_main_to_{at}.log").exists()
+    sel = json.loads((train / "k_main" / "selected.json").read_text())
+    assert [Path(s["checkpoint"]).parent.name for s in sel["scores"]] == ["000003", "000006"]
+
+
+def test_the_weak_model_is_the_cnn2_runs_first_epoch(micro_run):
+    """micro's epoch is longer than its whole stage-1 run, so its weak model trains as a run of its own for one epoch;
+    either way record_lhi reads ``train/weak``."""
+    pipe = micro_run
+    m_train, _, _ = pipe.split(pipe.p.manual_episodes, 0.1)
+    epoch = pipe._epoch_steps("manual_lab", m_train)
+    step = json.loads((pipe.checkpoint("weak").parent / "training_state" / "training_step.json").read_text())["step"]
+    assert step == epoch
+    assert f"--policy.path={pipe.checkpoint('weak')}" in (pipe.out / "logs" / "record_lhi_lab.log").read_text()

@@ -41,9 +41,11 @@ def test_every_table_cell_is_evaluated_and_steps_are_unique(tmp_path, preset):
     names = [n for n, _ in pipe.steps()]
     assert len(names) == len(set(names))
     # data flows one way: every training step comes after the recording it reads; the room records its own sets
+    # the weak model is the CNN² stage-1 run's first epoch (kept by that run's step, no training step of its own)
     for cond in ("lab", "room"):
-        assert names.index(f"record_manual_{cond}") < names.index(f"train_{'weak' if cond == 'lab' else 'room_weak'}")
-        assert names.index(f"train_{'weak' if cond == 'lab' else 'room_weak'}") < names.index(f"record_lhi_{cond}")
+        cnn2 = f"train_{'proposed' if cond == 'lab' else 'room_proposed'}"
+        assert names.index(f"record_manual_{cond}") < names.index(cnn2) < names.index(f"record_lhi_{cond}")
+    assert not [n for n in names if "weak" in n]
     assert names.index("record_lhi_lab") < names.index("train_proposed+sub")
     assert names.index("record_lhi_room") < names.index("train_room_proposed+ref+sub")
     # a selected-threshold evaluation comes after its whole validation sweep
@@ -116,7 +118,15 @@ def test_one_budget_and_one_checkpoint_rule_for_every_manual_set_model(tmp_path,
     p = PRESETS[preset]
     pipe = Pipeline(ReproduceConfig(preset=preset, output_dir=tmp_path))
     cmds, selected = {}, {}
-    monkeypatch.setattr(pipe, "_run", lambda step, cmd: cmds.__setitem__(step, cmd))
+
+    def fake_run(step, cmd):  # record the command; leave the checkpoint a real run would leave at its last step
+        cmds[step] = cmd
+        f = _flags(cmd)
+        if "output_dir" in f:
+            (Path(f["output_dir"]) / "checkpoints" / f"{int(f['steps']):06d}" / "pretrained_model").mkdir(parents=True)
+
+    monkeypatch.setattr(pipe, "_run", fake_run)
+    monkeypatch.setattr(pipe, "_epoch_steps", lambda dataset, episodes: 1)  # the weak model: CNN²'s step 1, kept
     monkeypatch.setattr(validate, "select_best",
                         lambda run_dir, root, repo, episodes, **kw: selected.__setitem__(Path(run_dir).name, episodes))
     m_train, m_val, _ = pipe.split(p.manual_episodes, 0.1)
@@ -132,13 +142,18 @@ def test_one_budget_and_one_checkpoint_rule_for_every_manual_set_model(tmp_path,
             fn()
     ours, n_checkpoints = p.stage1_steps * p.batch_size, set()
     for run in runs:
-        f = _flags(cmds[f"train_{run}"])
-        steps, batch, freq = int(f["steps"]), int(f["batch_size"]), int(f["save_freq"])
+        f = _flags(cmds.get(f"train_{run}_to_1", cmds[f"train_{run}"]))
+        steps, batch, freq = int(_flags(cmds[f"train_{run}"])["steps"]), int(f["batch_size"]), int(f["save_freq"])
         assert ours <= steps * batch < ours + batch, run
         n_checkpoints.add(len([s for s in range(1, steps + 1) if s % freq == 0 or s == steps]))
         train = json.loads(f["dataset.episodes"])
         assert selected[run] and not set(selected[run]) & set(train), run  # selected on held-out episodes
     assert len(n_checkpoints) == 1
+    for cond in p.conditions:  # the CNN² run stops after its first epoch, resumes to the same budget, leaves the weak model
+        run = "proposed" if cond == "lab" else "room_proposed"
+        resume = _flags(cmds[f"train_{run}"])
+        assert resume["resume"] == "true" and resume["config_path"].startswith(str(tmp_path / "train" / run / "checkpoints" / "000001"))
+        assert pipe.checkpoint("weak" if cond == "lab" else "room_weak").resolve().parent.name == "000001"
     for hg in pipe.hg_peers():
         assert json.loads(_flags(cmds[f"train_{hg}"])["dataset.episodes"]) == m_train + [n]
         assert selected[hg] == m_val + [n + 1]  # the LHI test episode's segment (n + 2) is never read

@@ -1,7 +1,8 @@
 """`lerobot-lhi reproduce`: the paper's Section 4 in the bundled sim, with LeRobot's own commands.
 
 Per condition (the lab of §4.3-4.5 for Tables 1-3, the room of §4.6 for Table 4): record the manual set → stage 1
-(lab: baseline CNN, CNN², CNN² fed one eye; room: CNN², CNN² + no-wire images) → weak model (one epoch) → LHI set →
+(lab: baseline CNN, CNN², CNN² fed one eye; room: CNN², CNN² + no-wire images; the weak model is the CNN² run after
+one epoch) → LHI set →
 stage 2 (lab: one-frame vs LSTM classifier; room: LSTM10 + no-wire). Then LeRobot ACT and Diffusion on the lab's
 manual set under the same budget (standard / paper presets), and ACT again on the manual set plus the LHI set's
 intervention frames (LeRobot's own HG-DAgger route, ``intervention_set``); thresholds chosen on validation seeds,
@@ -95,7 +96,7 @@ PRESETS: dict[str, Preset] = {
     "micro": Preset(manual_episodes=4, lhi_episodes=4, image_size=48, stage1_steps=4, stage2_steps=4,
                     eval_episodes=1, val_episodes=1, batch_size=4, peer_batch_size=4, thresholds=(0.5, 0.7),
                     peers=("act",), checkpoints=2, videos=1, eval_batch_size=1, eval_episode_length=40),
-    # the lab's Tables 1-3 at the paper's 128² per eye and its 36 evaluations per condition, 36-40 min on a 2-core CPU
+    # the lab's Tables 1-3 at the paper's 128² per eye and its 36 evaluations per condition, ~38 min on a 2-core CPU
     # machine; what it trades for its time: few demonstrations, ~2.5 epochs per model, no room (Table 4), no
     # parallax ablation and no LeRobot peers (they do not fit the budget rule in this time): quick-peers, standard
     "quick": Preset(manual_episodes=120, lhi_episodes=40, image_size=128, stage1_steps=300, stage2_steps=300,
@@ -162,6 +163,7 @@ STAGE2 = (
             base="room_proposed+ref", condition="room"),
 )
 WEAK = {c: Variant("weak", "cnn2", condition=c) for c in CONDITIONS}
+WEAK_FROM = {c: Variant("proposed", "cnn2", condition=c) for c in CONDITIONS}  # the stage-1 run that yields it
 SIZE_CURVE = STAGE1[:2]  # the baseline CNN and CNN² in the lab: does parallax need resolution?
 
 
@@ -184,7 +186,7 @@ class Evaluation:
 
 @dataclass
 class ReproduceConfig:
-    # micro (the test suite's end-to-end run, ~3 min) | quick (36-40 min on 2 CPU cores, 128² per eye, no peers) |
+    # micro (the test suite's end-to-end run, ~3 min) | quick (~38 min on 2 CPU cores, 128² per eye, no peers) |
     # quick-peers (quick + the parallax ablation + LeRobot's ACT, Diffusion, ACT + interventions, same budget) |
     # standard (~15 h on 2 CPU cores: lab + room, LeRobot ACT and Diffusion at the same training budget) | paper (the paper's
     # scale: 600 + 300 demonstrations, 50 epochs; for a GPU, --device=cuda)
@@ -285,11 +287,23 @@ class Pipeline:
         self._run(f"record_{name}", cmd)
 
     def train(self, run: str, dataset: str, episodes: list[int], steps: int, policy: list[str],
-              val_episodes: list[int] | None = None, batch_size: int | None = None) -> None:
-        """One lerobot-train run; with ``val_episodes``, the checkpoint with the smallest validation loss is kept."""
+              val_episodes: list[int] | None = None, batch_size: int | None = None,
+              branch: tuple[str, Callable[[], int]] | None = None) -> None:
+        """One lerobot-train run; with ``val_episodes``, the checkpoint with the smallest validation loss is kept.
+
+        ``branch=(name, at)``: the run's weights after ``at()`` steps (read when the step runs) are also kept as the
+        training run ``name``: the run stops there, resumes to ``steps``, and that checkpoint moves to
+        ``train/<name>``. LeRobot's resume is sample-exact (the data order is a function of seed and epoch, the
+        optimizer and RNG states are restored) and our learning rate is constant, so both are the runs they would
+        have been on their own (tested) and the run keeps the checkpoints of an unbroken one. With ``at() >= steps``
+        ``name`` trains as a run of its own."""
         out = self.out / "train" / run
         if out.exists():
             shutil.rmtree(out)  # an interrupted run: lerobot-train refuses an existing output_dir without --resume
+        at = branch[1]() if branch else None
+        if branch and at >= steps:
+            self.train(branch[0], dataset, episodes, at, policy, batch_size=batch_size)
+            branch = None
         save_freq = max(1, steps // max(1, self.p.checkpoints))
         cmd = [str(self.bin / "lerobot-train"), *policy,
                f"--dataset.repo_id=local/lhi_{dataset}", f"--dataset.root={self.dataset(dataset)}",
@@ -299,7 +313,22 @@ class Pipeline:
                f"--save_freq={save_freq}", f"--log_freq={max(1, steps // 10)}", f"--num_workers={self.cfg.num_workers}",
                f"--seed={self.cfg.seed}", f"--policy.device={self.cfg.device}", "--policy.push_to_hub=false",
                "--wandb.enable=false"]
-        self._run(f"train_{run}", cmd)
+        if branch:
+            name, kept = branch[0], out / "checkpoints" / f"{at:06d}"
+            self._run(f"train_{run}_to_{at}", [c if not c.startswith("--steps=") else f"--steps={at}" for c in cmd])
+            self._run(f"train_{run}", [str(self.bin / "lerobot-train"), "--resume=true", f"--steps={steps}",
+                                       f"--config_path={kept / 'pretrained_model' / 'train_config.json'}"])
+            dest = self.out / "train" / name / "checkpoints"
+            if dest.parent.exists():
+                shutil.rmtree(dest.parent)
+            dest.mkdir(parents=True)
+            if at % save_freq:  # not one of the unbroken run's checkpoints: it leaves this run
+                shutil.move(kept, dest / kept.name)
+            else:
+                shutil.copytree(kept, dest / kept.name)
+            (dest / "last").symlink_to(kept.name)
+        else:
+            self._run(f"train_{run}", cmd)
         if val_episodes:
             from lerobot_lhi.policy.validate import select_best
 
@@ -326,14 +355,15 @@ class Pipeline:
             seed = self.manual_seed(cond)
             steps.append((f"record_manual_{cond}",
                           lambda c=cond, s=seed: self.record("manual", c, p.manual_episodes, s)))
-            for v in (v for v in self.stage1_variants() if v.condition == cond):
-                steps.append((f"train_{v.run}", lambda v=v, c=cond: self.train(
-                    v.run, f"manual_{c}", m_train, p.stage1_steps, stage1(v), m_val)))
-                self.groups[f"train_{v.run}"] = f"stage1_{cond}"  # each reads only the manual set
-            # the weak model: the extractor and insertion module after one epoch on the manual set (§3.4)
+            # the weak model: the extractor and insertion module after one epoch on the manual set (§3.4), i.e. the
+            # CNN² run's weights after its first epoch (kept on the way, see `train`)
             weak = WEAK[cond]
-            steps.append((f"train_{weak.run}", lambda w=weak, c=cond: self.train(
-                w.run, f"manual_{c}", m_train, self._epoch_steps(f"manual_{c}", m_train), stage1(w))))
+            epoch = lambda c=cond: self._epoch_steps(f"manual_{c}", m_train)  # noqa: E731
+            for v in (v for v in self.stage1_variants() if v.condition == cond):
+                branch = (weak.run, epoch) if v == WEAK_FROM[cond] else None
+                steps.append((f"train_{v.run}", lambda v=v, c=cond, b=branch: self.train(
+                    v.run, f"manual_{c}", m_train, p.stage1_steps, stage1(v), m_val, branch=b)))
+                self.groups[f"train_{v.run}"] = f"stage1_{cond}"  # each reads only the manual set
             steps.append((f"record_lhi_{cond}", lambda w=weak, c=cond, s=seed: self.record(
                 "lhi", c, p.lhi_episodes, s + 50_000, policy_path=self.checkpoint(w.run))))
             for v in (v for v in STAGE2 if v.condition == cond):
@@ -596,7 +626,7 @@ class Pipeline:
 def machine() -> str:
     """The CPU the timings were measured on: model, cores, and whether our policy trains in bf16 there (its
     ``use_amp=auto``: only where the CPU runs bf16 natively, several times faster than fp32)."""
-    from lerobot_lhi.policy.configuration_lhi import _fast_cpu_bf16
+    from lerobot_lhi.policy.configuration_lhi import fast_cpu_bf16
 
     model = platform.processor() or platform.machine()
     try:
@@ -604,7 +634,7 @@ def machine() -> str:
                      if line.startswith("model name"))
     except (OSError, StopIteration):
         pass
-    return f"{model}, {os.cpu_count()} CPUs, {platform.machine()}, bf16 training {'on' if _fast_cpu_bf16() else 'off'}"
+    return f"{model}, {os.cpu_count()} CPUs, {platform.machine()}, bf16 training {'on' if fast_cpu_bf16() else 'off'}"
 
 
 def peer_policy_args(peer: str, image_size: int) -> list[str]:

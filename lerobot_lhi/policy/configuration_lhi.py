@@ -35,14 +35,17 @@ LEFT_REF, RIGHT_REF = (IMAGE_PREFIX + c for c in REF_CAMERAS)
 STAGES = ("insertion", "recovery")
 
 
-def _fast_cpu_bf16() -> bool:
-    """True where oneDNN runs bf16 natively (AVX512-BF16 / AMX, e.g. this project's machines)."""
+def fast_cpu_bf16() -> bool:
+    """True where oneDNN runs bf16 natively (AVX512-BF16 / AMX); on an AVX2-only CPU bf16 is emulated, several times
+    slower than fp32 (measured ~6x for a CNN² training step)."""
     try:
         import torch
 
         return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
     except Exception:  # noqa: BLE001
         return False
+
+
 EXTRACTORS = ("cnn", "cnn2")
 CLASSIFIERS = ("frame", "lstm")
 
@@ -167,7 +170,7 @@ class LHIConfig(PreTrainedConfig):
     def __post_init__(self):
         self._use_amp_setting = self.use_amp
         if self.use_amp == "auto":
-            self.use_amp = _fast_cpu_bf16()
+            self.use_amp = fast_cpu_bf16()
         elif not isinstance(self.use_amp, bool):
             raise ValueError(f"use_amp must be true, false or 'auto', got {self.use_amp!r}")
         super().__post_init__()
