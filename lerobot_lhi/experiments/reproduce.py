@@ -163,7 +163,7 @@ STAGE2 = (
             base="room_proposed+ref", condition="room"),
 )
 WEAK = {c: Variant("weak", "cnn2", condition=c) for c in CONDITIONS}
-WEAK_FROM = {c: Variant("proposed", "cnn2", condition=c) for c in CONDITIONS}  # the stage-1 run that yields it
+WEAK_FROM = {v.condition: v for v in STAGE1 if v.name == "proposed"}  # the CNN² run whose first epoch it is
 SIZE_CURVE = STAGE1[:2]  # the baseline CNN and CNN² in the lab: does parallax need resolution?
 
 
