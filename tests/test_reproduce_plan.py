@@ -40,18 +40,40 @@ def test_every_table_cell_is_evaluated_and_steps_are_unique(tmp_path, preset):
         assert (peer, "lab", "curtain", None, False) in evals
     names = [n for n, _ in pipe.steps()]
     assert len(names) == len(set(names))
-    # data flows one way: every training step comes after the recording it reads; the room records its own sets
-    # the weak model is the CNN² stage-1 run's first epoch (kept by that run's step, no training step of its own)
+    # data flows one way: every step comes after the steps it reads, and waits for them (``needs``)
     for cond in ("lab", "room"):
-        cnn2 = f"train_{'proposed' if cond == 'lab' else 'room_proposed'}"
-        assert names.index(f"record_manual_{cond}") < names.index(cnn2) < names.index(f"record_lhi_{cond}")
-    assert not [n for n in names if "weak" in n]
-    assert names.index("record_lhi_lab") < names.index("train_proposed+sub")
-    assert names.index("record_lhi_room") < names.index("train_room_proposed+ref+sub")
+        cnn2, weak = ("train_proposed", "train_weak") if cond == "lab" else ("train_room_proposed", "train_room_weak")
+        manual, lhi = f"record_manual_{cond}", f"record_lhi_{cond}"
+        assert names.index(manual) < names.index(weak) < names.index(cnn2) < names.index(lhi)
+        assert manual in _reads(pipe, weak) and weak in _reads(pipe, cnn2)
+        # the LHI set is recorded by the CNN² run's first epoch while the rest of that run trains
+        assert weak in _reads(pipe, lhi) and cnn2 not in _reads(pipe, lhi)
+    assert {"record_lhi_lab", "train_proposed"} <= _reads(pipe, "train_proposed+sub")
+    assert {"record_lhi_lab", "train_baseline"} <= _reads(pipe, "train_baseline+sub")
+    assert {"record_lhi_room", "train_room_proposed+ref"} <= _reads(pipe, "train_room_proposed+ref+sub")
+    for ev in pipe.evaluations():
+        assert f"train_{ev.run}" in _reads(pipe, f"eval_{ev.key}")
+    assert set(names[:-1]) <= _reads(pipe, "report")
     # a selected-threshold evaluation comes after its whole validation sweep
     keys = [e.key for e in pipe.evaluations()]
     assert max(keys.index(f"val_proposed+sub_curtain_{t}") for t in PRESETS[preset].thresholds) < keys.index(
         "proposed+sub_curtain_selected")
+    for t in PRESETS[preset].thresholds:
+        assert f"eval_val_proposed+sub_curtain_{t}" in _reads(pipe, "eval_proposed+sub_curtain_selected")
+
+
+def _reads(pipe, step: str) -> set[str]:
+    """Every step ``step`` waits for, directly or not (a step without listed needs waits for all before it)."""
+    names = [n for n, _ in pipe.steps()]
+    seen, todo = set(), [step]
+    while todo:
+        n = todo.pop()
+        for m in pipe.needs.get(n, names[: names.index(n)]):
+            assert names.index(m) < names.index(n), f"{n} waits for {m}, which comes after it"
+            if m not in seen:
+                seen.add(m)
+                todo.append(m)
+    return seen
 
 
 @pytest.mark.parametrize("preset", list(PRESETS))
@@ -93,6 +115,7 @@ def test_the_hg_dagger_peer_trains_on_the_lhi_set_and_is_evaluated_on_the_same_s
     names = [n for n, _ in pipe.steps()]
     assert (names.index("record_lhi_lab") < names.index("build_hg_lab") < names.index("train_act+hg")
             < names.index("eval_act+hg_curtain_None"))
+    assert {"record_manual_lab", "record_lhi_lab"} <= _reads(pipe, "build_hg_lab") <= _reads(pipe, "train_act+hg")
     evals = {e.variant: e for e in pipe.evaluations() if not e.validation}
     # the same scene, lighting and seeds as the manual-only peer and our stage-1 models
     assert (evals["act+hg"].condition, evals["act+hg"].lighting) == (evals["act"].condition, evals["act"].lighting)
@@ -161,25 +184,21 @@ def test_one_budget_and_one_checkpoint_rule_for_every_manual_set_model(tmp_path,
 
 
 @pytest.mark.parametrize("preset", list(PRESETS))
-def test_steps_run_at_once_only_when_independent(tmp_path, preset):
-    """A batch of steps that run at once holds training runs of one kind only, never one that builds on another
-    of the batch, and every group's steps are consecutive (one batch each)."""
-    from lerobot_lhi.experiments.reproduce import STAGE2
-
+def test_steps_that_read_nothing_of_each_other_may_run_at_once(tmp_path, preset):
+    """The stage-1 runs, the LHI recording beside the rest of the CNN² run, the stage-2 runs and the evaluations of
+    different models: none waits for another; a stage-2 run and its own stage-1 run never run at once."""
     pipe = Pipeline(ReproduceConfig(preset=preset, output_dir=tmp_path))
-    batches = pipe.batches(pipe.steps())
-    groups = [pipe.groups.get(b[0][0]) for b in batches]
-    assert len([g for g in groups if g]) == len(set(g for g in groups if g)), "a group split in two"
-    bases = {f"train_{v.run}": f"train_{v.base}" for v in STAGE2}
-    for batch in batches:
-        names = [n for n, _ in batch]
-        if len(names) > 1:
-            assert all(n.startswith("train_") for n in names)
-            assert not any(bases.get(n) in names for n in names)
-    assert any(len(b) > 1 for b in batches)
+    independent = lambda a, b: a not in _reads(pipe, b) and b not in _reads(pipe, a)  # noqa: E731
+    assert independent("train_baseline", "train_proposed") and independent("train_baseline", "train_weak")
+    assert independent("record_lhi_lab", "train_proposed") and independent("record_lhi_lab", "train_baseline")
+    assert independent("train_baseline+sub", "train_proposed+sub")
+    assert not independent("train_baseline", "train_baseline+sub")
+    assert independent("eval_baseline_curtain_None", "train_proposed+sub")
+    t = PRESETS[preset].thresholds
+    assert independent(f"eval_val_baseline+sub_curtain_{t[0]}", f"eval_val_baseline+sub_curtain_{t[-1]}")
 
 
-def test_a_batch_runs_at_once_and_a_failure_waits_for_its_siblings(tmp_path):
+def test_steps_run_at_once_and_a_failure_waits_for_its_siblings(tmp_path):
     import threading
     import time
 
@@ -189,14 +208,14 @@ def test_a_batch_runs_at_once_and_a_failure_waits_for_its_siblings(tmp_path):
     def together(name, fail=False):
         def fn():
             seen.append((name, pipe._lane.threads))
-            barrier.wait()  # BrokenBarrierError unless both runs of the batch are running at the same time
+            barrier.wait()  # BrokenBarrierError unless both steps are running at the same time
             if fail:
                 raise RuntimeError(f"{name} failed")
             time.sleep(0.2)
         return fn
 
     pipe.steps = lambda: [("a", together("a")), ("b", together("b")), ("c", lambda: seen.append(("c", None)))]
-    pipe.groups = {"a": "g", "b": "g"}
+    pipe.needs = {"a": (), "b": ()}  # c lists none: it waits for both
     pipe.run()
     assert sorted(seen[:2]) == [("a", max(1, (os.cpu_count() or 1) // 2)), ("b", max(1, (os.cpu_count() or 1) // 2))]
     assert seen[2] == ("c", None) and all(pipe._done(n).exists() for n in "abc")
@@ -211,23 +230,36 @@ def test_a_batch_runs_at_once_and_a_failure_waits_for_its_siblings(tmp_path):
     assert pipe._done("b").exists() and not pipe._done("a").exists() and ("c", None) not in seen
 
 
+def test_a_step_starts_as_soon_as_what_it_reads_is_done(tmp_path):
+    """c reads a only: it starts while b (earlier in the plan, unrelated) still runs; d reads c and b."""
+    import threading
+
+    pipe = Pipeline(ReproduceConfig(preset="micro", output_dir=tmp_path, parallel_runs=2))
+    c_ran, order = threading.Event(), []
+
+    def b():
+        assert c_ran.wait(20), "c did not start while b was running"
+        order.append("b")
+
+    pipe.steps = lambda: [("a", lambda: order.append("a")), ("b", b), ("c", lambda: (order.append("c"), c_ran.set())),
+                          ("d", lambda: order.append("d"))]
+    pipe.needs = {"a": (), "b": (), "c": ("a",), "d": ("b", "c")}
+    pipe.run()
+    assert order.index("c") < order.index("b") < order.index("d") and order.index("a") < order.index("c")
+
+
 @pytest.mark.parametrize("preset", ["standard", "quick-peers"])
 def test_the_size_curve_rerenders_the_same_episodes_and_keeps_every_rule(tmp_path, preset, monkeypatch):
     """Each size of the curve: the lab's manual seeds recorded again at that size, the baseline CNN and CNN² trained
     on it with the stage-1 budget and validation split, and evaluated at that size on the evaluation seeds."""
-    import sys
-
-    import lerobot.scripts.lerobot_eval as lerobot_eval
-
     import lerobot_lhi.policy.validate as validate
 
     p = PRESETS[preset]
     assert p.sizes and p.image_size not in p.sizes
     pipe = Pipeline(ReproduceConfig(preset=preset, output_dir=tmp_path))
-    cmds, argvs = {}, {}
+    cmds = {}
     monkeypatch.setattr(pipe, "_run", lambda step, cmd: cmds.__setitem__(step, cmd))
     monkeypatch.setattr(validate, "select_best", lambda *a, **kw: None)
-    monkeypatch.setattr(lerobot_eval, "eval_main", lambda: argvs.__setitem__(_flags(sys.argv)["output_dir"], sys.argv))
     steps = dict(pipe.steps())
     steps["record_manual_lab"]()
     evals = {e.key: e for e in pipe.evaluations()}
@@ -245,7 +277,9 @@ def test_the_size_curve_rerenders_the_same_episodes_and_keeps_every_rule(tmp_pat
             assert int(f["steps"]) * int(f["batch_size"]) == p.stage1_steps * p.batch_size
             ev = evals[f"{model}_{size}px_curtain_None"]
             steps[f"eval_{ev.key}"]()
-            flags = _flags(argvs[str(tmp_path / "eval" / ev.key)])
+            assert Path(cmds[f"eval_{ev.key}"][0]).name == "lerobot-eval"
+            flags = _flags(cmds[f"eval_{ev.key}"])
+            assert flags["output_dir"] == str(tmp_path / "eval" / ev.key)
             assert flags["env.image_size"] == str(size) and flags["seed"] == str(100_000)
             assert flags["policy.path"].startswith(str(tmp_path / "train" / f"{model}_{size}px"))
 
@@ -260,5 +294,5 @@ def test_only_runs_the_named_steps_then_the_report(tmp_path):
     pipe.run()
     assert ran == ["build_hg_lab", "train_act+hg", "train_baseline_32px", "report"]
     assert set(json.loads((tmp_path / "timing.json").read_text())) == set(ran)
-    with pytest.raises(UserError, match="--only: got 'nothing'.*runs: record_manual_lab, train_baseline"):
+    with pytest.raises(UserError, match="--only: got 'nothing'.*runs: record_manual_lab, train_weak, train_baseline"):
         Pipeline(ReproduceConfig(preset="micro", output_dir=tmp_path, only="nothing")).run()

@@ -8,9 +8,10 @@ manual set under the same budget (standard / paper presets), and ACT again on th
 intervention frames (LeRobot's own HG-DAgger route, ``intervention_set``); thresholds chosen on validation seeds,
 and every variant evaluated on held-out seeds → Tables 1-4, Fig. 13, plots.
 
-Training runs `lerobot-train` as a command (one process per run, like a user would); evaluation calls
-`lerobot-eval`'s own entry point in this process (its start-up would otherwise dominate the quick preset).
-Every finished step leaves a marker under ``<output_dir>/done/``: rerunning the command skips it.
+Training runs `lerobot-train` and evaluation `lerobot-eval` as commands (one process per run, like a user would).
+Each step names the steps it reads (``Pipeline.needs``); up to ``--parallel_runs`` steps whose inputs are ready run
+at once, the earlier in the plan first. Every finished step leaves a marker under ``<output_dir>/done/``: rerunning
+the command skips it.
 """
 
 import json
@@ -23,7 +24,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from dataclasses import asdict, dataclass, replace
 from datetime import datetime, timezone
 from pathlib import Path
@@ -227,7 +228,8 @@ class Pipeline:
         for sub in ("data", "train", "eval", "logs", "done"):
             (self.out / sub).mkdir(parents=True, exist_ok=True)
         self.bin = Path(sys.executable).parent
-        self.groups: dict[str, str] = {}  # step -> its group of independent steps that may run at once (see run)
+        # step -> the steps whose outputs it reads; a step not named here reads everything before it (the report)
+        self.needs: dict[str, tuple[str, ...]] = {}
         self._lane = threading.local()  # the torch threads of the step this thread runs, inside a group
         self._scoring = threading.Lock()
 
@@ -292,48 +294,66 @@ class Pipeline:
         """One lerobot-train run; with ``val_episodes``, the checkpoint with the smallest validation loss is kept.
 
         ``branch=(name, at)``: the run's weights after ``at()`` steps (read when the step runs) are also kept as the
-        training run ``name``: the run stops there, resumes to ``steps``, and that checkpoint moves to
-        ``train/<name>``. LeRobot's resume is sample-exact (the data order is a function of seed and epoch, the
-        optimizer and RNG states are restored) and our learning rate is constant, so both are the runs they would
-        have been on their own (tested) and the run keeps the checkpoints of an unbroken one. With ``at() >= steps``
-        ``name`` trains as a run of its own."""
+        training run ``name`` (`train_branch`, run first if it has not): the run stops there, that checkpoint is
+        copied to ``train/<name>``, and the run resumes to ``steps``. LeRobot's resume is sample-exact (the data
+        order is a function of seed and epoch, the optimizer and RNG states are restored) and our learning rate is
+        constant, so both are the runs they would have been on their own (tested) and the run keeps the checkpoints
+        of an unbroken one. With ``at() >= steps`` ``name`` is a run of its own and this one trains unbroken."""
         out = self.out / "train" / run
-        if out.exists():
-            shutil.rmtree(out)  # an interrupted run: lerobot-train refuses an existing output_dir without --resume
         at = branch[1]() if branch else None
-        if branch and at >= steps:
-            self.train(branch[0], dataset, episodes, at, policy, batch_size=batch_size)
-            branch = None
-        save_freq = max(1, steps // max(1, self.p.checkpoints))
-        cmd = [str(self.bin / "lerobot-train"), *policy,
-               f"--dataset.repo_id=local/lhi_{dataset}", f"--dataset.root={self.dataset(dataset)}",
-               f"--dataset.episodes={json.dumps(episodes)}", "--dataset.video_backend=pyav",
-               "--dataset.use_imagenet_stats=false",
-               f"--output_dir={out}", f"--job_name={run}", f"--steps={steps}", f"--batch_size={batch_size or self.p.batch_size}",
-               f"--save_freq={save_freq}", f"--log_freq={max(1, steps // 10)}", f"--num_workers={self.cfg.num_workers}",
-               f"--seed={self.cfg.seed}", f"--policy.device={self.cfg.device}", "--policy.push_to_hub=false",
-               "--wandb.enable=false"]
-        if branch:
-            name, kept = branch[0], out / "checkpoints" / f"{at:06d}"
-            self._run(f"train_{run}_to_{at}", [c if not c.startswith("--steps=") else f"--steps={at}" for c in cmd])
+        if branch and at < steps:
+            kept = out / "checkpoints" / f"{at:06d}"
+            if not (kept / "pretrained_model" / "train_config.json").exists():
+                self.train_branch(run, dataset, episodes, steps, policy, branch, batch_size)
+            for later in (c for c in (out / "checkpoints").iterdir() if c.name.isdigit() and int(c.name) > at):
+                shutil.rmtree(later)  # an interrupted resume: LeRobot's resume starts from `kept` again
             self._run(f"train_{run}", [str(self.bin / "lerobot-train"), "--resume=true", f"--steps={steps}",
                                        f"--config_path={kept / 'pretrained_model' / 'train_config.json'}"])
-            dest = self.out / "train" / name / "checkpoints"
-            if dest.parent.exists():
-                shutil.rmtree(dest.parent)
-            dest.mkdir(parents=True)
-            if at % save_freq:  # not one of the unbroken run's checkpoints: it leaves this run
-                shutil.move(kept, dest / kept.name)
-            else:
-                shutil.copytree(kept, dest / kept.name)
-            (dest / "last").symlink_to(kept.name)
+            if at % self._save_freq(steps):  # not one of the unbroken run's checkpoints: only the kept copy stays
+                shutil.rmtree(kept)
         else:
-            self._run(f"train_{run}", cmd)
+            if out.exists():
+                shutil.rmtree(out)  # an interrupted run: lerobot-train refuses an existing output_dir without --resume
+            self._run(f"train_{run}", self._train_cmd(run, dataset, episodes, steps, steps, policy, batch_size))
         if val_episodes:
             from lerobot_lhi.policy.validate import select_best
 
             with self._scoring:  # one at a time: scoring seeds torch's global generator (Diffusion's noise draws)
                 select_best(out, self.dataset(dataset), f"local/lhi_{dataset}", val_episodes, device=self.cfg.device)
+
+    def train_branch(self, run: str, dataset: str, episodes: list[int], steps: int, policy: list[str],
+                     branch: tuple[str, Callable[[], int]], batch_size: int | None = None) -> None:
+        """The first ``at()`` steps of the run ``run`` (``train``'s ``branch``), kept as the run ``name``; with
+        ``at() >= steps``, ``name`` trains as a run of its own for ``at()`` steps."""
+        name, at = branch[0], branch[1]()
+        if at >= steps:
+            return self.train(name, dataset, episodes, at, policy, batch_size=batch_size)
+        out = self.out / "train" / run
+        if out.exists():
+            shutil.rmtree(out)
+        self._run(f"train_{run}_to_{at}", self._train_cmd(run, dataset, episodes, at, steps, policy, batch_size))
+        kept, dest = out / "checkpoints" / f"{at:06d}", self.out / "train" / name / "checkpoints"
+        if dest.parent.exists():
+            shutil.rmtree(dest.parent)
+        dest.mkdir(parents=True)
+        shutil.copytree(kept, dest / kept.name)
+        (dest / "last").symlink_to(kept.name)
+
+    def _save_freq(self, steps: int) -> int:
+        return max(1, steps // max(1, self.p.checkpoints))
+
+    def _train_cmd(self, run: str, dataset: str, episodes: list[int], stop: int, steps: int, policy: list[str],
+                   batch_size: int | None) -> list[str]:
+        """lerobot-train for a run of ``steps`` steps, stopped after ``stop``: checkpoint and log frequencies are
+        the whole run's, so a stopped run resumes into the unbroken one."""
+        return [str(self.bin / "lerobot-train"), *policy,
+                f"--dataset.repo_id=local/lhi_{dataset}", f"--dataset.root={self.dataset(dataset)}",
+                f"--dataset.episodes={json.dumps(episodes)}", "--dataset.video_backend=pyav",
+                "--dataset.use_imagenet_stats=false",
+                f"--output_dir={self.out / 'train' / run}", f"--job_name={run}", f"--steps={stop}",
+                f"--batch_size={batch_size or self.p.batch_size}", f"--save_freq={self._save_freq(steps)}",
+                f"--log_freq={max(1, steps // 10)}", f"--num_workers={self.cfg.num_workers}", f"--seed={self.cfg.seed}",
+                f"--policy.device={self.cfg.device}", "--policy.push_to_hub=false", "--wandb.enable=false"]
 
     def manual_seed(self, condition: str) -> int:
         """Recording seed of a condition's first manual episode: the room's demonstrations are other episodes than
@@ -344,58 +364,68 @@ class Pipeline:
         return STAGE1 + ((ABLATION,) if self.p.ablation else ())
 
     def steps(self) -> list[tuple[str, Callable]]:
-        p, cfg = self.p, self.cfg
+        """The plan, in priority order; ``self.needs`` gets each step's inputs."""
+        p = self.p
         m_train, m_val, _ = self.split(p.manual_episodes, 0.1)
         l_train, l_val, l_test = self.split(p.lhi_episodes, 0.1, 0.1)
         stage1 = lambda v: ["--policy.type=lhi", "--policy.stage=insertion", *v.policy_args()]  # noqa: E731
         steps: list[tuple[str, Callable]] = []
+        self.needs = {}
+
+        def add(name: str, fn: Callable, needs: tuple[str, ...] = ()) -> None:
+            steps.append((name, fn))
+            self.needs[name] = needs
+
         for cond in CONDITIONS:
             if cond not in p.conditions:
                 continue
-            seed = self.manual_seed(cond)
-            steps.append((f"record_manual_{cond}",
-                          lambda c=cond, s=seed: self.record("manual", c, p.manual_episodes, s)))
+            seed, manual = self.manual_seed(cond), f"record_manual_{cond}"
+            add(manual, lambda c=cond, s=seed: self.record("manual", c, p.manual_episodes, s))
             # the weak model: the extractor and insertion module after one epoch on the manual set (§3.4), i.e. the
-            # CNN² run's weights after its first epoch (kept on the way, see `train`)
-            weak = WEAK[cond]
-            epoch = lambda c=cond: self._epoch_steps(f"manual_{c}", m_train)  # noqa: E731
+            # CNN² run's weights after its first epoch: a step of its own, so that the LHI set is recorded while the
+            # CNN² run goes on (see `train`)
+            weak, cnn2 = WEAK[cond], WEAK_FROM[cond]
+            branch = (weak.run, lambda c=cond: self._epoch_steps(f"manual_{c}", m_train))
+            add(f"train_{weak.run}", lambda v=cnn2, c=cond, b=branch: self.train_branch(
+                v.run, f"manual_{c}", m_train, p.stage1_steps, stage1(v), b), (manual,))
             for v in (v for v in self.stage1_variants() if v.condition == cond):
-                branch = (weak.run, epoch) if v == WEAK_FROM[cond] else None
-                steps.append((f"train_{v.run}", lambda v=v, c=cond, b=branch: self.train(
-                    v.run, f"manual_{c}", m_train, p.stage1_steps, stage1(v), m_val, branch=b)))
-                self.groups[f"train_{v.run}"] = f"stage1_{cond}"  # each reads only the manual set
-            steps.append((f"record_lhi_{cond}", lambda w=weak, c=cond, s=seed: self.record(
-                "lhi", c, p.lhi_episodes, s + 50_000, policy_path=self.checkpoint(w.run))))
+                b = branch if v == cnn2 else None
+                add(f"train_{v.run}", lambda v=v, c=cond, b=b: self.train(
+                    v.run, f"manual_{c}", m_train, p.stage1_steps, stage1(v), m_val, branch=b),
+                    (f"train_{weak.run}",) if b else (manual,))
+            add(f"record_lhi_{cond}", lambda w=weak, c=cond, s=seed: self.record(
+                "lhi", c, p.lhi_episodes, s + 50_000, policy_path=self.checkpoint(w.run)), (f"train_{weak.run}",))
             for v in (v for v in STAGE2 if v.condition == cond):
-                steps.append((f"train_{v.run}", lambda v=v, c=cond: self.train(
+                add(f"train_{v.run}", lambda v=v, c=cond: self.train(
                     v.run, f"lhi_{c}", l_train, p.stage2_steps,
-                    [f"--policy.path={self.checkpoint(v.base)}", "--policy.stage=recovery", *v.policy_args()], l_val)))
-                self.groups[f"train_{v.run}"] = f"stage2_{cond}"  # each from its own stage-1 run, on the LHI set
+                    [f"--policy.path={self.checkpoint(v.base)}", "--policy.stage=recovery", *v.policy_args()], l_val),
+                    (f"record_lhi_{cond}", f"train_{v.base}"))
         for peer in p.peers:  # the budget rule: the same samples seen as stage 1, and the same checkpoint rule
-            steps.append((f"train_{peer}", lambda peer=peer: self.train(
+            add(f"train_{peer}", lambda peer=peer: self.train(
                 peer, "manual_lab", m_train, p.peer_steps, peer_policy_args(peer, p.image_size), m_val,
-                batch_size=p.peer_batch_size)))
-            self.groups[f"train_{peer}"] = "peers"
+                batch_size=p.peer_batch_size), ("record_manual_lab",))
         if self.hg_peers():
-            steps.append((f"build_{HG_SET}", lambda: build_hg_set(
+            add(f"build_{HG_SET}", lambda: build_hg_set(
                 self.dataset("manual_lab"), "local/lhi_manual_lab", self.dataset("lhi_lab"), "local/lhi_lhi_lab",
-                l_train + l_val, self.dataset(HG_SET), f"local/lhi_{HG_SET}")))
+                l_train + l_val, self.dataset(HG_SET), f"local/lhi_{HG_SET}"), ("record_manual_lab", "record_lhi_lab"))
             for peer in self.hg_peers():
-                steps.append((f"train_{peer}", lambda peer=peer: self.train(
+                add(f"train_{peer}", lambda peer=peer: self.train(
                     peer, HG_SET, *self.hg_train_args(m_train, m_val, l_train, l_val, peer),
-                    batch_size=p.peer_batch_size)))
+                    batch_size=p.peer_batch_size), (f"build_{HG_SET}",))
         for size in p.sizes:  # the same episodes at another image size: the lab's manual seeds again
             data = sized("manual_lab", size)
-            steps.append((f"record_{data}", lambda s=size: self.record(
-                "manual", "lab", p.manual_episodes, self.manual_seed("lab"), image_size=s)))
+            add(f"record_{data}", lambda s=size: self.record(
+                "manual", "lab", p.manual_episodes, self.manual_seed("lab"), image_size=s))
             for v in (replace(v, image_size=size) for v in SIZE_CURVE):
-                steps.append((f"train_{v.run}", lambda v=v, d=data: self.train(
-                    v.run, d, m_train, p.stage1_steps, stage1(v), m_val)))
-                self.groups[f"train_{v.run}"] = f"stage1_lab_{size}px"
-        steps.append(("classifier", lambda: self.classifier_accuracy(l_test)))
+                add(f"train_{v.run}", lambda v=v, d=data: self.train(
+                    v.run, d, m_train, p.stage1_steps, stage1(v), m_val), (f"record_{data}",))
+        add("classifier", lambda: self.classifier_accuracy(l_test),
+            ("record_lhi_lab", "train_baseline+sub", "train_proposed+sub"))
         for ev in self.evaluations():
-            steps.append((f"eval_{ev.key}", lambda ev=ev: self.evaluate(ev)))
-        steps.append(("report", self.report))
+            sweep = tuple(f"eval_{e.key}" for e in self.evaluations()
+                          if ev.threshold == "selected" and e.validation and e.variant == ev.variant)
+            add(f"eval_{ev.key}", lambda ev=ev: self.evaluate(ev), (f"train_{ev.run}", *sweep))
+        steps.append(("report", self.report))  # reads everything before it
         return steps
 
     def hg_peers(self) -> tuple[str, ...]:
@@ -460,36 +490,30 @@ class Pipeline:
         return max(scores)[2]
 
     def evaluate(self, ev: Evaluation) -> None:
-        from lerobot.scripts import lerobot_eval
-        from lerobot.utils.import_utils import register_third_party_plugins
-
-        register_third_party_plugins()  # what lerobot-eval's main() runs before eval_main(): our env and policy
-
         out = self.out / "eval" / ev.key
         if out.exists():
             shutil.rmtree(out)
         out.mkdir(parents=True)
         threshold = self.selected_threshold(ev.variant) if ev.threshold == "selected" else ev.threshold
         (out / "threshold.json").write_text(json.dumps({"threshold": threshold}))
-        outcomes = out / "outcomes.jsonl"
         n = self.p.val_episodes if ev.validation else self.p.eval_episodes
         batch = max(1, min(self.p.eval_batch_size, n))
-        args = [f"--policy.path={self.checkpoint(ev.run)}", f"--policy.device={self.cfg.device}",
-                "--env.type=wire_insertion", f"--env.condition={ev.condition}", f"--env.lighting={ev.lighting}",
-                f"--env.image_size={ev.image_size or self.p.image_size}", f"--env.outcome_log={outcomes}",
-                "--env.start_noise=false",  # Algorithm 3 starts at p_home
-                f"--eval.n_episodes={n}", f"--eval.batch_size={batch}",
-                f"--eval.use_async_envs={str(batch > 1).lower()}",
-                f"--seed={VAL_SEED if ev.validation else EVAL_SEED}", f"--output_dir={out}"]
+        # one process per batch of envs when evaluations run alone; beside another run, the envs step in this
+        # evaluation's own process (two such evaluations side by side: 54 s for two of the quick preset's 36-episode
+        # evaluations here, against 2 x 51 s one after another with an env process each)
+        envs_apart = batch > 1 and self.cfg.parallel_runs == 1
+        cmd = [str(self.bin / "lerobot-eval"), f"--policy.path={self.checkpoint(ev.run)}",
+               f"--policy.device={self.cfg.device}", "--env.type=wire_insertion", f"--env.condition={ev.condition}",
+               f"--env.lighting={ev.lighting}", f"--env.image_size={ev.image_size or self.p.image_size}",
+               f"--env.outcome_log={out / 'outcomes.jsonl'}",
+               "--env.start_noise=false",  # Algorithm 3 starts at p_home
+               f"--eval.n_episodes={n}", f"--eval.batch_size={batch}", f"--eval.use_async_envs={str(envs_apart).lower()}",
+               f"--seed={VAL_SEED if ev.validation else EVAL_SEED}", f"--output_dir={out}"]
         if threshold is not None:
-            args.append(f"--policy.recovery_threshold={threshold}")
+            cmd.append(f"--policy.recovery_threshold={threshold}")
         if self.p.eval_episode_length:
-            args.append(f"--env.episode_length={self.p.eval_episode_length}")
-        argv, sys.argv = sys.argv, ["lerobot-eval", *args]
-        try:
-            lerobot_eval.eval_main()
-        finally:
-            sys.argv = argv
+            cmd.append(f"--env.episode_length={self.p.eval_episode_length}")
+        self._run(f"eval_{ev.key}", cmd)
 
     def classifier_accuracy(self, test_episodes: list[int]) -> None:
         from lerobot_lhi.experiments.classifier import evaluate_classifiers
@@ -577,17 +601,6 @@ class Pipeline:
         finally:
             self._lane.threads = None
 
-    def batches(self, todo: list[tuple[str, Callable]]) -> list[list[tuple[str, Callable]]]:
-        """``todo`` in order, consecutive steps of one group (``self.groups``) together: a batch runs at once."""
-        out: list[list[tuple[str, Callable]]] = []
-        for name, fn in todo:
-            group = self.groups.get(name)
-            if out and group is not None and self.groups.get(out[-1][0][0]) == group:
-                out[-1].append((name, fn))
-            else:
-                out.append([(name, fn)])
-        return out
-
     def run(self) -> Path:
         steps = self.steps()
         # the report is rebuilt every run (1-2 s, from files the steps wrote): a preset run into a folder another
@@ -601,26 +614,45 @@ class Pipeline:
             todo = [(n, f) for n, f in todo if n == "report" or any(k in n for k in keys)]
         log.info("%d of %d steps to do (%s)", len(todo), len(steps), self.out)
         bar = tqdm(total=len(steps), initial=len(steps) - len(todo), desc="reproduce", unit="step")
-        for batch in self.batches(todo):
-            bar.set_postfix_str(" + ".join(n for n, _ in batch))
-            if len(batch) == 1 or self.cfg.parallel_runs == 1:
-                for name, fn in batch:
-                    self._step(name, fn)
-                    bar.update()
-                continue
-            lanes = min(self.cfg.parallel_runs, len(batch))
-            threads = max(1, (os.cpu_count() or 1) // lanes)
-            with ThreadPoolExecutor(lanes) as pool:  # every run of the batch finishes (or fails) before the next step
-                futures = [pool.submit(self._step, name, fn, threads) for name, fn in batch]
-                for f in as_completed(futures):
-                    bar.update()
-            for f in futures:
-                f.result()  # the first failure, after its siblings have finished and marked themselves done
+        self.schedule(todo, lambda names: (bar.set_postfix_str(" + ".join(names)), bar.update()))
         bar.close()
         timing = {n: json.loads(self._done(n).read_text())["seconds"] for n, _ in steps if self._done(n).exists()}
         (self.out / "timing.json").write_text(json.dumps(timing, indent=2))
         print(f"results: {self.out / 'results.md'}")
         return self.out / "results.md"
+
+    def schedule(self, todo: list[tuple[str, Callable]], on_finish: Callable[[list[str]], object] = print) -> None:
+        """Run ``todo``: up to ``--parallel_runs`` steps at once, each with cores / parallel_runs torch threads; a
+        step starts when none of its ``needs`` (every step before it, if it has none listed) is still to run; the
+        earliest such step in the plan goes first. After a failure nothing new starts, the running steps finish
+        (and mark themselves done), and the first failure is raised."""
+        lanes = self.cfg.parallel_runs
+        threads = max(1, (os.cpu_count() or 1) // lanes) if lanes > 1 else None
+        order = [n for n, _ in todo]
+        fns, pending, running = dict(todo), list(order), {}
+        failure: BaseException | None = None
+
+        def ready(name: str) -> bool:
+            needs = self.needs.get(name, order[: order.index(name)])
+            return not set(needs) & (set(pending) | set(running.values()))
+
+        with ThreadPoolExecutor(lanes) as pool:
+            while pending or running:
+                while failure is None and len(running) < lanes and (start := next(filter(ready, pending), None)):
+                    pending.remove(start)
+                    running[pool.submit(self._step, start, fns[start], threads)] = start
+                if not running:
+                    break  # a failure, or needs that never come (a bug in the plan): nothing else can start
+                finished, _ = wait(running, return_when=FIRST_COMPLETED)
+                for f in finished:
+                    running.pop(f)
+                    if f.exception() is not None and failure is None:
+                        failure = f.exception()
+                    on_finish(list(running.values()))
+        if failure is not None:
+            raise failure
+        if pending:
+            raise RuntimeError(f"steps {pending} wait for steps that are not in the plan")
 
 
 def machine() -> str:
