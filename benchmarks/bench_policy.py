@@ -230,7 +230,7 @@ PEER_BATCH = 16  # the pipeline's peer_batch_size
 
 def peer_config(peer: str):
     """LeRobot's ACT / Diffusion exactly as ``lerobot-lhi reproduce`` trains them (its ``peer_policy_args``, parsed
-    by draccus like lerobot-train does), on the four cameras the pipeline gives them."""
+    by draccus like lerobot-train does): the two eyes and the gripper position, as the pipeline gives them."""
     import draccus
     from lerobot.policies.act.configuration_act import ACTConfig
     from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
@@ -239,7 +239,6 @@ def peer_config(peer: str):
 
     args = [a.replace("--policy.", "--", 1) for a in peer_policy_args(peer, SIZE) if not a.startswith("--policy.type")]
     cfg = draccus.parse({"act": ACTConfig, "diffusion": DiffusionConfig}[peer], args=args)
-    cfg.input_features = {k: IMG for k in (LEFT, RIGHT, LEFT_REF, RIGHT_REF)} | {"observation.state": STATE}
     cfg.output_features, cfg.device = dict(ACT_F), "cpu"
     return cfg
 

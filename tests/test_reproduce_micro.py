@@ -68,6 +68,10 @@ def test_every_model_is_selected_by_validation_loss(micro_run):
         assert curves[run]["val_loss"] == [s["val_loss"] for s in selected["scores"]]
         assert micro_run.checkpoint(run) == Path(selected["checkpoint"])  # what lerobot-eval was given
         assert (micro_run.out / "eval" / f"{run}_curtain_None" / "eval_info.json").exists()
+    for run in ("act", "act+hg"):  # the peers trained and were evaluated on the two eyes + the gripper position
+        config = json.loads((micro_run.checkpoint(run) / "config.json").read_text())
+        assert set(config["input_features"]) == {"observation.images.left", "observation.images.right",
+                                                 "observation.state"}
     assert "ACT (manual + interventions, HG-DAgger)" in (micro_run.out / "results.md").read_text()
 
 

@@ -94,6 +94,22 @@ def test_the_parallax_ablation_feeds_one_eye(tmp_path):
 def test_peer_args_never_download_weights():
     for peer in ("act", "diffusion"):
         assert "--policy.pretrained_backbone_weights=null" in peer_policy_args(peer, 64)
+
+
+@pytest.mark.parametrize("peer", ["act", "diffusion"])
+def test_the_peers_read_the_two_eyes_and_the_gripper_position_only(peer):
+    """What our lab models read (plus LeRobot's robot state): never the no-wire cameras or a label column."""
+    import draccus
+    from lerobot.configs.types import FeatureType
+    from lerobot.policies.act.configuration_act import ACTConfig
+    from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
+
+    args = [a.replace("--policy.", "--", 1) for a in peer_policy_args(peer, 96) if not a.startswith("--policy.type")]
+    cfg = draccus.parse({"act": ACTConfig, "diffusion": DiffusionConfig}[peer], args=args)
+    assert {k: (f.type, tuple(f.shape)) for k, f in cfg.input_features.items()} == {
+        "observation.images.left": (FeatureType.VISUAL, (3, 96, 96)),
+        "observation.images.right": (FeatureType.VISUAL, (3, 96, 96)),
+        "observation.state": (FeatureType.STATE, (3,))}
     with pytest.raises(ValueError, match="'pi0'"):
         peer_policy_args("pi0", 64)
 
@@ -181,6 +197,37 @@ def test_one_budget_and_one_checkpoint_rule_for_every_manual_set_model(tmp_path,
         assert json.loads(_flags(cmds[f"train_{hg}"])["dataset.episodes"]) == m_train + [n]
         assert selected[hg] == m_val + [n + 1]  # the LHI test episode's segment (n + 2) is never read
         assert _flags(cmds[f"train_{hg}"])["dataset.root"].endswith("hg_lab")
+
+
+def test_a_resumed_run_interrupted_resumes_from_the_kept_checkpoint_again(tmp_path, monkeypatch):
+    """The weak step ran (the CNN² run stopped at its epoch, the checkpoint kept), the resume was killed after it
+    saved a later checkpoint: rerunning the CNN² step resumes from the kept checkpoint, without the later one, and
+    leaves only the unbroken run's checkpoints."""
+    pipe = Pipeline(ReproduceConfig(preset="micro", output_dir=tmp_path))
+    cmds = []
+
+    def fake_run(step, cmd):
+        cmds.append((step, cmd))
+        f = _flags(cmd)
+        if "output_dir" in f:
+            (Path(f["output_dir"]) / "checkpoints" / f"{int(f['steps']):06d}" / "pretrained_model").mkdir(parents=True)
+            (Path(f["output_dir"]) / "checkpoints" / f"{int(f['steps']):06d}" / "pretrained_model" /
+             "train_config.json").write_text("{}")
+
+    monkeypatch.setattr(pipe, "_run", fake_run)
+    policy, branch = ["--policy.type=lhi"], ("k_weak", lambda: 5)
+    pipe.train_branch("k", "manual_lab", [0], 12, policy, branch)  # save_freq 12 // 2 = 6: step 5 is not kept
+    ckpts = tmp_path / "train" / "k" / "checkpoints"
+    (ckpts / "000006" / "pretrained_model").mkdir(parents=True)  # what the killed resume left
+    cmds.clear()
+    pipe.train("k", "manual_lab", [0], 12, policy, branch=branch)
+    assert [s for s, _ in cmds] == ["train_k"]  # the kept checkpoint was there: no second first part
+    resume = _flags(cmds[0][1])
+    assert resume["resume"] == "true" and resume["config_path"] == str(ckpts / "000005" / "pretrained_model" /
+                                                                       "train_config.json")
+    assert not (ckpts / "000006").exists() and not (ckpts / "000005").exists()  # the later one went before resuming
+    assert (tmp_path / "train" / "k_weak" / "checkpoints" / "000005" / "pretrained_model").is_dir()
+    assert pipe.checkpoint("k_weak").resolve().parent.name == "000005"
 
 
 @pytest.mark.parametrize("preset", list(PRESETS))

@@ -32,7 +32,7 @@ from pathlib import Path
 import draccus
 from tqdm import tqdm
 
-from lerobot_lhi.contract import CONDITION_NAMES
+from lerobot_lhi.contract import CAMERAS, CONDITION_NAMES, IMAGE_PREFIX, STATE
 from lerobot_lhi.errors import UserError, check_device, in_range, one_of, run_main
 from lerobot_lhi.experiments import report
 from lerobot_lhi.experiments.intervention_set import build_hg_set
@@ -200,9 +200,9 @@ class ReproduceConfig:
     device: str = "cpu"
     # dataloader workers for lerobot-train (0 = main process; fastest on 2 cores with image storage)
     num_workers: int = 0
-    # independent training runs at once (the stage-1 models, the stage-2 models, the peers), each with
-    # cores / parallel_runs torch threads: on a 2-core CPU with native bf16 two one-thread runs finished ~1.6x sooner
-    # than one after another; on a 2-core AVX2-only EPYC (fp32) about as soon
+    # steps at once (recordings, training runs, evaluations whose inputs are done), each with cores / parallel_runs
+    # torch threads: on a 2-core CPU with native bf16 two one-thread training runs finished ~1.6x sooner than one
+    # after another, on a 2-core AVX2-only EPYC (fp32) about as soon; two evaluations side by side ~1.9x sooner
     parallel_runs: int = 2
     # comma-separated: run only the steps whose names contain one of these, then the report (which leaves out what
     # has not run); e.g. after a quick run, `--preset=quick-peers --only=hg,px` into a copy of its folder adds the
@@ -670,11 +670,19 @@ def machine() -> str:
 
 
 def peer_policy_args(peer: str, image_size: int) -> list[str]:
-    """LeRobot's ACT and Diffusion, sized for 64² stereo on a CPU; no pretrained weights (nothing downloads).
+    """LeRobot's ACT and Diffusion, sized for 128² stereo on a CPU; no pretrained weights (nothing downloads).
 
-    Both see the same four cameras as the no-wire variant. Their learning rates are raised to 1e-4 (ACT's default
-    1e-5 is for long runs at its own data scale; our runs are a few hundred steps).
+    Both read what our lab models read, the two eyes, plus the gripper position as LeRobot's robot state (Diffusion
+    requires one): not the no-wire cameras (only Table 4's room models read those) and not the dataset's label columns,
+    which LeRobot would otherwise take for inputs. Their learning rates are raised to 1e-4 (ACT's default 1e-5 is for
+    long runs at its own data scale; our runs are a few hundred steps).
     """
+    inputs = {f"{IMAGE_PREFIX}{cam}": {"type": "VISUAL", "shape": [3, image_size, image_size]} for cam in CAMERAS}
+    inputs[STATE] = {"type": "STATE", "shape": [3]}  # the env's agent_pos: the gripper position in mm
+    return [*_peer_args(peer, image_size), f"--policy.input_features={json.dumps(inputs)}"]
+
+
+def _peer_args(peer: str, image_size: int) -> list[str]:
     if peer == "act":
         return ["--policy.type=act", "--policy.pretrained_backbone_weights=null", "--policy.chunk_size=10",
                 "--policy.n_action_steps=1", "--policy.dim_model=128", "--policy.dim_feedforward=512",
