@@ -97,7 +97,7 @@ PRESETS: dict[str, Preset] = {
     "micro": Preset(manual_episodes=4, lhi_episodes=4, image_size=48, stage1_steps=4, stage2_steps=4,
                     eval_episodes=1, val_episodes=1, batch_size=4, peer_batch_size=4, thresholds=(0.5, 0.7),
                     peers=("act",), checkpoints=2, videos=1, eval_batch_size=1, eval_episode_length=40),
-    # the lab's Tables 1-3 at the paper's 128² per eye and its 36 evaluations per condition, ~38 min on a 2-core CPU
+    # the lab's Tables 1-3 at the paper's 128² per eye and its 36 evaluations per condition, ~20 min on a 2-core CPU
     # machine; what it trades for its time: few demonstrations, ~2.5 epochs per model, no room (Table 4), no
     # parallax ablation and no LeRobot peers (they do not fit the budget rule in this time): quick-peers, standard
     "quick": Preset(manual_episodes=120, lhi_episodes=40, image_size=128, stage1_steps=300, stage2_steps=300,
@@ -187,7 +187,7 @@ class Evaluation:
 
 @dataclass
 class ReproduceConfig:
-    # micro (the test suite's end-to-end run, ~3 min) | quick (~38 min on 2 CPU cores, 128² per eye, no peers) |
+    # micro (the test suite's end-to-end run, ~3 min) | quick (~20 min on 2 CPU cores, 128² per eye, no peers) |
     # quick-peers (quick + the parallax ablation + LeRobot's ACT, Diffusion, ACT + interventions, same budget) |
     # standard (~15 h on 2 CPU cores: lab + room, LeRobot ACT and Diffusion at the same training budget) | paper (the paper's
     # scale: 600 + 300 demonstrations, 50 epochs; for a GPU, --device=cuda)
