@@ -199,6 +199,23 @@ def test_one_budget_and_one_checkpoint_rule_for_every_manual_set_model(tmp_path,
         assert _flags(cmds[f"train_{hg}"])["dataset.root"].endswith("hg_lab")
 
 
+def test_a_finished_run_whose_scoring_failed_is_scored_again_not_retrained(tmp_path, monkeypatch):
+    import lerobot_lhi.policy.validate as validate
+
+    pipe = Pipeline(ReproduceConfig(preset="micro", output_dir=tmp_path))
+    ran, scored = [], []
+    monkeypatch.setattr(pipe, "_run", lambda step, cmd: ran.append(step))
+    monkeypatch.setattr(validate, "select_best", lambda run_dir, *a, **kw: scored.append(Path(run_dir).name))
+    state = tmp_path / "train" / "k" / "checkpoints" / "000004" / "training_state"
+    state.mkdir(parents=True)
+    pipe.train("k", "manual_lab", [0], 4, ["--policy.type=act"], [1])  # no final training state: trains
+    assert ran == ["train_k"] and scored == ["k"]
+    state.mkdir(parents=True)
+    (state / "training_step.json").write_text('{"step": 4}')
+    pipe.train("k", "manual_lab", [0], 4, ["--policy.type=act"], [1])
+    assert ran == ["train_k"] and scored == ["k", "k"]
+
+
 def test_a_resumed_run_interrupted_resumes_from_the_kept_checkpoint_again(tmp_path, monkeypatch):
     """The weak step ran (the CNN² run stopped at its epoch, the checkpoint kept), the resume was killed after it
     saved a later checkpoint: rerunning the CNN² step resumes from the kept checkpoint, without the later one, and

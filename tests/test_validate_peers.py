@@ -67,6 +67,20 @@ def ds(tmp_path_factory):
     return make_dataset(tmp_path_factory.mktemp("val_peers") / "ds", n_episodes=3, ep_len=8, image_size=32)
 
 
+def test_a_peer_run_is_scored_in_a_fresh_process(ds, tmp_path):
+    """`lerobot-lhi validate` on an ACT run, alone: the policy type must be known without anything imported before
+    (in this test process LeRobot's policies are already imported, which hid that it was not)."""
+    import subprocess
+
+    _save_run(tmp_path / "act", _act(), ds.meta.stats, seeds=[0, 1])
+    cli = Path(sys.executable).parent / "lerobot-lhi"
+    out = subprocess.run([str(cli), "validate", f"--run_dir={tmp_path / 'act'}", f"--dataset_root={ds.root}",
+                          f"--dataset_repo_id={ds.repo_id}", "--episodes=[2]"], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-2000:]
+    selected = json.loads((tmp_path / "act" / "selected.json").read_text())
+    assert [s["type"] for s in selected["scores"]] == ["act", "act"]
+
+
 def test_act_is_scored_on_its_action_chunks(ds, tmp_path):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from lerobot.policies.act.modeling_act import ACTPolicy

@@ -311,7 +311,7 @@ class Pipeline:
                                        f"--config_path={kept / 'pretrained_model' / 'train_config.json'}"])
             if at % self._save_freq(steps):  # not one of the unbroken run's checkpoints: only the kept copy stays
                 shutil.rmtree(kept)
-        else:
+        elif not self._finished(out, steps):  # a finished run whose scoring failed is only scored again
             if out.exists():
                 shutil.rmtree(out)  # an interrupted run: lerobot-train refuses an existing output_dir without --resume
             self._run(f"train_{run}", self._train_cmd(run, dataset, episodes, steps, steps, policy, batch_size))
@@ -338,6 +338,11 @@ class Pipeline:
         dest.mkdir(parents=True)
         shutil.copytree(kept, dest / kept.name)
         (dest / "last").symlink_to(kept.name)
+
+    @staticmethod
+    def _finished(out: Path, steps: int) -> bool:
+        """lerobot-train saved the run's last checkpoint (its training state is written after the weights)."""
+        return (out / "checkpoints" / f"{steps:06d}" / "training_state" / "training_step.json").exists()
 
     def _save_freq(self, steps: int) -> int:
         return max(1, steps // max(1, self.p.checkpoints))

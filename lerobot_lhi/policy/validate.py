@@ -181,9 +181,13 @@ def select_best(run_dir: str | Path, dataset_root: str | Path, repo_id: str, epi
         batches, meta, episodes = load_batches(dataset_root, repo_id, episodes, batch_size, video_backend)
         scores = [score_checkpoint(ck, batches, meta.stats, device) for ck in cks]
     else:
+        import lerobot.policies  # noqa: F401  registers LeRobot's own policy types (act, diffusion, ...) by name
         from lerobot.configs.policies import PreTrainedConfig
         from lerobot.datasets.factory import resolve_delta_timestamps
         from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+        from lerobot.utils.import_utils import register_third_party_plugins
+
+        register_third_party_plugins()  # and other plugins' policy types, as lerobot-eval does
 
         # every checkpoint of a run shares its config's chunk and history sizes, so the frames are read once
         delta = resolve_delta_timestamps(PreTrainedConfig.from_pretrained(str(cks[0])),
