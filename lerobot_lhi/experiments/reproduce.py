@@ -427,8 +427,7 @@ class Pipeline:
         add("classifier", lambda: self.classifier_accuracy(l_test),
             ("record_lhi_lab", "train_baseline+sub", "train_proposed+sub"))
         for ev in self.evaluations():
-            sweep = tuple(f"eval_{e.key}" for e in self.evaluations()
-                          if ev.threshold == "selected" and e.validation and e.variant == ev.variant)
+            sweep = tuple(f"eval_{e.key}" for e in self.sweep(ev.variant)) if ev.threshold == "selected" else ()
             add(f"eval_{ev.key}", lambda ev=ev: self.evaluate(ev), (f"train_{ev.run}", *sweep))
         steps.append(("report", self.report))  # reads everything before it
         return steps
@@ -488,10 +487,13 @@ class Pipeline:
                  for size in p.sizes for v in SIZE_CURVE]
         return runs
 
+    def sweep(self, variant: str) -> list[Evaluation]:
+        """The validation sweep whose choice ``variant``'s "selected" evaluation uses."""
+        return [ev for ev in self.evaluations() if ev.variant == variant and ev.validation]
+
     def selected_threshold(self, variant: str) -> float:
         """The threshold of the validation sweep with the most successes (ties: the lower threshold)."""
-        sweep = [ev for ev in self.evaluations() if ev.variant == variant and ev.validation]
-        scores = [(sum(self._successes(ev)), -float(ev.threshold), float(ev.threshold)) for ev in sweep]
+        scores = [(sum(self._successes(ev)), -float(ev.threshold), float(ev.threshold)) for ev in self.sweep(variant)]
         return max(scores)[2]
 
     def evaluate(self, ev: Evaluation) -> None:
