@@ -23,7 +23,7 @@ def test_unknown_preset_is_named(tmp_path):
         ReproduceConfig(preset="huge", output_dir=tmp_path)
 
 
-@pytest.mark.parametrize("preset", ["standard", "paper", "micro"])
+@pytest.mark.parametrize("preset", ["standard", "long", "paper", "micro"])
 def test_every_table_cell_is_evaluated_and_steps_are_unique(tmp_path, preset):
     pipe = Pipeline(ReproduceConfig(preset=preset, output_dir=tmp_path))
     evals = {(e.variant, e.condition, e.lighting, e.threshold, e.validation) for e in pipe.evaluations()}
@@ -124,7 +124,7 @@ def test_quick_runs_the_lab_tables_only(tmp_path):
     assert "record_manual_room" not in names and "record_lhi_lab" in names
 
 
-@pytest.mark.parametrize("preset", ["standard", "paper", "micro"])
+@pytest.mark.parametrize("preset", ["standard", "long", "paper", "micro"])
 def test_the_hg_dagger_peer_trains_on_the_lhi_set_and_is_evaluated_on_the_same_seeds(tmp_path, preset):
     pipe = Pipeline(ReproduceConfig(preset=preset, output_dir=tmp_path))
     assert pipe.hg_peers() == ("act+hg",)

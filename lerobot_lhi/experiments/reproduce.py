@@ -4,7 +4,7 @@ Per condition (the lab of §4.3-4.5 for Tables 1-3, the room of §4.6 for Table 
 (lab: baseline CNN, CNN², CNN² fed one eye; room: CNN², CNN² + no-wire images; the weak model is the CNN² run after
 one epoch) → LHI set →
 stage 2 (lab: one-frame vs LSTM classifier; room: LSTM10 + no-wire). Then LeRobot ACT and Diffusion on the lab's
-manual set under the same budget (standard / paper presets), and ACT again on the manual set plus the LHI set's
+manual set under the same budget (quick-peers and larger presets), and ACT again on the manual set plus the LHI set's
 intervention frames (LeRobot's own HG-DAgger route, ``intervention_set``); thresholds chosen on validation seeds,
 and every variant evaluated on held-out seeds → Tables 1-4, Fig. 13, plots.
 
@@ -109,11 +109,14 @@ PRESETS: dict[str, Preset] = {
     "quick-peers": Preset(manual_episodes=120, lhi_episodes=40, image_size=128, stage1_steps=300, stage2_steps=300,
                           eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), conditions=("lab",),
                           sizes=(64, 96)),
-    # the fair comparison with LeRobot's ACT and Diffusion (same samples seen) at 2.7x quick's budget, lab and room:
-    # ~15 h on a 2-core CPU without native bf16 (estimated from measured step costs: ACT 8.6 s per 16 samples at
-    # 128² in fp32, ~11 h of it the three peers)
-    "standard": Preset(manual_episodes=240, lhi_episodes=80, image_size=128, stage1_steps=800, stage2_steps=500,
-                       eval_episodes=36, val_episodes=20, sizes=(64, 96)),
+    # everything at quick's scale, in one command: quick-peers + the room (Table 4), the full fair comparison
+    # (every model at quick's 9 600 samples and checkpoint rule) and the size curve, ~2 h on a 2-core CPU
+    "standard": Preset(manual_episodes=120, lhi_episodes=40, image_size=128, stage1_steps=300, stage2_steps=300,
+                       eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), sizes=(64, 96)),
+    # standard at 2x the demonstrations and 2.7x the budget: ~15 h on a 2-core CPU without native bf16 (estimated
+    # from measured step costs, not run: ACT 3.3 s per 16 samples at 128² in fp32 on one thread of two)
+    "long": Preset(manual_episodes=240, lhi_episodes=80, image_size=128, stage1_steps=800, stage2_steps=500,
+                   eval_episodes=36, val_episodes=20, sizes=(64, 96)),
     # the paper's scale (§4.2-4.6: 600 manual + 300 LHI insertions, 36 trials per condition, 50 epochs), for a GPU
     "paper": Preset(manual_episodes=600, lhi_episodes=300, image_size=128, stage1_steps=60_000, stage2_steps=25_000,
                     eval_episodes=36, val_episodes=36, peer_batch_size=32, checkpoints=10, videos=4),
@@ -189,8 +192,9 @@ class Evaluation:
 class ReproduceConfig:
     # micro (the test suite's end-to-end run, ~3 min) | quick (~20 min on 2 CPU cores, 128² per eye, no peers) |
     # quick-peers (quick + the parallax ablation + LeRobot's ACT, Diffusion, ACT + interventions, same budget) |
-    # standard (~15 h on 2 CPU cores: lab + room, LeRobot ACT and Diffusion at the same training budget) | paper (the paper's
-    # scale: 600 + 300 demonstrations, 50 epochs; for a GPU, --device=cuda)
+    # standard (quick-peers + the room's Table 4: everything at quick's scale, ~2 h on 2 CPU cores) | long (standard
+    # at 2x the data and 2.7x the budget, ~15 h) | paper (the paper's scale: 600 + 300 demonstrations, 50 epochs; for
+    # a GPU, --device=cuda)
     preset: str = "quick"
     # where every dataset, checkpoint, log, evaluation and results.md go; rerunning with the same folder resumes
     output_dir: Path = Path("outputs/reproduce")
