@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import statistics
 import sys
@@ -110,6 +111,45 @@ def _time_train_step(rows: dict, label: str, pol, opt, batch: dict, batch_size: 
     print(f"{label:62s} {ms:7.1f} ms/step  {batch_size / ms * 1000:7.0f} samples/s", flush=True)
 
 
+def macs_per_step(policy, batch: dict) -> int:
+    """Multiply-accumulates of the convolution / Linear / LSTM layers in one ``select_action`` at batch 1 (forward hooks):
+    the arithmetic a control step cannot avoid, whatever the runtime."""
+    total = [0]
+
+    def hook(mod, inp, out):
+        if isinstance(mod, torch.nn.modules.conv._ConvNd):
+            total[0] += out.numel() * (mod.in_channels // mod.groups) * math.prod(mod.kernel_size)
+        elif isinstance(mod, torch.nn.Linear):
+            total[0] += out.numel() * mod.in_features
+        elif isinstance(mod, torch.nn.LSTM):
+            seq = inp[0].shape[1] if mod.batch_first else inp[0].shape[0]
+            total[0] += seq * 4 * mod.hidden_size * (mod.input_size + mod.hidden_size) * mod.num_layers
+
+    hooks = [m.register_forward_hook(hook) for m in policy.modules()
+             if isinstance(m, (torch.nn.modules.conv._ConvNd, torch.nn.Linear, torch.nn.LSTM))]
+    policy.reset()
+    with torch.no_grad():
+        policy.select_action(batch)
+    for h in hooks:
+        h.remove()
+    policy.reset()
+    return total[0]
+
+
+def sgemm_gflops(n: int = 1024, reps: int = 10) -> float:
+    """What one thread of this CPU attains on the friendliest fp32 kernel there is (a square sgemm): the ceiling
+    for any network's arithmetic here."""
+    a, b = torch.rand(n, n), torch.rand(n, n)
+    ms = _median_ms(lambda: a @ b, reps, warmup=2)
+    return 2 * n**3 / ms / 1e6
+
+
+def make_pre(cfg):
+    from lerobot.policies.factory import make_pre_post_processors
+
+    return make_pre_post_processors(cfg, dataset_stats=stats_for(cfg.input_features))[0]
+
+
 def time_policy(policy, cfg, refs=False, n=50, closed_loop=True):
     """(policy-only ms, with processors ms) per control step at batch 1."""
     from lerobot.policies.factory import make_pre_post_processors
@@ -145,6 +185,9 @@ def time_policy(policy, cfg, refs=False, n=50, closed_loop=True):
 def bench_latency(n: int, skip_diffusion_default: bool) -> dict:
     torch.set_num_threads(1)
     rows = {}
+    peak = sgemm_gflops()
+    print(f"one thread: {peak:.0f} GFLOP/s on a 1024² fp32 sgemm (the ceiling; 'floor' = 2 x MACs at that rate)",
+          flush=True)
     for name, kw in VARIANTS.items():
         torch.manual_seed(0)
         cfg = lhi_config(**kw)
@@ -152,10 +195,14 @@ def bench_latency(n: int, skip_diffusion_default: bool) -> dict:
         if kw["stage"] == "recovery":  # make Algorithm 3 actually alternate (fire ~1 step in 4, k ~ 3)
             with torch.no_grad():
                 pol.step_predictor.net[-1].bias.fill_(0.5)
-        a, b = time_policy(pol, cfg, kw.get("use_reference_images", False), n)
-        rows[name] = {"policy_ms": a, "with_processors_ms": b,
-                      "params": sum(p.numel() for p in pol.parameters())}
-        print(f"{name:40s} {a:7.2f} ms  (with processors {b:6.2f} ms)  params {rows[name]['params']:,}", flush=True)
+        refs = kw.get("use_reference_images", False)
+        macs = macs_per_step(pol, make_pre(cfg)(env_obs(refs)))
+        a, b = time_policy(pol, cfg, refs, n)
+        floor = 2 * macs / peak / 1e6
+        rows[name] = {"policy_ms": a, "with_processors_ms": b, "params": sum(p.numel() for p in pol.parameters()),
+                      "gmacs": macs / 1e9, "achieved_gflops": 2 * macs / a / 1e6, "floor_ms": floor}
+        print(f"{name:40s} {a:7.2f} ms  (with processors {b:6.2f} ms)  params {rows[name]['params']:,}  "
+              f"{macs / 1e9:.3f} GMAC: {2 * macs / a / 1e6:.0f} GFLOP/s achieved, floor {floor:.1f} ms", flush=True)
 
     from lerobot.policies.act.configuration_act import ACTConfig
     from lerobot.policies.act.modeling_act import ACTPolicy
@@ -186,10 +233,7 @@ def bench_latency(n: int, skip_diffusion_default: bool) -> dict:
         reps = 3 if "default (100" in name else n
         if isinstance(pol, DiffusionPolicy):
             # a new chunk needs n_obs_steps frames queued: time select_action with an emptied action queue
-            from lerobot.policies.factory import make_pre_post_processors
-
-            pre, _ = make_pre_post_processors(cfg, dataset_stats=stats_for(cfg.input_features))
-            b = pre(env_obs())
+            b = make_pre(cfg)(env_obs())
             pol.eval()
             pol.reset()
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lerobot_lhi.experiments.reproduce import Pipeline, ReproduceConfig
+from lerobot_lhi.experiments.reproduce import EVERY_RUN, Pipeline, ReproduceConfig
 
 
 @pytest.fixture(scope="module")
@@ -91,11 +91,33 @@ def test_the_hg_set_is_the_manual_set_plus_the_lhi_intervention_frames(micro_run
 
 
 def test_a_finished_pipeline_is_not_redone(micro_run):
-    before = {p.name: p.stat().st_mtime_ns for p in (micro_run.out / "done").iterdir() if p.name != "report"}
+    def stamps():
+        return {p.name: p.stat().st_mtime_ns for p in (*(micro_run.out / "done").iterdir(), micro_run.out / "latency.json")
+                if p.name not in EVERY_RUN}
+
+    before = stamps()
     Pipeline(micro_run.cfg).run()
-    after = {p.name: p.stat().st_mtime_ns for p in (micro_run.out / "done").iterdir() if p.name != "report"}
-    assert before == after
+    assert stamps() == before  # nothing retrained, re-evaluated or re-measured (latency.json untouched)
     assert (micro_run.out / "results.md").stat().st_mtime_ns > max(before.values())  # only the report is rebuilt
+
+
+def test_every_evaluated_model_has_its_budget_and_inference_cost(micro_run):
+    pipe = micro_run
+    latency = json.loads((micro_run.out / "latency.json").read_text())
+    runs = pipe.evaluated_runs()
+    assert {"baseline", "proposed+sub", "room_proposed+ref+sub", "act", "act+hg"} <= set(runs)
+    assert set(latency) == set(runs)
+    for run in runs:  # measured on the very checkpoint the tables evaluate, one thread
+        assert latency[run]["checkpoint"] == str(pipe.checkpoint(run)) and latency[run]["threads"] == 1
+        assert 0 < latency[run]["median_ms"] <= latency[run]["max_ms"]
+    cost = json.loads((micro_run.out / "results.json").read_text())["tables"]["cost"]
+    p = micro_run.p
+    assert cost["baseline"]["samples"] == cost["act"]["samples"] == p.stage1_steps * p.batch_size
+    assert cost["proposed+sub"]["samples"] == p.stage2_steps * p.batch_size
+    assert cost["act+hg"]["dataset"] == "hg_lab" and cost["proposed+sub"]["dataset"] == "lhi_lab"
+    assert all(c["train_s"] > 0 for c in cost.values())
+    md = (micro_run.out / "results.md").read_text()
+    assert "## Training budget and inference cost" in md and "| LeRobot ACT (manual + interventions, HG-DAgger) | hg_lab |" in md
 
 
 def _weights(ckpt: Path) -> dict:

@@ -354,9 +354,9 @@ def test_only_runs_the_named_steps_then_the_report(tmp_path):
     ran = []
     pipe = Pipeline(ReproduceConfig(preset="micro", output_dir=tmp_path, only="hg, px"))
     pipe.steps = lambda: [(n, lambda n=n: ran.append(n)) for n in (
-        "record_manual_lab", "train_act", "build_hg_lab", "train_act+hg", "train_baseline_32px", "report")]
+        "record_manual_lab", "train_act", "build_hg_lab", "train_act+hg", "train_baseline_32px", "latency", "report")]
     pipe.run()
-    assert ran == ["build_hg_lab", "train_act+hg", "train_baseline_32px", "report"]
+    assert ran == ["build_hg_lab", "train_act+hg", "train_baseline_32px", "latency", "report"]
     assert set(json.loads((tmp_path / "timing.json").read_text())) == set(ran)
     with pytest.raises(UserError, match="--only: got 'nothing'.*runs: record_manual_lab, train_weak, train_baseline"):
         Pipeline(ReproduceConfig(preset="micro", output_dir=tmp_path, only="nothing")).run()

@@ -280,6 +280,8 @@ def render_markdown(tables: dict, header: str = "") -> str:
         L += ["", tables["verdicts"]["sizes"], ""]
     if tables.get("curves"):
         L += curves_markdown(tables["curves"])
+    if tables.get("cost"):
+        L += cost_markdown(tables["cost"])
     L += ["## Failure breakdown", "",
           "False triggers: recovery fired in an episode the same model without sub-modules inserted on the same seed; "
           "saves: it fired where that model failed, and the episode succeeded.", "",
@@ -333,6 +335,27 @@ def curves_markdown(curves: dict[str, dict]) -> list[str]:
     for run, c in curves.items():
         L.append(f"| {run_name(run)} | {', '.join(map(str, c['samples']))} | "
                  f"{' → '.join(f'{v:.4g}' for v in c['val_loss'])} | {c['selected']} |")
+    return L + [""]
+
+
+COST_CAPTION = ("Training: the set each model learned from (data/<name>), the samples it saw (steps × batch "
+                "size) and the wall time of its training step(s), checkpoint scoring included, with up to two steps "
+                "at a time on one torch thread each (a CNN² run's first epoch, the weak model's step, counted in). "
+                "Inference: one control step as lerobot-eval runs it (preprocessor, select_action, postprocessor) "
+                "at batch 1 on one torch thread, measured after every other step had finished; mean and worst of "
+                "consecutive steps (a chunking policy pays for a new chunk only when its queue runs dry).")
+
+
+def cost_markdown(cost: dict[str, dict]) -> list[str]:
+    """results.md's section on each evaluated model's training budget and inference cost."""
+    L = ["## Training budget and inference cost", "", COST_CAPTION, "",
+         "| model | trained on | samples seen | training wall time | inference, ms per control step (mean / worst) |",
+         "|---|---|---|---|---|"]
+    for run, c in cost.items():
+        wall = f"{c['train_s'] / 60:.1f} min" if c.get("train_s") is not None else "–"
+        lat = c.get("latency")
+        inf = f"{lat['mean_ms']:.1f} / {lat['max_ms']:.1f}" if lat else "–"
+        L.append(f"| {run_name(run)} | {c['dataset']} | {c['samples']} | {wall} | {inf} |")
     return L + [""]
 
 

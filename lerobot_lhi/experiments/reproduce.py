@@ -46,6 +46,7 @@ VAL_SEED = 200_000  # validation seeds: every threshold is chosen on these, neve
 CONDITIONS = CONDITION_NAMES  # §4.3-4.5 (Tables 1-3) and §4.6 (Table 4); each records its own demonstrations
 HG_SET = "hg_lab"  # the lab's manual set + the intervention frames of its LHI set (LeRobot's HG-DAgger route)
 HG_SUFFIX = "+hg"  # a peer trained on it: "act+hg"
+EVERY_RUN = ("latency", "report")  # steps run by every invocation, after everything else
 
 
 @dataclass
@@ -433,7 +434,8 @@ class Pipeline:
         for ev in self.evaluations():
             sweep = tuple(f"eval_{e.key}" for e in self.sweep(ev.variant)) if ev.threshold == "selected" else ()
             add(f"eval_{ev.key}", lambda ev=ev: self.evaluate(ev), (f"train_{ev.run}", *sweep))
-        steps.append(("report", self.report))  # reads everything before it
+        # both read everything before them and run again every time (latency: only models not measured yet)
+        steps += [("latency", self.measure_latency), ("report", self.report)]
         return steps
 
     def hg_peers(self) -> tuple[str, ...]:
@@ -535,6 +537,42 @@ class Pipeline:
             out_path=self.out / "classifier.json", device=self.cfg.device,
         )
 
+    def evaluated_runs(self) -> list[str]:
+        """The training runs of the tables' cells, in table order."""
+        return list(dict.fromkeys(ev.run for ev in self.evaluations() if not ev.validation))
+
+    def measure_latency(self) -> None:
+        """Each evaluated model's inference cost (``experiments.latency``: ms per control step, one torch thread),
+        in a process of its own once nothing else runs; a model already measured at the same checkpoint is kept."""
+        path = self.out / "latency.json"
+        known = json.loads(path.read_text()) if path.exists() else {}
+        todo = {run: ck for run in self.evaluated_runs() if ((ck := self.checkpoint(run)) / "config.json").exists()
+                and known.get(run, {}).get("checkpoint") != str(ck)}
+        if not todo:
+            return
+        new = self.out / "logs" / "latency_new.json"
+        self._run("latency", [sys.executable, "-m", "lerobot_lhi.experiments.latency", str(new),
+                              *(f"{run}={ck}" for run, ck in todo.items())])
+        path.write_text(json.dumps(known | json.loads(new.read_text()), indent=2))
+
+    def costs(self) -> dict[str, dict]:
+        """Each evaluated model's training budget and cost: its data, samples seen (steps x batch), the wall time
+        of its training step(s) (the CNN² runs' first epoch is the weak model's step) and its inference cost."""
+        path = self.out / "latency.json"
+        latency = json.loads(path.read_text()) if path.exists() else {}
+        branch_of = {v.run: w.run for c, v in WEAK_FROM.items() for w in (WEAK[c],)}
+        rows = {}
+        for run in self.evaluated_runs():
+            cfg_path = self.out / "train" / run / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+            if not cfg_path.exists():
+                continue
+            cfg = json.loads(cfg_path.read_text())
+            seconds = [json.loads(self._done(f"train_{r}").read_text())["seconds"]
+                       for r in (run, branch_of.get(run)) if r and self._done(f"train_{r}").exists()]
+            rows[run] = {"dataset": Path(cfg["dataset"]["root"]).name, "samples": cfg["steps"] * cfg["batch_size"],
+                         "train_s": sum(seconds) if seconds else None, "latency": latency.get(run)}
+        return rows
+
     def _successes(self, ev: Evaluation) -> list[bool]:
         info = json.loads((self.out / "eval" / ev.key / "eval_info.json").read_text())
         per_ep = info["per_task"][0]["metrics"] if info.get("per_task") else None
@@ -566,6 +604,7 @@ class Pipeline:
         tables = report.build_tables(results, clf.get("accuracy"), peers=(*self.p.peers, *self.hg_peers()),
                                      image_size=self.p.image_size, sizes=self.p.sizes)
         tables["curves"] = report.validation_curves(self.out / "train")
+        tables["cost"] = self.costs()
         header = (f"# lerobot-lhi reproduction — preset `{self.cfg.preset}`\n\n"
                   f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC on {platform.node()} ({machine()}, "
                   f"device {self.cfg.device}). "
@@ -616,13 +655,13 @@ class Pipeline:
         steps = self.steps()
         # the report is rebuilt every run (1-2 s, from files the steps wrote): a preset run into a folder another
         # preset finished (quick-peers after quick) reports every table, not the first preset's
-        todo = [(n, f) for n, f in steps if n == "report" or not self._done(n).exists()]
+        todo = [(n, f) for n, f in steps if n in EVERY_RUN or not self._done(n).exists()]
         if self.cfg.only:
             keys = [k.strip() for k in self.cfg.only.split(",") if k.strip()]
             if not any(k in n for n, _ in steps for k in keys):
                 raise UserError("--only", self.cfg.only, "part of a step's name (comma-separated)",
                                 f"--preset={self.cfg.preset} runs: " + ", ".join(n for n, _ in steps))
-            todo = [(n, f) for n, f in todo if n == "report" or any(k in n for k in keys)]
+            todo = [(n, f) for n, f in todo if n in EVERY_RUN or any(k in n for k in keys)]
         log.info("%d of %d steps to do (%s)", len(todo), len(steps), self.out)
         bar = tqdm(total=len(steps), initial=len(steps) - len(todo), desc="reproduce", unit="step")
         self.schedule(todo, lambda names: (bar.set_postfix_str(" + ".join(names)), bar.update()))

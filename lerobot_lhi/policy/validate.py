@@ -143,17 +143,34 @@ def score_checkpoint(checkpoint: str | Path, batches: list[dict], dataset_stats:
             **metrics}
 
 
+def register_policy_types() -> None:
+    """Make every policy type loadable by name in this process, as lerobot-eval does: LeRobot's own (act, diffusion,
+    ...) register when its policies package is imported, other plugins' through LeRobot's plugin discovery."""
+    import lerobot.policies  # noqa: F401
+    from lerobot.utils.import_utils import register_third_party_plugins
+
+    register_third_party_plugins()
+
+
+def load_policy(checkpoint: str | Path, device: str = "cpu"):
+    """Any LeRobot policy (ours included) from a checkpoint folder, in eval mode, with its saved pre- and
+    post-processors: ``(policy, preprocessor, postprocessor)``."""
+    from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+
+    register_policy_types()
+    policy = get_policy_class(policy_type(checkpoint)).from_pretrained(str(checkpoint))
+    policy.to(device).eval()
+    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint),
+                                         preprocessor_overrides={"device_processor": {"device": device}})
+    return policy, pre, post
+
+
 @torch.no_grad()
 def score_lerobot_checkpoint(checkpoint: str | Path, batches: list[dict], device: str = "cpu", seed: int = 0) -> dict:
     """Any LeRobot policy: ``policy.forward(preprocessor(batch))[0]`` in eval mode, the frame-weighted mean over
     the held-out batches (built with the policy's ``delta_timestamps``). The torch ``seed`` is set before the first
     batch: a loss that draws noise (Diffusion) sees the same draws for every checkpoint of a run."""
-    from lerobot.policies.factory import get_policy_class, make_pre_post_processors
-
-    policy = get_policy_class(policy_type(checkpoint)).from_pretrained(str(checkpoint))
-    policy.to(device).eval()
-    preprocessor, _ = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint),
-                                               preprocessor_overrides={"device_processor": {"device": device}})
+    policy, preprocessor, _ = load_policy(checkpoint, device)
     total, n = 0.0, 0
     torch.manual_seed(seed)
     for b in batches:
@@ -181,13 +198,11 @@ def select_best(run_dir: str | Path, dataset_root: str | Path, repo_id: str, epi
         batches, meta, episodes = load_batches(dataset_root, repo_id, episodes, batch_size, video_backend)
         scores = [score_checkpoint(ck, batches, meta.stats, device) for ck in cks]
     else:
-        import lerobot.policies  # noqa: F401  registers LeRobot's own policy types (act, diffusion, ...) by name
         from lerobot.configs.policies import PreTrainedConfig
         from lerobot.datasets.factory import resolve_delta_timestamps
         from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
-        from lerobot.utils.import_utils import register_third_party_plugins
 
-        register_third_party_plugins()  # and other plugins' policy types, as lerobot-eval does
+        register_policy_types()  # before the config is parsed: its `type` must be known
 
         # every checkpoint of a run shares its config's chunk and history sizes, so the frames are read once
         delta = resolve_delta_timestamps(PreTrainedConfig.from_pretrained(str(cks[0])),
