@@ -545,8 +545,7 @@ class Pipeline:
     def measure_latency(self) -> None:
         """Each evaluated model's inference cost (``experiments.latency``: ms per control step, one torch thread),
         in a process of its own once nothing else runs; a model already measured at the same checkpoint is kept."""
-        path = self.out / "latency.json"
-        known = json.loads(path.read_text()) if path.exists() else {}
+        known = self._latency()
         todo = {run: ck for run in self.evaluated_runs() if ((ck := self.checkpoint(run)) / "config.json").exists()
                 and known.get(run, {}).get("checkpoint") != str(ck)}
         if not todo:
@@ -554,14 +553,18 @@ class Pipeline:
         new = self.out / "logs" / "latency_new.json"
         self._run("latency", [sys.executable, "-m", "lerobot_lhi.experiments.latency", str(new),
                               *(f"{run}={ck}" for run, ck in todo.items())])
-        path.write_text(json.dumps(known | json.loads(new.read_text()), indent=2))
+        (self.out / "latency.json").write_text(json.dumps(known | json.loads(new.read_text()), indent=2))
+
+    def _latency(self) -> dict[str, dict]:
+        """latency.json: the models measured so far (``measure_latency``)."""
+        path = self.out / "latency.json"
+        return json.loads(path.read_text()) if path.exists() else {}
 
     def costs(self) -> dict[str, dict]:
         """Each evaluated model's training budget and cost: its data, samples seen (steps x batch), the wall time
         of its training step(s) (the CNN² runs' first epoch is the weak model's step) and its inference cost."""
-        path = self.out / "latency.json"
-        latency = json.loads(path.read_text()) if path.exists() else {}
-        branch_of = {v.run: w.run for c, v in WEAK_FROM.items() for w in (WEAK[c],)}
+        latency = self._latency()
+        branch_of = {v.run: WEAK[c].run for c, v in WEAK_FROM.items()}
         rows = {}
         for run in self.evaluated_runs():
             cfg_path = self.out / "train" / run / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
