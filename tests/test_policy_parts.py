@@ -68,6 +68,17 @@ def test_step_trace_numbers_episodes_from_reset(tmp_path):
     assert isinstance(pol._step_hooks[0], StepTrace)
 
 
+@pytest.mark.skipif(not Path("/proc/cpuinfo").exists(), reason="reads the CPU's flags from Linux's /proc/cpuinfo")
+def test_use_amp_auto_turns_bf16_on_only_where_the_cpu_has_bf16_instructions():
+    """An AVX-512 Xeon without AVX512-BF16 passes oneDNN's bf16 check yet trains 2.6x slower under autocast."""
+    from lerobot_lhi.policy.configuration_lhi import fast_cpu_bf16
+
+    flags = next((line.split(":", 1)[1].split() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                  if line.startswith("flags")), [])
+    assert fast_cpu_bf16() == bool({"avx512_bf16", "amx_bf16"} & set(flags))
+    assert make_config().use_amp == fast_cpu_bf16()
+
+
 def test_saved_config_keeps_use_amp_auto(tmp_path):
     from lerobot.configs.policies import PreTrainedConfig
 

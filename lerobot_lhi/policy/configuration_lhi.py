@@ -36,13 +36,15 @@ STAGES = ("insertion", "recovery")
 
 
 def fast_cpu_bf16() -> bool:
-    """True where oneDNN runs bf16 natively (AVX512-BF16 / AMX); on an AVX2-only CPU bf16 is emulated, several times
-    slower than fp32 (measured ~6x for a CNN² training step)."""
+    """True where the CPU has bf16 instructions (AVX512-BF16 or AMX). Elsewhere bf16 is emulated and slower than
+    fp32: ~6x for a CNN² training step on an AVX2-only EPYC, 2.6x on an AVX-512 Xeon without AVX512-BF16 (128², one
+    thread). oneDNN's own check (``torch.ops.mkldnn._is_mkldnn_bf16_supported``) also says yes for plain AVX-512, so
+    it cannot be the test."""
     try:
         import torch
 
-        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
-    except Exception:  # noqa: BLE001
+        return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
+    except Exception:  # noqa: BLE001  (a torch without these private checks: fp32, the safe side)
         return False
 
 
