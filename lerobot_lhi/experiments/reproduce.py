@@ -194,7 +194,7 @@ class Evaluation:
 class ReproduceConfig:
     # micro (the test suite's end-to-end run, ~3 min) | quick (~20 min on 2 CPU cores, 128² per eye, no peers) |
     # quick-peers (quick + the parallax ablation + LeRobot's ACT, Diffusion, ACT + interventions, same budget) |
-    # standard (quick-peers + the room's Table 4: everything at quick's scale, ~2.5 h on 2 CPU cores) |
+    # standard (quick-peers + the room's Table 4: everything at quick's scale, ~2.5 h on 2 CPU cores, estimated) |
     # long (standard at 2x the data and 2.7x the budget, ~15 h) | paper (the paper's scale: 600 + 300
     # demonstrations, 50 epochs; for a GPU, --device=cuda)
     preset: str = "quick"
