@@ -210,9 +210,10 @@ class ReproduceConfig:
     # torch threads: on a 2-core CPU with native bf16 two one-thread training runs finished ~1.6x sooner than one
     # after another, on a 2-core AVX2-only EPYC (fp32) about as soon; two evaluations side by side ~1.9x sooner
     parallel_runs: int = 2
-    # comma-separated: run only the steps whose names contain one of these, then the report (which leaves out what
-    # has not run); e.g. after a quick run, `--preset=quick-peers --only=hg,px` into a copy of its folder adds the
-    # HG-DAgger peer and the size curve. What the chosen steps build on must be done already.
+    # comma-separated: run only the steps whose names contain one of these (a step's whole name selects that step
+    # alone: `record_manual_lab` not also `record_manual_lab_64px`), then the report (which leaves out what has not
+    # run); e.g. after a quick run, `--preset=quick-peers --only=hg,px` into a copy of its folder adds the HG-DAgger
+    # peer and the size curve. What the chosen steps build on must be done already.
     only: str = ""
 
     def __post_init__(self):
@@ -665,7 +666,9 @@ class Pipeline:
             if not any(k in n for n, _ in steps for k in keys):
                 raise UserError("--only", self.cfg.only, "part of a step's name (comma-separated)",
                                 f"--preset={self.cfg.preset} runs: " + ", ".join(n for n, _ in steps))
-            todo = [(n, f) for n, f in todo if n in EVERY_RUN or any(k in n for k in keys)]
+            names = {n for n, _ in steps}
+            todo = [(n, f) for n, f in todo
+                    if n in EVERY_RUN or any(k == n if k in names else k in n for k in keys)]
         log.info("%d of %d steps to do (%s)", len(todo), len(steps), self.out)
         bar = tqdm(total=len(steps), initial=len(steps) - len(todo), desc="reproduce", unit="step")
         self.schedule(todo, lambda names: (bar.set_postfix_str(" + ".join(names)), bar.update()))
