@@ -247,6 +247,29 @@ def test_a_resumed_run_interrupted_resumes_from_the_kept_checkpoint_again(tmp_pa
     assert pipe.checkpoint("k_weak").resolve().parent.name == "000005"
 
 
+def test_an_interrupted_run_resumes_from_its_last_complete_checkpoint(tmp_path, monkeypatch):
+    """A run killed after saving step 6 and inside the save of step 12 (weights written, no training state yet) goes
+    on from step 6 with LeRobot's resume, the cut-short save removed; one killed before its first save starts over."""
+    pipe = Pipeline(ReproduceConfig(preset="micro", output_dir=tmp_path))
+    cmds = []
+    monkeypatch.setattr(pipe, "_run", lambda step, cmd: cmds.append((step, cmd)))
+    ckpts = tmp_path / "train" / "k" / "checkpoints"
+    (ckpts / "000006" / "training_state").mkdir(parents=True)
+    (ckpts / "000006" / "training_state" / "training_step.json").write_text('{"step": 6}')
+    (ckpts / "000012" / "pretrained_model").mkdir(parents=True)
+    pipe.train("k", "manual_lab", [0], 18, ["--policy.type=lhi"])
+    resume = _flags(cmds[0][1])
+    assert resume["resume"] == "true" and resume["steps"] == "18"
+    assert resume["config_path"] == str(ckpts / "000006" / "pretrained_model" / "train_config.json")
+    assert not (ckpts / "000012").exists() and (ckpts / "000006").is_dir()
+    cmds.clear()
+    (tmp_path / "train" / "j" / "checkpoints" / "000006" / "pretrained_model").mkdir(parents=True)  # no state yet
+    pipe.train("j", "manual_lab", [0], 18, ["--policy.type=lhi"])
+    fresh = _flags(cmds[0][1])
+    assert "resume" not in fresh and fresh["output_dir"] == str(tmp_path / "train" / "j")
+    assert not (tmp_path / "train" / "j").exists()  # lerobot-train (faked here) would make it anew
+
+
 @pytest.mark.parametrize("preset", list(PRESETS))
 def test_steps_that_read_nothing_of_each_other_may_run_at_once(tmp_path, preset):
     """The stage-1 runs, the LHI recording beside the rest of the CNN² run, the stage-2 runs and the evaluations of

@@ -319,9 +319,13 @@ class Pipeline:
             if at % self._save_freq(steps):  # not one of the unbroken run's checkpoints: only the kept copy stays
                 shutil.rmtree(kept)
         elif not self._finished(out, steps):  # a finished run whose scoring failed is only scored again
-            if out.exists():
-                shutil.rmtree(out)  # an interrupted run: lerobot-train refuses an existing output_dir without --resume
-            self._run(f"train_{run}", self._train_cmd(run, dataset, episodes, steps, steps, policy, batch_size))
+            if last := self._last_checkpoint(out):  # an interrupted run: LeRobot's resume goes on from its last save
+                self._run(f"train_{run}", [str(self.bin / "lerobot-train"), "--resume=true", f"--steps={steps}",
+                                           f"--config_path={last / 'pretrained_model' / 'train_config.json'}"])
+            else:
+                if out.exists():
+                    shutil.rmtree(out)  # killed before its first save: lerobot-train refuses an existing output_dir
+                self._run(f"train_{run}", self._train_cmd(run, dataset, episodes, steps, steps, policy, batch_size))
         if val_episodes:
             from lerobot_lhi.policy.validate import select_best
 
@@ -350,6 +354,15 @@ class Pipeline:
     def _finished(out: Path, steps: int) -> bool:
         """lerobot-train saved the run's last checkpoint (its training state is written after the weights)."""
         return (out / "checkpoints" / f"{steps:06d}" / "training_state" / "training_step.json").exists()
+
+    @staticmethod
+    def _last_checkpoint(out: Path) -> Path | None:
+        """The run's latest complete checkpoint; a later one a kill cut short (no training state yet) is removed,
+        since LeRobot's resume would refuse or overwrite it."""
+        ckpts = sorted((c for c in (out / "checkpoints").glob("[0-9]*") if c.name.isdigit()), key=lambda c: int(c.name))
+        while ckpts and not (ckpts[-1] / "training_state" / "training_step.json").exists():
+            shutil.rmtree(ckpts.pop())
+        return ckpts[-1] if ckpts else None
 
     def _save_freq(self, steps: int) -> int:
         return max(1, steps // max(1, self.p.checkpoints))
