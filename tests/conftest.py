@@ -10,3 +10,13 @@ def _datasets_cache_in_tmp(tmp_path_factory):
     datasets.config.HF_DATASETS_CACHE = tmp_path_factory.mktemp("hf_datasets_cache")
     yield
     datasets.config.HF_DATASETS_CACHE = old
+
+
+# `make test` runs the suite in two pytest-xdist workers, one module per worker at a time (--dist loadfile); the
+# end-to-end module is by far the longest (the micro pipeline: 40 steps, each a fresh lerobot-train / lerobot-eval
+# process), so it goes first and the other worker takes every other module beside it
+LONGEST_FIRST = ("test_reproduce_micro.py",)
+
+
+def pytest_collection_modifyitems(config, items):
+    items.sort(key=lambda item: item.path.name not in LONGEST_FIRST)  # stable: the rest keep their order
