@@ -158,8 +158,14 @@ def test_a_signal_during_a_save_waits_for_the_commit(tmp_path, monkeypatch):
         real()
 
     monkeypatch.setattr(rec.ds, "save_episode", interrupted_save)
-    with pytest.raises(KeyboardInterrupt):
-        rec.save_episode()
+    # Ctrl-C's KeyboardInterrupt even where this process was started with SIGINT ignored (a shell's background job,
+    # some CI runners): the recorder hands a held signal back to the handler it found, which would ignore it
+    found = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            rec.save_episode()
+    finally:
+        signal.signal(signal.SIGINT, found)
     assert rec.num_episodes == 1 and not (rec.root / JOURNAL).exists()
     rec.finalize()
     assert _load(rec.root).meta.total_episodes == 1
