@@ -25,8 +25,8 @@ $(STAMP): pyproject.toml
 reproduce: $(STAMP)
 	$(VENV)/bin/lerobot-lhi reproduce --preset=quick --output_dir=outputs/quick
 
-# two workers (pytest-xdist), a module each at a time: on a 2-core machine the suite is mostly process start-up
-# (each lerobot-train / lerobot-eval process spends ~13 s importing LeRobot), which one core cannot overlap
+# two workers (pytest-xdist), a module each at a time: on a 2-core machine much of the suite's time is process
+# start-up (a lerobot-train / lerobot-eval process spends ~13 s of CPU importing LeRobot), which one core cannot overlap
 TEST_WORKERS ?= 2
 test: $(STAMP)
 	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile
