@@ -375,16 +375,15 @@ def test_only_runs_the_named_steps_then_the_report(tmp_path):
     from lerobot_lhi.errors import UserError
 
     ran = []
+    names = ("record_manual_lab", "train_act", "build_hg_lab", "train_act+hg", "train_baseline_32px", "latency", "report")
     pipe = Pipeline(ReproduceConfig(preset="micro", output_dir=tmp_path, only="hg, px"))
-    pipe.steps = lambda: [(n, lambda n=n: ran.append(n)) for n in (
-        "record_manual_lab", "train_act", "build_hg_lab", "train_act+hg", "train_baseline_32px", "latency", "report")]
+    pipe.steps = lambda: [(n, lambda n=n: ran.append(n)) for n in names]
     pipe.run()
     assert ran == ["build_hg_lab", "train_act+hg", "train_baseline_32px", "latency", "report"]
     assert set(json.loads((tmp_path / "timing.json").read_text())) == set(ran)
     ran.clear()  # a whole name selects that step alone, not the longer names that contain it
     pipe = Pipeline(ReproduceConfig(preset="micro", output_dir=tmp_path / "exact", only="train_act, 32px"))
-    pipe.steps = lambda: [(n, lambda n=n: ran.append(n)) for n in (
-        "record_manual_lab", "train_act", "build_hg_lab", "train_act+hg", "train_baseline_32px", "latency", "report")]
+    pipe.steps = lambda: [(n, lambda n=n: ran.append(n)) for n in names]
     pipe.run()
     assert ran == ["train_act", "train_baseline_32px", "latency", "report"]
     with pytest.raises(UserError, match="--only: got 'nothing'.*runs: record_manual_lab, train_weak, train_baseline"):

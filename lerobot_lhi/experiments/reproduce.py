@@ -315,14 +315,12 @@ class Pipeline:
                 self.train_branch(run, dataset, episodes, steps, policy, branch, batch_size)
             for later in (c for c in (out / "checkpoints").iterdir() if c.name.isdigit() and int(c.name) > at):
                 shutil.rmtree(later)  # an interrupted resume: LeRobot's resume starts from `kept` again
-            self._run(f"train_{run}", [str(self.bin / "lerobot-train"), "--resume=true", f"--steps={steps}",
-                                       f"--config_path={kept / 'pretrained_model' / 'train_config.json'}"])
+            self._run(f"train_{run}", self._resume_cmd(kept, steps))
             if at % self._save_freq(steps):  # not one of the unbroken run's checkpoints: only the kept copy stays
                 shutil.rmtree(kept)
         elif not self._finished(out, steps):  # a finished run whose scoring failed is only scored again
             if last := self._last_checkpoint(out):  # an interrupted run: LeRobot's resume goes on from its last save
-                self._run(f"train_{run}", [str(self.bin / "lerobot-train"), "--resume=true", f"--steps={steps}",
-                                           f"--config_path={last / 'pretrained_model' / 'train_config.json'}"])
+                self._run(f"train_{run}", self._resume_cmd(last, steps))
             else:
                 if out.exists():
                     shutil.rmtree(out)  # killed before its first save: lerobot-train refuses an existing output_dir
@@ -352,18 +350,27 @@ class Pipeline:
         (dest / "last").symlink_to(kept.name)
 
     @staticmethod
-    def _finished(out: Path, steps: int) -> bool:
-        """lerobot-train saved the run's last checkpoint (its training state is written after the weights)."""
-        return (out / "checkpoints" / f"{steps:06d}" / "training_state" / "training_step.json").exists()
+    def _complete(ckpt: Path) -> bool:
+        """lerobot-train finished saving this checkpoint (its training state is written after the weights)."""
+        return (ckpt / "training_state" / "training_step.json").exists()
 
-    @staticmethod
-    def _last_checkpoint(out: Path) -> Path | None:
+    def _finished(self, out: Path, steps: int) -> bool:
+        """lerobot-train saved the run's last checkpoint."""
+        return self._complete(out / "checkpoints" / f"{steps:06d}")
+
+    def _last_checkpoint(self, out: Path) -> Path | None:
         """The run's latest complete checkpoint; a later one a kill cut short (no training state yet) is removed,
         since LeRobot's resume would refuse or overwrite it."""
         ckpts = sorted((c for c in (out / "checkpoints").glob("[0-9]*") if c.name.isdigit()), key=lambda c: int(c.name))
-        while ckpts and not (ckpts[-1] / "training_state" / "training_step.json").exists():
+        while ckpts and not self._complete(ckpts[-1]):
             shutil.rmtree(ckpts.pop())
         return ckpts[-1] if ckpts else None
+
+    def _resume_cmd(self, ckpt: Path, steps: int) -> list[str]:
+        """LeRobot's resume of the run that saved ``ckpt``, on to ``steps``: its data order, optimizer and RNG states
+        are restored from ``ckpt``."""
+        return [str(self.bin / "lerobot-train"), "--resume=true", f"--steps={steps}",
+                f"--config_path={ckpt / 'pretrained_model' / 'train_config.json'}"]
 
     def _save_freq(self, steps: int) -> int:
         return max(1, steps // max(1, self.p.checkpoints))
