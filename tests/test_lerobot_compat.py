@@ -1,4 +1,4 @@
-"""recording/lerobot_compat.py: each patch does what it is for, against the installed LeRobot, and fails loudly,
+"""lerobot_compat.py: each patch does what it is for, against the installed LeRobot, and fails loudly,
 naming itself, when LeRobot changes underneath it."""
 
 from __future__ import annotations
@@ -6,8 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+import torch
 
-from lerobot_lhi.recording import lerobot_compat as C
+from lerobot_lhi import lerobot_compat as C
 
 FEATURES = {"observation.images.left": {"dtype": "image", "shape": (32, 32, 3), "names": ["height", "width", "channels"]},
             "observation.recovery_steps": {"dtype": "float32", "shape": (1,), "names": None}}
@@ -155,3 +156,62 @@ def test_fast_png_writes_level_1_with_the_same_pixels(ds, tmp_path):
         m.setattr(ds.writer, "_save_image", lambda image, fpath: None)
         with pytest.raises(C.LeRobotChanged, match="fast_png: .*_save_image now takes"):
             C.fast_png(ds)
+
+
+def _chunked(root, query):
+    """Every sample of the image dataset at ``root`` with a 3-step action chunk, read with ``query`` as LeRobot's
+    delta query, and how many images were decoded for them."""
+    from unittest import mock
+
+    import datasets
+    from lerobot.datasets.dataset_reader import DatasetReader
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    decode, calls = datasets.Image.decode_example, [0]
+
+    def counting(self, *a, **k):
+        calls[0] += 1
+        return decode(self, *a, **k)
+
+    with mock.patch.object(DatasetReader, "_query_hf_dataset", query), \
+            mock.patch.object(datasets.Image, "decode_example", counting):
+        d = LeRobotDataset("local/compat", root=root, delta_timestamps={"action": [0, 0.05, 0.1]})
+        items = [d[i] for i in range(len(d))]
+    return items, calls[0]
+
+
+def test_delta_queries_read_only_their_column_and_return_lerobots_samples(tmp_path, monkeypatch):
+    from lerobot.datasets.dataset_reader import DatasetReader
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    import lerobot_policy_lhi  # noqa: F401  (the plugin's import installs the patch)
+
+    assert DatasetReader._query_hf_dataset is C._query_by_column
+    monkeypatch.setenv("HF_LEROBOT_HOME", str(tmp_path / "hf_lerobot"))
+    feats = {**FEATURES, "observation.images.right": FEATURES["observation.images.left"],
+             "action": {"dtype": "float32", "shape": (3,), "names": None}}
+    d = LeRobotDataset.create("local/compat", fps=20, features=feats, root=tmp_path / "ds", use_videos=False)
+    rng = np.random.default_rng(0)
+    for n in (5, 4):
+        for _ in range(n):
+            d.add_frame({k: rng.integers(0, 255, (32, 32, 3), dtype=np.uint8) for k in feats if "images" in k}
+                        | {"observation.recovery_steps": np.zeros(1, np.float32), "task": "t",
+                           "action": rng.normal(size=3).astype(np.float32)})
+        d.save_episode()
+    d.finalize()
+    theirs, their_decodes = _chunked(d.root, C.LEROBOTS_QUERY["fn"])
+    ours, our_decodes = _chunked(d.root, C._query_by_column)
+    assert (their_decodes, our_decodes) == (9 * 2 * (1 + 3), 9 * 2)  # LeRobot: both cameras of every chunk row too
+    for a, b in zip(theirs, ours, strict=True):
+        assert a.keys() == b.keys()
+        for k in a:
+            assert torch.equal(a[k], b[k]) if isinstance(a[k], torch.Tensor) else a[k] == b[k], k
+    assert torch.equal(ours[4]["action_is_pad"], torch.tensor([False, True, True]))  # an episode's end is padded
+
+
+def test_the_delta_query_patch_guards_itself(monkeypatch):
+    from lerobot.datasets.dataset_reader import DatasetReader
+
+    monkeypatch.setattr(DatasetReader, "_query_hf_dataset", lambda self, query_indices, extra=None: {})
+    with pytest.raises(C.LeRobotChanged, match="column_delta_queries: .*_query_hf_dataset now takes"):
+        C.column_delta_queries()

@@ -96,6 +96,17 @@ def test_peer_args_never_download_weights():
         assert "--policy.pretrained_backbone_weights=null" in peer_policy_args(peer, 64)
 
 
+def test_diffusion_warms_up_for_lerobots_share_of_the_run():
+    """LeRobot's 500 warmup steps belong to a 100 000-step run; a 600-step run warms up for 3, not for 83 % of it."""
+    import draccus
+    from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
+
+    for steps, warmup in ((600, 3), (100_000, 500), (50, 1)):
+        args = [a.replace("--policy.", "--", 1) for a in peer_policy_args("diffusion", 64, steps)
+                if not a.startswith("--policy.type")]
+        assert draccus.parse(DiffusionConfig, args=args).get_scheduler_preset().num_warmup_steps == warmup
+
+
 @pytest.mark.parametrize("peer", ["act", "diffusion"])
 def test_the_peers_read_the_two_eyes_and_the_gripper_position_only(peer):
     """What our lab models read (plus LeRobot's robot state): never the no-wire cameras or a label column."""
@@ -184,6 +195,8 @@ def test_one_budget_and_one_checkpoint_rule_for_every_manual_set_model(tmp_path,
         f = _flags(cmds.get(f"train_{run}_to_1", cmds[f"train_{run}"]))
         steps, batch, freq = int(_flags(cmds[f"train_{run}"])["steps"]), int(f["batch_size"]), int(f["save_freq"])
         assert ours <= steps * batch < ours + batch, run
+        if run.startswith("diffusion"):  # its warmup is LeRobot's share of this run, not 500 steps of it
+            assert int(f["policy.scheduler_warmup_steps"]) == max(1, round(steps / 200)), run
         n_checkpoints.add(len([s for s in range(1, steps + 1) if s % freq == 0 or s == steps]))
         train = json.loads(f["dataset.episodes"])
         assert selected[run] and not set(selected[run]) & set(train), run  # selected on held-out episodes

@@ -435,7 +435,7 @@ class Pipeline:
                     (f"record_lhi_{cond}", f"train_{v.base}"))
         for peer in p.peers:  # the budget rule: the same samples seen as stage 1, and the same checkpoint rule
             add(f"train_{peer}", lambda peer=peer: self.train(
-                peer, "manual_lab", m_train, p.peer_steps, peer_policy_args(peer, p.image_size), m_val,
+                peer, "manual_lab", m_train, p.peer_steps, peer_policy_args(peer, p.image_size, p.peer_steps), m_val,
                 batch_size=p.peer_batch_size), ("record_manual_lab",))
         if self.hg_peers():
             add(f"build_{HG_SET}", lambda: build_hg_set(
@@ -474,7 +474,7 @@ class Pipeline:
         n, segs = info["manual_episodes"], info["segments"]
         pick = lambda eps: [n + i for i, s in enumerate(segs) if s["episode"] in eps]  # noqa: E731
         return (m_train + pick(l_train), self.p.peer_steps,
-                peer_policy_args(peer.removesuffix(HG_SUFFIX), self.p.image_size), m_val + pick(l_val))
+                peer_policy_args(peer.removesuffix(HG_SUFFIX), self.p.image_size, self.p.peer_steps), m_val + pick(l_val))
 
     def _hg_note(self) -> str:
         """The header's sentence on the HG-DAgger peers' data, counted from the set the pipeline built."""
@@ -733,6 +733,10 @@ class Pipeline:
             raise RuntimeError(f"steps {pending} wait for steps that are not in the plan")
 
 
+LEROBOT_DEFAULT_STEPS = 100_000  # lerobot-train's default --steps
+DIFFUSION_WARMUP_FRACTION = 500 / LEROBOT_DEFAULT_STEPS  # LeRobot's Diffusion: 500 warmup steps in its default run
+
+
 def machine() -> str:
     """The CPU the timings were measured on: model, cores, and whether our policy trains in bf16 there (its
     ``use_amp=auto``: only where the CPU runs bf16 natively, several times faster than fp32)."""
@@ -747,20 +751,23 @@ def machine() -> str:
     return f"{model}, {os.cpu_count()} CPUs, {platform.machine()}, bf16 training {'on' if fast_cpu_bf16() else 'off'}"
 
 
-def peer_policy_args(peer: str, image_size: int) -> list[str]:
-    """LeRobot's ACT and Diffusion, sized for 128² stereo on a CPU; no pretrained weights (nothing downloads).
+def peer_policy_args(peer: str, image_size: int, steps: int = LEROBOT_DEFAULT_STEPS) -> list[str]:
+    """LeRobot's ACT and Diffusion, sized for 128² stereo on a CPU, for a run of ``steps`` steps; no pretrained
+    weights (nothing downloads).
 
     Both read what our lab models read, the two eyes, plus the gripper position as LeRobot's robot state (Diffusion
     requires one): not the no-wire cameras (only Table 4's room models read those) and not the dataset's label columns,
     which LeRobot would otherwise take for inputs. Their learning rates are raised to 1e-4 (ACT's default 1e-5 is for
-    long runs at its own data scale; our runs are a few hundred steps).
+    long runs at its own data scale; our runs are a few hundred steps). Diffusion keeps its learning-rate schedule's
+    shape, its warmup scaled to the run: LeRobot's 500 warmup steps are 0.5 % of its default run; kept at 500 they
+    would be 83 % of a 600-step run (ACT and ours train at a constant rate from the first step).
     """
     inputs = {f"{IMAGE_PREFIX}{cam}": {"type": "VISUAL", "shape": [3, image_size, image_size]} for cam in CAMERAS}
     inputs[STATE] = {"type": "STATE", "shape": [3]}  # the env's agent_pos: the gripper position in mm
-    return [*_peer_args(peer, image_size), f"--policy.input_features={json.dumps(inputs)}"]
+    return [*_peer_args(peer, image_size, steps), f"--policy.input_features={json.dumps(inputs)}"]
 
 
-def _peer_args(peer: str, image_size: int) -> list[str]:
+def _peer_args(peer: str, image_size: int, steps: int) -> list[str]:
     if peer == "act":
         return ["--policy.type=act", "--policy.pretrained_backbone_weights=null", "--policy.chunk_size=10",
                 "--policy.n_action_steps=1", "--policy.dim_model=128", "--policy.dim_feedforward=512",
@@ -773,7 +780,8 @@ def _peer_args(peer: str, image_size: int) -> list[str]:
                 f"--policy.n_action_steps={n_action}", f"--policy.n_obs_steps={n_obs}",
                 f"--policy.drop_n_last_frames={horizon - n_action - n_obs + 1}", "--policy.num_inference_steps=10",
                 f"--policy.crop_shape=[{crop},{crop}]", "--policy.down_dims=[64,128]",
-                "--policy.use_separate_rgb_encoder_per_camera=false"]
+                "--policy.use_separate_rgb_encoder_per_camera=false",
+                f"--policy.scheduler_warmup_steps={max(1, round(steps * DIFFUSION_WARMUP_FRACTION))}"]
     raise ValueError(f"unknown peer policy {peer!r}: expected 'act' or 'diffusion'")
 
 

@@ -1,4 +1,4 @@
-"""Every place the recorder reaches into LeRobot's internals, in one module (checked on lerobot ``CHECKED_ON``).
+"""Every place this package reaches into LeRobot's internals, in one module (checked on lerobot ``CHECKED_ON``).
 
 Each patch says what it fixes and what it touches; before touching anything it checks that LeRobot still has it in
 the shape the patch was written for, and raises :class:`LeRobotChanged` naming the patch otherwise (a newer LeRobot
@@ -22,7 +22,16 @@ patch                      touches                                              
                                                                                     image; lossless, same pixels
 ``set_episode_column``     ``DatasetWriter.episode_buffer``                         Algorithm 2's labels, known only
                                                                                     at the episode's end
+``column_delta_queries``   ``DatasetReader._query_hf_dataset``                      speed, reading: a sample's
+                                                                                    action chunk / frame history
+                                                                                    decodes only its own column
+                                                                                    (ACT's 10-step chunk, 4 cameras
+                                                                                    at 128 px: 93 -> ~11 ms/sample)
 =========================  =======================================================  ===============================
+
+The recorder applies the writing patches to its own dataset only. ``column_delta_queries`` is the one global patch:
+the plugin's import (``lerobot_policy_lhi``, which every ``lerobot-*`` command runs) installs it, so LeRobot's own
+policies (ACT, Diffusion) read our image datasets as fast as ours do; it returns exactly what LeRobot returns.
 """
 
 from __future__ import annotations
@@ -53,7 +62,7 @@ def _require(patch: str, owner, attr: str, params: tuple[str, ...]):
         found = f"now takes ({', '.join(names)}), the patch was written for ({', '.join(params)})"
     raise LeRobotChanged(
         f"lerobot_compat.{patch}: {where} {found} in lerobot {version('lerobot')} (checked on {', '.join(CHECKED_ON)}). "
-        "Re-check the patch against this LeRobot (see lerobot_lhi/recording/lerobot_compat.py) or pin lerobot.")
+        "Re-check the patch against this LeRobot (see lerobot_lhi/lerobot_compat.py) or pin lerobot.")
 
 
 # ---------------------------------------------------------------------------------------------------- speed
@@ -136,6 +145,47 @@ def fast_png(ds) -> None:
         return save_image(image, fpath, min(compress_level, 1))
 
     writer._save_image = save_image_fast
+
+
+# ---------------------------------------------------------------------------------------------------- reading
+def _column_view(reader, key: str):
+    """``reader.hf_dataset`` narrowed to the column ``key`` (same transform), built once per loaded table: a
+    ``select_columns`` costs ~6 ms, a row gather on the view ~0.4 ms."""
+    views = reader.__dict__.setdefault("_lhi_column_views", {})
+    source, view = views.get(key, (None, None))
+    if source is not reader.hf_dataset:
+        source, view = views[key] = reader.hf_dataset, reader.hf_dataset.select_columns([key])
+    return view
+
+
+def _query_by_column(self, query_indices: dict[str, list[int]]) -> dict:
+    """LeRobot's ``DatasetReader._query_hf_dataset``, each key read from its own column view.
+
+    LeRobot reads ``hf_dataset[key][rows]``; with the custom transform LeRobot sets (``hf_transform_to_torch``),
+    ``datasets`` >= 4.4 turns that into a gather of whole rows, so every delta key of every sample decodes each image
+    column of each row it touches (ACT's 10-step action chunk over 4 cameras: 40 PNG decodes thrown away). The
+    transform works column by column, so the view gives the same tensors. Upstream's fix (huggingface/lerobot#4314)
+    came after 0.6.1; this is its idea, not its code.
+    """
+    import torch
+
+    to_rel = self._absolute_to_relative_idx
+    return {key: torch.stack(_column_view(self, key)[q if to_rel is None else [to_rel[i] for i in q]][key])
+            for key, q in query_indices.items() if key not in self._meta.video_keys}
+
+
+LEROBOTS_QUERY = {}  # LeRobot's own _query_hf_dataset, once replaced (the tests compare against it)
+
+
+def column_delta_queries() -> None:
+    """Make every LeRobotDataset of this process answer its delta-timestamp queries with :func:`_query_by_column`
+    (idempotent; installed by the plugin's import)."""
+    from lerobot.datasets.dataset_reader import DatasetReader
+
+    if DatasetReader._query_hf_dataset is _query_by_column:
+        return
+    LEROBOTS_QUERY["fn"] = _require("column_delta_queries", DatasetReader, "_query_hf_dataset", ("query_indices",))
+    DatasetReader._query_hf_dataset = _query_by_column
 
 
 # ---------------------------------------------------------------------------------------------------- crash safety
