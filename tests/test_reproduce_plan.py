@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from lerobot_lhi.experiments.reproduce import PRESETS, Pipeline, ReproduceConfig, peer_policy_args
+from lerobot_lhi.experiments.reproduce import PRESETS, STAGE2, Pipeline, ReproduceConfig, peer_policy_args
 
 
 def test_split_holds_out_the_last_episodes(tmp_path):
@@ -346,6 +346,24 @@ def test_a_step_starts_as_soon_as_what_it_reads_is_done(tmp_path):
     pipe.needs = {"a": (), "b": (), "c": ("a",), "d": ("b", "c")}
     pipe.run()
     assert order.index("c") < order.index("b") < order.index("d") and order.index("a") < order.index("c")
+
+
+def test_a_recording_keeps_the_no_wire_pair_where_a_model_reads_it(tmp_path, monkeypatch):
+    """The room's sets keep the no-wire cameras (Table 4's models read them), the lab's do not: no lab model reads
+    them, LeRobot's peers included."""
+    pipe = Pipeline(ReproduceConfig(preset="standard", output_dir=tmp_path))
+    cmds = {}
+    monkeypatch.setattr(pipe, "_run", lambda step, cmd: cmds.__setitem__(step, cmd))
+    monkeypatch.setattr(pipe, "checkpoint", lambda run: tmp_path / run)
+    for name, fn in pipe.steps():
+        if name.startswith("record_"):
+            fn()
+    refs = {step: _flags(cmd)["env.reference_images"] for step, cmd in cmds.items()}
+    assert len(refs) == 6 and refs == {s: "true" if "room" in s else "false" for s in refs}
+    lab = [v for v in pipe.stage1_variants() + STAGE2 if v.condition == "lab"]
+    assert lab and not any(v.reference_images or "--policy.use_reference_images=true" in v.policy_args() for v in lab)
+    assert not any("_ref" in k for peer in ("act", "diffusion") for k in _flags(peer_policy_args(peer, 128))[
+        "policy.input_features"].split('"') if k.startswith("observation"))
 
 
 @pytest.mark.parametrize("preset", ["standard", "quick-peers"])

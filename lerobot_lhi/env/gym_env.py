@@ -126,6 +126,8 @@ class WireInsertionEnv(gym.Env):
         if self.camera is not None and self.reference_images:
             left, right = self.camera.render_pair(self.world.data, wire=False)
             self._refs = dict(zip(REF_CAMERAS, (left, right)))
+        elif self.camera is not None:  # the same left/right frames with or without the no-wire pair
+            self.camera.sensor.skip(self.camera.frame_shape)
         return self._obs(), self._info(failure=None, success=False)
 
     def step(self, action):

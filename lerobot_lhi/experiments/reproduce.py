@@ -169,6 +169,11 @@ STAGE2 = (
             base="room_proposed+ref", condition="room"),
 )
 WEAK = {c: Variant("weak", "cnn2", condition=c) for c in CONDITIONS}
+
+
+def reads_references(condition: str) -> bool:
+    """Whether a model trained on this condition's data reads the no-wire reference images."""
+    return any(v.reference_images for v in (*STAGE1, *STAGE2) if v.condition == condition)
 WEAK_FROM = {v.condition: v for v in STAGE1 if v.name == "proposed"}  # the CNN² run whose first epoch it is
 SIZE_CURVE = STAGE1[:2]  # the baseline CNN and CNN² in the lab: does parallax need resolution?
 
@@ -289,7 +294,10 @@ class Pipeline:
                "--dataset.storage=image",
                # PNG encoding on a second core while the scene steps; image statistics on 2x-subsampled frames (our
                # policy does not normalise images; the peers' mean/std agree to ~0.01): 17 -> 10 s per 6 episodes
-               "--dataset.image_writer_threads=2", "--dataset.fast_image_stats=true"]
+               "--dataset.image_writer_threads=2", "--dataset.fast_image_stats=true",
+               # the no-wire pair only where a model reads it (Table 4's room models): in the lab it would double the
+               # PNGs written and decoded per frame; the eyes' frames are the same either way
+               f"--env.reference_images={str(reads_references(condition)).lower()}"]
         if policy_path is not None:
             cmd += [f"--policy.path={policy_path}", f"--policy.device={self.cfg.device}"]
         if self.dataset(name).exists():  # a killed earlier try: record it again from scratch

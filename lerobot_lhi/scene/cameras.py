@@ -45,6 +45,12 @@ class SensorModel:
             out += self.rng.standard_normal(img.shape, dtype=np.float32) * self.noise_std
         return np.clip(out + 0.5, 0, 255).astype(np.uint8)
 
+    def skip(self, shape: tuple[int, ...]) -> None:
+        """Draw, and drop, the noise of a frame of ``shape`` that is not captured: the frames after it are those
+        they would have been had it been."""
+        if self.noise_std > 0:
+            self.rng.standard_normal(shape, dtype=np.float32)
+
 
 
 def _look_frame(forward: np.ndarray) -> np.ndarray:
@@ -106,6 +112,7 @@ class StereoCamera:
                       for i, n in enumerate(("left", "right"))]
         self._full = mujoco.MjrRect(0, 0, 2 * render_size, render_size)
         self._buf = np.empty((render_size, 2 * render_size, 3), np.uint8)
+        self.frame_shape = self._buf.shape  # one render of the pair, what the sensor captures at a time
         self._with_wire = mujoco.MjvOption()
         self._no_wire = mujoco.MjvOption()
         self._no_wire.flexgroup[WIRE_GROUP] = 0
