@@ -419,3 +419,20 @@ def test_only_runs_the_named_steps_then_the_report(tmp_path):
     assert ran == ["train_act", "train_baseline_32px", "latency", "report"]
     with pytest.raises(UserError, match="--only: got 'nothing'.*runs: record_manual_lab, train_weak, train_baseline"):
         Pipeline(ReproduceConfig(preset="micro", output_dir=tmp_path, only="nothing")).run()
+
+
+def test_the_wall_time_estimate_replays_the_pipelines_scheduling_rule():
+    """benchmarks/estimate_preset.py: a step starts when its needs are done, the earliest ready step first, at most
+    `lanes` at once; a step without listed needs waits for every step before it."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("estimate_preset", Path(__file__).parents[1] / "benchmarks" / "estimate_preset.py")
+    est = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(est)
+    order = ["rec", "train_a", "train_b", "eval_a", "report"]
+    needs = {"rec": (), "train_a": ("rec",), "train_b": ("rec",), "eval_a": ("train_a",)}
+    secs = {"rec": 10, "train_a": 30, "train_b": 50, "eval_a": 20, "report": 1}
+    assert est.replay(order, needs, secs, lanes=2) == 10 + 50 + 1  # eval_a runs beside train_b
+    assert est.replay(order, needs, secs, lanes=1) == sum(secs.values())
+    with pytest.raises(RuntimeError, match="wait for steps"):
+        est.replay(["x", "y"], {"x": ("y",), "y": ("x",)}, {}, lanes=2)
