@@ -111,8 +111,8 @@ PRESETS: dict[str, Preset] = {
                           eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), conditions=("lab",),
                           sizes=(64, 96)),
     # everything at quick's scale, in one command: quick-peers + the room (Table 4), the full fair comparison
-    # (every model at quick's 9 600 samples and checkpoint rule) and the size curve: without the peers 1.6 h on a
-    # 2-core Xeon (measured), with them ~3.2 h there (estimated: one ACT run alone ~1 h there, ~6 s per step of 16)
+    # (every model at quick's 9 600 samples and checkpoint rule) and the size curve: ~2.9 h on a 2-core Xeon (its
+    # steps as measured there, replayed by benchmarks/estimate_preset.py; an ACT run ~41 min of it)
     "standard": Preset(manual_episodes=120, lhi_episodes=40, image_size=128, stage1_steps=300, stage2_steps=300,
                        eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), sizes=(64, 96)),
     # standard at 2x the demonstrations and 2.7x the budget: ~15 h on a 2-core CPU without native bf16 (estimated
@@ -200,7 +200,7 @@ class ReproduceConfig:
     # micro (the test suite's end-to-end run, ~7 min) | quick (128² per eye, no peers: 20 min on a 2-core EPYC, 30 on
     # a 2-core Xeon) |
     # quick-peers (quick + the parallax ablation + LeRobot's ACT, Diffusion, ACT + interventions, same budget) |
-    # standard (quick-peers + the room's Table 4: everything at quick's scale, ~3.2 h on 2 CPU cores, estimated) |
+    # standard (quick-peers + the room's Table 4: everything at quick's scale, ~2.9 h on 2 CPU cores) |
     # long (standard at 2x the data and 2.7x the budget, ~15 h) | paper (the paper's scale: 600 + 300
     # demonstrations, 50 epochs; for a GPU, --device=cuda)
     preset: str = "quick"
