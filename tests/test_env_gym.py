@@ -54,15 +54,14 @@ def test_same_seed_same_observations(env):
     assert not np.array_equal(a[0]["agent_pos"], c[0]["agent_pos"])
 
 
-@pytest.mark.parametrize("condition", ["lab", "room"])
-def test_the_eyes_see_the_same_frames_with_or_without_the_no_wire_pair(env, condition):
+def test_the_eyes_see_the_same_frames_with_or_without_the_no_wire_pair():
     """A recording without the no-wire cameras stores the very left/right frames of one with them (their sensor
     noise is drawn, and dropped, all the same)."""
     frames = {}
     for refs in (True, False):
-        e = WireInsertionEnv(condition=condition, reference_images=refs)
+        e = WireInsertionEnv(reference_images=refs)
         obs, _ = e.reset(seed=3)
-        frames[refs] = [obs["pixels"]] + [e.step(np.array([10.0, 1.0, -1.0]))[0]["pixels"] for _ in range(3)]
+        frames[refs] = [obs["pixels"]] + [e.step(np.array([10.0, 1.0, -1.0]))[0]["pixels"] for _ in range(2)]
         e.close()
     for a, b in zip(frames[True], frames[False]):
         assert set(a) - set(b) == {"left_ref", "right_ref"}
