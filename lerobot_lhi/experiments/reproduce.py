@@ -169,13 +169,13 @@ STAGE2 = (
             base="room_proposed+ref", condition="room"),
 )
 WEAK = {c: Variant("weak", "cnn2", condition=c) for c in CONDITIONS}
+WEAK_FROM = {v.condition: v for v in STAGE1 if v.name == "proposed"}  # the CNN² run whose first epoch it is
+SIZE_CURVE = STAGE1[:2]  # the baseline CNN and CNN² in the lab: does parallax need resolution?
 
 
 def reads_references(condition: str) -> bool:
     """Whether a model trained on this condition's data reads the no-wire reference images."""
     return any(v.reference_images for v in (*STAGE1, *STAGE2) if v.condition == condition)
-WEAK_FROM = {v.condition: v for v in STAGE1 if v.name == "proposed"}  # the CNN² run whose first epoch it is
-SIZE_CURVE = STAGE1[:2]  # the baseline CNN and CNN² in the lab: does parallax need resolution?
 
 
 @dataclass(frozen=True)
