@@ -35,7 +35,7 @@ def test_user_error_is_one_line_and_debug_shows_the_traceback(monkeypatch, capsy
         cli.main(["reproduce", "--preset=foo"])
     assert exc.value.code == 2
     err = capsys.readouterr().err
-    assert err.strip() == "lerobot-lhi reproduce: error: --preset: got 'foo'; expected one of micro, quick, quick-peers, standard, long, paper"
+    assert err.strip() == "lerobot-lhi reproduce: error: --preset: got 'foo'; expected one of micro, quick, standard, full, long, paper"
     # --debug: the exception propagates with its traceback (draccus wraps a config's UserError: it is the cause)
     monkeypatch.setenv("LEROBOT_LHI_DEBUG", "")
     with pytest.raises(Exception) as exc:
@@ -59,7 +59,7 @@ def test_a_bug_keeps_its_traceback(monkeypatch):
 
 
 @pytest.mark.parametrize("command,words", [
-    ("reproduce", ["micro", "quick", "standard", "long", "paper", "--seed", "--device", "cuda", "--output_dir"]),
+    ("reproduce", ["micro", "quick", "standard", "full", "long", "paper", "--seed", "--device", "cuda", "--output_dir"]),
     ("validate", ["--run_dir", "--dataset_root", "--episodes", "--eval_split", "--device"]),
     ("render", ["--operator", "blind", "--lighting", "night", "--size"]),
     ("push", ["--repo_id", "--root", "--dry_run", "--private"]),

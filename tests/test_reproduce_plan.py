@@ -2,11 +2,12 @@
 
 import json
 import os
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
-from lerobot_lhi.experiments.reproduce import PRESETS, STAGE2, Pipeline, ReproduceConfig, peer_policy_args
+from lerobot_lhi.experiments.reproduce import PRESETS, STAGE2, TABLE4, Pipeline, ReproduceConfig, peer_policy_args
 
 
 def test_split_holds_out_the_last_episodes(tmp_path):
@@ -23,7 +24,7 @@ def test_unknown_preset_is_named(tmp_path):
         ReproduceConfig(preset="huge", output_dir=tmp_path)
 
 
-@pytest.mark.parametrize("preset", ["standard", "long", "paper", "micro"])
+@pytest.mark.parametrize("preset", ["full", "long", "paper", "micro"])
 def test_every_table_cell_is_evaluated_and_steps_are_unique(tmp_path, preset):
     pipe = Pipeline(ReproduceConfig(preset=preset, output_dir=tmp_path))
     evals = {(e.variant, e.condition, e.lighting, e.threshold, e.validation) for e in pipe.evaluations()}
@@ -135,7 +136,7 @@ def test_quick_runs_the_lab_tables_only(tmp_path):
     assert "record_manual_room" not in names and "record_lhi_lab" in names
 
 
-@pytest.mark.parametrize("preset", ["standard", "long", "paper", "micro"])
+@pytest.mark.parametrize("preset", ["standard", "full", "long", "paper", "micro"])
 def test_the_hg_dagger_peer_trains_on_the_lhi_set_and_is_evaluated_on_the_same_seeds(tmp_path, preset):
     pipe = Pipeline(ReproduceConfig(preset=preset, output_dir=tmp_path))
     assert pipe.hg_peers() == ("act+hg",)
@@ -147,6 +148,20 @@ def test_the_hg_dagger_peer_trains_on_the_lhi_set_and_is_evaluated_on_the_same_s
     # the same scene, lighting and seeds as the manual-only peer and our stage-1 models
     assert (evals["act+hg"].condition, evals["act+hg"].lighting) == (evals["act"].condition, evals["act"].lighting)
     assert evals["act+hg"].run == "act+hg"
+
+
+def test_standard_is_the_fair_comparison_and_full_adds_only_the_room(tmp_path):
+    """standard: every lab model of the fair comparison (ours, the ablation, the peers, the HG-DAgger peer) and the
+    size curve, no room; full: the same steps, the same commands' plan, plus Table 4's room steps only."""
+    std = [n for n, _ in Pipeline(ReproduceConfig(preset="standard", output_dir=tmp_path / "s")).steps()]
+    full = [n for n, _ in Pipeline(ReproduceConfig(preset="full", output_dir=tmp_path / "f")).steps()]
+    assert not any("room" in n for n in std)
+    for step in ("train_proposed-mono", "train_act", "train_diffusion", "train_act+hg", "eval_proposed_64px_curtain_None",
+                 "eval_baseline_96px_curtain_None"):
+        assert step in std
+    room = lambda n: "room" in n or any(f"_{light}_" in n for light in TABLE4)  # noqa: E731  (Table 4's lightings)
+    assert [n for n in full if n in std] == std and all(room(n) for n in full if n not in std)
+    assert replace(PRESETS["full"], conditions=PRESETS["standard"].conditions) == PRESETS["standard"]
 
 
 def test_quick_has_no_hg_dagger_peer(tmp_path):
@@ -351,7 +366,7 @@ def test_a_step_starts_as_soon_as_what_it_reads_is_done(tmp_path):
 def test_a_recording_keeps_the_no_wire_pair_where_a_model_reads_it(tmp_path, monkeypatch):
     """The room's sets keep the no-wire cameras (Table 4's models read them), the lab's do not: no lab model reads
     them, LeRobot's peers included."""
-    pipe = Pipeline(ReproduceConfig(preset="standard", output_dir=tmp_path))
+    pipe = Pipeline(ReproduceConfig(preset="full", output_dir=tmp_path))
     cmds = {}
     monkeypatch.setattr(pipe, "_run", lambda step, cmd: cmds.__setitem__(step, cmd))
     monkeypatch.setattr(pipe, "checkpoint", lambda run: tmp_path / run)
@@ -366,7 +381,7 @@ def test_a_recording_keeps_the_no_wire_pair_where_a_model_reads_it(tmp_path, mon
         "policy.input_features"].split('"') if k.startswith("observation"))
 
 
-@pytest.mark.parametrize("preset", ["standard", "quick-peers"])
+@pytest.mark.parametrize("preset", ["standard", "full"])
 def test_the_size_curve_rerenders_the_same_episodes_and_keeps_every_rule(tmp_path, preset, monkeypatch):
     """Each size of the curve: the lab's manual seeds recorded again at that size, the baseline CNN and CNN² trained
     on it with the stage-1 budget and validation split, and evaluated at that size on the evaluation seeds."""

@@ -99,7 +99,7 @@ CASES = [
     ("validate --run_dir={in}/ckpt --dataset_root={in}/ds --episodes=[7]", "--episodes: got [7]; expected episode"),
     ("validate --run_dir={out} --dataset_root={in}/ds", "holds no checkpoints"),
     # reproduce
-    ("reproduce --preset=foo", "--preset: got 'foo'; expected one of micro, quick, quick-peers, standard, long, paper"),
+    ("reproduce --preset=foo", "--preset: got 'foo'; expected one of micro, quick, standard, full, long, paper"),
     ("reproduce --seed=-1", "--seed: got -1"),
     ("reproduce --device=gpu", "--device: got 'gpu'"),
 ]

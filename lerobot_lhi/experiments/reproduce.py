@@ -4,14 +4,14 @@ Per condition (the lab of §4.3-4.5 for Tables 1-3, the room of §4.6 for Table 
 (lab: baseline CNN, CNN², CNN² fed one eye; room: CNN², CNN² + no-wire images; the weak model is the CNN² run after
 one epoch) → LHI set →
 stage 2 (lab: one-frame vs LSTM classifier; room: LSTM10 + no-wire). Then LeRobot ACT and Diffusion on the lab's
-manual set under the same budget (quick-peers and larger presets), and ACT again on the manual set plus the LHI set's
+manual set under the same budget (standard and larger presets), and ACT again on the manual set plus the LHI set's
 intervention frames (LeRobot's own HG-DAgger route, ``intervention_set``); thresholds chosen on validation seeds,
 and every variant evaluated on held-out seeds → Tables 1-4, Fig. 13, plots.
 
 Training runs `lerobot-train` and evaluation `lerobot-eval` as commands (one process per run, like a user would).
 Each step names the steps it reads (``Pipeline.needs``); up to ``--parallel_runs`` steps whose inputs are ready run
 at once, the earlier in the plan first. Every finished step leaves a marker under ``<output_dir>/done/``: rerunning
-the command skips it.
+the command skips it. Ctrl-C or SIGTERM stops the commands in progress too (none is left running) and exits 130.
 """
 
 import json
@@ -19,6 +19,7 @@ import logging
 import os
 import platform
 import shutil
+import signal
 import subprocess
 import sys
 import threading
@@ -100,22 +101,22 @@ PRESETS: dict[str, Preset] = {
                     peers=("act",), checkpoints=2, videos=1, eval_batch_size=1, eval_episode_length=40),
     # the lab's Tables 1-3 at the paper's 128² per eye and its 36 evaluations per condition, ~20 min on a 2-core CPU
     # machine; what it trades for its time: few demonstrations, ~2.5 epochs per model, no room (Table 4), no
-    # parallax ablation and no LeRobot peers (they do not fit the budget rule in this time): quick-peers, standard
+    # parallax ablation and no LeRobot peers (they do not fit the budget rule in this time): standard, full
     "quick": Preset(manual_episodes=120, lhi_episodes=40, image_size=128, stage1_steps=300, stage2_steps=300,
                     eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), peers=(), ablation=False,
                     conditions=("lab",)),
-    # quick's lab data and budget + the parallax ablation, LeRobot's ACT, Diffusion and ACT + interventions
-    # (HG-DAgger) under the same budget and checkpoint rule, and success against image size: the fair comparison at
-    # the quick scale
-    "quick-peers": Preset(manual_episodes=120, lhi_episodes=40, image_size=128, stage1_steps=300, stage2_steps=300,
-                          eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), conditions=("lab",),
-                          sizes=(64, 96)),
-    # everything at quick's scale, in one command: quick-peers + the room (Table 4), the full fair comparison
-    # (every model at quick's 9 600 samples and checkpoint rule) and the size curve: ~2.9 h on a 2-core Xeon (its
-    # steps as measured there, replayed by benchmarks/estimate_preset.py; an ACT run ~41 min of it)
+    # the fair comparison: quick's lab data and budget + the parallax ablation, LeRobot's ACT, Diffusion and ACT +
+    # interventions (HG-DAgger), every model at quick's 9 600 samples and checkpoint rule, and success against image
+    # size (64², 96², 128²): ~2.1-2.3 h on a 2-core Xeon (replayed from its measured steps by
+    # benchmarks/estimate_preset.py)
     "standard": Preset(manual_episodes=120, lhi_episodes=40, image_size=128, stage1_steps=300, stage2_steps=300,
-                       eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), sizes=(64, 96)),
-    # standard at 2x the demonstrations and 2.7x the budget: ~15 h on a 2-core CPU without native bf16 (estimated
+                       eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), conditions=("lab",),
+                       sizes=(64, 96)),
+    # every table at quick's scale, in one command: standard + the room (Table 4): ~2.9 h on a 2-core Xeon (its
+    # steps as measured there, replayed by benchmarks/estimate_preset.py)
+    "full": Preset(manual_episodes=120, lhi_episodes=40, image_size=128, stage1_steps=300, stage2_steps=300,
+                   eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), sizes=(64, 96)),
+    # full at 2x the demonstrations and 2.7x the budget: ~15 h on a 2-core CPU without native bf16 (estimated
     # from measured step costs, not run: ACT 3.3 s per 16 samples at 128² in fp32 on one thread of two)
     "long": Preset(manual_episodes=240, lhi_episodes=80, image_size=128, stage1_steps=800, stage2_steps=500,
                    eval_episodes=36, val_episodes=20, sizes=(64, 96)),
@@ -199,9 +200,9 @@ class Evaluation:
 class ReproduceConfig:
     # micro (the test suite's end-to-end run, ~7 min) | quick (128² per eye, no peers: 20 min on a 2-core EPYC, 30 on
     # a 2-core Xeon) |
-    # quick-peers (quick + the parallax ablation + LeRobot's ACT, Diffusion, ACT + interventions, same budget) |
-    # standard (quick-peers + the room's Table 4: everything at quick's scale, ~2.9 h on 2 CPU cores) |
-    # long (standard at 2x the data and 2.7x the budget, ~15 h) | paper (the paper's scale: 600 + 300
+    # standard (the fair comparison: quick + the parallax ablation + LeRobot's ACT, Diffusion, ACT + interventions at
+    # the same budget + the size curve, ~2 h on 2 CPU cores) | full (standard + the room's Table 4: every table at quick's
+    # scale, ~2.9 h on 2 CPU cores) | long (full at 2x the data and 2.7x the budget, ~15 h) | paper (the paper's scale: 600 + 300
     # demonstrations, 50 epochs; for a GPU, --device=cuda)
     preset: str = "quick"
     # where every dataset, checkpoint, log, evaluation and results.md go; rerunning with the same folder resumes
@@ -218,7 +219,7 @@ class ReproduceConfig:
     parallel_runs: int = 2
     # comma-separated: run only the steps whose names contain one of these (a step's whole name selects that step
     # alone: `record_manual_lab` not also `record_manual_lab_64px`), then the report (which leaves out what has not
-    # run); e.g. after a quick run, `--preset=quick-peers --only=hg,px` into a copy of its folder adds the HG-DAgger
+    # run); e.g. after a quick run, `--preset=standard --only=hg,px` into a copy of its folder adds the HG-DAgger
     # peer and the size curve. What the chosen steps build on must be done already.
     only: str = ""
 
@@ -245,6 +246,9 @@ class Pipeline:
         self.needs: dict[str, tuple[str, ...]] = {}
         self._lane = threading.local()  # the torch threads of the step this thread runs, inside a group
         self._scoring = threading.Lock()
+        self._procs: set[subprocess.Popen] = set()  # the commands running now (`stop` ends them)
+        self._procs_lock = threading.Lock()
+        self._stopping = False
 
     # ---------------------------------------------------------------- plumbing
     def _done(self, step: str) -> Path:
@@ -259,10 +263,36 @@ class Pipeline:
         with open(log_path, "w") as f:
             f.write(" ".join(cmd) + "\n\n")
             f.flush()
-            rc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=env).returncode
+            with self._procs_lock:
+                if self._stopping:
+                    raise RuntimeError(f"step {step!r} not started: the run is being stopped")
+                proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, env=env)
+                self._procs.add(proc)
+            try:
+                rc = proc.wait()
+            finally:
+                with self._procs_lock:
+                    self._procs.discard(proc)
         if rc:
             tail = "".join(log_path.read_text().splitlines(keepends=True)[-25:])
             raise RuntimeError(f"step {step!r} failed (exit {rc}); log {log_path}:\n{tail}")
+
+    def stop(self, grace_s: float = 30.0) -> None:
+        """End the commands in progress and start no more: SIGTERM (our recorder then keeps its finished episodes,
+        lerobot-train its saved checkpoints, which the next run resumes from), SIGKILL after ``grace_s``. A terminal's
+        Ctrl-C reaches them itself; a ``kill`` of this process alone would otherwise leave them running."""
+        with self._procs_lock:
+            self._stopping = True
+            procs = list(self._procs)
+        for proc in procs:
+            proc.send_signal(signal.SIGTERM)
+        deadline = time.time() + grace_s
+        for proc in procs:
+            try:
+                proc.wait(max(0.0, deadline - time.time()))
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
 
     def dataset(self, name: str) -> Path:
         return self.out / "data" / name
@@ -688,7 +718,7 @@ class Pipeline:
     def run(self) -> Path:
         steps = self.steps()
         # the report is rebuilt every run (1-2 s, from files the steps wrote): a preset run into a folder another
-        # preset finished (quick-peers after quick) reports every table, not the first preset's
+        # preset finished (standard after quick) reports every table, not the first preset's
         todo = [(n, f) for n, f in steps if n in EVERY_RUN or not self._done(n).exists()]
         if self.cfg.only:
             keys = [k.strip() for k in self.cfg.only.split(",") if k.strip()]
@@ -723,18 +753,22 @@ class Pipeline:
             return not set(needs) & (set(pending) | set(running.values()))
 
         with ThreadPoolExecutor(lanes) as pool:
-            while pending or running:
-                while failure is None and len(running) < lanes and (start := next(filter(ready, pending), None)):
-                    pending.remove(start)
-                    running[pool.submit(self._step, start, fns[start], threads)] = start
-                if not running:
-                    break  # a failure, or needs that never come (a bug in the plan): nothing else can start
-                finished, _ = wait(running, return_when=FIRST_COMPLETED)
-                for f in finished:
-                    running.pop(f)
-                    if f.exception() is not None and failure is None:
-                        failure = f.exception()
-                    on_finish(list(running.values()))
+            try:
+                while pending or running:
+                    while failure is None and len(running) < lanes and (start := next(filter(ready, pending), None)):
+                        pending.remove(start)
+                        running[pool.submit(self._step, start, fns[start], threads)] = start
+                    if not running:
+                        break  # a failure, or needs that never come (a bug in the plan): nothing else can start
+                    finished, _ = wait(running, return_when=FIRST_COMPLETED)
+                    for f in finished:
+                        running.pop(f)
+                        if f.exception() is not None and failure is None:
+                            failure = f.exception()
+                        on_finish(list(running.values()))
+            except KeyboardInterrupt:
+                self.stop()  # before the pool's exit waits for the running steps (an in-process one finishes)
+                raise
         if failure is not None:
             raise failure
         if pending:
@@ -797,7 +831,21 @@ def main(argv: list[str] | None = None) -> Path:
     """``lerobot-lhi reproduce``: parse ``argv`` (default: ``sys.argv[1:]``) and run the pipeline."""
     cfg = draccus.parse(ReproduceConfig, args=sys.argv[1:] if argv is None else argv, prog="lerobot-lhi reproduce")
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    return Pipeline(cfg).run()
+    pipe = Pipeline(cfg)
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)  # a kill stops like Ctrl-C
+    try:
+        return pipe.run()
+    except KeyboardInterrupt:
+        done = sum(1 for _ in (pipe.out / "done").iterdir())
+        print(f"lerobot-lhi reproduce: interrupted; {done} steps done under {pipe.out}/done. The same command goes on "
+              "from there (an interrupted lerobot-train run from its last checkpoint)", file=sys.stderr)
+        sys.exit(130)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":
