@@ -767,7 +767,10 @@ class Pipeline:
                             failure = f.exception()
                         on_finish(list(running.values()))
             except KeyboardInterrupt:
-                self.stop()  # before the pool's exit waits for the running steps (an in-process one finishes)
+                self.stop()  # before the pool's exit waits for the running steps
+                wait(running, timeout=5)  # the stopped commands' steps end at once
+                if busy := [n for f, n in running.items() if not f.done()]:  # a step that runs in this process
+                    log.warning("stopping: waiting for %s to finish (it runs inside this process)", " + ".join(busy))
                 raise
         if failure is not None:
             raise failure
