@@ -100,6 +100,11 @@ def test_keyboard_drives_the_sim_and_labels_interventions(x_display, tmp_path):
     c = np.stack(df[F.INTERVENTION_LABEL]).reshape(-1)
     steps = np.stack(df[F.RECOVERY_STEPS]).reshape(-1)
 
+    assert summary["intervention_frames"] == int(c.sum()) and (steps[c == 0] == 0).all()
+    pace, shortest = summary["pacing"], min(hold for _, hold, _ in PRESSES)
+    if pace["worst_late_ms"] >= 1000 * shortest:  # e.g. beside the other pytest-xdist worker on a slow instance
+        pytest.skip(f"the loop stalled for {pace['worst_late_ms']} ms, longer than the shortest key press "
+                    f"({shortest} s), which the teleoperator's key state then never shows; run this module alone")
     # one intervention segment per key press, in order, each driving the tip the way its key says
     edges = np.flatnonzero(np.diff(np.concatenate([[0], c, [0]])))
     segments = list(zip(edges[::2], edges[1::2]))
