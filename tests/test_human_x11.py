@@ -101,7 +101,10 @@ def test_keyboard_drives_the_sim_and_labels_interventions(x_display, tmp_path):
     steps = np.stack(df[F.RECOVERY_STEPS]).reshape(-1)
 
     assert summary["intervention_frames"] == int(c.sum()) and (steps[c == 0] == 0).all()
+    # the summary says how well the loop kept 20 Hz (how well depends on the machine's load: not asserted)
     pace, shortest = summary["pacing"], min(hold for _, hold, _ in PRESSES)
+    assert pace["hz"] == 20 and pace["frames"] == summary["frames"] and 0 <= pace["late_frames"] <= pace["frames"]
+    assert f"control loop 20 Hz: {pace['late_frames']}/{pace['frames']} frames late" in out
     if pace["worst_late_ms"] >= 1000 * shortest:  # e.g. beside the other pytest-xdist worker on a slow instance
         pytest.skip(f"the loop stalled for {pace['worst_late_ms']} ms, longer than the shortest key press "
                     f"({shortest} s), which the teleoperator's key state then never shows; run this module alone")
@@ -109,7 +112,7 @@ def test_keyboard_drives_the_sim_and_labels_interventions(x_display, tmp_path):
     edges = np.flatnonzero(np.diff(np.concatenate([[0], c, [0]])))
     segments = list(zip(edges[::2], edges[1::2]))
     assert len(segments) == len(PRESSES), (segments, out)
-    assert summary["interventions"] == len(PRESSES) and summary["intervention_frames"] == int(c.sum())
+    assert summary["interventions"] == len(PRESSES)
     for (start, end), (key, hold, v) in zip(segments, PRESSES):
         n = end - start
         # at most the held time's ticks; fewer when a loaded machine makes the loop late (its speed is benchmarked)
@@ -118,12 +121,6 @@ def test_keyboard_drives_the_sim_and_labels_interventions(x_display, tmp_path):
         np.testing.assert_allclose(executed[start:end], action[start:end], err_msg=key)  # the person drives
         np.testing.assert_allclose(state[end] - state[start], np.asarray(v) * DT * n, atol=1e-3, err_msg=key)
         np.testing.assert_array_equal(steps[start:end], np.arange(n, 0, -1))  # recovery steps n, n-1, ..., 1
-    assert (steps[c == 0] == 0).all()
-
-    # the summary says how well the loop kept 20 Hz (how well depends on the machine's load: not asserted)
-    pacing = summary["pacing"]
-    assert pacing["hz"] == 20 and pacing["frames"] == summary["frames"] and 0 <= pacing["late_frames"] <= pacing["frames"]
-    assert f"control loop 20 Hz: {pacing['late_frames']}/{pacing['frames']} frames late" in out
 
     # the preview: red banner while pressed, both eyes at the render size (128 px) zoomed 3x, no-wire pair below
     x, y, w, h = (int(geometry[k]) for k in ("X", "Y", "WIDTH", "HEIGHT"))

@@ -38,6 +38,7 @@ from lerobot_lhi.errors import UserError, check_device, in_range, one_of, run_ma
 from lerobot_lhi.experiments import report
 from lerobot_lhi.experiments.intervention_set import build_hg_set
 from lerobot_lhi.experiments.report import sized
+from lerobot_lhi.interrupts import raise_on_sigterm
 
 log = logging.getLogger(__name__)
 
@@ -834,11 +835,7 @@ def main(argv: list[str] | None = None) -> Path:
     cfg = draccus.parse(ReproduceConfig, args=sys.argv[1:] if argv is None else argv, prog="lerobot-lhi reproduce")
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     pipe = Pipeline(cfg)
-
-    def interrupt(signum, frame):
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, interrupt)  # a kill stops like Ctrl-C
+    previous = raise_on_sigterm()  # a kill stops like Ctrl-C
     try:
         return pipe.run()
     except KeyboardInterrupt:
@@ -847,7 +844,8 @@ def main(argv: list[str] | None = None) -> Path:
               "from there (an interrupted lerobot-train run from its last checkpoint)", file=sys.stderr)
         sys.exit(130)
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

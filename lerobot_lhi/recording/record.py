@@ -18,7 +18,6 @@ import os
 import shutil
 import signal
 import sys
-import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -30,6 +29,7 @@ from lerobot_lhi.operators.noise import NoiseConfig, RotationNoise
 from lerobot_lhi.contract import CONTROL_HZ, GYM_ID
 from lerobot_lhi.recording import features as F
 from lerobot_lhi.errors import UserError, check_checkpoint, check_device, in_range, one_of, run_main
+from lerobot_lhi.interrupts import raise_on_sigterm
 from lerobot_lhi.recording.robot_record import RobotLoopOptions
 from lerobot_lhi.recording.writer import (DatasetRecorder, RecordingError, unfinished_creation,
                                           video_size_problem)
@@ -322,17 +322,6 @@ class Summary:
         return "\n".join(lines)
 
 
-def _raise_on_sigterm():
-    """SIGTERM (``kill``) stops like Ctrl-C: the episode in progress is dropped, the rest is finalised."""
-    if threading.current_thread() is not threading.main_thread():
-        return None
-
-    def handler(signum, frame):
-        raise KeyboardInterrupt(f"signal {signum}")
-
-    return signal.signal(signal.SIGTERM, handler)
-
-
 def record(cfg: RecordConfig, command: str | None = None) -> Summary:
     """Record ``cfg.episodes`` episodes; returns the summary. Raises RecordingError on bad input before writing.
 
@@ -434,7 +423,7 @@ def _record_episodes(cfg: RecordConfig, command: str | None, root: Path, rec: Da
     noise = RotationNoise(cfg.noise)
     first = rec.num_episodes
     t0, c0 = time.perf_counter(), time.process_time()
-    prev_term = _raise_on_sigterm()
+    prev_term = raise_on_sigterm()  # a kill stops like Ctrl-C: the episode in progress is dropped
     bar = None
     if cfg.progress:
         from tqdm import tqdm
