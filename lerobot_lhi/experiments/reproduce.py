@@ -83,7 +83,12 @@ class Preset:
     conditions: tuple[str, ...] = CONDITIONS  # lab: Tables 1-3; room: Table 4
     checkpoints: int = 3  # checkpoints kept per run; the one with the smallest validation loss is evaluated
     videos: int = 2  # rollout videos kept per evaluated variant
-    eval_batch_size: int = 2  # parallel envs per evaluation (gymnasium's AsyncVectorEnv, one EGL context each)
+    # envs per lerobot-eval batch. One: lerobot-eval steps every env of a batch until its last episode ends, so a
+    # batch of two pays for its longer episode twice (a recovery loop's timeout is 200 steps against ~35 for an
+    # insertion), and a batched forward rounds differently from a lone one, so an episode would depend on its
+    # partner (a validation seed that timed out alone succeeded beside another). Measured on one core: Baseline +
+    # sub-modules, 12 validation episodes, 84.9 s alone against 100.2 s in pairs; CNN², 12 episodes, 41.0 s both ways
+    eval_batch_size: int = 1
     eval_episode_length: int | None = None  # control steps before a timeout (None: the env's 200 = 10 s)
     # success against image size: the lab's manual set recorded again at each of these per-eye sizes (the same seeds,
     # so the same episodes, rendered at the same render size and area-averaged to each), the baseline CNN and CNN²
@@ -99,7 +104,7 @@ PRESETS: dict[str, Preset] = {
     # the default suite's end-to-end run: every step, a handful of everything
     "micro": Preset(manual_episodes=4, lhi_episodes=4, image_size=48, stage1_steps=4, stage2_steps=4,
                     eval_episodes=1, val_episodes=1, batch_size=4, peer_batch_size=4, thresholds=(0.5, 0.7),
-                    peers=("act",), checkpoints=2, videos=1, eval_batch_size=1, eval_episode_length=40),
+                    peers=("act",), checkpoints=2, videos=1, eval_episode_length=40),
     # the lab's Tables 1-3 at the paper's 128² per eye and its 36 evaluations per condition, ~20 min on a 2-core CPU
     # machine; what it trades for its time: few demonstrations, ~2.5 epochs per model, no room (Table 4), no
     # parallax ablation and no LeRobot peers (they do not fit the budget rule in this time): standard, full
