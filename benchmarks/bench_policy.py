@@ -1,15 +1,16 @@
 """Policy benchmarks (CPU): inference latency per variant vs LeRobot ACT / Diffusion, training throughput, data
 path, and the learning-rate measurement behind LHIConfig's defaults.
 
-    .venv/bin/python benchmarks/bench_policy.py                 # latency + training + data path
+    .venv/bin/python benchmarks/bench_policy.py                 # latency + int8 + training + data path
     .venv/bin/python benchmarks/bench_policy.py --lr-sweep      # + the lr measurement (~3 min)
-    .venv/bin/python benchmarks/bench_policy.py --only latency  # one section: latency | train | data | lr
+    .venv/bin/python benchmarks/bench_policy.py --only latency  # one section: latency | int8 | train | data | lr
 
 Latency: one ``select_action`` (Algorithm 3 with all heads) at batch 1, one thread, the same inputs for every
 model (two cameras at each --sizes resolution + a 3-D state, like the env), median of N calls, policy only and with the pre/post
 processors. ACT/Diffusion get their default configs (no pretrained weights: same compute) and the pipeline's small
 "peer" configs; for chunking policies both the closed-loop cost (a new chunk every step) and the amortised cost
-(lerobot's action queue) are printed.
+(lerobot's action queue) are printed. Int8: the two extractors in fp32 against their convolutions quantised to int8
+(static, torch.ao), at batch 1 on one thread.
 """
 
 from __future__ import annotations
@@ -254,6 +255,78 @@ def bench_latency(n: int, skip_diffusion_default: bool) -> dict:
     return rows
 
 
+def _int8_extractor(model: torch.nn.Module, engine: str, calib: list) -> torch.nn.Module:
+    """A copy of ``model`` with every conv (+ BN) + ReLU block fused and statically quantised to int8 (torch.ao eager
+    mode: per-channel weights, activation ranges observed on ``calib``), quantising its input and dequantising its
+    output so that the float glue between blocks (CNN²'s parallax difference, CM pooling, concatenation) is unchanged."""
+    import copy
+
+    import torch.ao.quantization as tq
+
+    class Quantised(torch.nn.Module):
+        def __init__(self, block):
+            super().__init__()
+            self.quant, self.block, self.dequant = tq.QuantStub(), block, tq.DeQuantStub()
+
+        def forward(self, x):
+            return self.dequant(self.block(self.quant(x)))
+
+    torch.backends.quantized.engine = engine
+    m = copy.deepcopy(model).eval()
+
+    def wrap(mod):
+        for name, child in mod.named_children():
+            if isinstance(child, torch.nn.Sequential) and len(child) and isinstance(child[0], torch.nn.Conv2d):
+                if child[0].padding == "same":  # quantized conv takes explicit padding (odd kernels here)
+                    child[0].padding = tuple(k // 2 for k in child[0].kernel_size)
+                tq.fuse_modules(child, [[str(i) for i in range(len(child))]], inplace=True)
+                q = Quantised(child)
+                q.qconfig = tq.get_default_qconfig(engine)
+                setattr(mod, name, q)
+            else:
+                wrap(child)
+
+    wrap(m)
+    tq.prepare(m, inplace=True)
+    with torch.no_grad():
+        for xl, xr in calib:
+            m(xl, xr)
+    return tq.convert(m, inplace=True)
+
+
+def bench_int8(n: int) -> dict:
+    """The extractors at batch 1 on one thread, fp32 against int8 static quantisation of their convolutions (the
+    route to a lower inference floor than fp32's): ms per forward and the features' largest error relative to
+    their largest value. Random weights and images: the arithmetic is the same as a trained model's."""
+    import warnings
+
+    from lerobot_lhi.policy.extractors import CNN2, BaselineCNN
+
+    warnings.filterwarnings("ignore")  # torch.ao's deprecation notices, once per call
+    torch.set_num_threads(1)
+    rows = {}
+    g = torch.Generator().manual_seed(0)
+    calib = [(torch.rand(4, 3, SIZE, SIZE, generator=g), torch.rand(4, 3, SIZE, SIZE, generator=g)) for _ in range(4)]
+    xl, xr = torch.rand(1, 3, SIZE, SIZE, generator=g), torch.rand(1, 3, SIZE, SIZE, generator=g)
+    for name, cls in (("baseline CNN", BaselineCNN), ("CNN2", CNN2)):
+        torch.manual_seed(0)
+        model = cls(image_size=(SIZE, SIZE)).eval()
+        with torch.no_grad():
+            ref = model(xl, xr)
+            row = {"fp32_ms": _median_ms(lambda m=model: m(xl, xr), n)}
+            for engine in ("x86", "onednn"):
+                if engine not in torch.backends.quantized.supported_engines:
+                    continue
+                q = _int8_extractor(model, engine, calib)
+                row[f"int8_{engine}_ms"] = _median_ms(lambda q=q: q(xl, xr), n)
+                row[f"int8_{engine}_rel_err"] = float((q(xl, xr) - ref).abs().max() / ref.abs().max())
+        rows[name] = row
+        print(f"{name:14s} extractor fp32 {row['fp32_ms']:6.2f} ms | " + " | ".join(
+            f"int8 {e} {row[f'int8_{e}_ms']:6.2f} ms (max rel. error {row[f'int8_{e}_rel_err']:.3f})"
+            for e in ("x86", "onednn") if f"int8_{e}_ms" in row), flush=True)
+    return rows
+
+
 def _train_batch(b, refs=False, t=None):
     g = torch.Generator().manual_seed(0)
     keys = [LEFT, RIGHT] + ([LEFT_REF, RIGHT_REF] if refs else [])
@@ -491,7 +564,7 @@ def bench_lr(steps1: int, steps2: int, batch_size: int) -> dict:
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--only", choices=["latency", "train", "data", "e2e", "lr"], default=None)
+    ap.add_argument("--only", choices=["latency", "int8", "train", "data", "e2e", "lr"], default=None)
     ap.add_argument("--lr-sweep", action="store_true")
     ap.add_argument("--n", type=int, default=50, help="timed calls per latency measurement")
     ap.add_argument("--batch-size", type=int, default=32)
@@ -513,6 +586,8 @@ def main():
         print(f"\n=== {size}x{size} per eye ===", flush=True)
         if a.only in (None, "latency"):
             res.setdefault("latency", {})[size] = bench_latency(a.n, not a.with_diffusion_default)
+        if a.only in (None, "int8"):
+            res.setdefault("int8", {})[size] = bench_int8(a.n)
         if a.only in (None, "train"):
             res.setdefault("train", {})[size] = bench_train(a.batch_size, max(5, a.n // 5))
             res["train"][size] |= bench_train_peers(max(3, a.n // 10))
