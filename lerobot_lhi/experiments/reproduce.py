@@ -105,8 +105,8 @@ PRESETS: dict[str, Preset] = {
     "micro": Preset(manual_episodes=4, lhi_episodes=4, image_size=48, stage1_steps=4, stage2_steps=4,
                     eval_episodes=1, val_episodes=1, batch_size=4, peer_batch_size=4, thresholds=(0.5, 0.7),
                     peers=("act",), checkpoints=2, videos=1, eval_episode_length=40),
-    # the lab's Tables 1-3 at the paper's 128² per eye and its 36 evaluations per condition, ~20 min on a 2-core CPU
-    # machine; what it trades for its time: few demonstrations, ~2.5 epochs per model, no room (Table 4), no
+    # the lab's Tables 1-3 at the paper's 128² per eye and its 36 evaluations per condition, 20-31 min on the 2-core
+    # CPU machines measured (by instance); what it trades for its time: few demonstrations, ~2.5 epochs per model, no room (Table 4), no
     # parallax ablation and no LeRobot peers (they do not fit the budget rule in this time): standard, full
     "quick": Preset(manual_episodes=120, lhi_episodes=40, image_size=128, stage1_steps=300, stage2_steps=300,
                     eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), peers=(), ablation=False,
@@ -204,8 +204,8 @@ class Evaluation:
 
 @dataclass
 class ReproduceConfig:
-    # micro (the test suite's end-to-end run, ~7 min) | quick (128² per eye, no peers: 20 min on a 2-core EPYC, 30 on
-    # a 2-core Xeon) | standard (the fair comparison: quick + the parallax ablation + LeRobot's ACT, Diffusion,
+    # micro (the test suite's end-to-end run, ~7 min) | quick (128² per eye, no peers: 20-28 min on 2-core EPYCs, 30
+    # on a 2-core Xeon) | standard (the fair comparison: quick + the parallax ablation + LeRobot's ACT, Diffusion,
     # ACT + interventions at the same budget + the size curve, ~2.1-2.4 h on 2 CPU cores) | full (standard + the
     # room's Table 4: every table at quick's scale, ~2.9 h on 2 CPU cores) | long (full at 2x the data and 2.7x the
     # budget, ~15 h) | paper (the paper's scale: 600 + 300 demonstrations, 50 epochs; for a GPU, --device=cuda)
