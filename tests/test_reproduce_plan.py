@@ -227,6 +227,26 @@ def test_one_budget_and_one_checkpoint_rule_for_every_manual_set_model(tmp_path,
         assert _flags(cmds[f"train_{hg}"])["dataset.root"].endswith("hg_lab")
 
 
+@pytest.mark.parametrize("preset", list(PRESETS))
+def test_every_evaluation_runs_one_env_per_batch(tmp_path, preset, monkeypatch):
+    """lerobot-eval steps every env of a batch until its last episode ends: in a batch of two, an episode's frames
+    and numerics would depend on its partner's. Every evaluation (validation sweep and table cell) runs one env per
+    batch, its preset's number of episodes, from its seeds' start."""
+    p = PRESETS[preset]
+    pipe = Pipeline(ReproduceConfig(preset=preset, output_dir=tmp_path))
+    cmds = {}
+    monkeypatch.setattr(pipe, "_run", lambda step, cmd: cmds.__setitem__(step, cmd))
+    steps = dict(pipe.steps())
+    fixed = [ev for ev in pipe.evaluations() if ev.threshold != "selected"]
+    assert any(ev.validation for ev in fixed) and any(not ev.validation for ev in fixed)
+    for ev in fixed:
+        steps[f"eval_{ev.key}"]()
+        f = _flags(cmds[f"eval_{ev.key}"])
+        assert f["eval.batch_size"] == "1" and f["eval.use_async_envs"] == "false", ev.key
+        assert f["eval.n_episodes"] == str(p.val_episodes if ev.validation else p.eval_episodes), ev.key
+        assert f["seed"] == str(200_000 if ev.validation else 100_000), ev.key
+
+
 def test_a_finished_run_whose_scoring_failed_is_scored_again_not_retrained(tmp_path, monkeypatch):
     import lerobot_lhi.policy.validate as validate
 
