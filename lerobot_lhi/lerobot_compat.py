@@ -27,11 +27,18 @@ patch                      touches                                              
                                                                                     decodes only its own column
                                                                                     (ACT's 10-step chunk, 4 cameras
                                                                                     at 128 px: 93 -> ~11 ms/sample)
+``unread_training_images`` ``lerobot.datasets.factory.make_train_eval_datasets``    speed, reading: stage 2 (features
+                           (and lerobot_train's binding of it)                      from its table) gets batches
+                                                                                    without the cameras: data time
+                                                                                    0.14 -> 0.02 s per step of 32,
+                                                                                    the same checkpoints
 =========================  =======================================================  ===============================
 
-The recorder applies the writing patches to its own dataset only. ``column_delta_queries`` is the one global patch:
-the plugin's import (``lerobot_policy_lhi``, which every ``lerobot-*`` command runs) installs it, so LeRobot's own
-policies (ACT, Diffusion) read our image datasets as fast as ours do; it returns exactly what LeRobot returns.
+The recorder applies the writing patches to its own dataset only. ``column_delta_queries`` and
+``unread_training_images`` are the global ones: the plugin's import (``lerobot_policy_lhi``, which every
+``lerobot-*`` command runs) installs them. The first makes LeRobot's own policies (ACT, Diffusion) read our image
+datasets as fast as ours do and returns exactly what LeRobot returns; the second acts only for a policy config that
+names cameras its training does not read (``unread_training_cameras``; LeRobot's own have none).
 """
 
 from __future__ import annotations
@@ -186,6 +193,57 @@ def column_delta_queries() -> None:
         return
     LEROBOTS_QUERY["fn"] = _require("column_delta_queries", DatasetReader, "_query_hf_dataset", ("query_indices",))
     DatasetReader._query_hf_dataset = _query_by_column
+
+
+def _drop_image_columns(dataset, keys: tuple[str, ...]) -> list[str]:
+    """Remove the PNG-stored cameras ``keys`` from the rows ``dataset`` (a LeRobotDataset) reads, keeping LeRobot's
+    transform; the cameras it dropped. A video camera is decoded by timestamp, not from the table: it stays."""
+    reader, feats = getattr(dataset, "reader", None), dataset.meta.features
+    drop = [k for k in keys if k in feats and feats[k]["dtype"] == "image"]
+    if reader is None or getattr(reader, "hf_dataset", None) is None or not drop:
+        return []
+    from lerobot.datasets.io_utils import hf_transform_to_torch
+
+    table = reader.hf_dataset.remove_columns(drop)
+    table.set_transform(hf_transform_to_torch)  # what LeRobot's reader sets on the table it loads
+    reader.hf_dataset = table
+    return drop
+
+
+def _train_eval_datasets(cfg):
+    """LeRobot's ``make_train_eval_datasets``, then the cameras the policy's training never reads
+    (``cfg.policy.unread_training_cameras``: our stage 2, which reads features from its table) dropped from both
+    datasets' rows. Kept when image transforms are on, so that the policy can still refuse them."""
+    import logging
+
+    datasets = LEROBOTS_TRAIN_EVAL["fn"](cfg)
+    keys = tuple(getattr(cfg.policy, "unread_training_cameras", ()) or ())
+    if keys and not cfg.dataset.image_transforms.enable:
+        for ds in (d for d in datasets if d is not None):
+            if dropped := _drop_image_columns(ds, keys):
+                logging.info("lerobot_compat.unread_training_images: %s not decoded (the policy's training does "
+                             "not read them)", ", ".join(dropped))
+    return datasets
+
+
+LEROBOTS_TRAIN_EVAL = {}  # LeRobot's own make_train_eval_datasets, once replaced
+
+
+def unread_training_images() -> None:
+    """Make lerobot-train build its datasets with :func:`_train_eval_datasets` (idempotent; installed by the
+    plugin's import, which lerobot-train runs after importing its modules: where lerobot-train has not been
+    imported, there is nothing to patch)."""
+    import sys
+
+    factory = sys.modules.get("lerobot.datasets.factory")
+    if factory is None or factory.make_train_eval_datasets is _train_eval_datasets:
+        return
+    LEROBOTS_TRAIN_EVAL["fn"] = own = _require("unread_training_images", factory, "make_train_eval_datasets", ("cfg",))
+    factory.make_train_eval_datasets = _train_eval_datasets
+    for name in ("lerobot.scripts.lerobot_train", "__main__"):  # lerobot_train binds the name at its import
+        script = sys.modules.get(name)
+        if getattr(script, "make_train_eval_datasets", None) is own:
+            script.make_train_eval_datasets = _train_eval_datasets
 
 
 # ---------------------------------------------------------------------------------------------------- crash safety

@@ -180,14 +180,10 @@ def _chunked(root, query):
     return items, calls[0]
 
 
-def test_delta_queries_read_only_their_column_and_return_lerobots_samples(tmp_path, monkeypatch):
-    from lerobot.datasets.dataset_reader import DatasetReader
+def _two_camera_set(tmp_path):
+    """A 2-episode image dataset with two PNG cameras, as the recorder writes them."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    import lerobot_policy_lhi  # noqa: F401  (the plugin's import installs the patch)
-
-    assert DatasetReader._query_hf_dataset is C._query_by_column
-    monkeypatch.setenv("HF_LEROBOT_HOME", str(tmp_path / "hf_lerobot"))
     feats = {**FEATURES, "observation.images.right": FEATURES["observation.images.left"],
              "action": {"dtype": "float32", "shape": (3,), "names": None}}
     d = LeRobotDataset.create("local/compat", fps=20, features=feats, root=tmp_path / "ds", use_videos=False)
@@ -199,8 +195,19 @@ def test_delta_queries_read_only_their_column_and_return_lerobots_samples(tmp_pa
                            "action": rng.normal(size=3).astype(np.float32)})
         d.save_episode()
     d.finalize()
-    theirs, their_decodes = _chunked(d.root, C.LEROBOTS_QUERY["fn"])
-    ours, our_decodes = _chunked(d.root, C._query_by_column)
+    return d.root
+
+
+def test_delta_queries_read_only_their_column_and_return_lerobots_samples(tmp_path, monkeypatch):
+    from lerobot.datasets.dataset_reader import DatasetReader
+
+    import lerobot_policy_lhi  # noqa: F401  (the plugin's import installs the patch)
+
+    assert DatasetReader._query_hf_dataset is C._query_by_column
+    monkeypatch.setenv("HF_LEROBOT_HOME", str(tmp_path / "hf_lerobot"))
+    root = _two_camera_set(tmp_path)
+    theirs, their_decodes = _chunked(root, C.LEROBOTS_QUERY["fn"])
+    ours, our_decodes = _chunked(root, C._query_by_column)
     assert (their_decodes, our_decodes) == (9 * 2 * (1 + 3), 9 * 2)  # LeRobot: both cameras of every chunk row too
     for a, b in zip(theirs, ours, strict=True):
         assert a.keys() == b.keys()
@@ -215,3 +222,58 @@ def test_the_delta_query_patch_guards_itself(monkeypatch):
     monkeypatch.setattr(DatasetReader, "_query_hf_dataset", lambda self, query_indices, extra=None: {})
     with pytest.raises(C.LeRobotChanged, match="column_delta_queries: .*_query_hf_dataset now takes"):
         C.column_delta_queries()
+
+
+def test_stage2_training_batches_come_without_the_cameras_it_reads_from_its_table(tmp_path, monkeypatch):
+    """lerobot-train's datasets lose exactly the cameras the policy's training never reads (stage 2, feature
+    table); every other column is LeRobot's, sample for sample, and no image is decoded. Stage 1, stage 2 without
+    the table and image transforms keep them."""
+    from types import SimpleNamespace
+    from unittest import mock
+
+    import datasets
+    import lerobot.scripts.lerobot_train as script
+    from lerobot.datasets import factory
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_lhi.policy.configuration_lhi import LHIConfig
+
+    C.unread_training_images()  # what the plugin's import does inside lerobot-train
+    assert script.make_train_eval_datasets is C._train_eval_datasets is factory.make_train_eval_datasets
+    monkeypatch.setenv("HF_LEROBOT_HOME", str(tmp_path / "hf_lerobot"))
+    root = _two_camera_set(tmp_path)
+    cams = {"observation.images.left", "observation.images.right"}
+    monkeypatch.setitem(C.LEROBOTS_TRAIN_EVAL, "fn", lambda cfg: (
+        LeRobotDataset("local/compat", root=root), LeRobotDataset("local/compat", root=root, episodes=[1])))
+    decode, calls = datasets.Image.decode_example, [0]
+
+    def counting(self, *a, **k):
+        calls[0] += 1
+        return decode(self, *a, **k)
+
+    def rows(policy, transforms=False):
+        cfg = SimpleNamespace(policy=policy, dataset=SimpleNamespace(image_transforms=SimpleNamespace(enable=transforms)))
+        calls[0] = 0
+        with mock.patch.object(datasets.Image, "decode_example", counting):
+            train, held_out = C._train_eval_datasets(cfg)
+            return [train[i] for i in range(len(train))], [held_out[i] for i in range(len(held_out))], calls[0]
+
+    full, full_held, decoded = rows(LHIConfig(stage="insertion"))
+    assert decoded == 2 * (9 + 4) and cams <= set(full[0]) and len(full_held) == 4
+    lean, lean_held, decoded = rows(LHIConfig(stage="recovery", classifier="lstm"))
+    assert decoded == 0 and not cams & set(lean[0]) and not cams & set(lean_held[0])
+    for a, b in zip(full + full_held, lean + lean_held, strict=True):
+        assert set(a) - set(b) == cams
+        for k in b:
+            assert torch.equal(a[k], b[k]) if isinstance(a[k], torch.Tensor) else a[k] == b[k], k
+    for kept in (rows(LHIConfig(stage="recovery", classifier="lstm", stage2_feature_cache=False)),
+                 rows(LHIConfig(stage="recovery"), transforms=True)):
+        assert kept[2] == 2 * (9 + 4) and cams <= set(kept[0][0])
+
+
+def test_the_training_dataset_patch_guards_itself(monkeypatch):
+    from lerobot.datasets import factory
+
+    monkeypatch.setattr(factory, "make_train_eval_datasets", lambda cfg, extra=None: None)
+    with pytest.raises(C.LeRobotChanged, match="unread_training_images: .*make_train_eval_datasets now takes"):
+        C.unread_training_images()

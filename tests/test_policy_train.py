@@ -61,7 +61,7 @@ def stage1(data):
     out_dir = tmp / "s1"
     out = train(tmp, "--policy.type=lhi", "--policy.stage=insertion", "--policy.extractor=cnn2",
                 f"--dataset.root={manual}", "--steps=4", f"--output_dir={out_dir}")
-    assert "rmse_ins" in last_log(out)
+    assert "rmse_ins" in last_log(out) and "not decoded" not in out  # stage 1 reads its cameras
     return out_dir / "checkpoints" / "last" / "pretrained_model"
 
 
@@ -88,6 +88,8 @@ def test_stage2_from_policy_path_then_resume(data, stage1, stage2):
     log = last_log(out)
     assert float(log["labels_seen"]) == 1.0 and "bce" in log and "rmse_k" in log
     assert "feature cache" in out  # single-frame loading, windows from the frozen-feature cache
+    # the batches carry no camera: the table holds every frame's feature (lerobot_compat.unread_training_images)
+    assert "observation.images.left, observation.images.right not decoded" in out
     ck = out_dir / "checkpoints" / "last" / "pretrained_model"
     a, b = load_file(stage1 / "model.safetensors"), load_file(ck / "model.safetensors")
     frozen = [k for k in a if k.startswith(("extractor.", "insertion."))]
@@ -136,7 +138,7 @@ def test_stage2_json_config_and_delta_windows(data, stage1):
                 f"--policy.pretrained_path={stage1}", f"--dataset.root={lhi}", "--steps=2",
                 "--policy.stage2_feature_cache=false", f"--output_dir={tmp / 's2_delta'}")
     log = last_log(out)
-    assert float(log["labels_seen"]) == 1.0 and "feature cache" not in out
+    assert float(log["labels_seen"]) == 1.0 and "feature cache" not in out and "not decoded" not in out
 
 
 def test_missing_features_fail_at_start(data, stage1):

@@ -208,6 +208,13 @@ class LHIConfig(PreTrainedConfig):
     def uses_delta_window(self) -> bool:
         return self.stage == "recovery" and self.classifier == "lstm" and not self.stage2_feature_cache
 
+    @property
+    def unread_training_cameras(self) -> tuple[str, ...]:
+        """Cameras that training batches need not carry: stage 2 with the feature table reads every frame's
+        feature by its ``index`` (the table encodes the frames itself), so decoding them per sample is wasted.
+        ``lerobot_compat.unread_training_images`` drops them from lerobot-train's datasets."""
+        return self.image_keys if self.stage == "recovery" and self.stage2_feature_cache else ()
+
     def get_optimizer_preset(self) -> AdamConfig:
         lr = self.optimizer_lr if self.stage == "insertion" else self.optimizer_lr_recovery
         return AdamConfig(lr=lr, weight_decay=self.optimizer_weight_decay, grad_clip_norm=self.optimizer_grad_clip_norm)

@@ -256,7 +256,7 @@ class LHIPolicy(PreTrainedPolicy):
         that is how ``validate`` scores a checkpoint on a whole held-out split."""
         if self.config.stage == "insertion":
             return self._terms_insertion(batch)
-        with _fp32(batch[LEFT]):  # stage 2: frozen extractor + tiny heads, no gain from bf16
+        with _fp32(batch[ACTION]):  # stage 2: frozen extractor + tiny heads, no gain from bf16
             return self._terms_recovery(batch)
 
     def combine_loss_terms(self, t: dict[str, Tensor], total: Callable[[Tensor], Tensor] | None = None
@@ -317,7 +317,7 @@ class LHIPolicy(PreTrainedPolicy):
                                "(is the dataset recorded in LHI mode?)")
         y = self._last(batch[INTERVENTION])
         k = self._last(batch[RECOVERY_STEPS])
-        windowed = batch[LEFT].ndim == 5
+        windowed = LEFT in batch and batch[LEFT].ndim == 5  # no cameras: lerobot-train left them out for the table
         # stage 2 reads features from the frozen-extractor cache whenever it can (every classifier variant): no
         # extractor forward per step, and T-frame LSTM windows gathered by index instead of loaded by the dataset
         use_cache = (cfg.stage2_feature_cache and not windowed and "index" in batch
@@ -332,7 +332,7 @@ class LHIPolicy(PreTrainedPolicy):
             if use_cache:
                 seq, valid = self._table.window(batch["index"], cfg.lstm_window)
                 f = seq[:, -1]
-                if not self._cache_checked:  # the cache must describe this very dataset
+                if not self._cache_checked and LEFT in batch:  # the cache must describe this very dataset
                     live = self.features(batch)
                     if not torch.allclose(live, f, atol=1e-4, rtol=1e-3):
                         raise RuntimeError("LHI feature cache does not match the batch images (different dataset, "
