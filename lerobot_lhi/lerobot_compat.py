@@ -216,14 +216,14 @@ def _train_eval_datasets(cfg):
     datasets' rows. Kept when image transforms are on, so that the policy can still refuse them."""
     import logging
 
-    datasets = LEROBOTS_TRAIN_EVAL["fn"](cfg)
+    made = LEROBOTS_TRAIN_EVAL["fn"](cfg)
     keys = tuple(getattr(cfg.policy, "unread_training_cameras", ()) or ())
     if keys and not cfg.dataset.image_transforms.enable:
-        for ds in (d for d in datasets if d is not None):
+        for ds in (d for d in made if d is not None):
             if dropped := _drop_image_columns(ds, keys):
                 logging.info("lerobot_compat.unread_training_images: %s not decoded (the policy's training does "
                              "not read them)", ", ".join(dropped))
-    return datasets
+    return made
 
 
 LEROBOTS_TRAIN_EVAL = {}  # LeRobot's own make_train_eval_datasets, once replaced
@@ -231,8 +231,8 @@ LEROBOTS_TRAIN_EVAL = {}  # LeRobot's own make_train_eval_datasets, once replace
 
 def unread_training_images() -> None:
     """Make lerobot-train build its datasets with :func:`_train_eval_datasets` (idempotent; installed by the
-    plugin's import, which lerobot-train runs after importing its modules: where lerobot-train has not been
-    imported, there is nothing to patch)."""
+    plugin's import, which lerobot-train runs after importing its modules: a process that has not loaded LeRobot's
+    dataset factory trains nothing, and is left as it is)."""
     import sys
 
     factory = sys.modules.get("lerobot.datasets.factory")
