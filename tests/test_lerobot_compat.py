@@ -3,6 +3,8 @@ naming itself, when LeRobot changes underneath it."""
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
@@ -158,14 +160,12 @@ def test_fast_png_writes_level_1_with_the_same_pixels(ds, tmp_path):
             C.fast_png(ds)
 
 
-def _chunked(root, query):
-    """Every sample of the image dataset at ``root`` with a 3-step action chunk, read with ``query`` as LeRobot's
-    delta query, and how many images were decoded for them."""
+@contextlib.contextmanager
+def _counting_decodes():
+    """Inside: every image ``datasets`` decodes is counted in the yielded one-item list."""
     from unittest import mock
 
     import datasets
-    from lerobot.datasets.dataset_reader import DatasetReader
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     decode, calls = datasets.Image.decode_example, [0]
 
@@ -173,8 +173,19 @@ def _chunked(root, query):
         calls[0] += 1
         return decode(self, *a, **k)
 
-    with mock.patch.object(DatasetReader, "_query_hf_dataset", query), \
-            mock.patch.object(datasets.Image, "decode_example", counting):
+    with mock.patch.object(datasets.Image, "decode_example", counting):
+        yield calls
+
+
+def _chunked(root, query):
+    """Every sample of the image dataset at ``root`` with a 3-step action chunk, read with ``query`` as LeRobot's
+    delta query, and how many images were decoded for them."""
+    from unittest import mock
+
+    from lerobot.datasets.dataset_reader import DatasetReader
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    with mock.patch.object(DatasetReader, "_query_hf_dataset", query), _counting_decodes() as calls:
         d = LeRobotDataset("local/compat", root=root, delta_timestamps={"action": [0, 0.05, 0.1]})
         items = [d[i] for i in range(len(d))]
     return items, calls[0]
@@ -229,9 +240,7 @@ def test_stage2_training_batches_come_without_the_cameras_it_reads_from_its_tabl
     table); every other column is LeRobot's, sample for sample, and no image is decoded. Stage 1, stage 2 without
     the table and image transforms keep them."""
     from types import SimpleNamespace
-    from unittest import mock
 
-    import datasets
     import lerobot.scripts.lerobot_train as script
     from lerobot.datasets import factory
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -245,16 +254,9 @@ def test_stage2_training_batches_come_without_the_cameras_it_reads_from_its_tabl
     cams = {"observation.images.left", "observation.images.right"}
     monkeypatch.setitem(C.LEROBOTS_TRAIN_EVAL, "fn", lambda cfg: (
         LeRobotDataset("local/compat", root=root), LeRobotDataset("local/compat", root=root, episodes=[1])))
-    decode, calls = datasets.Image.decode_example, [0]
-
-    def counting(self, *a, **k):
-        calls[0] += 1
-        return decode(self, *a, **k)
-
     def rows(policy, transforms=False):
         cfg = SimpleNamespace(policy=policy, dataset=SimpleNamespace(image_transforms=SimpleNamespace(enable=transforms)))
-        calls[0] = 0
-        with mock.patch.object(datasets.Image, "decode_example", counting):
+        with _counting_decodes() as calls:
             train, held_out = C._train_eval_datasets(cfg)
             return [train[i] for i in range(len(train))], [held_out[i] for i in range(len(held_out))], calls[0]
 

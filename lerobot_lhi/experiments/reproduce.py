@@ -83,12 +83,6 @@ class Preset:
     conditions: tuple[str, ...] = CONDITIONS  # lab: Tables 1-3; room: Table 4
     checkpoints: int = 3  # checkpoints kept per run; the one with the smallest validation loss is evaluated
     videos: int = 2  # rollout videos kept per evaluated variant
-    # envs per lerobot-eval batch. One: lerobot-eval steps every env of a batch until its last episode ends, so a
-    # batch of two pays for its longer episode twice (a recovery loop's timeout is 200 steps against ~35 for an
-    # insertion), and a batched forward rounds differently from a lone one, so an episode would depend on its
-    # partner (a validation seed that timed out alone succeeded beside another). Measured on one core: Baseline +
-    # sub-modules, 12 validation episodes, 84.9 s alone against 100.2 s in pairs; CNN², 12 episodes, 41.0 s both ways
-    eval_batch_size: int = 1
     eval_episode_length: int | None = None  # control steps before a timeout (None: the env's 200 = 10 s)
     # success against image size: the lab's manual set recorded again at each of these per-eye sizes (the same seeds,
     # so the same episodes, rendered at the same render size and area-averaged to each), the baseline CNN and CNN²
@@ -106,8 +100,9 @@ PRESETS: dict[str, Preset] = {
                     eval_episodes=1, val_episodes=1, batch_size=4, peer_batch_size=4, thresholds=(0.5, 0.7),
                     peers=("act",), checkpoints=2, videos=1, eval_episode_length=40),
     # the lab's Tables 1-3 at the paper's 128² per eye and its 36 evaluations per condition, 20-31 min on the 2-core
-    # CPU machines measured (by instance); what it trades for its time: few demonstrations, ~2.5 epochs per model, no room (Table 4), no
-    # parallax ablation and no LeRobot peers (they do not fit the budget rule in this time): standard, full
+    # CPU machines measured (by instance); what it trades for its time: few demonstrations, ~2.5 epochs per model,
+    # no room (Table 4), no parallax ablation and no LeRobot peers (they do not fit the budget rule in this time):
+    # standard, full
     "quick": Preset(manual_episodes=120, lhi_episodes=40, image_size=128, stage1_steps=300, stage2_steps=300,
                     eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), peers=(), ablation=False,
                     conditions=("lab",)),
@@ -576,17 +571,18 @@ class Pipeline:
         threshold = self.selected_threshold(ev.variant) if ev.threshold == "selected" else ev.threshold
         (out / "threshold.json").write_text(json.dumps({"threshold": threshold}))
         n = self.p.val_episodes if ev.validation else self.p.eval_episodes
-        batch = max(1, min(self.p.eval_batch_size, n))
-        # one process per batch of envs when evaluations run alone; beside another run, the envs step in this
-        # evaluation's own process (two such evaluations side by side: 54 s for two of the quick preset's 36-episode
-        # evaluations here, against 2 x 51 s one after another with an env process each)
-        envs_apart = batch > 1 and self.cfg.parallel_runs == 1
+        # one env per batch, in the evaluation's own process: lerobot-eval steps every env of a batch until its
+        # last episode ends, so a batch of two pays for its longer episode twice (a recovery loop's timeout is 200
+        # steps against ~35 for an insertion), and a batched forward rounds differently from a lone one, so an
+        # episode would depend on its partner (a validation seed that timed out alone succeeded beside another).
+        # Measured on one core: Baseline + sub-modules, 12 validation episodes, 84.9 s alone against 100.2 s in
+        # pairs; CNN², 12 episodes, 41.0 s both ways
         cmd = [str(self.bin / "lerobot-eval"), f"--policy.path={self.checkpoint(ev.run)}",
                f"--policy.device={self.cfg.device}", "--env.type=wire_insertion", f"--env.condition={ev.condition}",
                f"--env.lighting={ev.lighting}", f"--env.image_size={ev.image_size or self.p.image_size}",
                f"--env.outcome_log={out / 'outcomes.jsonl'}",
                "--env.start_noise=false",  # Algorithm 3 starts at p_home
-               f"--eval.n_episodes={n}", f"--eval.batch_size={batch}", f"--eval.use_async_envs={str(envs_apart).lower()}",
+               f"--eval.n_episodes={n}", "--eval.batch_size=1", "--eval.use_async_envs=false",
                f"--seed={VAL_SEED if ev.validation else EVAL_SEED}", f"--output_dir={out}"]
         if threshold is not None:
             cmd.append(f"--policy.recovery_threshold={threshold}")
