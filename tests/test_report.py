@@ -49,7 +49,7 @@ def test_tables_from_known_eval_results(tmp_path):
     assert t["table1"]["baseline"]["paper"]["k"] == 27
     assert t["peers"]["act"]["curtain"]["failures"]["timeout"] == 7
     assert t["table3"]["proposed+sub"]["ours"]["recovery_fired"] == 10
-    assert "holds" in t["verdicts"]["table1"] and "overlap" in t["verdicts"]["table1"]
+    assert "holds" in t["verdicts"]["table1"] and "cannot tell them apart" in t["verdicts"]["table1"]
     assert "holds" in t["verdicts"]["table2"]
     # every failed episode lands in exactly one breakdown column
     for row in (t["table1"]["baseline"]["ours"], t["table3"]["baseline+sub"]["ours"], t["peers"]["act"]["curtain"]):

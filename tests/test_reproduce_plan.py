@@ -7,7 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from lerobot_lhi.experiments.reproduce import PRESETS, STAGE2, TABLE4, Pipeline, ReproduceConfig, peer_policy_args
+from lerobot_lhi.experiments.reproduce import (
+    PRESETS, STAGE2, TABLE4, WARMUP_FRACTION, Pipeline, ReproduceConfig, peer_policy_args,
+)
 
 
 def test_split_holds_out_the_last_episodes(tmp_path):
@@ -97,15 +99,45 @@ def test_peer_args_never_download_weights():
         assert "--policy.pretrained_backbone_weights=null" in peer_policy_args(peer, 64)
 
 
-def test_diffusion_warms_up_for_lerobots_share_of_the_run():
-    """LeRobot's 500 warmup steps belong to a 100 000-step run; a 600-step run warms up for 3, not for 83 % of it."""
+def _lr_curve(scheduler_cfg, steps: int, built_for: int | None = None) -> list[float]:
+    """The learning rate (relative to the peak) at every step of a run, as lerobot-train's scheduler steps it."""
+    import torch
+
+    opt = torch.optim.SGD([torch.nn.Parameter(torch.zeros(1))], lr=1.0)
+    sched = scheduler_cfg.build(opt, built_for or steps)
+    lrs = []
+    for _ in range(steps):
+        lrs.append(opt.param_groups[0]["lr"])
+        opt.step()
+        sched.step()
+    return lrs
+
+
+@pytest.mark.parametrize("steps", [50, 300, 600])
+def test_every_model_follows_one_learning_rate_schedule(steps):
+    """Ours, ACT and Diffusion: the same warm-up share and cosine decay to zero at the run's last step, step for
+    step; ours also when its run is built for a stop on the way (the weak model's first epoch) and resumed."""
     import draccus
+    from lerobot.optim.schedulers import CosineAnnealingWithWarmupSchedulerConfig
     from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
 
-    for steps, warmup in ((600, 3), (100_000, 500), (50, 1)):
-        args = [a.replace("--policy.", "--", 1) for a in peer_policy_args("diffusion", 64, steps)
-                if not a.startswith("--policy.type")]
-        assert draccus.parse(DiffusionConfig, args=args).get_scheduler_preset().num_warmup_steps == warmup
+    from lerobot_lhi.experiments.reproduce import lhi_schedule
+    from lerobot_lhi.policy.configuration_lhi import LHIConfig
+
+    policy_args = lambda args: [a.replace("--policy.", "--", 1) for a in args  # noqa: E731
+                                if a.startswith("--policy.") and not a.startswith("--policy.type")]
+    ours = draccus.parse(LHIConfig, args=policy_args(lhi_schedule(steps))).get_scheduler_preset()
+    diffusion = draccus.parse(DiffusionConfig, args=policy_args(peer_policy_args("diffusion", 64, steps)))
+    act = _flags(peer_policy_args("act", 64, steps))
+    assert act["scheduler.type"] == "cosine_annealing_with_warmup"
+    act_sched = CosineAnnealingWithWarmupSchedulerConfig(num_warmup_steps=int(act["scheduler.num_warmup_steps"]))
+    reference = _lr_curve(act_sched, steps)
+    assert reference[-1] < 1e-2 and max(reference) == pytest.approx(1.0, abs=0.02)
+    for curve in (_lr_curve(ours, steps), _lr_curve(ours, steps, built_for=steps // 3),
+                  _lr_curve(diffusion.get_scheduler_preset(), steps)):
+        assert curve == pytest.approx(reference, abs=1e-9)
+    assert _lr_curve(LHIConfig(lr_schedule="cosine").get_scheduler_preset(), steps, steps // 3)[steps // 3:] != \
+        pytest.approx(reference[steps // 3:], abs=1e-3)  # unpinned, a run built for a stop decays there
 
 
 @pytest.mark.parametrize("peer", ["act", "diffusion"])
@@ -116,7 +148,8 @@ def test_the_peers_read_the_two_eyes_and_the_gripper_position_only(peer):
     from lerobot.policies.act.configuration_act import ACTConfig
     from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
 
-    args = [a.replace("--policy.", "--", 1) for a in peer_policy_args(peer, 96) if not a.startswith("--policy.type")]
+    args = [a.replace("--policy.", "--", 1) for a in peer_policy_args(peer, 96)
+            if a.startswith("--policy.") and not a.startswith("--policy.type")]
     cfg = draccus.parse({"act": ACTConfig, "diffusion": DiffusionConfig}[peer], args=args)
     assert {k: (f.type, tuple(f.shape)) for k, f in cfg.input_features.items()} == {
         "observation.images.left": (FeatureType.VISUAL, (3, 96, 96)),
@@ -210,8 +243,17 @@ def test_one_budget_and_one_checkpoint_rule_for_every_manual_set_model(tmp_path,
         f = _flags(cmds.get(f"train_{run}_to_1", cmds[f"train_{run}"]))
         steps, batch, freq = int(_flags(cmds[f"train_{run}"])["steps"]), int(f["batch_size"]), int(f["save_freq"])
         assert ours <= steps * batch < ours + batch, run
-        if run.startswith("diffusion"):  # its warmup is LeRobot's share of this run, not 500 steps of it
-            assert int(f["policy.scheduler_warmup_steps"]) == max(1, round(steps / 200)), run
+        # one schedule for every model: warm-up over the same share of its run, then cosine decay to zero at its end
+        warmup = max(1, round(steps * WARMUP_FRACTION))
+        if run.startswith("diffusion"):  # its own preset's cosine (diffusers'), our warm-up
+            assert int(f["policy.scheduler_warmup_steps"]) == warmup, run
+        elif run.startswith("act"):  # its preset has no schedule: LeRobot's cosine with warm-up, given explicitly
+            assert f["use_policy_training_preset"] == "false" and f["optimizer.type"] == "adamw", run
+            assert f["scheduler.type"] == "cosine_annealing_with_warmup", run
+            assert int(f["scheduler.num_warmup_steps"]) == warmup, run
+        else:  # ours: the horizon pinned at the run's end, also in the first half of a run kept on the way
+            assert f["policy.lr_schedule"] == "cosine" and int(f["policy.lr_warmup_steps"]) == warmup, run
+            assert int(f["policy.lr_decay_steps"]) == steps, run
         n_checkpoints.add(len([s for s in range(1, steps + 1) if s % freq == 0 or s == steps]))
         train = json.loads(f["dataset.episodes"])
         assert selected[run] and not set(selected[run]) & set(train), run  # selected on held-out episodes

@@ -56,6 +56,7 @@ class EvalResult:
     pullbacks: list[int] = field(default_factory=list)
     validation: bool = False  # a threshold-sweep run on the validation seeds (never a table cell)
     key: str = ""  # the evaluation's folder name
+    replica: int = 0  # the training replica evaluated (every replica of a model runs the same seeds)
 
     @property
     def k(self) -> int:
@@ -87,7 +88,65 @@ def rate(k: int, n: int) -> dict:
 def fmt_rate(r: dict) -> str:
     if not r["n"]:
         return "–"
+    if len(r.get("replicas", ())) > 1:
+        reps = r["replicas"]
+        return (f"{r['pct']:.1f} % ({r['k']}/{r['n']} = {len(reps)} × {r['n'] // len(reps)}; replicas "
+                f"{min(reps):.0f}–{max(reps):.0f} %; 95 % CI {r['ci95'][0]:.0f}–{r['ci95'][1]:.0f})")
     return f"{r['pct']:.1f} % ({r['k']}/{r['n']}, 95 % CI {r['ci95'][0]:.0f}–{r['ci95'][1]:.0f})"
+
+
+BOOTSTRAP_DRAWS = 10_000
+BOOTSTRAP_METHOD = ("a hierarchical bootstrap: each draw resamples the training replicas of each model, then the "
+                    f"evaluation seeds (the same seeds for both models of a comparison: paired), {BOOTSTRAP_DRAWS} "
+                    "draws, seeded; with one replica a model's training noise is not covered")
+
+
+def _bootstrap(groups: list[list[list[bool]]], draws: int = BOOTSTRAP_DRAWS, seed: int = 0):
+    """Draws of each model's pooled success rate: ``groups[m]`` holds model m's replicas' per-seed outcomes.
+    Replicas are resampled per model, seeds jointly for every model when all runs share the seeds."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    arrays = [np.asarray(g, dtype=float) for g in groups]  # (replicas, seeds) each
+    paired = len({a.shape[1] for a in arrays}) == 1
+    shared = rng.integers(0, arrays[0].shape[1], (draws, arrays[0].shape[1])) if paired else None
+    out = np.empty((len(arrays), draws))
+    for m, a in enumerate(arrays):
+        reps = rng.integers(0, a.shape[0], (draws, a.shape[0]))
+        seeds = shared if paired else rng.integers(0, a.shape[1], (draws, a.shape[1]))
+        out[m] = a[reps[:, :, None], seeds[:, None, :]].mean(axis=(1, 2))
+    return out
+
+
+def pooled_rate(runs: list[EvalResult]) -> dict:
+    """The cell of one model over its training replicas (each on the same seeds): pooled k/n; with several
+    replicas, their rates and a 95 % interval of the pooled rate that covers training noise (``BOOTSTRAP_METHOD``),
+    else the Wilson interval of the one run."""
+    runs = [r for r in runs if r.n]
+    out = rate(sum(r.k for r in runs), sum(r.n for r in runs))
+    out["runs"] = [[bool(s) for s in r.successes] for r in runs]
+    if len(runs) > 1:
+        out["replicas"] = [100.0 * r.k / r.n for r in runs]
+        if len({r.n for r in runs}) == 1:
+            lo, hi = (100.0 * q for q in _quantiles(_bootstrap([out["runs"]])[0]))
+            out["ci95"] = [lo, hi]
+    return out
+
+
+def _quantiles(x) -> tuple[float, float]:
+    import numpy as np
+
+    return float(np.quantile(x, 0.025)), float(np.quantile(x, 0.975))
+
+
+def difference(hi: dict, lo: dict) -> tuple[float, float, float] | None:
+    """The pooled success difference hi - lo in points with its 95 % interval (``BOOTSTRAP_METHOD``), from the
+    per-replica outcomes ``pooled_rate`` keeps; None when either side lacks them."""
+    if not hi.get("runs") or not lo.get("runs"):
+        return None
+    draws = _bootstrap([hi["runs"], lo["runs"]])
+    a, b = _quantiles(draws[0] - draws[1])
+    return hi["pct"] - lo["pct"], 100.0 * a, 100.0 * b
 
 
 def best_over_thresholds(results: list[EvalResult], variant: str, lighting: str) -> EvalResult | None:
@@ -122,10 +181,38 @@ def breakdown(r: EvalResult, base: EvalResult | None = None) -> dict:
     return out
 
 
+def _sum_breakdowns(parts: list[dict]) -> dict:
+    """``breakdown`` of several replicas, counted together."""
+    out = {"failures": {name: sum(p["failures"].get(name, 0) for p in parts) for name in FAILURES}}
+    for key in ("recovery_fired", "recovery_then_success", "false_triggers", "saves"):
+        if all(key in p for p in parts):
+            out[key] = sum(p[key] for p in parts)
+    return out
+
+
 def _verdict(ours_hi: dict, ours_lo: dict, hi_name: str, lo_name: str) -> str:
-    """Does the paper's ordering hi_name > lo_name hold here, and is the gap beyond the intervals' overlap?"""
+    """Does the paper's ordering hi_name > lo_name hold here, and does the 95 % interval of the difference (over
+    training replicas and evaluation seeds, ``difference``) exclude zero? Without per-run outcomes (pooled Table 4
+    rows), whether the two Wilson intervals overlap."""
     if not ours_hi["n"] or not ours_lo["n"]:
         return f"Not measured here: {hi_name} vs {lo_name}."
+    diff = difference(ours_hi, ours_lo)
+    if diff is not None:
+        d, lo, hi = diff
+        n_hi, n_lo = len(ours_hi["runs"]), len(ours_lo["runs"])
+        reps = (f"{n_hi} + {n_lo} training replicas" if max(n_hi, n_lo) > 1
+                else "one training run each: training noise is not covered")
+        gap = f"difference {d:+.1f} points, 95 % CI {lo:+.1f} to {hi:+.1f} ({reps})"
+        if d > 0:
+            sig = "the interval excludes zero" if lo > 0 else "the interval covers zero, so this sample cannot tell them apart"
+            return (f"The paper's ordering holds: {hi_name} {ours_hi['pct']:.1f} % > {lo_name} {ours_lo['pct']:.1f} %, "
+                    f"{gap}: {sig}.")
+        if d == 0:
+            return (f"The paper's ordering does not show here: {hi_name} and {lo_name} tie at {ours_hi['pct']:.1f} % "
+                    f"({gap}).")
+        sig = "the interval excludes zero" if hi < 0 else "the interval covers zero, so this sample cannot tell them apart"
+        return (f"The paper's ordering does NOT hold here: {hi_name} {ours_hi['pct']:.1f} % < {lo_name} "
+                f"{ours_lo['pct']:.1f} %, {gap}: {sig}.")
     if ours_hi["pct"] > ours_lo["pct"]:
         sig = "and the 95 % intervals do not overlap" if ours_hi["ci95"][0] > ours_lo["ci95"][1] else (
             "but the 95 % intervals overlap, so this sample cannot tell them apart")
@@ -169,21 +256,33 @@ def build_tables(results: list[EvalResult], classifier: dict[str, dict] | None =
     ``image_size``: the per-eye size of the unsuffixed runs) and per-run breakdowns, as plain data."""
     classifier = classifier or {}
 
+    def cell(variant: str, lighting: str, replica: int, best: bool) -> EvalResult | None:
+        runs = [x for x in results if x.replica == replica]
+        return best_over_thresholds(runs, variant, lighting) if best else next(
+            (x for x in runs if x.variant == variant and x.lighting == lighting and not x.validation), None)
+
     def row(variant: str, lighting: str, best: bool = False) -> dict:
-        r = best_over_thresholds(results, variant, lighting) if best else next(
-            (x for x in results if x.variant == variant and x.lighting == lighting and not x.validation), None)
-        out = rate(r.k, r.n) if r else rate(0, 0)
-        out["threshold"] = r.threshold if r else None
-        if r:
-            base = next((x for x in results if x.variant == BASE_OF.get(variant) and x.lighting == lighting
-                         and not x.validation), None)
-            out.update(breakdown(r, base))
+        """One table cell, pooled over the model's training replicas (each paired with its stage-1 replica)."""
+        replicas = sorted({x.replica for x in results if x.variant == variant and x.lighting == lighting})
+        runs = [r for r in (cell(variant, lighting, i, best) for i in replicas) if r]
+        out = pooled_rate(runs)
+        thresholds = [r.threshold for r in runs]
+        out["threshold"] = thresholds[0] if len(set(thresholds)) <= 1 and thresholds else thresholds
+        if runs:
+            bases = [cell(BASE_OF[variant], lighting, r.replica, False) or cell(BASE_OF[variant], lighting, 0, False)
+                     if variant in BASE_OF else None for r in runs]
+            parts = [breakdown(r, b) for r, b in zip(runs, bases)]
+            out.update(_sum_breakdowns(parts))
         return out
 
     t1 = {v: {"ours": row(v, "curtain"), "paper": rate(*PAPER["table1"].get(v, (0, 0)))}
           for v in ("baseline", "proposed", "proposed-mono")}
-    sweep = {v: [{"threshold": r.threshold, **rate(r.k, r.n)} for r in results if r.variant == v and r.validation]
-             for v in ("baseline+sub", "proposed+sub")}
+    sweep = {}  # the validation sweep of each replica: its threshold is that replica's own choice
+    for v in ("baseline+sub", "proposed+sub"):
+        for i in sorted({r.replica for r in results if r.variant == v and r.validation} or {0}):
+            sweep[v if i == 0 else f"{v} (replica {i})"] = [
+                {"threshold": r.threshold, **rate(r.k, r.n)} for r in results
+                if r.variant == v and r.validation and r.replica == i]
     t2 = {v: {"ours": classifier.get(v, {}), "paper_accuracy_pct": PAPER["table2"][v]} for v in ("baseline", "proposed")}
     t3 = {v: {"ours": row(v, "curtain", best=True), "paper": rate(*PAPER["table3"][v])}
           for v in ("baseline+sub", "proposed+sub")}
@@ -253,7 +352,9 @@ def render_markdown(tables: dict, header: str = "") -> str:
           "| policy | " + " | ".join(str(x["threshold"]) for x in next(iter(tables["threshold_sweep"].values()), []))
           + " |", "|---|" + "---|" * len(next(iter(tables["threshold_sweep"].values()), []))]
     for v, rows in tables["threshold_sweep"].items():
-        L.append(f"| {names[v]} | " + " | ".join(f"{x['k']}/{x['n']}" for x in rows) + " |")
+        model, _, replica = v.partition(" (")
+        L.append(f"| {names[model]}{' (' + replica if replica else ''} | "
+                 + " | ".join(f"{x['k']}/{x['n']}" for x in rows) + " |")
     L += ["",
           "## Table 4 — lighting × no-wire images × sub-modules", "",
           "| policy | lighting | ours | paper |", "|---|---|---|---|"]

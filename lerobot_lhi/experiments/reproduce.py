@@ -49,6 +49,9 @@ CONDITIONS = CONDITION_NAMES  # §4.3-4.5 (Tables 1-3) and §4.6 (Table 4); each
 HG_SET = "hg_lab"  # the lab's manual set + the intervention frames of its LHI set (LeRobot's HG-DAgger route)
 HG_SUFFIX = "+hg"  # a peer trained on it: "act+hg"
 EVERY_RUN = ("latency", "report")  # steps run by every invocation, after everything else
+# every model's learning rate, ours and LeRobot's peers alike: linear warm-up over this fraction of its run, then
+# cosine decay to zero at its last step (a constant rate left the last checkpoint wherever the last batches threw it)
+WARMUP_FRACTION = 0.05
 
 
 @dataclass
@@ -81,7 +84,13 @@ class Preset:
     hg_peers: tuple[str, ...] = ("act",)
     ablation: bool = True  # CNN² fed one eye: what stereo parallax buys
     conditions: tuple[str, ...] = CONDITIONS  # lab: Tables 1-3; room: Table 4
-    checkpoints: int = 3  # checkpoints kept per run; the one with the smallest validation loss is evaluated
+    checkpoints: int = 6  # checkpoints kept per run; the one with the smallest validation loss is evaluated
+    # training replicas: each run named in ``replicated`` (a table name: "baseline", "proposed+sub", "act") is trained
+    # ``train_seeds`` times on the same data with training seeds seed, seed + 1, ... (initialisation, batch order),
+    # a stage-2 replica on its stage-1 replica; every replica is evaluated on the same seeds, its threshold chosen
+    # on the validation seeds, and the tables pool them. The rest train once.
+    train_seeds: int = 1
+    replicated: tuple[str, ...] = ()
     videos: int = 2  # rollout videos kept per evaluated variant
     eval_episode_length: int | None = None  # control steps before a timeout (None: the env's 200 = 10 s)
     # success against image size: the lab's manual set recorded again at each of these per-eye sizes (the same seeds,
@@ -94,6 +103,9 @@ class Preset:
         return -(-self.stage1_steps * self.batch_size // self.peer_batch_size)  # same samples seen, rounded up
 
 
+# the tables' models of ours (not LeRobot's peers, not the size curve's points): what the larger presets replicate
+OURS = ("baseline", "proposed", "proposed-mono", "baseline+sub", "proposed+sub", "proposed+ref", "proposed+ref+sub")
+
 PRESETS: dict[str, Preset] = {
     # the default suite's end-to-end run: every step, a handful of everything
     "micro": Preset(manual_episodes=4, lhi_episodes=4, image_size=48, stage1_steps=4, stage2_steps=4,
@@ -105,25 +117,27 @@ PRESETS: dict[str, Preset] = {
     # standard, full
     "quick": Preset(manual_episodes=120, lhi_episodes=40, image_size=128, stage1_steps=300, stage2_steps=300,
                     eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), peers=(), ablation=False,
-                    conditions=("lab",)),
+                    conditions=("lab",), train_seeds=3, replicated=("baseline", "proposed")),
     # the fair comparison: quick's lab data and budget + the parallax ablation, LeRobot's ACT, Diffusion and ACT +
     # interventions (HG-DAgger), every model at quick's 9 600 samples and checkpoint rule, and success against image
     # size (64², 96², 128²): ~2.1-2.3 h on a 2-core Xeon (replayed from its measured steps by
     # benchmarks/estimate_preset.py)
     "standard": Preset(manual_episodes=120, lhi_episodes=40, image_size=128, stage1_steps=300, stage2_steps=300,
                        eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), conditions=("lab",),
-                       sizes=(64, 96)),
+                       sizes=(64, 96), train_seeds=3, replicated=OURS),
     # every table at quick's scale, in one command: standard + the room (Table 4): ~2.9 h on a 2-core Xeon (its
     # steps as measured there, replayed by benchmarks/estimate_preset.py)
     "full": Preset(manual_episodes=120, lhi_episodes=40, image_size=128, stage1_steps=300, stage2_steps=300,
-                   eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), sizes=(64, 96)),
+                   eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), sizes=(64, 96), train_seeds=3,
+                   replicated=OURS),
     # full at 2x the demonstrations and 2.7x the budget: ~15 h on a 2-core CPU without native bf16 (estimated
     # from measured step costs, not run: ACT 3.3 s per 16 samples at 128² in fp32 on one thread of two)
     "long": Preset(manual_episodes=240, lhi_episodes=80, image_size=128, stage1_steps=800, stage2_steps=500,
-                   eval_episodes=36, val_episodes=20, sizes=(64, 96)),
+                   eval_episodes=36, val_episodes=20, sizes=(64, 96), train_seeds=3, replicated=OURS),
     # the paper's scale (§4.2-4.6: 600 manual + 300 LHI insertions, 36 trials per condition, 50 epochs), for a GPU
     "paper": Preset(manual_episodes=600, lhi_episodes=300, image_size=128, stage1_steps=60_000, stage2_steps=25_000,
-                    eval_episodes=36, val_episodes=36, peer_batch_size=32, checkpoints=10, videos=4),
+                    eval_episodes=36, val_episodes=36, peer_batch_size=32, checkpoints=10, videos=4, train_seeds=3,
+                    replicated=OURS),
 }
 
 
@@ -191,10 +205,17 @@ class Evaluation:
     threshold: float | str | None = None
     validation: bool = False  # on the validation seeds (threshold sweep)
     image_size: int | None = None  # None: the preset's (a size-curve point otherwise)
+    replica: int = 0  # the training replica (``Preset.train_seeds``) whose run this evaluates
 
     @property
     def key(self) -> str:
-        return f"{'val_' if self.validation else ''}{self.variant}_{self.lighting}_{self.threshold}"
+        key = f"{'val_' if self.validation else ''}{self.variant}_{self.lighting}_{self.threshold}"
+        return replica_name(key, self.replica)
+
+
+def replica_name(name: str, replica: int) -> str:
+    """A run's or evaluation's name for training replica ``replica``: replica 0 keeps the unreplicated name."""
+    return name if replica == 0 else f"{name}_seed{replica}"
 
 
 @dataclass
@@ -209,6 +230,8 @@ class ReproduceConfig:
     output_dir: Path = Path("outputs/reproduce")
     # recording seed of the first manual episode; training seeds; evaluation seeds are fixed (100000+, validation 200000+)
     seed: int = 0
+    # training replicas of each replicated model (training seeds seed .. seed + N - 1); unset: the preset's
+    train_seeds: int | None = None
     # torch device for training and evaluation: cpu | cuda | cuda:<index> | mps
     device: str = "cpu"
     # dataloader workers for lerobot-train (0 = main process; fastest on 2 cores with image storage)
@@ -226,6 +249,8 @@ class ReproduceConfig:
     def __post_init__(self):
         one_of("--preset", self.preset, PRESETS)
         in_range("--seed", self.seed, 0, 2**31 - 1, integer=True)
+        if self.train_seeds is not None:
+            in_range("--train_seeds", self.train_seeds, 1, 100, integer=True)
         check_device("--device", self.device)
         in_range("--num_workers", self.num_workers, 0, integer=True)
         in_range("--parallel_runs", self.parallel_runs, 1, integer=True)
@@ -238,6 +263,8 @@ class Pipeline:
     def __init__(self, cfg: ReproduceConfig, preset: Preset | None = None):
         self.cfg = cfg
         self.p = preset or PRESETS[cfg.preset]
+        if cfg.train_seeds is not None:
+            self.p = replace(self.p, train_seeds=cfg.train_seeds)
         self.out = Path(cfg.output_dir).resolve()
         for sub in ("data", "train", "eval", "logs", "done"):
             (self.out / sub).mkdir(parents=True, exist_ok=True)
@@ -336,15 +363,16 @@ class Pipeline:
 
     def train(self, run: str, dataset: str, episodes: list[int], steps: int, policy: list[str],
               val_episodes: list[int] | None = None, batch_size: int | None = None,
-              branch: tuple[str, Callable[[], int]] | None = None) -> None:
+              branch: tuple[str, Callable[[], int]] | None = None, replica: int = 0) -> None:
         """One lerobot-train run; with ``val_episodes``, the checkpoint with the smallest validation loss is kept.
 
         ``branch=(name, at)``: the run's weights after ``at()`` steps (read when the step runs) are also kept as the
         training run ``name`` (`train_branch`, run first if it has not): the run stops there, that checkpoint is
         copied to ``train/<name>``, and the run resumes to ``steps``. LeRobot's resume is sample-exact (the data
-        order is a function of seed and epoch, the optimizer and RNG states are restored) and our learning rate is
-        constant, so both are the runs they would have been on their own (tested) and the run keeps the checkpoints
-        of an unbroken one. With ``at() >= steps`` ``name`` is a run of its own and this one trains unbroken."""
+        order is a function of seed and epoch, the optimizer, scheduler and RNG states are restored) and our
+        schedule's horizon is pinned at ``steps`` (``lhi_schedule``), so both are the runs they would have been on
+        their own (tested) and the run keeps the checkpoints of an unbroken one. With ``at() >= steps`` ``name`` is a
+        run of its own and this one trains unbroken. ``replica``: the training seed is the run's seed + replica."""
         out = self.out / "train" / run
         at = branch[1]() if branch else None
         if branch and at < steps:
@@ -362,7 +390,8 @@ class Pipeline:
             else:
                 if out.exists():
                     shutil.rmtree(out)  # killed before its first save: lerobot-train refuses an existing output_dir
-                self._run(f"train_{run}", self._train_cmd(run, dataset, episodes, steps, steps, policy, batch_size))
+                self._run(f"train_{run}", self._train_cmd(run, dataset, episodes, steps, steps, policy, batch_size,
+                                                          replica))
         if val_episodes:
             from lerobot_lhi.policy.validate import select_best
 
@@ -414,7 +443,7 @@ class Pipeline:
         return max(1, steps // max(1, self.p.checkpoints))
 
     def _train_cmd(self, run: str, dataset: str, episodes: list[int], stop: int, steps: int, policy: list[str],
-                   batch_size: int | None) -> list[str]:
+                   batch_size: int | None, replica: int = 0) -> list[str]:
         """lerobot-train for a run of ``steps`` steps, stopped after ``stop``: checkpoint and log frequencies are
         the whole run's, so a stopped run resumes into the unbroken one."""
         return [str(self.bin / "lerobot-train"), *policy,
@@ -423,7 +452,8 @@ class Pipeline:
                 "--dataset.use_imagenet_stats=false",
                 f"--output_dir={self.out / 'train' / run}", f"--job_name={run}", f"--steps={stop}",
                 f"--batch_size={batch_size or self.p.batch_size}", f"--save_freq={self._save_freq(steps)}",
-                f"--log_freq={max(1, steps // 10)}", f"--num_workers={self.cfg.num_workers}", f"--seed={self.cfg.seed}",
+                f"--log_freq={max(1, steps // 10)}", f"--num_workers={self.cfg.num_workers}",
+                f"--seed={self.cfg.seed + replica}",
                 f"--policy.device={self.cfg.device}", "--policy.push_to_hub=false", "--wandb.enable=false"]
 
     def manual_seed(self, condition: str) -> int:
@@ -439,7 +469,8 @@ class Pipeline:
         p = self.p
         m_train, m_val, _ = self.split(p.manual_episodes, 0.1)
         l_train, l_val, l_test = self.split(p.lhi_episodes, 0.1, 0.1)
-        stage1 = lambda v: ["--policy.type=lhi", "--policy.stage=insertion", *v.policy_args()]  # noqa: E731
+        stage1 = lambda v: ["--policy.type=lhi", "--policy.stage=insertion", *v.policy_args(),  # noqa: E731
+                            *lhi_schedule(p.stage1_steps)]
         steps: list[tuple[str, Callable]] = []
         self.needs = {}
 
@@ -459,22 +490,30 @@ class Pipeline:
             branch = (weak.run, lambda c=cond: self._epoch_steps(f"manual_{c}", m_train))
             add(f"train_{weak.run}", lambda v=cnn2, c=cond, b=branch: self.train_branch(
                 v.run, f"manual_{c}", m_train, p.stage1_steps, stage1(v), b), (manual,))
-            for v in (v for v in self.stage1_variants() if v.condition == cond):
-                b = branch if v == cnn2 else None
-                add(f"train_{v.run}", lambda v=v, c=cond, b=b: self.train(
-                    v.run, f"manual_{c}", m_train, p.stage1_steps, stage1(v), m_val, branch=b),
-                    (f"train_{weak.run}",) if b else (manual,))
-            add(f"record_lhi_{cond}", lambda w=weak, c=cond, s=seed: self.record(
-                "lhi", c, p.lhi_episodes, s + 50_000, policy_path=self.checkpoint(w.run)), (f"train_{weak.run}",))
-            for v in (v for v in STAGE2 if v.condition == cond):
-                add(f"train_{v.run}", lambda v=v, c=cond: self.train(
-                    v.run, f"lhi_{c}", l_train, p.stage2_steps,
-                    [f"--policy.path={self.checkpoint(v.base)}", "--policy.stage=recovery", *v.policy_args()], l_val),
-                    (f"record_lhi_{cond}", f"train_{v.base}"))
+            # replica 0 of every model first (its tables are whole early), then the other replicas
+            for r in range(p.train_seeds):
+                for v in (v for v in self.stage1_variants() if v.condition == cond and r in self.replicas(v.name)):
+                    b, run = (branch if v == cnn2 and r == 0 else None), replica_name(v.run, r)
+                    add(f"train_{run}", lambda v=v, c=cond, b=b, r=r, run=run: self.train(
+                        run, f"manual_{c}", m_train, p.stage1_steps, stage1(v), m_val, branch=b, replica=r),
+                        (f"train_{weak.run}",) if b else (manual,))
+                if r == 0:
+                    add(f"record_lhi_{cond}", lambda w=weak, c=cond, s=seed: self.record(
+                        "lhi", c, p.lhi_episodes, s + 50_000, policy_path=self.checkpoint(w.run)),
+                        (f"train_{weak.run}",))
+                for v in (v for v in STAGE2 if v.condition == cond and r in self.replicas(v.name)):
+                    run, base = replica_name(v.run, r), self.base_run(v, r)
+                    add(f"train_{run}", lambda v=v, c=cond, r=r, run=run, base=base: self.train(
+                        run, f"lhi_{c}", l_train, p.stage2_steps,
+                        [f"--policy.path={self.checkpoint(base)}", "--policy.stage=recovery", *v.policy_args(),
+                         *lhi_schedule(p.stage2_steps)], l_val, replica=r),
+                        (f"record_lhi_{cond}", f"train_{base}"))
         for peer in p.peers:  # the budget rule: the same samples seen as stage 1, and the same checkpoint rule
-            add(f"train_{peer}", lambda peer=peer: self.train(
-                peer, "manual_lab", m_train, p.peer_steps, peer_policy_args(peer, p.image_size, p.peer_steps), m_val,
-                batch_size=p.peer_batch_size), ("record_manual_lab",))
+            for r in self.replicas(peer):
+                add(f"train_{replica_name(peer, r)}", lambda peer=peer, r=r: self.train(
+                    replica_name(peer, r), "manual_lab", m_train, p.peer_steps,
+                    peer_policy_args(peer, p.image_size, p.peer_steps), m_val, batch_size=p.peer_batch_size,
+                    replica=r), ("record_manual_lab",))
         if self.hg_peers():
             add(f"build_{HG_SET}", lambda: build_hg_set(
                 self.dataset("manual_lab"), "local/lhi_manual_lab", self.dataset("lhi_lab"), "local/lhi_lhi_lab",
@@ -493,11 +532,20 @@ class Pipeline:
         add("classifier", lambda: self.classifier_accuracy(l_test),
             ("record_lhi_lab", "train_baseline+sub", "train_proposed+sub"))
         for ev in self.evaluations():
-            sweep = tuple(f"eval_{e.key}" for e in self.sweep(ev.variant)) if ev.threshold == "selected" else ()
+            sweep = tuple(f"eval_{e.key}" for e in self.sweep(ev.variant, ev.replica)) if ev.threshold == "selected" \
+                else ()
             add(f"eval_{ev.key}", lambda ev=ev: self.evaluate(ev), (f"train_{ev.run}", *sweep))
         # both read everything before them and run again every time (latency: only models not measured yet)
         steps += [("latency", self.measure_latency), ("report", self.report)]
         return steps
+
+    def replicas(self, name: str) -> range:
+        """The training replicas of the table model ``name`` (``Preset.train_seeds`` where it is replicated)."""
+        return range(self.p.train_seeds if name in self.p.replicated else 1)
+
+    def base_run(self, v: Variant, replica: int) -> str:
+        """The stage-1 run a stage-2 replica builds on: the stage-1 replica of the same seed, else replica 0."""
+        return replica_name(v.base, replica if replica in self.replicas(v.base.removeprefix("room_")) else 0)
 
     def hg_peers(self) -> tuple[str, ...]:
         """The HG-DAgger peers' run and table names (``act+hg``): ``hg_peers`` that this preset trains at all."""
@@ -552,15 +600,18 @@ class Pipeline:
         runs += [Evaluation(peer, peer, "lab", "curtain") for peer in (*p.peers, *self.hg_peers())]
         runs += [Evaluation(sized(v.name, size), sized(v.name, size), "lab", "curtain", image_size=size)
                  for size in p.sizes for v in SIZE_CURVE]
-        return runs
+        # every replica on the same seeds, replica 0's first
+        return [replace(ev, run=replica_name(ev.run, r), replica=r) for r in range(p.train_seeds) for ev in runs
+                if r in self.replicas(ev.variant)]
 
-    def sweep(self, variant: str) -> list[Evaluation]:
-        """The validation sweep whose choice ``variant``'s "selected" evaluation uses."""
-        return [ev for ev in self.evaluations() if ev.variant == variant and ev.validation]
+    def sweep(self, variant: str, replica: int = 0) -> list[Evaluation]:
+        """The validation sweep whose choice ``variant``'s "selected" evaluation (of that replica) uses."""
+        return [ev for ev in self.evaluations() if ev.variant == variant and ev.validation and ev.replica == replica]
 
-    def selected_threshold(self, variant: str) -> float:
-        """The threshold of the validation sweep with the most successes (ties: the lower threshold)."""
-        scores = [(sum(self._successes(ev)), -float(ev.threshold), float(ev.threshold)) for ev in self.sweep(variant)]
+    def selected_threshold(self, variant: str, replica: int = 0) -> float:
+        """The threshold of the replica's validation sweep with the most successes (ties: the lower threshold)."""
+        scores = [(sum(self._successes(ev)), -float(ev.threshold), float(ev.threshold))
+                  for ev in self.sweep(variant, replica)]
         return max(scores)[2]
 
     def evaluate(self, ev: Evaluation) -> None:
@@ -568,7 +619,7 @@ class Pipeline:
         if out.exists():
             shutil.rmtree(out)
         out.mkdir(parents=True)
-        threshold = self.selected_threshold(ev.variant) if ev.threshold == "selected" else ev.threshold
+        threshold = self.selected_threshold(ev.variant, ev.replica) if ev.threshold == "selected" else ev.threshold
         (out / "threshold.json").write_text(json.dumps({"threshold": threshold}))
         n = self.p.val_episodes if ev.validation else self.p.eval_episodes
         # one env per batch, in the evaluation's own process: lerobot-eval steps every env of a batch until its
@@ -599,15 +650,16 @@ class Pipeline:
             out_path=self.out / "classifier.json", device=self.cfg.device,
         )
 
-    def evaluated_runs(self) -> list[str]:
-        """The training runs of the tables' cells, in table order."""
-        return list(dict.fromkeys(ev.run for ev in self.evaluations() if not ev.validation))
+    def evaluated_runs(self, replica: int | None = None) -> list[str]:
+        """The training runs of the tables' cells, in table order (of one training replica, or of every one)."""
+        return list(dict.fromkeys(ev.run for ev in self.evaluations()
+                                  if not ev.validation and replica in (None, ev.replica)))
 
     def measure_latency(self) -> None:
         """Each evaluated model's inference cost (``experiments.latency``: ms per control step, one torch thread),
         in a process of its own once nothing else runs; a model already measured at the same checkpoint is kept."""
         known = self._latency()
-        todo = {run: ck for run in self.evaluated_runs() if ((ck := self.checkpoint(run)) / "config.json").exists()
+        todo = {run: ck for run in self.evaluated_runs(replica=0) if ((ck := self.checkpoint(run)) / "config.json").exists()
                 and known.get(run, {}).get("checkpoint") != str(ck)}
         if not todo:
             return
@@ -659,7 +711,7 @@ class Pipeline:
             results.append(report.EvalResult(
                 ev.variant, ev.lighting, successes, threshold,
                 failures=[o.get("failure") for o in outcomes], pullbacks=[int(o.get("pullbacks", 0)) for o in outcomes],
-                validation=ev.validation, key=ev.key))
+                validation=ev.validation, key=ev.key, replica=ev.replica))
         return results
 
     def report(self) -> None:
@@ -780,7 +832,18 @@ class Pipeline:
 
 
 LEROBOT_DEFAULT_STEPS = 100_000  # lerobot-train's default --steps
-DIFFUSION_WARMUP_FRACTION = 500 / LEROBOT_DEFAULT_STEPS  # LeRobot's Diffusion: 500 warmup steps in its default run
+
+
+def warmup_steps(steps: int) -> int:
+    """The learning rate's warm-up of a run of ``steps`` steps, for every model (``WARMUP_FRACTION``)."""
+    return max(1, round(steps * WARMUP_FRACTION))
+
+
+def lhi_schedule(steps: int) -> list[str]:
+    """Our policy's flags for the common schedule over a run of ``steps``: the horizon pinned, so that a run
+    stopped on the way and resumed follows the unbroken run's curve (``policy.schedule``)."""
+    return ["--policy.lr_schedule=cosine", f"--policy.lr_warmup_steps={warmup_steps(steps)}",
+            f"--policy.lr_decay_steps={steps}"]
 
 
 def machine() -> str:
@@ -804,9 +867,8 @@ def peer_policy_args(peer: str, image_size: int, steps: int = LEROBOT_DEFAULT_ST
     Both read what our lab models read, the two eyes, plus the gripper position as LeRobot's robot state (Diffusion
     requires one): not the no-wire cameras (only Table 4's room models read those) and not the dataset's label columns,
     which LeRobot would otherwise take for inputs. Their learning rates are raised to 1e-4 (ACT's default 1e-5 is for
-    long runs at its own data scale; our runs are a few hundred steps). Diffusion keeps its learning-rate schedule's
-    shape, its warmup scaled to the run: LeRobot's 500 warmup steps are 0.5 % of its default run; kept at 500 they
-    would be 83 % of a 600-step run (ACT and ours train at a constant rate from the first step).
+    long runs at its own data scale; our runs are a few hundred steps). Both follow the schedule every model trains
+    under: linear warm-up over ``WARMUP_FRACTION`` of the run, then cosine decay to zero at its last step.
     """
     inputs = {f"{IMAGE_PREFIX}{cam}": {"type": "VISUAL", "shape": [3, image_size, image_size]} for cam in CAMERAS}
     inputs[STATE] = {"type": "STATE", "shape": [3]}  # the env's agent_pos: the gripper position in mm
@@ -815,10 +877,15 @@ def peer_policy_args(peer: str, image_size: int, steps: int = LEROBOT_DEFAULT_ST
 
 def _peer_args(peer: str, image_size: int, steps: int) -> list[str]:
     if peer == "act":
+        # ACT's own optimizer (its preset: AdamW, weight decay 1e-4, LeRobot's gradient clip 10), given explicitly
+        # because its preset has no schedule: LeRobot's cosine with warm-up, the shape every model trains under
         return ["--policy.type=act", "--policy.pretrained_backbone_weights=null", "--policy.chunk_size=10",
                 "--policy.n_action_steps=1", "--policy.dim_model=128", "--policy.dim_feedforward=512",
                 "--policy.n_encoder_layers=2", "--policy.n_decoder_layers=1",
-                "--policy.optimizer_lr=1e-4", "--policy.optimizer_lr_backbone=1e-4"]
+                "--policy.optimizer_lr=1e-4", "--policy.optimizer_lr_backbone=1e-4",
+                "--use_policy_training_preset=false", "--optimizer.type=adamw", "--optimizer.lr=1e-4",
+                "--optimizer.weight_decay=1e-4", "--optimizer.grad_clip_norm=10",
+                "--scheduler.type=cosine_annealing_with_warmup", f"--scheduler.num_warmup_steps={warmup_steps(steps)}"]
     if peer == "diffusion":
         crop = max(8, image_size - image_size // 8)
         horizon, n_action, n_obs = 8, 4, 1
@@ -827,7 +894,8 @@ def _peer_args(peer: str, image_size: int, steps: int) -> list[str]:
                 f"--policy.drop_n_last_frames={horizon - n_action - n_obs + 1}", "--policy.num_inference_steps=10",
                 f"--policy.crop_shape=[{crop},{crop}]", "--policy.down_dims=[64,128]",
                 "--policy.use_separate_rgb_encoder_per_camera=false",
-                f"--policy.scheduler_warmup_steps={max(1, round(steps * DIFFUSION_WARMUP_FRACTION))}"]
+                # its own preset's schedule (diffusers' cosine: the same warm-up + cosine to zero) at our warm-up
+                f"--policy.scheduler_warmup_steps={warmup_steps(steps)}"]
     raise ValueError(f"unknown peer policy {peer!r}: expected 'act' or 'diffusion'")
 
 

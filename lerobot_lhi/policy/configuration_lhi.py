@@ -27,6 +27,7 @@ from lerobot.optim import AdamConfig
 
 from lerobot_lhi.contract import ACTION, CAMERAS, IMAGE_PREFIX, LABEL_KEYS, RECOVERY_STEPS, REF_CAMERAS, V_MAX_MM_S
 from lerobot_lhi.contract import INTERVENTION_LABEL as INTERVENTION  # the policy's one intervention key: c_t, float
+from lerobot_lhi.policy.schedule import CosineToZeroSchedulerConfig
 
 # the policy's image inputs, in the order the extractor stacks them
 LEFT, RIGHT = (IMAGE_PREFIX + c for c in CAMERAS)
@@ -50,6 +51,7 @@ def fast_cpu_bf16() -> bool:
 
 EXTRACTORS = ("cnn", "cnn2")
 CLASSIFIERS = ("frame", "lstm")
+LR_SCHEDULES = ("cosine", "constant")
 
 
 @PreTrainedConfig.register_subclass("lhi")
@@ -168,6 +170,12 @@ class LHIConfig(PreTrainedConfig):
     optimizer_lr_recovery: float = 3e-3
     optimizer_weight_decay: float = 0.0
     optimizer_grad_clip_norm: float = 10.0
+    # the learning-rate schedule: "cosine" (linear warm-up over lr_warmup_steps, then cosine decay to zero at
+    # lr_decay_steps, None = the run's --steps; a checkpoint keeps lr_decay_steps, so pass it again when a
+    # fine-tuning run has other --steps) or "constant"
+    lr_schedule: str = "cosine"
+    lr_warmup_steps: int = 0
+    lr_decay_steps: int | None = None
 
     def __post_init__(self):
         self._use_amp_setting = self.use_amp
@@ -186,6 +194,11 @@ class LHIConfig(PreTrainedConfig):
             raise ValueError(f"reference_mode must be 'difference' or 'image', got {self.reference_mode!r}")
         if self.lstm_window < 1:
             raise ValueError(f"lstm_window must be >= 1, got {self.lstm_window}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
+        if self.lr_warmup_steps < 0 or (self.lr_decay_steps is not None and self.lr_decay_steps <= self.lr_warmup_steps):
+            raise ValueError(f"need 0 <= lr_warmup_steps < lr_decay_steps, got {self.lr_warmup_steps} and "
+                             f"{self.lr_decay_steps}")
         if self.n_obs_steps != 1:
             raise ValueError("LHI keeps its own frame history: n_obs_steps must be 1 (use lstm_window)")
 
@@ -219,8 +232,10 @@ class LHIConfig(PreTrainedConfig):
         lr = self.optimizer_lr if self.stage == "insertion" else self.optimizer_lr_recovery
         return AdamConfig(lr=lr, weight_decay=self.optimizer_weight_decay, grad_clip_norm=self.optimizer_grad_clip_norm)
 
-    def get_scheduler_preset(self) -> None:
-        return None
+    def get_scheduler_preset(self) -> CosineToZeroSchedulerConfig | None:
+        if self.lr_schedule == "constant":
+            return None
+        return CosineToZeroSchedulerConfig(num_warmup_steps=self.lr_warmup_steps, num_decay_steps=self.lr_decay_steps)
 
     def validate_features(self, dataset_features: dict | None = None) -> None:
         """Fail early, naming the missing key. Called by the policy's ``__init__`` (lerobot does not call it).
