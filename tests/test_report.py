@@ -3,7 +3,8 @@ import json
 import pytest
 
 from lerobot_lhi.experiments.report import (
-    EvalResult, best_over_thresholds, build_tables, plot_fig13, plot_success, wilson_interval, write_results,
+    EvalResult, best_over_thresholds, build_tables, plot_fig13, plot_success, render_markdown, wilson_interval,
+    write_results,
 )
 
 
@@ -154,3 +155,34 @@ def test_size_curve_table_verdict_and_plot(tmp_path):
     none = build_tables(res[:2], image_size=128, sizes=(64, 96))
     assert none["sizes"] == {} and "image size" not in render_markdown(none)
     assert plot_sizes({}, tmp_path / "none.png") is None and not (tmp_path / "none.png").exists()
+
+
+def _replicas(variant: str, ks: list[int], n: int = 36) -> list[EvalResult]:
+    return [EvalResult(variant, "curtain", [i < k for i in range(n)], replica=r) for r, k in enumerate(ks)]
+
+
+def test_an_ordering_that_one_replica_carries_is_not_stated():
+    """CNN² replicas 36, 36, 18 of 36 against the baseline's 22, 22, 22: pooled 83 % > 61 %, and Wilson intervals over
+    the 108 pooled episodes would not overlap, but one retrain halves CNN²'s rate: the interval over replicas and
+    seeds covers zero."""
+    t = build_tables(_replicas("proposed", [36, 36, 18]) + _replicas("baseline", [22, 22, 22]))
+    cnn2 = t["table1"]["proposed"]["ours"]
+    assert (cnn2["k"], cnn2["n"]) == (90, 108) and cnn2["replicas"] == pytest.approx([100, 100, 50])
+    assert wilson_interval(90, 108)[0] > wilson_interval(66, 108)[1]  # the pooled-Wilson view would call it
+    assert cnn2["ci95"][0] < 60  # the interval over replicas reaches far below the two good ones
+    assert "3 × 36; replicas 50–100 %" in render_markdown(t)
+    v = t["verdicts"]["table1"]
+    assert "holds" in v and "covers zero" in v and "3 + 3 training replicas" in v
+
+
+def test_an_ordering_every_replica_agrees_on_is_stated():
+    t = build_tables(_replicas("proposed", [33, 34, 33]) + _replicas("baseline", [20, 21, 19]))
+    v = t["verdicts"]["table1"]
+    assert "holds" in v and "excludes zero" in v
+    t = build_tables(_replicas("proposed", [20, 21, 19]) + _replicas("baseline", [33, 34, 33]))
+    assert "does NOT hold" in t["verdicts"]["table1"] and "excludes zero" in t["verdicts"]["table1"]
+
+
+def test_one_run_each_says_training_noise_is_not_covered():
+    t = build_tables(_replicas("proposed", [30]) + _replicas("baseline", [20]))
+    assert "training noise is not covered" in t["verdicts"]["table1"]

@@ -52,6 +52,23 @@ def test_every_table_is_computed_from_the_eval_outputs(micro_run):
     assert list((out / "videos").glob("*.mp4"))
 
 
+def test_replicas_differ_in_their_training_seed_only(micro_run):
+    """A replica is the same command on the same data but for its seed (and its own folder), evaluated on the same
+    seeds; Table 1 pools both replicas."""
+    out = micro_run.out
+    cmd = lambda run: (out / "logs" / f"train_{run}.log").read_text().splitlines()[0].split()  # noqa: E731
+    a, b = cmd("baseline"), cmd("baseline_seed1")
+    differ = [(x, y) for x, y in zip(a, b) if x != y]
+    assert len(a) == len(b) and {x.split("=")[0] for x, _ in differ} == {"--output_dir", "--job_name", "--seed"}
+    assert f"--seed={micro_run.cfg.seed + 1}" in b
+    ev = lambda key: (out / "logs" / f"eval_{key}.log").read_text().splitlines()[0].split()  # noqa: E731
+    ea, eb = ev("baseline_curtain_None"), ev("baseline_curtain_None_seed1")
+    assert {x.split("=")[0] for x, y in zip(ea, eb) if x != y} == {"--policy.path", "--env.outcome_log", "--output_dir"}
+    t1 = json.loads((out / "results.json").read_text())["tables"]["table1"]
+    assert t1["baseline"]["ours"]["n"] == 2 * micro_run.p.eval_episodes and len(t1["baseline"]["ours"]["runs"]) == 2
+    assert len(t1["proposed"]["ours"]["runs"]) == 1
+
+
 def test_stage2_starts_from_the_selected_stage1_checkpoint(micro_run):
     log = (micro_run.out / "logs" / "train_proposed+sub.log").read_text().splitlines()[0]
     selected = json.loads((micro_run.out / "train" / "proposed" / "selected.json").read_text())
@@ -104,9 +121,9 @@ def test_a_finished_pipeline_is_not_redone(micro_run):
 def test_every_evaluated_model_has_its_budget_and_inference_cost(micro_run):
     pipe = micro_run
     latency = json.loads((micro_run.out / "latency.json").read_text())
-    runs = pipe.evaluated_runs()
+    runs = pipe.evaluated_runs(replica=0)  # a replica costs what its model costs: measured once
     assert {"baseline", "proposed+sub", "room_proposed+ref+sub", "act", "act+hg"} <= set(runs)
-    assert set(latency) == set(runs)
+    assert set(latency) == set(runs) and "baseline_seed1" in pipe.evaluated_runs()
     for run in runs:  # measured on the very checkpoint the tables evaluate, one thread
         assert latency[run]["checkpoint"] == str(pipe.checkpoint(run)) and latency[run]["threads"] == 1
         assert 0 < latency[run]["median_ms"] <= latency[run]["max_ms"]
@@ -128,17 +145,20 @@ def _weights(ckpt: Path) -> dict:
 
 def test_a_run_kept_on_the_way_is_the_run_it_would_have_been(micro_run):
     """The weak model is the CNN² run's weights after one epoch, kept on the way: the run stops there and resumes.
-    Both must be the runs they would have been on their own (LeRobot's resume is sample-exact, our learning rate
-    constant), and the resumed run keeps exactly the unbroken run's checkpoints."""
+    Both must be the runs they would have been on their own (LeRobot's resume is sample-exact, our schedule's
+    horizon pinned at the run's end), and the resumed run keeps exactly the unbroken run's checkpoints."""
     import torch
+
+    from lerobot_lhi.experiments.reproduce import lhi_schedule
 
     pipe, p = micro_run, micro_run.p
     m_train, m_val, _ = pipe.split(p.manual_episodes, 0.1)
     policy = ["--policy.type=lhi", "--policy.stage=insertion", "--policy.extractor=cnn2"]
     steps, at = 6, 2  # save_freq 6 // 2 checkpoints = 3: step 2 is not one of the unbroken run's checkpoints
-    pipe.train("k_main", "manual_lab", m_train, steps, policy, m_val, branch=("k_kept", lambda: at))
-    pipe.train("k_unbroken", "manual_lab", m_train, steps, policy, m_val)
-    pipe.train("k_alone", "manual_lab", m_train, at, policy)
+    pipe.train("k_main", "manual_lab", m_train, steps, [*policy, *lhi_schedule(steps)], m_val,
+               branch=("k_kept", lambda: at))
+    pipe.train("k_unbroken", "manual_lab", m_train, steps, [*policy, *lhi_schedule(steps)], m_val)
+    pipe.train("k_alone", "manual_lab", m_train, at, [*policy, *lhi_schedule(steps)])
     train = pipe.out / "train"
     names = lambda run: sorted(c.name for c in (train / run / "checkpoints").iterdir())  # noqa: E731
     assert names("k_main") == names("k_unbroken") == ["000003", "000006", "last"]

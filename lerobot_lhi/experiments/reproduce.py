@@ -110,7 +110,8 @@ PRESETS: dict[str, Preset] = {
     # the default suite's end-to-end run: every step, a handful of everything
     "micro": Preset(manual_episodes=4, lhi_episodes=4, image_size=48, stage1_steps=4, stage2_steps=4,
                     eval_episodes=1, val_episodes=1, batch_size=4, peer_batch_size=4, thresholds=(0.5, 0.7),
-                    peers=("act",), checkpoints=2, videos=1, eval_episode_length=40),
+                    peers=("act",), checkpoints=2, videos=1, eval_episode_length=40, train_seeds=2,
+                    replicated=("baseline",)),
     # the lab's Tables 1-3 at the paper's 128² per eye and its 36 evaluations per condition, 20-31 min on the 2-core
     # CPU machines measured (by instance); what it trades for its time: few demonstrations, ~2.5 epochs per model,
     # no room (Table 4), no parallax ablation and no LeRobot peers (they do not fit the budget rule in this time):
