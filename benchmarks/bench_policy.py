@@ -352,7 +352,7 @@ def peer_config(peer: str):
     from lerobot.policies.act.configuration_act import ACTConfig
     from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
 
-    from lerobot_lhi.experiments.reproduce import peer_policy_args
+    from lerobot_lhi.experiments.peers import peer_policy_args
 
     args = [a.replace("--policy.", "--", 1) for a in peer_policy_args(peer, SIZE) if not a.startswith("--policy.type")]
     cfg = draccus.parse({"act": ACTConfig, "diffusion": DiffusionConfig}[peer], args=args)

@@ -5,9 +5,11 @@ on a clock instead of run.
 
 Each step takes the seconds a ``timing.json`` measured for it (the last file that has it wins); the replay starts
 steps exactly as ``Pipeline.schedule`` does (up to ``--parallel_runs`` at once, the earliest ready step of the plan
-first, a step ready when none of its ``needs`` is still to run). Prints the makespan, the steps summed, and the
-steps no file measured (counted as 0 s, and named, so the estimate says what it leaves out). Measured step times
-already include running beside another step, as the pipeline runs them.
+first, a step ready when none of its ``needs`` is still to run). A training replica's step (``train_baseline_seed1``,
+``eval_baseline_curtain_None_seed2``) no file measured takes its replica 0's time: the same command but for the
+seed. Prints the makespan, the steps summed, and the steps no file measured (counted as 0 s, and named, so the
+estimate says what it leaves out). Measured step times already include running beside another step, as the
+pipeline runs them. ``--train_seeds`` replays the preset with another replica count.
 """
 
 from __future__ import annotations
@@ -15,9 +17,12 @@ from __future__ import annotations
 import argparse
 import heapq
 import json
+import re
+import tempfile
 from pathlib import Path
 
-from lerobot_lhi.experiments.reproduce import EVERY_RUN, PRESETS, Pipeline, ReproduceConfig
+from lerobot_lhi.experiments.plan import EVERY_RUN, PRESETS
+from lerobot_lhi.experiments.reproduce import Pipeline, ReproduceConfig
 
 
 def replay(order: list[str], needs: dict[str, tuple[str, ...]], seconds: dict[str, float], lanes: int) -> float:
@@ -43,12 +48,17 @@ def main() -> None:
     ap.add_argument("timing", nargs="+", type=Path, help="timing.json files of runs of this preset")
     ap.add_argument("--preset", default="standard", choices=list(PRESETS))
     ap.add_argument("--parallel_runs", type=int, default=2)
+    ap.add_argument("--train_seeds", type=int, default=None, help="training replicas (default: the preset's)")
     args = ap.parse_args()
     seconds: dict[str, float] = {}
     for path in args.timing:
         seconds.update(json.loads(path.read_text()))
-    pipe = Pipeline(ReproduceConfig(preset=args.preset, output_dir=Path("/nonexistent")))
-    order = [name for name, _ in pipe.steps()]
+    with tempfile.TemporaryDirectory() as tmp:
+        pipe = Pipeline(ReproduceConfig(preset=args.preset, output_dir=Path(tmp), train_seeds=args.train_seeds))
+        order = [name for name, _ in pipe.steps()]
+    for name in order:  # a replica not measured: its replica 0's time
+        if name not in seconds and (base := re.sub(r"_seed\d+$", "", name)) in seconds:
+            seconds[name] = seconds[base]
     missing = [n for n in order if n not in seconds and n not in EVERY_RUN]
     wall = replay(order, pipe.needs, seconds, args.parallel_runs)
     total = sum(seconds.get(n, 0.0) for n in order)

@@ -18,6 +18,7 @@ COMMANDS = {
     "push": ("lerobot_lhi.recording.hub", "publish a recorded dataset with its card to the Hugging Face Hub"),
     "validate": ("lerobot_lhi.policy.validate", "score a training run's checkpoints on held-out episodes, keep the best"),
     "reproduce": ("lerobot_lhi.experiments.reproduce", "reproduce the paper's Tables 1-4 and Fig. 13 in simulation"),
+    "configs": ("lerobot_lhi.shipped", "print where the lerobot-train and env configs (policies/, envs/) are installed"),
 }
 
 

@@ -17,7 +17,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from policy_fixtures import make_dataset  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-BUILD_INPUTS = ("pyproject.toml", "README.md", "lerobot_lhi", "lerobot_policy_lhi", "datasets_cards")
+BUILD_INPUTS = ("pyproject.toml", "README.md", "lerobot_lhi", "lerobot_policy_lhi", "datasets_cards", "policies", "envs")
 
 
 @pytest.fixture(scope="module")
@@ -44,6 +44,9 @@ def test_wheel_holds_every_package_and_the_card_templates(wheel):
     cards = {p.name for p in (REPO / "datasets_cards").glob("*.md")}
     assert cards and {f"lerobot_lhi/datasets_cards/{c}" for c in cards} <= names
     assert "lerobot_lhi/scene/assets/wire_insertion.xml" in names
+    for folder in ("policies", "envs"):  # the configs a non-editable install passes to --config_path
+        configs = {p.name for p in (REPO / folder).glob("*.json")}
+        assert configs and {f"lerobot_lhi/{folder}/{c}" for c in configs} <= names, folder
 
 
 def test_installed_wheel_renders_the_real_card(wheel, tmp_path, monkeypatch):
@@ -57,6 +60,8 @@ def test_installed_wheel_renders_the_real_card(wheel, tmp_path, monkeypatch):
         "from lerobot_lhi.recording.hub import cards_dir, render_card_description\n"
         "print(lerobot_lhi.__file__)\n"
         "print(cards_dir())\n"
+        "from lerobot_lhi.experiments.peers import peer_policy_args\n"
+        "print(peer_policy_args('act', 64, 300)[0])\n"
         f"print(render_card_description({str(data)!r}, 'you/wire_manual', 'manual'))\n"
     )
     # -S: no site hooks, so neither the editable install's finder nor any .pth can reach the source tree
@@ -65,7 +70,8 @@ def test_installed_wheel_renders_the_real_card(wheel, tmp_path, monkeypatch):
     out = subprocess.run([sys.executable, "-S", "-c", code], capture_output=True, text=True, env=env, cwd=tmp_path,
                          timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
-    module, cards, card = out.stdout.split("\n", 2)
+    module, cards, peer, card = out.stdout.split("\n", 3)
     assert Path(module).is_relative_to(site) and Path(cards) == site / "lerobot_lhi" / "datasets_cards"
+    assert peer == "--use_policy_training_preset=false"  # the peer's config read from the wheel's policies/
     assert "manual demonstrations (you/wire_manual)" in card and "## The scene (simulated, MuJoCo)" in card
     assert "$" + "repo_id" not in card

@@ -11,7 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lerobot_lhi.experiments.reproduce import EVERY_RUN, Pipeline, ReproduceConfig
+from lerobot_lhi.experiments.plan import EVERY_RUN
+from lerobot_lhi.experiments.reproduce import Pipeline, ReproduceConfig
 
 
 @pytest.fixture(scope="module")
@@ -149,7 +150,7 @@ def test_a_run_kept_on_the_way_is_the_run_it_would_have_been(micro_run):
     horizon pinned at the run's end), and the resumed run keeps exactly the unbroken run's checkpoints."""
     import torch
 
-    from lerobot_lhi.experiments.reproduce import lhi_schedule
+    from lerobot_lhi.experiments.plan import lhi_schedule
 
     pipe, p = micro_run, micro_run.p
     m_train, m_val, _ = pipe.split(p.manual_episodes, 0.1)

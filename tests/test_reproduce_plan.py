@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from lerobot_lhi.experiments.reproduce import (
-    PRESETS, STAGE2, TABLE4, WARMUP_FRACTION, Pipeline, ReproduceConfig, peer_policy_args,
-)
+from lerobot_lhi.experiments.peers import peer_policy_args
+from lerobot_lhi.experiments.plan import PRESETS, STAGE2, TABLE4, WARMUP_FRACTION
+from lerobot_lhi.experiments.reproduce import Pipeline, ReproduceConfig
 
 
 def test_split_holds_out_the_last_episodes(tmp_path):
@@ -89,7 +89,7 @@ def test_every_manual_set_model_gets_the_same_samples(preset):
 
 
 def test_the_parallax_ablation_feeds_one_eye(tmp_path):
-    from lerobot_lhi.experiments.reproduce import ABLATION
+    from lerobot_lhi.experiments.plan import ABLATION
 
     assert "--policy.stereo=false" in ABLATION.policy_args() and ABLATION.extractor == "cnn2"
 
@@ -121,7 +121,7 @@ def test_every_model_follows_one_learning_rate_schedule(steps):
     from lerobot.optim.schedulers import CosineAnnealingWithWarmupSchedulerConfig
     from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
 
-    from lerobot_lhi.experiments.reproduce import lhi_schedule
+    from lerobot_lhi.experiments.plan import lhi_schedule
     from lerobot_lhi.policy.configuration_lhi import LHIConfig
 
     policy_args = lambda args: [a.replace("--policy.", "--", 1) for a in args  # noqa: E731

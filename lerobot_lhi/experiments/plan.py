@@ -1,0 +1,199 @@
+"""The reproduction's experiment matrix: presets, the paper's models (variants), the evaluations the tables need,
+the seeds, and the training schedule every model shares. Pure data: nothing here runs a command.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from lerobot_lhi.contract import CONDITION_NAMES
+from lerobot_lhi.experiments import report
+from lerobot_lhi.experiments.report import sized
+
+TABLE4 = report.TABLE4_LIGHTING
+EVAL_SEED = 100_000  # evaluation seeds start here; recording seeds start at the preset's seed (far below)
+VAL_SEED = 200_000  # validation seeds: every threshold is chosen on these, never on the evaluation seeds
+CONDITIONS = CONDITION_NAMES  # §4.3-4.5 (Tables 1-3) and §4.6 (Table 4); each records its own demonstrations
+HG_SET = "hg_lab"  # the lab's manual set + the intervention frames of its LHI set (LeRobot's HG-DAgger route)
+HG_SUFFIX = "+hg"  # a peer trained on it: "act+hg"
+EVERY_RUN = ("latency", "report")  # steps run by every invocation, after everything else
+# every model's learning rate, ours and LeRobot's peers alike: linear warm-up over this fraction of its run, then
+# cosine decay to zero at its last step (a constant rate left the last checkpoint wherever the last batches threw it)
+WARMUP_FRACTION = 0.05
+
+
+@dataclass
+class Preset:
+    """Sizes of one reproduction. Episode counts are per set and condition; steps are optimizer steps at batch_size.
+
+    The budget rule, the same for every model trained on a manual set (ours and LeRobot's peers, the HG-DAgger peers
+    included): the same samples seen, ``stage1_steps * batch_size``; a peer with a smaller batch gets proportionally
+    more steps (``peer_steps``). The checkpoint rule, the same for every model: of its ``checkpoints`` saved
+    checkpoints, the one with the smallest validation loss on the held-out episodes is evaluated (its own training
+    loss in eval mode, lerobot_lhi.policy.validate; a HG-DAgger peer's held-out episodes are the manual ones plus the
+    intervention segments of the LHI validation episodes).
+    """
+
+    manual_episodes: int
+    lhi_episodes: int
+    image_size: int
+    stage1_steps: int
+    stage2_steps: int
+    eval_episodes: int
+    val_episodes: int  # validation episodes per threshold of the sweep
+    batch_size: int = 32
+    peer_batch_size: int = 16  # ACT / Diffusion run a ResNet-18 per camera: 4-6x our per-sample cost on a CPU
+    thresholds: tuple[float, ...] = (0.5, 0.6, 0.7, 0.8)
+    table4_threshold: float = 0.5  # §4.6 used 0.5
+    peers: tuple[str, ...] = ("act", "diffusion")
+    # LeRobot's HG-DAgger route: each of these peers (if in ``peers``) is trained again on the manual set plus the
+    # LHI set's intervention frames. Not Diffusion: its sampler drops the last horizon - n_action_steps frames of
+    # every episode, most of a few-frame intervention segment.
+    hg_peers: tuple[str, ...] = ("act",)
+    ablation: bool = True  # CNN² fed one eye: what stereo parallax buys
+    conditions: tuple[str, ...] = CONDITIONS  # lab: Tables 1-3; room: Table 4
+    checkpoints: int = 6  # checkpoints kept per run; the one with the smallest validation loss is evaluated
+    # training replicas: each run named in ``replicated`` (a table name: "baseline", "proposed+sub", "act") is trained
+    # ``train_seeds`` times on the same data with training seeds seed, seed + 1, ... (initialisation, batch order),
+    # a stage-2 replica on its stage-1 replica; every replica is evaluated on the same seeds, its threshold chosen
+    # on the validation seeds, and the tables pool them. The rest train once.
+    train_seeds: int = 1
+    replicated: tuple[str, ...] = ()
+    videos: int = 2  # rollout videos kept per evaluated variant
+    eval_episode_length: int | None = None  # control steps before a timeout (None: the env's 200 = 10 s)
+    # success against image size: the lab's manual set recorded again at each of these per-eye sizes (the same seeds,
+    # so the same episodes, rendered at the same render size and area-averaged to each), the baseline CNN and CNN²
+    # trained on each under the same budget and checkpoint rule and evaluated on the same seeds as at image_size
+    sizes: tuple[int, ...] = ()
+
+    @property
+    def peer_steps(self) -> int:
+        return -(-self.stage1_steps * self.batch_size // self.peer_batch_size)  # same samples seen, rounded up
+
+
+# the tables' models of ours (not LeRobot's peers, not the size curve's points): what the larger presets replicate
+OURS = ("baseline", "proposed", "proposed-mono", "baseline+sub", "proposed+sub", "proposed+ref", "proposed+ref+sub")
+
+PRESETS: dict[str, Preset] = {
+    # the default suite's end-to-end run: every step, a handful of everything
+    "micro": Preset(manual_episodes=4, lhi_episodes=4, image_size=48, stage1_steps=4, stage2_steps=4,
+                    eval_episodes=1, val_episodes=1, batch_size=4, peer_batch_size=4, thresholds=(0.5, 0.7),
+                    peers=("act",), checkpoints=2, videos=1, eval_episode_length=40, train_seeds=2,
+                    replicated=("baseline",)),
+    # the lab's Tables 1-3 at the paper's 128² per eye and its 36 evaluations per condition, 20-31 min on the 2-core
+    # CPU machines measured (by instance); what it trades for its time: few demonstrations, ~2.5 epochs per model,
+    # no room (Table 4), no parallax ablation and no LeRobot peers (they do not fit the budget rule in this time):
+    # standard, full
+    "quick": Preset(manual_episodes=120, lhi_episodes=40, image_size=128, stage1_steps=300, stage2_steps=300,
+                    eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), peers=(), ablation=False,
+                    conditions=("lab",), train_seeds=3, replicated=("baseline", "proposed")),
+    # the fair comparison: quick's lab data and budget + the parallax ablation, LeRobot's ACT, Diffusion and ACT +
+    # interventions (HG-DAgger), every model at quick's 9 600 samples and checkpoint rule, and success against image
+    # size (64², 96², 128²): ~2.1-2.3 h on a 2-core Xeon (replayed from its measured steps by
+    # benchmarks/estimate_preset.py)
+    "standard": Preset(manual_episodes=120, lhi_episodes=40, image_size=128, stage1_steps=300, stage2_steps=300,
+                       eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), conditions=("lab",),
+                       sizes=(64, 96), train_seeds=3, replicated=OURS),
+    # every table at quick's scale, in one command: standard + the room (Table 4): ~2.9 h on a 2-core Xeon (its
+    # steps as measured there, replayed by benchmarks/estimate_preset.py)
+    "full": Preset(manual_episodes=120, lhi_episodes=40, image_size=128, stage1_steps=300, stage2_steps=300,
+                   eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), sizes=(64, 96), train_seeds=3,
+                   replicated=OURS),
+    # full at 2x the demonstrations and 2.7x the budget: ~15 h on a 2-core CPU without native bf16 (estimated
+    # from measured step costs, not run: ACT 3.3 s per 16 samples at 128² in fp32 on one thread of two)
+    "long": Preset(manual_episodes=240, lhi_episodes=80, image_size=128, stage1_steps=800, stage2_steps=500,
+                   eval_episodes=36, val_episodes=20, sizes=(64, 96), train_seeds=3, replicated=OURS),
+    # the paper's scale (§4.2-4.6: 600 manual + 300 LHI insertions, 36 trials per condition, 50 epochs), for a GPU
+    "paper": Preset(manual_episodes=600, lhi_episodes=300, image_size=128, stage1_steps=60_000, stage2_steps=25_000,
+                    eval_episodes=36, val_episodes=36, peer_batch_size=32, checkpoints=10, videos=4, train_seeds=3,
+                    replicated=OURS),
+}
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One of the paper's models: which extractor, classifier and inputs, where its data comes from, and which
+    stage-1 run it builds on."""
+
+    name: str  # the name in the tables
+    extractor: str  # "cnn" (the baseline's 6-layer CNN) | "cnn2"
+    reference_images: bool = False
+    classifier: str | None = None  # None: no sub-modules (stage 1 only) | "frame" | "lstm"
+    lstm_window: int = 5
+    base: str | None = None  # the stage-1 run a stage-2 variant starts from
+    condition: str = "lab"
+    stereo: bool = True
+    image_size: int | None = None  # None: the preset's; else a point of the size curve (``Preset.sizes``)
+
+    @property
+    def run(self) -> str:
+        """Training run / checkpoint name: Table 4's models are trained on the room's data under their own names,
+        a size-curve point under ``<name>_<size>px`` (``sized``)."""
+        name = self.name if self.image_size is None else sized(self.name, self.image_size)
+        return name if self.condition == "lab" else f"room_{name}"
+
+    def policy_args(self) -> list[str]:
+        args = [f"--policy.extractor={self.extractor}", f"--policy.use_reference_images={str(self.reference_images).lower()}"]
+        if not self.stereo:
+            args.append("--policy.stereo=false")
+        if self.classifier:
+            args += [f"--policy.classifier={self.classifier}", f"--policy.lstm_window={self.lstm_window}"]
+        return args
+
+
+STAGE1 = (
+    Variant("baseline", "cnn"), Variant("proposed", "cnn2"),
+    Variant("proposed", "cnn2", condition="room"), Variant("proposed+ref", "cnn2", reference_images=True, condition="room"),
+)
+ABLATION = Variant("proposed-mono", "cnn2", stereo=False)  # both pathways see the left eye
+STAGE2 = (
+    Variant("baseline+sub", "cnn", classifier="frame", base="baseline"),
+    Variant("proposed+sub", "cnn2", classifier="lstm", lstm_window=5, base="proposed"),
+    # §4.6: sequence length 10 with the no-wire images
+    Variant("proposed+ref+sub", "cnn2", reference_images=True, classifier="lstm", lstm_window=10,
+            base="room_proposed+ref", condition="room"),
+)
+WEAK = {c: Variant("weak", "cnn2", condition=c) for c in CONDITIONS}
+WEAK_FROM = {v.condition: v for v in STAGE1 if v.name == "proposed"}  # the CNN² run whose first epoch it is
+SIZE_CURVE = STAGE1[:2]  # the baseline CNN and CNN² in the lab: does parallax need resolution?
+
+
+def reads_references(condition: str) -> bool:
+    """Whether a model trained on this condition's data reads the no-wire reference images."""
+    return any(v.reference_images for v in (*STAGE1, *STAGE2) if v.condition == condition)
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """One lerobot-eval run: a trained run under one lighting; threshold "selected" = the validation sweep's pick."""
+
+    variant: str  # table name
+    run: str  # training run
+    condition: str
+    lighting: str
+    threshold: float | str | None = None
+    validation: bool = False  # on the validation seeds (threshold sweep)
+    image_size: int | None = None  # None: the preset's (a size-curve point otherwise)
+    replica: int = 0  # the training replica (``Preset.train_seeds``) whose run this evaluates
+
+    @property
+    def key(self) -> str:
+        key = f"{'val_' if self.validation else ''}{self.variant}_{self.lighting}_{self.threshold}"
+        return replica_name(key, self.replica)
+
+
+def replica_name(name: str, replica: int) -> str:
+    """A run's or evaluation's name for training replica ``replica``: replica 0 keeps the unreplicated name."""
+    return name if replica == 0 else f"{name}_seed{replica}"
+
+
+def warmup_steps(steps: int) -> int:
+    """The learning rate's warm-up of a run of ``steps`` steps, for every model (``WARMUP_FRACTION``)."""
+    return max(1, round(steps * WARMUP_FRACTION))
+
+
+def lhi_schedule(steps: int) -> list[str]:
+    """Our policy's flags for the common schedule over a run of ``steps``: the horizon pinned, so that a run
+    stopped on the way and resumed follows the unbroken run's curve (``policy.schedule``)."""
+    return ["--policy.lr_schedule=cosine", f"--policy.lr_warmup_steps={warmup_steps(steps)}",
+            f"--policy.lr_decay_steps={steps}"]
