@@ -6,11 +6,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from lerobot_lhi.contract import CONDITION_NAMES
-from lerobot_lhi.experiments import report
-from lerobot_lhi.experiments.report import sized
+from lerobot_lhi.contract import CONDITION_NAMES, ROOM_LIGHTING
 
-TABLE4 = report.TABLE4_LIGHTING
+TABLE4 = ROOM_LIGHTING  # Table 4's lightings (§4.6)
 EVAL_SEED = 100_000  # evaluation seeds start here; recording seeds start at the preset's seed (far below)
 VAL_SEED = 200_000  # validation seeds: every threshold is chosen on these, never on the evaluation seeds
 CONDITIONS = CONDITION_NAMES  # §4.3-4.5 (Tables 1-3) and §4.6 (Table 4); each records its own demonstrations
@@ -20,6 +18,11 @@ EVERY_RUN = ("latency", "report")  # steps run by every invocation, after everyt
 # every model's learning rate, ours and LeRobot's peers alike: linear warm-up over this fraction of its run, then
 # cosine decay to zero at its last step (a constant rate left the last checkpoint wherever the last batches threw it)
 WARMUP_FRACTION = 0.05
+
+
+def sized(name: str, image_size: int) -> str:
+    """The run, table and dataset name of ``name`` at another per-eye size: ``baseline_64px``, ``manual_lab_64px``."""
+    return f"{name}_{image_size}px"
 
 
 @dataclass

@@ -11,7 +11,8 @@ import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from lerobot_lhi.contract import ROOM_LIGHTING, Failure
+from lerobot_lhi.contract import Failure
+from lerobot_lhi.experiments.plan import ABLATION, SIZE_CURVE, STAGE1, STAGE2, TABLE4, sized
 
 # The paper's own figures (k, n), beside which ours are printed.
 PAPER = {
@@ -24,7 +25,6 @@ PAPER = {
         "proposed+ref+sub": {"sunny": (35, 36), "cloudy": (35, 36), "night": (34, 36)},
     },
 }
-TABLE4_LIGHTING = ROOM_LIGHTING
 # every failure reason the env reports, in the breakdown's column order
 FAILURES = tuple(Failure)
 # the tables' names of every model (training-run names for the peers)
@@ -159,7 +159,11 @@ def best_over_thresholds(results: list[EvalResult], variant: str, lighting: str)
 
 # the stage-1 model each model with sub-modules is built on: evaluated on the same seeds, it tells which episodes
 # needed a recovery at all
-BASE_OF = {"baseline+sub": "baseline", "proposed+sub": "proposed", "proposed+ref+sub": "proposed+ref"}
+BASE_OF = {v.name: v.base.removeprefix("room_") for v in STAGE2}
+# the tables' rows, as the plan defines them: Table 1 the lab's stage-1 models (and the parallax ablation), Table 3
+# the lab's models with sub-modules
+TABLE1 = tuple(v.name for v in (*STAGE1, ABLATION) if v.condition == "lab")
+TABLE3 = tuple(v.name for v in STAGE2 if v.condition == "lab")
 
 
 def breakdown(r: EvalResult, base: EvalResult | None = None) -> dict:
@@ -223,12 +227,7 @@ def _verdict(ours_hi: dict, ours_lo: dict, hi_name: str, lo_name: str) -> str:
             f"{lo_name} {ours_lo['pct']:.1f} %.")
 
 
-SIZE_MODELS = ("baseline", "proposed")  # the size curve: Table 1's two models at other per-eye sizes
-
-
-def sized(name: str, image_size: int) -> str:
-    """The run, table and dataset name of ``name`` at another per-eye size: ``baseline_64px``, ``manual_lab_64px``."""
-    return f"{name}_{image_size}px"
+SIZE_MODELS = tuple(v.name for v in SIZE_CURVE)  # the size curve: Table 1's two models at other per-eye sizes
 
 
 def sized_variant(variant: str, size: int, image_size: int | None) -> str:
@@ -276,25 +275,25 @@ def build_tables(results: list[EvalResult], classifier: dict[str, dict] | None =
         return out
 
     t1 = {v: {"ours": row(v, "curtain"), "paper": rate(*PAPER["table1"].get(v, (0, 0)))}
-          for v in ("baseline", "proposed", "proposed-mono")}
+          for v in TABLE1}
     sweep = {}  # the validation sweep of each replica: its threshold is that replica's own choice
-    for v in ("baseline+sub", "proposed+sub"):
+    for v in TABLE3:
         for i in sorted({r.replica for r in results if r.variant == v and r.validation} or {0}):
             sweep[v if i == 0 else f"{v} (replica {i})"] = [
                 {"threshold": r.threshold, **rate(r.k, r.n)} for r in results
                 if r.variant == v and r.validation and r.replica == i]
     t2 = {v: {"ours": classifier.get(v, {}), "paper_accuracy_pct": PAPER["table2"][v]} for v in ("baseline", "proposed")}
     t3 = {v: {"ours": row(v, "curtain", best=True), "paper": rate(*PAPER["table3"][v])}
-          for v in ("baseline+sub", "proposed+sub")}
+          for v in TABLE3}
     t4 = {v: {light: {"ours": row(v, light, best=v.endswith("+sub")), "paper": rate(*PAPER["table4"][v][light])}
-              for light in TABLE4_LIGHTING} for v in PAPER["table4"]}
-    lightings = ("curtain", *TABLE4_LIGHTING)
+              for light in TABLE4} for v in PAPER["table4"]}
+    lightings = ("curtain", *TABLE4)
     peer_rows = {p: {light: row(p, light) for light in lightings if any(
         r.variant == p and r.lighting == light for r in results)} for p in peers}
 
     def pooled(variant: str) -> dict:
         k = n = 0
-        for light in TABLE4_LIGHTING:
+        for light in TABLE4:
             r = t4[variant][light]["ours"]
             k, n = k + r["k"], n + r["n"]
         return rate(k, n)

@@ -37,9 +37,8 @@ from lerobot_lhi.experiments.intervention_set import build_hg_set
 from lerobot_lhi.experiments.peers import peer_policy_args
 from lerobot_lhi.experiments.plan import (
     ABLATION, CONDITIONS, EVAL_SEED, EVERY_RUN, HG_SET, HG_SUFFIX, PRESETS, SIZE_CURVE, STAGE1, STAGE2, TABLE4, VAL_SEED,
-    WEAK, WEAK_FROM, Evaluation, Preset, Variant, lhi_schedule, reads_references, replica_name,
+    WEAK, WEAK_FROM, Evaluation, Preset, Variant, lhi_schedule, reads_references, replica_name, sized,
 )
-from lerobot_lhi.experiments.report import sized
 from lerobot_lhi.experiments.runner import Runner
 from lerobot_lhi.interrupts import raise_on_sigterm
 
