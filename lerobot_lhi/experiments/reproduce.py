@@ -532,9 +532,9 @@ class Pipeline:
                   f"{self._hg_note()}"
                   f"Table 3's threshold is chosen on {self.p.val_episodes} validation seeds per threshold "
                   f"({VAL_SEED}…) from {list(self.p.thresholds)}, then evaluated on the evaluation seeds; Table 4 uses "
-                  f"{self.p.table4_threshold} as §4.6 did. Every success rate is k/n with a 95 % Wilson interval; "
-                  f"evaluation seeds {EVAL_SEED}…{EVAL_SEED + self.p.eval_episodes - 1} are never used for recording "
-                  "or for any choice.\n")
+                  f"{self.p.table4_threshold} as §4.6 did. Evaluation seeds {EVAL_SEED}…"
+                  f"{EVAL_SEED + self.p.eval_episodes - 1} are never used for recording or for any choice. "
+                  f"{self._replica_note()}\n")
         report.write_results(tables, results, self.out, header)
         report.plot_success(tables, self.out / "success.png")
         report.plot_curves(tables["curves"], self.out / "curves.png")
@@ -543,6 +543,18 @@ class Pipeline:
             t = clf["trace"]
             report.plot_fig13(t["labels"], t["probabilities"], self.out / "fig13.png", t.get("episode_starts"))
         self._keep_videos()
+
+    def _replica_note(self) -> str:
+        """The header's sentences on training replicas and on how every interval and verdict is computed."""
+        runs = [ev.variant for ev in self.evaluations() if not ev.validation and ev.replica == 0]
+        counts = {v: len(self.replicas(v)) for v in dict.fromkeys(runs)}
+        many = [f"{report.NAMES.get(v, v)} × {n}" for v, n in counts.items() if n > 1]
+        reps = (f"Training replicas (the same command and data, training seeds {self.cfg.seed}…"
+                f"{self.cfg.seed + self.p.train_seeds - 1}, every replica on the same evaluation seeds): "
+                + ", ".join(many) + "; every other model once. " if many else "Every model was trained once. ")
+        return (reps + "A replicated model's cell is its pooled k/n with the replicas' range; every interval of a "
+                "replicated cell and of every verdict is " + report.BOOTSTRAP_METHOD + "; a one-replica cell's is "
+                "its 95 % Wilson interval.")
 
     def _keep_videos(self) -> None:
         dest = self.out / "videos"
