@@ -34,7 +34,7 @@ from tqdm import tqdm
 from lerobot_lhi.errors import UserError, check_device, in_range, one_of, run_main
 from lerobot_lhi.experiments import report
 from lerobot_lhi.experiments.intervention_set import build_hg_set
-from lerobot_lhi.experiments.peers import peer_policy_args
+from lerobot_lhi.experiments.peers import PEERS, peer_policy_args
 from lerobot_lhi.experiments.plan import (
     ABLATION, CONDITIONS, EVAL_SEED, EVERY_RUN, HG_SET, HG_SUFFIX, PRESETS, SIZE_CURVE, STAGE1, STAGE2, TABLE4, VAL_SEED,
     WEAK, WEAK_FROM, Evaluation, Preset, Variant, lhi_schedule, reads_references, replica_name, sized,
@@ -58,6 +58,9 @@ class ReproduceConfig:
     seed: int = 0
     # training replicas of each replicated model (training seeds seed .. seed + N - 1); unset: the preset's
     train_seeds: int | None = None
+    # comma-separated table names of the models to replicate (e.g. `baseline,proposed,baseline+sub,proposed+sub`);
+    # unset: the preset's. Into a finished run's folder it adds the new replicas only
+    replicated: str | None = None
     # torch device for training and evaluation: cpu | cuda | cuda:<index> | mps
     device: str = "cpu"
     # dataloader workers for lerobot-train (0 = main process; fastest on 2 cores with image storage)
@@ -77,6 +80,10 @@ class ReproduceConfig:
         in_range("--seed", self.seed, 0, 2**31 - 1, integer=True)
         if self.train_seeds is not None:
             in_range("--train_seeds", self.train_seeds, 1, 100, integer=True)
+        if self.replicated is not None:
+            names = {v.name for v in (*STAGE1, ABLATION, *STAGE2)} | set(PEERS) | {f"{p}{HG_SUFFIX}" for p in PEERS}
+            for name in (n.strip() for n in self.replicated.split(",") if n.strip()):
+                one_of("--replicated", name, sorted(names))
         check_device("--device", self.device)
         in_range("--num_workers", self.num_workers, 0, integer=True)
         in_range("--parallel_runs", self.parallel_runs, 1, integer=True)
@@ -91,6 +98,8 @@ class Pipeline:
         self.p = preset or PRESETS[cfg.preset]
         if cfg.train_seeds is not None:
             self.p = replace(self.p, train_seeds=cfg.train_seeds)
+        if cfg.replicated is not None:
+            self.p = replace(self.p, replicated=tuple(n.strip() for n in cfg.replicated.split(",") if n.strip()))
         self.out = Path(cfg.output_dir).resolve()
         for sub in ("data", "train", "eval", "logs", "done"):
             (self.out / sub).mkdir(parents=True, exist_ok=True)
