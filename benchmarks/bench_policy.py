@@ -36,6 +36,7 @@ from lerobot.configs.types import FeatureType, PolicyFeature  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
 
+from lerobot_lhi.lerobot_compat import clear_action_queue  # noqa: E402
 from lerobot_lhi.policy.configuration_lhi import LEFT, LEFT_REF, RIGHT, RIGHT_REF, LHIConfig  # noqa: E402
 from lerobot_lhi.policy.modeling_lhi import LHIPolicy  # noqa: E402
 
@@ -240,7 +241,7 @@ def bench_latency(n: int, skip_diffusion_default: bool) -> dict:
 
             def chunk(pol=pol, b=b):
                 with torch.no_grad():
-                    pol._queues["action"].clear()
+                    clear_action_queue(pol)
                     pol.select_action(b)
 
             a = _median_ms(chunk, reps, warmup=1)

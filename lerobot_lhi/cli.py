@@ -7,9 +7,11 @@ broken file) prints one line, ``lerobot-lhi <command>: error: ...``, and exits 2
 """
 
 import importlib
+import os
 import sys
 
 from lerobot_lhi.errors import run_main
+from lerobot_lhi.lerobot_compat import READING_PATCHES_ENV
 
 COMMANDS = {
     "render": ("lerobot_lhi.experiments.render", "write a side-by-side stereo video of an oracle episode (the operator's HMD view)"),
@@ -42,6 +44,8 @@ def main(argv: list[str] | None = None) -> None:
         print(f"lerobot-lhi: error: unknown command {name!r}; expected one of {', '.join(COMMANDS)}\n\n{_usage()}",
               file=sys.stderr)
         sys.exit(2)
+    if name == "reproduce":  # its lerobot-train / lerobot-eval runs, ours and the peers', read as fast as each other
+        os.environ.setdefault(READING_PATCHES_ENV, "1")
     module = importlib.import_module(COMMANDS[name][0])
     run_main(f"lerobot-lhi {name}", module.main, rest, debug=debug)
 

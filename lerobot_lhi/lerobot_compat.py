@@ -34,17 +34,24 @@ patch                      touches                                              
                                                                                     the same checkpoints
 =========================  =======================================================  ===============================
 
-The recorder applies the writing patches to its own dataset only. ``column_delta_queries`` and
-``unread_training_images`` are the global ones: the plugin's import (``lerobot_policy_lhi``, which every
-``lerobot-*`` command runs) installs them. The first makes LeRobot's own policies (ACT, Diffusion) read our image
-datasets as fast as ours do and returns exactly what LeRobot returns; the second acts only for a policy config that
-names cameras its training does not read (``unread_training_cameras``; LeRobot's own have none).
+The recorder applies the writing patches to its own dataset only. The two reading patches change LeRobot for every
+dataset of a process, so they are opt-in: the plugin's import (``lerobot_policy_lhi``, which every ``lerobot-*``
+command runs) installs them only where the environment says ``LEROBOT_LHI_READING_PATCHES=1``
+(:data:`READING_PATCHES_ENV`; ``lerobot-lhi reproduce`` sets it for its own commands, so that LeRobot's peers read our
+image datasets as fast as our policy does). Elsewhere importing the plugin leaves LeRobot's functions untouched.
+The first returns exactly what LeRobot returns; the second acts only for a policy config that names cameras its
+training does not read (``unread_training_cameras``; LeRobot's own have none).
+
+Besides the patches, the private names of LeRobot and torch that the policy needs are reached here only:
+:class:`SavesSettings` and :class:`ChecksSafetensors` (hooks LeRobot's saving and loading call without a public
+way in) and :func:`fast_cpu_bf16`. docs/DESIGN.md lists, for each, the upstream change that would retire it.
 """
 
 from __future__ import annotations
 
 import contextlib
 import inspect
+import os
 from importlib.metadata import version
 
 import numpy as np
@@ -246,6 +253,20 @@ def unread_training_images() -> None:
             script.make_train_eval_datasets = _train_eval_datasets
 
 
+READING_PATCHES_ENV = "LEROBOT_LHI_READING_PATCHES"  # "1": the plugin's import installs the two reading patches
+
+
+def reading_patches_requested(environ=None) -> bool:
+    """Whether ``environ`` (default ``os.environ``) opts this process in to the reading patches."""
+    return (os.environ if environ is None else environ).get(READING_PATCHES_ENV, "") == "1"
+
+
+def install_reading_patches() -> None:
+    """:func:`column_delta_queries` and :func:`unread_training_images` (idempotent)."""
+    column_delta_queries()
+    unread_training_images()
+
+
 # ---------------------------------------------------------------------------------------------------- crash safety
 def close_files_as_written(ds) -> None:
     """Close each parquet file of ``ds`` (a LeRobotDataset in write mode) the moment LeRobot has written an
@@ -292,3 +313,87 @@ def set_episode_column(ds, key: str, values) -> None:
         raise ValueError(f"{key}: {len(values)} values for an episode of {buf['size']} frames")
     ft = ds.meta.features[key]
     buf[key] = [np.asarray(v, dtype=np.dtype(ft["dtype"])).reshape(tuple(ft["shape"])) for v in values]
+
+
+# ---------------------------------------------------------------------------------------------------- hooks
+class SavesSettings:
+    """Mixin for a ``PreTrainedConfig`` whose ``__post_init__`` resolves settings for the machine it runs on
+    (``LHIConfig.use_amp="auto"``): config.json gets each setting as it was given (``self._settings``: field ->
+    value), so a checkpoint does not carry one machine's answer to another.
+
+    LeRobot writes config.json in ``PreTrainedConfig._save_pretrained(save_directory)``, which
+    ``PreTrainedPolicy`` calls directly: the one place to do it."""
+
+    _settings: dict
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        from lerobot.configs.policies import PreTrainedConfig
+
+        # checked when the subclass is defined: an override of a renamed hook would never run, silently
+        _require("SavesSettings", PreTrainedConfig, "_save_pretrained", ("save_directory",))
+
+    def _save_pretrained(self, save_directory) -> None:
+        resolved = {name: getattr(self, name) for name in self._settings}
+        for name, value in self._settings.items():
+            setattr(self, name, value)
+        try:
+            super()._save_pretrained(save_directory)
+        finally:
+            for name, value in resolved.items():
+                setattr(self, name, value)
+
+
+class ChecksSafetensors:
+    """Mixin for a ``PreTrainedPolicy``: ``from_pretrained`` checks model.safetensors' header first, so a truncated or
+    foreign file is a UserError naming it instead of an error inside safetensors.
+
+    LeRobot reads the weights in the classmethod ``PreTrainedPolicy._load_as_safetensor(model, model_file,
+    map_location, strict)``, after the config: the one place that sees the file."""
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        from lerobot.policies.pretrained import PreTrainedPolicy
+
+        _require("ChecksSafetensors", PreTrainedPolicy, "_load_as_safetensor",
+                 ("model", "model_file", "map_location", "strict"))
+
+    @classmethod
+    def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
+        from safetensors import SafetensorError, safe_open
+
+        from lerobot_lhi.errors import UserError
+
+        try:
+            with safe_open(model_file, framework="pt") as f:
+                f.keys()
+        except (SafetensorError, OSError) as e:
+            raise UserError(f"{cls.__name__}: {model_file} is unreadable ({e})",
+                            fix="the file is truncated or not a safetensors file: copy the checkpoint again") from None
+        return super()._load_as_safetensor(model, model_file, map_location, strict)
+
+
+def fast_cpu_bf16() -> bool:
+    """True where the CPU has bf16 instructions (AVX512-BF16 or AMX). Elsewhere bf16 is emulated and slower than
+    fp32: ~6x for a CNN² training step on an AVX2-only EPYC, 2.6x on an AVX-512 Xeon without AVX512-BF16 (128², one
+    thread). torch says so only through private checks (``torch.cpu._is_avx512_bf16_supported``,
+    ``_is_amx_tile_supported``); oneDNN's ``torch.ops.mkldnn._is_mkldnn_bf16_supported`` also says yes for plain
+    AVX-512, so it cannot be the test. A torch without them: False, fp32 (the safe side)."""
+    import torch
+
+    checks = [getattr(torch.cpu, name, None) for name in ("_is_avx512_bf16_supported", "_is_amx_tile_supported")]
+    try:
+        return any(bool(check()) for check in checks if callable(check))
+    except Exception:  # noqa: BLE001  (a private check that changed its mind about its arguments: fp32)
+        return False
+
+
+def clear_action_queue(policy) -> None:
+    """Empty a LeRobot chunking policy's queued actions (``policy._queues["action"]``: Diffusion keeps them there),
+    so that the next ``select_action`` predicts a new chunk (the policy benchmark times that)."""
+    queues = getattr(policy, "_queues", None)
+    if not isinstance(queues, dict) or "action" not in queues:
+        raise LeRobotChanged(f"lerobot_compat.clear_action_queue: {type(policy).__name__}._queues is no longer a dict "
+                             f"with an 'action' queue in lerobot {version('lerobot')} (checked on "
+                             f"{', '.join(CHECKED_ON)}).")
+    queues["action"].clear()

@@ -8,10 +8,11 @@ device connects); the scene's oracle as ``--teleop.type=lhi_sim_oracle``; and th
 None of it loads MuJoCo (the scene's types load it when an env is made), so a training box or a robot computer
 without it still trains, runs the policy and drives the hardware.
 
-It also installs the two global LeRobot patches: ``lerobot_compat.column_delta_queries`` (the same samples, read
-without decoding image columns nobody asked for), so that every policy trained here, LeRobot's own included, reads
-our image datasets at the same cost; and, inside lerobot-train, ``lerobot_compat.unread_training_images`` (our stage
-2, which reads features from its table, gets batches without the cameras).
+It changes nothing of LeRobot unless asked: with ``LEROBOT_LHI_READING_PATCHES=1`` in the environment (what
+``lerobot-lhi reproduce`` sets for its commands) it installs the two reading patches of ``lerobot_compat``
+(``column_delta_queries``: the same samples, read without decoding image columns nobody asked for, for every policy
+of the process, LeRobot's own included; ``unread_training_images``: inside lerobot-train, our stage 2, which reads
+features from its table, gets batches without the cameras).
 """
 
 from lerobot_lhi import lerobot_compat
@@ -19,5 +20,5 @@ from lerobot_lhi.env import lerobot_env  # noqa: F401
 from lerobot_lhi.policy import configuration_lhi  # noqa: F401
 from lerobot_lhi.robots import cameras, config_sim_wire, config_xarm6, teleoperators  # noqa: F401
 
-lerobot_compat.column_delta_queries()
-lerobot_compat.unread_training_images()
+if lerobot_compat.reading_patches_requested():
+    lerobot_compat.install_reading_patches()

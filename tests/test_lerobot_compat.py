@@ -4,6 +4,7 @@ naming itself, when LeRobot changes underneath it."""
 from __future__ import annotations
 
 import contextlib
+import os
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -209,11 +210,44 @@ def _two_camera_set(tmp_path):
     return d.root
 
 
+def test_importing_the_plugin_leaves_lerobot_alone_unless_asked():
+    """The plugin's import (what every lerobot-* command runs) replaces none of LeRobot's functions; with
+    READING_PATCHES_ENV=1 it installs the two reading patches, and nothing else."""
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent(f"""
+        import importlib, os
+        import lerobot.scripts.lerobot_train as script
+        from lerobot.configs.policies import PreTrainedConfig
+        from lerobot.datasets import compute_stats, dataset_writer, factory
+        from lerobot.datasets.dataset_reader import DatasetReader
+        from lerobot.policies.pretrained import PreTrainedPolicy
+
+        def lerobots():
+            return [DatasetReader._query_hf_dataset, factory.make_train_eval_datasets, script.make_train_eval_datasets,
+                    dataset_writer.embed_images, compute_stats.auto_downsample_height_width,
+                    PreTrainedConfig._save_pretrained, PreTrainedPolicy._load_as_safetensor.__func__]
+
+        own = lerobots()
+        import lerobot_policy_lhi
+        print(sum(a is not b for a, b in zip(own, lerobots())))
+        os.environ[{C.READING_PATCHES_ENV!r}] = "1"
+        importlib.reload(lerobot_policy_lhi)
+        print([i for i, (a, b) in enumerate(zip(own, lerobots())) if a is not b])
+    """)
+    env = {k: v for k, v in os.environ.items() if k != C.READING_PATCHES_ENV}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.split("\n")[:2] == ["0", "[0, 1, 2]"]  # opted in: the delta query, the train datasets
+
+
 def test_delta_queries_read_only_their_column_and_return_lerobots_samples(tmp_path, monkeypatch):
     from lerobot.datasets.dataset_reader import DatasetReader
 
-    import lerobot_policy_lhi  # noqa: F401  (the plugin's import installs the patch)
-
+    monkeypatch.setattr(DatasetReader, "_query_hf_dataset", DatasetReader._query_hf_dataset)  # restored after
+    C.column_delta_queries()
     assert DatasetReader._query_hf_dataset is C._query_by_column
     monkeypatch.setenv("HF_LEROBOT_HOME", str(tmp_path / "hf_lerobot"))
     root = _two_camera_set(tmp_path)
@@ -247,7 +281,9 @@ def test_stage2_training_batches_come_without_the_cameras_it_reads_from_its_tabl
 
     from lerobot_lhi.policy.configuration_lhi import LHIConfig
 
-    C.unread_training_images()  # what the plugin's import does inside lerobot-train
+    for module in (factory, script):  # restored after
+        monkeypatch.setattr(module, "make_train_eval_datasets", module.make_train_eval_datasets)
+    C.unread_training_images()  # what the plugin's import does inside lerobot-train, when asked to
     assert script.make_train_eval_datasets is C._train_eval_datasets is factory.make_train_eval_datasets
     monkeypatch.setenv("HF_LEROBOT_HOME", str(tmp_path / "hf_lerobot"))
     root = _two_camera_set(tmp_path)
@@ -279,3 +315,36 @@ def test_the_training_dataset_patch_guards_itself(monkeypatch):
     monkeypatch.setattr(factory, "make_train_eval_datasets", lambda cfg, extra=None: None)
     with pytest.raises(C.LeRobotChanged, match="unread_training_images: .*make_train_eval_datasets now takes"):
         C.unread_training_images()
+
+
+def test_the_hook_mixins_guard_themselves(monkeypatch):
+    """An override of a private LeRobot hook that LeRobot renamed would never run: the mixins refuse to be used."""
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.policies.pretrained import PreTrainedPolicy
+
+    monkeypatch.setattr(PreTrainedConfig, "_save_pretrained", lambda self, save_directory, safe=True: None)
+    with pytest.raises(C.LeRobotChanged, match="SavesSettings: .*_save_pretrained now takes"):
+        type("Config", (C.SavesSettings, PreTrainedConfig), {})
+    monkeypatch.delattr(PreTrainedPolicy, "_load_as_safetensor")
+    with pytest.raises(C.LeRobotChanged, match="ChecksSafetensors: .*_load_as_safetensor is missing"):
+        type("Policy", (C.ChecksSafetensors, PreTrainedPolicy), {"config_class": PreTrainedConfig, "name": "x"})
+    with pytest.raises(C.LeRobotChanged, match="clear_action_queue: SimpleNamespace._queues"):
+        C.clear_action_queue(__import__("types").SimpleNamespace())
+
+
+def test_saved_settings_are_the_given_ones(tmp_path):
+    """use_amp="auto" resolves on the machine that builds the config; its config.json keeps "auto"."""
+    import json
+
+    from lerobot_lhi.policy.configuration_lhi import LHIConfig
+
+    cfg = LHIConfig()
+    assert cfg.use_amp is C.fast_cpu_bf16()
+    cfg._save_pretrained(tmp_path)
+    assert json.loads((tmp_path / "config.json").read_text())["use_amp"] == "auto" and cfg.use_amp is C.fast_cpu_bf16()
+
+
+def test_fast_cpu_bf16_is_false_without_torchs_private_checks(monkeypatch):
+    monkeypatch.delattr(torch.cpu, "_is_avx512_bf16_supported", raising=False)
+    monkeypatch.delattr(torch.cpu, "_is_amx_tile_supported", raising=False)
+    assert C.fast_cpu_bf16() is False

@@ -27,6 +27,7 @@ from lerobot.optim import AdamConfig
 
 from lerobot_lhi.contract import ACTION, CAMERAS, IMAGE_PREFIX, LABEL_KEYS, RECOVERY_STEPS, REF_CAMERAS, V_MAX_MM_S
 from lerobot_lhi.contract import INTERVENTION_LABEL as INTERVENTION  # the policy's one intervention key: c_t, float
+from lerobot_lhi.lerobot_compat import SavesSettings, fast_cpu_bf16  # noqa: F401  (fast_cpu_bf16: re-exported)
 
 # the policy's image inputs, in the order the extractor stacks them
 LEFT, RIGHT = (IMAGE_PREFIX + c for c in CAMERAS)
@@ -35,26 +36,13 @@ LEFT_REF, RIGHT_REF = (IMAGE_PREFIX + c for c in REF_CAMERAS)
 STAGES = ("insertion", "recovery")
 
 
-def fast_cpu_bf16() -> bool:
-    """True where the CPU has bf16 instructions (AVX512-BF16 or AMX). Elsewhere bf16 is emulated and slower than
-    fp32: ~6x for a CNN² training step on an AVX2-only EPYC, 2.6x on an AVX-512 Xeon without AVX512-BF16 (128², one
-    thread). oneDNN's own check (``torch.ops.mkldnn._is_mkldnn_bf16_supported``) also says yes for plain AVX-512, so
-    it cannot be the test."""
-    try:
-        import torch
-
-        return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
-    except Exception:  # noqa: BLE001  (a torch without these private checks: fp32, the safe side)
-        return False
-
-
 EXTRACTORS = ("cnn", "cnn2")
 CLASSIFIERS = ("frame", "lstm")
 
 
 @PreTrainedConfig.register_subclass("lhi")
 @dataclass
-class LHIConfig(PreTrainedConfig):
+class LHIConfig(SavesSettings, PreTrainedConfig):
     """Configuration for :class:`~lerobot_lhi.policy.modeling_lhi.LHIPolicy`.
 
     Args:
@@ -170,7 +158,7 @@ class LHIConfig(PreTrainedConfig):
     optimizer_grad_clip_norm: float = 10.0
 
     def __post_init__(self):
-        self._use_amp_setting = self.use_amp
+        self._settings = {"use_amp": self.use_amp}  # saved as given: "auto", not this machine's answer
         if self.use_amp == "auto":
             self.use_amp = fast_cpu_bf16()
         elif not isinstance(self.use_amp, bool):
@@ -188,13 +176,6 @@ class LHIConfig(PreTrainedConfig):
             raise ValueError(f"lstm_window must be >= 1, got {self.lstm_window}")
         if self.n_obs_steps != 1:
             raise ValueError("LHI keeps its own frame history: n_obs_steps must be 1 (use lstm_window)")
-
-    def _save_pretrained(self, save_directory) -> None:
-        resolved, self.use_amp = self.use_amp, self._use_amp_setting  # save "auto", not this machine's answer
-        try:
-            super()._save_pretrained(save_directory)
-        finally:
-            self.use_amp = resolved
 
     @property
     def submodules_enabled(self) -> bool:

@@ -28,6 +28,7 @@ from torch import Tensor, nn
 from lerobot.policies.pretrained import PreTrainedPolicy
 
 from lerobot_lhi.errors import UserError
+from lerobot_lhi.lerobot_compat import ChecksSafetensors
 
 from .configuration_lhi import (
     ACTION,
@@ -66,7 +67,7 @@ def _fp32(x: Tensor):
     return torch.autocast(device_type=x.device.type, enabled=False)
 
 
-class LHIPolicy(PreTrainedPolicy):
+class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
     """Feature extractor (CNN or CNN²) + insertion module + sub-modules (recovery, classifier, step predictor)."""
 
     config_class = LHIConfig
@@ -113,20 +114,6 @@ class LHIPolicy(PreTrainedPolicy):
         if config.stage == "recovery":
             self._freeze_stage1()
         self.reset()
-
-    @classmethod
-    def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
-        """LeRobot's loader, after checking the file's header: a truncated or foreign model.safetensors is named
-        here instead of failing inside safetensors."""
-        from safetensors import SafetensorError, safe_open
-
-        try:
-            with safe_open(model_file, framework="pt") as f:
-                f.keys()
-        except (SafetensorError, OSError) as e:
-            raise UserError(f"LHI policy: {model_file} is unreadable ({e})",
-                            fix="the file is truncated or not a safetensors file: copy the checkpoint again") from None
-        return super()._load_as_safetensor(model, model_file, map_location, strict)
 
     # ------------------------------------------------------------------ setup helpers
     def _image_shape(self) -> tuple[int, int, int]:
