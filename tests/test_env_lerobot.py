@@ -1,6 +1,5 @@
 """The env plugin through lerobot's own machinery: discovery, CLI parsing, make_env, envs/*.json."""
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 

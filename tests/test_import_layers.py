@@ -1,7 +1,9 @@
-"""Each layer loads where the other layers' dependencies are missing: the policy without MuJoCo (a training box, a
-robot computer), the scene and its gymnasium env without LeRobot. Each check runs in a fresh interpreter whose
-import system raises ModuleNotFoundError for the blocked package, exactly what an absent install gives."""
+"""The layers' imports point one way (read from the source with ast, lazy imports included), and each layer loads
+where the other layers' dependencies are missing: the policy without MuJoCo (a training box, a robot computer), the
+scene and its gymnasium env without LeRobot. Each loading check runs in a fresh interpreter whose import system
+raises ModuleNotFoundError for the blocked package, exactly what an absent install gives."""
 
+import ast
 import os
 import subprocess
 import sys
@@ -9,6 +11,117 @@ import textwrap
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+
+# the layers, lowest first (docs/DESIGN.md): a module may import its own layer and those below it, never one above
+LAYERS = (
+    ("base", ("lerobot_lhi", "lerobot_lhi.contract", "lerobot_lhi.errors", "lerobot_lhi.interrupts",
+              "lerobot_lhi.lerobot_compat")),
+    ("scene", ("lerobot_lhi.scene", "lerobot_lhi.env")),
+    ("operators", ("lerobot_lhi.operators",)),
+    ("robots", ("lerobot_lhi.robots",)),
+    ("recording", ("lerobot_lhi.recording",)),
+    ("policy", ("lerobot_lhi.policy",)),
+    ("experiments", ("lerobot_lhi.experiments",)),
+    ("cli", ("lerobot_lhi.cli",)),
+)
+# the policy knows the dataset only by the contract's names: of ours it imports the base layer alone
+POLICY_MAY_IMPORT = ("base", "policy")
+# record.py and robot_record.py import each other (issue 28's one recording session removes it): delete the entry then
+KNOWN_CYCLES = [{"lerobot_lhi.recording.record", "lerobot_lhi.recording.robot_record"}]
+
+
+def import_graph(root: Path) -> dict[str, set[str]]:
+    """Module -> the modules of the package at ``root`` it imports, anywhere in its source (a function's lazy import
+    too); ``from a import b`` counts as importing ``a.b`` when that is a module."""
+    files = {".".join(f.relative_to(root.parent).with_suffix("").parts).removesuffix(".__init__"): f
+             for f in root.rglob("*.py")}
+    graph = {}
+    for mod, f in files.items():
+        pkg = mod if f.name == "__init__.py" else mod.rpartition(".")[0]
+        found = set()
+        for node in ast.walk(ast.parse(f.read_text(), str(f))):
+            if isinstance(node, ast.Import):
+                found |= {a.name for a in node.names}
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    parts = pkg.split(".")[:len(pkg.split(".")) - node.level + 1]
+                    base = ".".join(parts + ([node.module] if node.module else []))
+                found |= {base} | {f"{base}.{a.name}" for a in node.names}
+        graph[mod] = {m for m in found if m in files and m != mod}
+    return graph
+
+
+def layer_of(module: str) -> int:
+    matches = [(len(prefix), i) for i, (_, prefixes) in enumerate(LAYERS) for prefix in prefixes
+               if module == prefix or module.startswith(prefix + ".")]
+    assert matches, f"{module} belongs to no layer: add it to LAYERS"
+    return max(matches)[1]
+
+
+def upward_imports(graph: dict[str, set[str]]) -> list[str]:
+    bad = []
+    for mod, imported in sorted(graph.items()):
+        for dep in sorted(imported):
+            lo, hi = layer_of(mod), layer_of(dep)
+            policy_reach = LAYERS[lo][0] == "policy" and LAYERS[hi][0] not in POLICY_MAY_IMPORT
+            if hi > lo or policy_reach:
+                bad.append(f"{mod} ({LAYERS[lo][0]}) imports {dep} ({LAYERS[hi][0]})")
+    return bad
+
+
+def cycles(graph: dict[str, set[str]]) -> list[set[str]]:
+    """The import cycles: strongly connected sets of more than one module (Tarjan)."""
+    index, low, stack, out = {}, {}, [], []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            scc = set()
+            while not scc or w != v:
+                w = stack.pop()
+                scc.add(w)
+            if len(scc) > 1:
+                out.append(scc)
+
+    for v in graph:
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_imports_point_down_the_layers():
+    assert upward_imports(import_graph(REPO / "lerobot_lhi")) == []
+
+
+def test_no_import_cycle_but_the_known_one():
+    assert sorted(map(sorted, cycles(import_graph(REPO / "lerobot_lhi")))) == sorted(map(sorted, KNOWN_CYCLES))
+
+
+def test_the_layer_check_bites(tmp_path):
+    """An upward import, lazy or relative, a policy reaching into the scene and a cycle are all found."""
+    pkg = tmp_path / "lerobot_lhi"
+    sources = {"__init__.py": "", "contract.py": "", "scene/__init__.py": "", "scene/world.py":
+               "def f():\n    from lerobot_lhi.recording import record\n", "recording/__init__.py": "",
+               "recording/record.py": "from . import writer\n", "recording/writer.py": "import lerobot_lhi.recording.record\n",
+               "policy/__init__.py": "", "policy/model.py": "from lerobot_lhi.contract import X\nfrom ..scene import world\n"}
+    for name, text in sources.items():
+        (pkg / name).parent.mkdir(parents=True, exist_ok=True)
+        (pkg / name).write_text(text)
+    graph = import_graph(pkg)
+    assert upward_imports(graph) == [
+        "lerobot_lhi.policy.model (policy) imports lerobot_lhi.scene (scene)",
+        "lerobot_lhi.policy.model (policy) imports lerobot_lhi.scene.world (scene)",
+        "lerobot_lhi.scene.world (scene) imports lerobot_lhi.recording (recording)",
+        "lerobot_lhi.scene.world (scene) imports lerobot_lhi.recording.record (recording)"]
+    assert cycles(graph) == [{"lerobot_lhi.recording.record", "lerobot_lhi.recording.writer"}]
 
 _BLOCK = """
 import sys

@@ -46,6 +46,17 @@ def test_wheel_holds_every_package_and_the_card_templates(wheel):
     assert "lerobot_lhi/scene/assets/wire_insertion.xml" in names
 
 
+def test_package_data_lists_only_files_that_exist():
+    """Every package-data pattern matches a file of the source tree (a listed py.typed that is not there, say)."""
+    import tomllib
+
+    setuptools = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]
+    dirs = setuptools.get("package-dir", {})
+    unmatched = [f"{pkg}: {pattern}" for pkg, patterns in setuptools["package-data"].items() for pattern in patterns
+                 if not any((REPO / dirs.get(pkg, pkg.replace(".", "/"))).glob(pattern))]
+    assert not unmatched, f"listed in [tool.setuptools.package-data] but absent: {unmatched}"
+
+
 def test_installed_wheel_renders_the_real_card(wheel, tmp_path, monkeypatch):
     monkeypatch.setenv("HF_LEROBOT_HOME", str(tmp_path / "hf_lerobot"))
     site = tmp_path / "site"

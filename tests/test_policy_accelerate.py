@@ -12,7 +12,6 @@ launcher (one process) unless an MPI hostfile is given; the test checks the log'
 
 from __future__ import annotations
 
-import os
 import socket
 import subprocess
 import sys

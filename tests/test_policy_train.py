@@ -17,6 +17,8 @@ from safetensors.torch import load_file
 sys.path.insert(0, str(Path(__file__).parent))
 from policy_fixtures import make_dataset  # noqa: E402
 
+from lerobot_lhi.lerobot_compat import READING_PATCHES_ENV  # noqa: E402
+
 REPO = Path(__file__).resolve().parents[1]
 TRAIN = str(Path(sys.executable).parent / "lerobot-train")
 COMMON = ["--policy.device=cpu", "--policy.push_to_hub=false", "--num_workers=0", "--dataset.video_backend=pyav",
@@ -26,7 +28,8 @@ COMMON = ["--policy.device=cpu", "--policy.push_to_hub=false", "--num_workers=0"
 def _env(tmp: Path) -> dict:
     env = dict(os.environ)
     env |= {"HF_HOME": str(tmp / "hf"), "HF_LEROBOT_HOME": str(tmp / "hf_lerobot"), "HF_HUB_OFFLINE": "1",
-            "OMP_NUM_THREADS": "1", "MUJOCO_GL": "egl", "WANDB_MODE": "disabled"}
+            "OMP_NUM_THREADS": "1", "MUJOCO_GL": "egl", "WANDB_MODE": "disabled",
+            READING_PATCHES_ENV: "1"}  # as lerobot-lhi reproduce runs lerobot-train
     return env
 
 

@@ -41,10 +41,6 @@ def action_to_velocity(action: dict, tip_mm, control_hz: float) -> np.ndarray:
     return v
 
 
-def tip_from_observation(obs: dict) -> np.ndarray:
-    return np.array([float(obs[k]) for k in POS_KEYS], dtype=np.float32)
-
-
 class NoCalibration:
     """LeRobot device methods for devices with nothing to calibrate or configure (mix in before the base class)."""
 

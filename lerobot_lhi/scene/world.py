@@ -57,7 +57,6 @@ PIVOT_X_M = 0.006  # block yaw axis, behind the hole centre (block frame x)
 PLACEMENT_MM = np.array([0.5, 1.5, 0.0])  # half-ranges of the block's placement offset on the board
 GRASP_OFFSET_MM = 5.0
 WIRE_REACH_M = 0.0385  # gripper origin (wire vertex 0) -> tip of the straight wire, along +x
-FREE_LENGTH_M = 0.035  # the free part of the wire (10 segments of 3.5 mm)
 P_HOME_M = np.array([-0.012 - WIRE_REACH_M, 0.0, 0.0])
 P_NOISE_MM = np.array([2.0, 3.0, 3.0])  # half-ranges of the uniform start noise
 P_END_M = 0.0065 - WIRE_REACH_M  # gripper x at which a straight, centred wire's tip is 6.5 mm past the nominal hole
