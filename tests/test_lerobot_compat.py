@@ -332,18 +332,6 @@ def test_the_hook_mixins_guard_themselves(monkeypatch):
         C.clear_action_queue(__import__("types").SimpleNamespace())
 
 
-def test_saved_settings_are_the_given_ones(tmp_path):
-    """use_amp="auto" resolves on the machine that builds the config; its config.json keeps "auto"."""
-    import json
-
-    from lerobot_lhi.policy.configuration_lhi import LHIConfig
-
-    cfg = LHIConfig()
-    assert cfg.use_amp is C.fast_cpu_bf16()
-    cfg._save_pretrained(tmp_path)
-    assert json.loads((tmp_path / "config.json").read_text())["use_amp"] == "auto" and cfg.use_amp is C.fast_cpu_bf16()
-
-
 def test_fast_cpu_bf16_is_false_without_torchs_private_checks(monkeypatch):
     monkeypatch.delattr(torch.cpu, "_is_avx512_bf16_supported", raising=False)
     monkeypatch.delattr(torch.cpu, "_is_amx_tile_supported", raising=False)

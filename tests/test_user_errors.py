@@ -298,3 +298,57 @@ def test_policy_names_both_image_sizes_and_a_truncated_checkpoint(files):
     with pytest.raises(UserError, match="24x24 images are too small for the 'cnn2' extractor"):
         LHIPolicy(LHIConfig(input_features={LEFT: small, RIGHT: small}, device="cpu",
                             output_features={"action": PolicyFeature(type=FeatureType.ACTION, shape=(3,))}))
+
+
+# --- the policy's config ------------------------------------------------------------------------------------
+BAD_POLICY_FIELDS = [
+    ("stage", "both"), ("extractor", "resnet"), ("classifier", "gru"), ("reference_mode", "sum"),
+    ("cnn2_merge", "max"), ("cnn_pool", "avg"), ("cache_video_backend", "ffmpeg"), ("use_amp", "sometimes"),
+    ("lstm_window", 0), ("feature_dim", 0), ("cnn2_kernel", 2.5), ("action_hidden_dim", -1),
+    ("classifier_hidden_dim", 0), ("lstm_hidden_dim", 0), ("step_hidden_dim", 0), ("cache_batch_size", 0),
+    ("min_recovery_steps", -1), ("recovery_threshold", 1.0), ("recovery_threshold", 0.0),
+    ("recovery_threshold", float("nan")), ("v_max", 0.0), ("recovery_steps_scale", -20.0), ("pos_weight", 0.0),
+    ("max_pos_weight", 0.5), ("recovery_loss_weight", -1.0), ("classifier_loss_weight", float("inf")),
+    ("step_loss_weight", -0.1), ("image_offset", float("nan")), ("cnn2_channels", ()), ("cnn2_strides", (2, 0, 1)),
+    ("cnn2_head_channels", (128, "64")), ("cnn2_scales", (1, 2, 5)), ("cnn_channels", (32, 32)),
+    ("cnn_kernels", (5, 3, 3)), ("cnn_strides", (2, 1, 2, 1, 2)), ("n_obs_steps", 2),
+]
+
+
+@pytest.mark.parametrize("name,value", BAD_POLICY_FIELDS, ids=[f"{n}={v!r}" for n, v in BAD_POLICY_FIELDS])
+def test_a_bad_policy_field_is_a_user_error_naming_it(name, value):
+    """Checked when the config is built: recovery_threshold=1.0 used to reach a ZeroDivisionError in stage-2
+    training, a bad cnn2_merge / cnn_pool the extractor's constructor."""
+    from lerobot_lhi.policy.configuration_lhi import LHIConfig
+
+    with pytest.raises(UserError, match=rf"--policy\.{name}\b"):
+        LHIConfig(device="cpu", **{name: value})
+
+
+def test_a_bad_policy_flag_is_named_through_draccus():
+    """lerobot-train parses --policy.* with draccus, which wraps the config's error: the CLI still finds it."""
+    from dataclasses import dataclass, field
+
+    import draccus
+    from lerobot.configs.policies import PreTrainedConfig
+
+    import lerobot_lhi.policy.configuration_lhi  # noqa: F401  (registers --policy.type=lhi)
+    from lerobot_lhi.errors import user_error
+
+    @dataclass
+    class Cli:
+        policy: PreTrainedConfig = field(default_factory=lambda: PreTrainedConfig.get_choice_class("lhi")())
+
+    with pytest.raises(Exception) as exc:
+        draccus.parse(Cli, args=["--policy.type=lhi", "--policy.device=cpu", "--policy.recovery_threshold=1"])
+    assert str(user_error(exc.value)).startswith("--policy.recovery_threshold: got 1")
+
+
+def test_every_policy_field_is_documented():
+    """LHIConfig's docstring (its Args:, like LeRobot's ACTConfig) names every field the class adds."""
+    import re
+
+    from lerobot_lhi.policy.configuration_lhi import LHIConfig
+
+    documented = set(re.findall(r"^ {8}(\w+): ", LHIConfig.__doc__.split("Args:", 1)[1], re.M))
+    assert documented == set(LHIConfig.__annotations__) - {"_settings"}

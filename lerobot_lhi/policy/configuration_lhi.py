@@ -20,6 +20,7 @@ normalisation the frozen insertion module's outputs would be unnormalised with t
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from lerobot.configs import NormalizationMode, PreTrainedConfig
@@ -27,6 +28,7 @@ from lerobot.optim import AdamConfig
 
 from lerobot_lhi.contract import ACTION, CAMERAS, IMAGE_PREFIX, LABEL_KEYS, RECOVERY_STEPS, REF_CAMERAS, V_MAX_MM_S
 from lerobot_lhi.contract import INTERVENTION_LABEL as INTERVENTION  # the policy's one intervention key: c_t, float
+from lerobot_lhi.errors import UserError, in_range, one_of
 from lerobot_lhi.lerobot_compat import SavesSettings, fast_cpu_bf16  # noqa: F401  (fast_cpu_bf16: re-exported)
 
 # the policy's image inputs, in the order the extractor stacks them
@@ -34,35 +36,92 @@ LEFT, RIGHT = (IMAGE_PREFIX + c for c in CAMERAS)
 LEFT_REF, RIGHT_REF = (IMAGE_PREFIX + c for c in REF_CAMERAS)
 
 STAGES = ("insertion", "recovery")
-
-
 EXTRACTORS = ("cnn", "cnn2")
 CLASSIFIERS = ("frame", "lstm")
+REFERENCE_MODES = ("difference", "image")
+CNN2_MERGES = ("concat", "add")
+CNN_POOLS = ("flatten", "gap")
+VIDEO_BACKENDS = ("pyav", "torchcodec")
+
+
+def _real(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
 @PreTrainedConfig.register_subclass("lhi")
 @dataclass
 class LHIConfig(SavesSettings, PreTrainedConfig):
-    """Configuration for :class:`~lerobot_lhi.policy.modeling_lhi.LHIPolicy`.
+    """Configuration for :class:`~lerobot_lhi.policy.modeling_lhi.LHIPolicy` (docs/MODEL.md describes the model).
+
+    Each field is a ``--policy.<field>`` flag; [OURS] marks a choice the paper does not make. A bad value is a
+    :class:`~lerobot_lhi.errors.UserError` naming the flag, raised when the config is built.
 
     Args:
-        stage: "insertion" (stage 1) or "recovery" (stage 2: freeze extractor + insertion module, train sub-modules).
-        extractor: "cnn" (baseline 6-layer CNN on channel-concatenated stereo) or "cnn2" (CNN²).
+        stage: "insertion" (stage 1: extractor + insertion module) or "recovery" (stage 2: extractor and insertion
+            module frozen, the sub-modules trained).
+        extractor: "cnn" (baseline 6-layer CNN on the channel-concatenated stereo pair) or "cnn2" (CNN²).
         classifier: "frame" (baseline one-frame classifier) or "lstm" (proposed, over the last ``lstm_window``).
-        lstm_window: T, the number of frames the LSTM classifier sees (paper: 5 in §4.4, 10 in §4.6).
+        lstm_window: T >= 1, the frames the LSTM classifier sees (paper: 5 in §4.4, 10 in §4.6).
         use_reference_images: concatenate the no-wire reference images (L^-1, R^-1) to the current ones (§4.6).
+        reference_mode: [OURS] what is concatenated with ``use_reference_images``: "difference" (L - L^-1, where only
+            the wire survives; CNN² max-pools before its first conv, so it cannot form the pixel difference itself)
+            or "image" (L^-1 itself).
         use_submodules: run Algorithm 3 with the sub-modules at inference. None = auto (True iff stage="recovery"),
             so a stage-1 checkpoint is evaluated "without sub-modules" (Tables 1 and 4 first rows).
-        recovery_threshold: c_th of Algorithm 3 (``--policy.recovery_threshold=0.7`` in lerobot-eval).
-        min_recovery_steps: [OURS] when the classifier fires, k = max(min_recovery_steps, round(k_hat)).
-        lstm_require_full_window: [OURS] if True the LSTM classifier cannot fire until T frames are in its
-            history; default False = partial windows, exactly as trained.
-        v_max: action scale in mm/s (actions are regressed as action / v_max); the env's velocity limit is 20 mm/s.
-        recovery_steps_scale: the step predictor regresses k / recovery_steps_scale.
+        stereo: [OURS] the parallax ablation: False feeds the left eye to both pathways (and both halves of the
+            baseline's channel stack): same architecture and parameter count, no stereo disparity.
+        recovery_threshold: c_th of Algorithm 3, in (0, 1) (``--policy.recovery_threshold=0.7`` in lerobot-eval).
+        min_recovery_steps: [OURS] >= 0; when the classifier fires, k = max(min_recovery_steps, round(k_hat)).
+        lstm_require_full_window: [OURS] True: the LSTM classifier cannot fire until T frames are in its history;
+            False (default): partial windows, exactly as trained.
+        trace_path: [OURS] append one JSON line per ``select_action`` step ({"episode", "t", "p", "k", "k_left",
+            "o_step", "triggered", "recovery"}, one list entry per env) to this file: Fig. 13-style traces from
+            lerobot-eval. None = off; in-process callers can read ``policy.step_history``.
+        n_obs_steps: LeRobot's observation history; must be 1 (the policy keeps its own, ``lstm_window``).
+        use_amp: LeRobot's AMP switch (lerobot-train then trains under bf16 autocast): true, false or "auto" (the
+            default), which resolves when the config is built, on the machine that runs it: on where the CPU has
+            native bf16. A saved config keeps "auto". Inference, the frozen extractor's feature table and the
+            stage-2 loss always run in float32, whatever the caller's autocast.
+        normalization_mapping: LeRobot's normaliser, IDENTITY for every feature: pixels enter in [0, 1] and
+            actions are divided by ``v_max`` inside the model (see the module docstring).
+        feature_dim: width of the feature f_t the extractor gives every head (>= 1).
+        cnn2_channels: CNN² block widths, one per block (positive integers).
+        cnn2_kernel: CNN² convolution size (>= 1).
+        cnn2_strides: CNN² CM-pooling strides, one per block (as many as ``cnn2_channels``).
+        cnn2_head_channels: widths of CNN²'s merged head: a 3x3 valid conv, then 1x1 convs (positive integers).
+        cnn2_scales: CNN² concentric pooling scales (odd integers >= 1).
+        cnn2_diff_every_layer: CNN²'s parallax difference before every block (the paper) or only at the input
+            (the official code).
+        cnn2_merge: how CNN²'s pathways merge: "concat" (the official code) or "add" (the paper's figure).
+        cnn2_batchnorm: BatchNorm after CNN²'s convolutions.
+        cnn_channels: baseline CNN widths, one per layer (positive integers).
+        cnn_kernels: baseline CNN kernel sizes, one per layer (as many as ``cnn_channels``).
+        cnn_strides: baseline CNN strides, one per layer (as many as ``cnn_channels``).
+        cnn_pool: the baseline's last feature map to the FC layer: "flatten" or "gap" (global average pool).
+        action_hidden_dim: hidden width of the insertion and recovery MLPs (>= 1).
+        classifier_hidden_dim: hidden width of the one-frame classifier MLP (>= 1).
+        lstm_hidden_dim: hidden size of the LSTM classifier (>= 1).
+        step_hidden_dim: hidden width of the recovery-step predictor MLP (>= 1).
+        image_offset: pixels enter the network as x - image_offset (x in [0, 1]).
+        channels_last: NHWC activations in the extractors (the same values, faster on a CPU).
+        v_max: action scale in mm/s (> 0): actions are regressed as action / v_max (the env's velocity limit).
+        recovery_steps_scale: the step predictor regresses k / recovery_steps_scale (> 0).
+        recovery_loss_weight: w_r of the stage-2 loss (>= 0).
+        classifier_loss_weight: w_c of the stage-2 loss (>= 0).
+        step_loss_weight: w_k of the stage-2 loss (>= 0).
+        pos_weight: the BCE's positive weight (> 0); None: N_neg / N_pos from the dataset statistics of
+            ``observation.intervention``, capped at ``max_pos_weight``.
+        max_pos_weight: the cap of the derived ``pos_weight`` (>= 1).
         stage2_feature_cache: stage 2 only. The extractor is frozen, so its features are computed once for every
-            frame of the training dataset (at the first forward) and the LSTM windows are gathered from that cache by
-            the batch's ``index``: the data loader then reads single frames instead of T-frame windows (which are
-            data-bound at ~60-100 items/s, measured). False = classic ``observation_delta_indices`` windows.
+            frame of the training dataset (at the first forward) and the LSTM windows are gathered from that table
+            by the batch's ``index``: the data loader then reads single frames instead of T-frame windows (which are
+            data-bound at ~60-100 items/s, measured). False: LeRobot's ``observation_delta_indices`` windows.
+        cache_video_backend: the video decoder that builds the feature table: "pyav" or "torchcodec".
+        cache_batch_size: frames per extractor batch while the feature table is built (>= 1).
+        optimizer_lr: Adam's learning rate in stage 1 (docs/MODEL.md §4: measured, not the paper's).
+        optimizer_lr_recovery: Adam's learning rate in stage 2.
+        optimizer_weight_decay: Adam's weight decay.
+        optimizer_grad_clip_norm: the gradient-norm clip of lerobot-train.
     """
 
     # --- the paper's switches
@@ -71,32 +130,17 @@ class LHIConfig(SavesSettings, PreTrainedConfig):
     classifier: str = "lstm"
     lstm_window: int = 5
     use_reference_images: bool = False
-    # [OURS] what is concatenated to each current image when use_reference_images: "difference" (L - L^-1, where
-    # only the wire survives) or "image" (L^-1 itself). CNN² max-pools before its first conv, so it cannot form the
-    # pixel difference itself; measured in the quick reproduction: see README.
     reference_mode: str = "difference"
     use_submodules: bool | None = None
-    # [OURS] the parallax ablation: false feeds the left eye to both pathways (and both halves of the baseline's
-    # channel stack), same architecture and parameter count, no stereo disparity
     stereo: bool = True
 
     # --- Algorithm 3
     recovery_threshold: float = 0.5
     min_recovery_steps: int = 1
     lstm_require_full_window: bool = False
-
-    # [OURS] append one JSON line per select_action step ({"episode", "t", "p", "k", "k_left", "o_step",
-    # "triggered", "recovery"}, one list entry per env) to this file: Fig. 13-style traces from lerobot-eval
-    # (``--policy.trace_path=out/trace.jsonl``); None = off. In-process callers can read policy.step_history.
     trace_path: str | None = None
 
     n_obs_steps: int = 1
-    # lerobot's AMP switch: lerobot-train then trains under bf16 autocast (CPU). "auto" (the default) resolves when
-    # the config is built, on the machine that runs it: on where the CPU has native bf16, measured ~1.4x (CNN2) /
-    # ~2x (CNN) faster stage-1 steps at equal held-out RMSE (0.82 vs 0.83 mm/s, CNN2, 150 steps). A saved config
-    # keeps "auto", so a checkpoint trained on one machine does not carry that machine's answer to another.
-    # Inference (select_action), the frozen extractor's feature cache and the stage-2 loss always run in float32
-    # (faster at batch 1 and deterministic), whatever the caller's autocast.
     use_amp: bool | str = "auto"
 
     normalization_mapping: dict[str, NormalizationMode] = field(
@@ -125,8 +169,8 @@ class LHIConfig(SavesSettings, PreTrainedConfig):
     classifier_hidden_dim: int = 64
     lstm_hidden_dim: int = 128
     step_hidden_dim: int = 64
-    image_offset: float = 0.5  # pixels enter as x - image_offset
-    channels_last: bool = True  # NHWC activations in the extractors (same values, faster on a CPU)
+    image_offset: float = 0.5
+    channels_last: bool = True
 
     # --- scales / losses
     v_max: float = V_MAX_MM_S
@@ -142,16 +186,7 @@ class LHIConfig(SavesSettings, PreTrainedConfig):
     cache_video_backend: str = "pyav"
     cache_batch_size: int = 128
 
-    # --- training presets: Adam and batch 32 as in the paper. The paper's lrs (1e-6 stage 1, 1e-5 / 1e-4 stage 2)
-    # are for ~60k steps on its real data; with this project's budget (hundreds to a few thousand steps) they do not
-    # converge. Measured (lower is better; single seed):
-    #  * bundled scene, 40 manual + 40 LHI oracle episodes at 64 px, lerobot-train + lerobot-lhi validate on
-    #    the last 4 episodes: stage 1 CNN2, 300 steps: val RMSE 0.0937 (lr 3e-4) / 0.0847 (1e-3);
-    #    stage 2 CNN2 + LSTM5, 300 steps: val loss 1.264 / 1.136 / 0.856 / 0.964 (acc 0.47 / 0.49 / 0.87 / 0.51) at
-    #    lr 3e-4 / 1e-3 / 3e-3 / 1e-2
-    #  * synthetic stereo scene (benchmarks/bench_policy.py --only lr): stage 1, 150 steps: val RMSE 6.39 / 1.27 /
-    #    0.82 / 0.87 / 1.20 mm/s at lr 1e-5 / 1e-4 / 3e-4 / 1e-3 / 3e-3; stage 2 (frame clf), 300 steps: val loss
-    #    1.44 / 0.52 / 0.28 / 0.17 / 0.10 at the same lrs
+    # --- training presets: Adam and batch 32 as in the paper; the learning rates as measured: docs/MODEL.md §4
     optimizer_lr: float = 1e-3
     optimizer_lr_recovery: float = 3e-3
     optimizer_weight_decay: float = 0.0
@@ -162,20 +197,51 @@ class LHIConfig(SavesSettings, PreTrainedConfig):
         if self.use_amp == "auto":
             self.use_amp = fast_cpu_bf16()
         elif not isinstance(self.use_amp, bool):
-            raise ValueError(f"use_amp must be true, false or 'auto', got {self.use_amp!r}")
+            raise UserError("--policy.use_amp", self.use_amp, "true, false or auto")
         super().__post_init__()
-        if self.stage not in STAGES:
-            raise ValueError(f"stage must be one of {STAGES}, got {self.stage!r}")
-        if self.extractor not in EXTRACTORS:
-            raise ValueError(f"extractor must be one of {EXTRACTORS}, got {self.extractor!r}")
-        if self.classifier not in CLASSIFIERS:
-            raise ValueError(f"classifier must be one of {CLASSIFIERS}, got {self.classifier!r}")
-        if self.reference_mode not in ("difference", "image"):
-            raise ValueError(f"reference_mode must be 'difference' or 'image', got {self.reference_mode!r}")
-        if self.lstm_window < 1:
-            raise ValueError(f"lstm_window must be >= 1, got {self.lstm_window}")
+        self._validate()
+
+    def _validate(self) -> None:
+        """Every choice and range of the fields above, so that a bad value fails here, naming its flag, and not
+        when the network is built or deep in a training step."""
+
+        def flag(name: str) -> str:
+            return f"--policy.{name}"
+
+        for name, choices in (("stage", STAGES), ("extractor", EXTRACTORS), ("classifier", CLASSIFIERS),
+                              ("reference_mode", REFERENCE_MODES), ("cnn2_merge", CNN2_MERGES),
+                              ("cnn_pool", CNN_POOLS), ("cache_video_backend", VIDEO_BACKENDS)):
+            one_of(flag(name), getattr(self, name), choices)
+        for name in ("lstm_window", "feature_dim", "cnn2_kernel", "action_hidden_dim", "classifier_hidden_dim",
+                     "lstm_hidden_dim", "step_hidden_dim", "cache_batch_size"):
+            in_range(flag(name), getattr(self, name), 1, integer=True)
+        in_range(flag("min_recovery_steps"), self.min_recovery_steps, 0, integer=True)
+        if not (_real(self.recovery_threshold) and 0 < self.recovery_threshold < 1):
+            raise UserError(flag("recovery_threshold"), self.recovery_threshold,
+                            "a probability strictly between 0 and 1")
+        for name in ("v_max", "recovery_steps_scale", "pos_weight"):  # they divide or weigh: zero is no answer
+            value = getattr(self, name)
+            if not (value is None and name == "pos_weight" or _real(value) and value > 0):
+                raise UserError(flag(name), value, "a finite number > 0" + ", or null" * (name == "pos_weight"))
+        for name in ("recovery_loss_weight", "classifier_loss_weight", "step_loss_weight"):
+            in_range(flag(name), getattr(self, name), 0.0)
+        in_range(flag("image_offset"), self.image_offset)
+        in_range(flag("max_pos_weight"), self.max_pos_weight, 1.0)
+        for name in ("cnn2_channels", "cnn2_strides", "cnn2_head_channels", "cnn2_scales", "cnn_channels",
+                     "cnn_kernels", "cnn_strides"):
+            value = getattr(self, name)
+            if not (isinstance(value, (tuple, list)) and value and all(
+                    isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in value)):
+                raise UserError(flag(name), value, "a non-empty list of integers >= 1")
+        if any(v % 2 == 0 for v in self.cnn2_scales):
+            raise UserError(flag("cnn2_scales"), self.cnn2_scales, "odd integers (concentric windows share a centre)")
+        for group in (("cnn2_channels", "cnn2_strides"), ("cnn_channels", "cnn_kernels", "cnn_strides")):
+            lengths = [len(getattr(self, name)) for name in group]
+            if len(set(lengths)) > 1:
+                raise UserError(" / ".join(map(flag, group)) + " lengths", lengths, "one entry per layer in each")
         if self.n_obs_steps != 1:
-            raise ValueError("LHI keeps its own frame history: n_obs_steps must be 1 (use lstm_window)")
+            raise UserError(flag("n_obs_steps"), self.n_obs_steps, "1",
+                            "the LHI policy keeps its own frame history: use --policy.lstm_window")
 
     @property
     def submodules_enabled(self) -> bool:
@@ -183,6 +249,8 @@ class LHIConfig(SavesSettings, PreTrainedConfig):
 
     @property
     def image_keys(self) -> tuple[str, ...]:
+        """The cameras the model reads, in the order the extractor stacks them: the stereo pair, then its no-wire
+        references with ``use_reference_images``. ``validate_features`` holds ``image_features`` to them."""
         return (LEFT, RIGHT, LEFT_REF, RIGHT_REF) if self.use_reference_images else (LEFT, RIGHT)
 
     @property

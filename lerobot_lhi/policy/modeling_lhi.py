@@ -30,16 +30,7 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot_lhi.errors import UserError
 from lerobot_lhi.lerobot_compat import ChecksSafetensors
 
-from .configuration_lhi import (
-    ACTION,
-    INTERVENTION,
-    LEFT,
-    LEFT_REF,
-    RECOVERY_STEPS,
-    RIGHT,
-    RIGHT_REF,
-    LHIConfig,
-)
+from .configuration_lhi import ACTION, INTERVENTION, LEFT, RECOVERY_STEPS, LHIConfig
 from .extractors import CNN2, BaselineCNN
 from .feature_table import FeatureTable, frame_batches, open_dataset
 from .heads import LSTMClassifier, MLPHead, window_valid_mask
@@ -117,14 +108,14 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
 
     # ------------------------------------------------------------------ setup helpers
     def _image_shape(self) -> tuple[int, int, int]:
-        feats = self.config.input_features or {}
-        if LEFT in feats:
-            return tuple(feats[LEFT].shape)
+        key, feats = self.config.image_keys[0], self.config.image_features
+        if key in feats:
+            return tuple(feats[key].shape)
         meta = self._dataset_meta
-        if meta is not None and LEFT in meta.features:
-            h, w, c = meta.features[LEFT]["shape"]
+        if meta is not None and key in meta.features:
+            h, w, c = meta.features[key]["shape"]
             return (c, h, w)
-        raise ValueError(f"LHI policy: required feature '{LEFT}' is missing from the input features.")
+        raise ValueError(f"LHI policy: required feature '{key}' is missing from the input features.")
 
     def _resolve_pos_weight(self, stats: dict | None) -> float:
         if self.config.pos_weight is not None:
@@ -183,11 +174,12 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
             return x - self.config.image_offset
 
         # stereo=False (the parallax ablation): both pathways see the left eye, so there is no disparity to use
-        x_l = get(LEFT)
-        x_r = get(RIGHT) if self.config.stereo else x_l
-        if self.config.use_reference_images:
-            ref_l = get(LEFT_REF)
-            ref_r = get(RIGHT_REF) if self.config.stereo else ref_l
+        left, right, *refs = self.config.image_keys
+        x_l = get(left)
+        x_r = get(right) if self.config.stereo else x_l
+        if refs:
+            ref_l = get(refs[0])
+            ref_r = get(refs[1]) if self.config.stereo else ref_l
             if self.config.reference_mode == "difference":
                 ref_l, ref_r = x_l - ref_l, x_r - ref_r
             x_l = torch.cat([x_l, ref_l], 1)
@@ -304,7 +296,8 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
                                "(is the dataset recorded in LHI mode?)")
         y = self._last(batch[INTERVENTION])
         k = self._last(batch[RECOVERY_STEPS])
-        windowed = LEFT in batch and batch[LEFT].ndim == 5  # no cameras: lerobot-train left them out for the table
+        left = cfg.image_keys[0]
+        windowed = left in batch and batch[left].ndim == 5  # no cameras: lerobot-train left them out for the table
         # stage 2 reads features from the frozen-extractor cache whenever it can (every classifier variant): no
         # extractor forward per step, and T-frame LSTM windows gathered by index instead of loaded by the dataset
         use_cache = (cfg.stage2_feature_cache and not windowed and "index" in batch
@@ -319,17 +312,17 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
             if use_cache:
                 seq, valid = self._table.window(batch["index"], cfg.lstm_window)
                 f = seq[:, -1]
-                if not self._cache_checked and LEFT in batch:  # the cache must describe this very dataset
+                if not self._cache_checked and left in batch:  # the cache must describe this very dataset
                     live = self.features(batch)
                     if not torch.allclose(live, f, atol=1e-4, rtol=1e-3):
                         raise RuntimeError("LHI feature cache does not match the batch images (different dataset, "
                                            "or image transforms on?): set --policy.stage2_feature_cache=false")
                     self._cache_checked = True
             elif windowed:
-                b, t = batch[LEFT].shape[:2]
+                b, t = batch[left].shape[:2]
                 seq = self.features(batch).view(b, t, -1)
                 f = seq[:, -1]
-                pad = batch.get(LEFT + "_is_pad")
+                pad = batch.get(left + "_is_pad")
                 not_pad = ~pad.bool() if pad is not None else torch.ones(b, t, dtype=torch.bool, device=f.device)
                 lab = batch[INTERVENTION]
                 valid = window_valid_mask(not_pad, lab.reshape(b, t, -1)[..., 0] if lab.ndim >= 2 and
