@@ -19,7 +19,7 @@ GYM_ID = f"{GYM_PACKAGE}/{GYM_TASK}"
 # --- control: the action is the tip velocity in mm/s, each component clipped to +-V_MAX_MM_S
 V_MAX_MM_S = 20.0
 CONTROL_HZ = 20
-MAX_EPISODE_STEPS = 200  # 10 s at CONTROL_HZ; the env truncates with Failure.TIMEOUT after it
+MAX_EPISODE_STEPS = 200  # 10 s at CONTROL_HZ: the registered TimeLimit, a truncation named Failure.TIMEOUT
 
 # --- cameras: the stereo pair, and the no-wire reference pair (paper §4.6)
 CAMERAS = ("left", "right")
@@ -55,6 +55,6 @@ class Failure(StrEnum):
     OUTSIDE_HOLE = "outside_hole"  # pattern 1: the tip missed the hole
     WIRE_BENT = "wire_bent"  # pattern 2: the wire bent on the face
     NOT_INSERTED = "not_inserted"  # reached the end past the face, but the tip is not in the chamber
-    TIMEOUT = "timeout"  # MAX_EPISODE_STEPS (the env's timeout_steps) ran out
+    TIMEOUT = "timeout"  # the TimeLimit (MAX_EPISODE_STEPS unless max_episode_steps says otherwise) ran out
     PENETRATION = "penetration"  # guard: the wire went through solid geometry
     UNSTABLE = "unstable"  # guard: the simulation diverged

@@ -54,9 +54,11 @@ def test_unstable_guard_is_a_contract_failure():
 
 
 def test_env_timeout_is_the_contract_failure():
-    from lerobot_lhi.env.gym_env import WireInsertionEnv
+    import gymnasium as gym
 
-    env = WireInsertionEnv(render_images=False, timeout_steps=1)
+    from lerobot_lhi.env import GYM_ID
+
+    env = gym.make(GYM_ID, render_images=False, max_episode_steps=1)
     env.reset(seed=0)
     _, _, _, truncated, info = env.step(np.zeros(3, np.float32))
     assert truncated and type(info["failure"]) is Failure and info["failure"] == Failure.TIMEOUT

@@ -90,7 +90,7 @@ def test_velocity_is_clipped():
 
 
 def test_episode_ends_at_p_end_and_timeout():
-    e = gym.make(GYM_ID, render_images=False, max_episode_steps=30, timeout_steps=30)
+    e = gym.make(GYM_ID, render_images=False, max_episode_steps=30)
     obs, _ = e.reset(seed=0, options=dict(theta_deg=0.0, grasp_offset_mm=(0.0, 0.0), start_mm=(-50.5, 0.0, 0.0),
                                           # a straight wire (3 µm of pre-bend) held square in the fingers
                                           tilt_deg=(0.0, 0.0), reach_mm=0.0, block_offset_mm=(0.0, 0.0, 0.0),
@@ -105,3 +105,22 @@ def test_episode_ends_at_p_end_and_timeout():
     for _ in range(30):
         _, _, term, trunc, info = e.step(np.zeros(3))
     assert trunc and not term and info["failure"] == "timeout" and not info["is_success"]
+
+
+def test_one_time_limit_the_wrappers():
+    """The bare env never truncates (gymnasium's MuJoCo envs leave it to the TimeLimit); gym.make's TimeLimit ends the
+    episode and EpisodeOutcome, right after it, names the timeout."""
+    from gymnasium.wrappers import TimeLimit
+
+    from lerobot_lhi.env.wrappers import EpisodeOutcome
+
+    bare = WireInsertionEnv(render_images=False)
+    bare.reset(seed=0)
+    assert not any(bare.step(np.zeros(3))[3] for _ in range(250))  # past MAX_EPISODE_STEPS = 200
+    bare.close()
+    env = gym.make(GYM_ID, render_images=False, max_episode_steps=7)
+    assert isinstance(env, EpisodeOutcome) and isinstance(env.env, TimeLimit)
+    env.reset(seed=0)
+    truncs = [env.step(np.zeros(3))[3] for _ in range(7)]
+    assert truncs == [False] * 6 + [True]
+    env.close()

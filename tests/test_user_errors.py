@@ -157,9 +157,9 @@ def test_record_removes_what_it_created_when_no_episode_is_saved(tmp_path, monke
 
 
 def test_user_limits_are_honoured(tmp_path):
-    """--env.max_episode_steps sets both the TimeLimit and the env's own timeout, which names the failure."""
+    """--env.max_episode_steps sets the TimeLimit; the failure it ends an episode with is named."""
     env = make_env(_tiny(tmp_path / "x", steps=400))
-    assert env.spec.max_episode_steps == 400 and env.unwrapped.timeout_steps == 400
+    assert env.spec.max_episode_steps == 400
     env.close()
     s = record(_tiny(tmp_path / "ds", steps=5))
     assert s.per_episode[0]["frames"] == 5 and s.per_episode[0]["failure"] == "timeout"

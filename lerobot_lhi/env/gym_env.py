@@ -1,47 +1,15 @@
-"""WireInsertionEnv: the bundled MuJoCo wire-insertion scene as a gymnasium env (like gymnasium's MuJoCo envs).
-
-Units and control, defined here once:
-- action: the robot tip's linear velocity in **mm/s**, float32 (3,), world frame (+x = insertion direction, z up),
-  ``Box(-V_MAX_MM_S, V_MAX_MM_S)`` with V_MAX_MM_S = 20 mm/s; each component is clipped to that limit (faster
-  pushes make the 0.8 mm wire snap through the 1 mm face plate inside one physics step). A NaN/inf action raises
-  ``ValueError`` before anything reaches the physics. Converted to m/s once, in ``step``.
-- control at CONTROL_HZ = 20 Hz; each step integrates the velocity over SUBSTEPS = 50 physics steps of 1 ms.
-- observation: ``{"pixels": {"left", "right"[, "left_ref", "right_ref"]}, "agent_pos"}``; images HWC uint8
-  (image_size, image_size, 3) rendered at render_size and area-averaged down; ``agent_pos`` = the gripper (robot
-  tip) position in **mm**, float32 (3,), world frame with the origin at the hole centre. ``*_ref`` are the
-  no-wire reference images of paper §4.6, rendered once per episode (the scene is static within an episode).
-- an episode runs while the gripper's x < p_end (paper Algorithms 1-3); it then terminates, as a success iff the
-  wire tip is through the hole. Failure events (``outside_hole``, ``wire_bent``) are reported in ``info`` without
-  ending the episode, so recovery stays possible. A penetration / instability guard terminates with a named
-  ``info["failure"]``; after ``timeout_steps`` (default 200 = 10 s) it truncates with failure "timeout". The gym id
-  is registered with the same ``max_episode_steps`` (a TimeLimit, which lerobot-eval needs); gym.make consumes that
-  kwarg, so pass ``timeout_steps`` too when you change it (the lerobot EnvConfig does).
-- reward: 1.0 on the successful last step, else 0.
-
-Scene conditions (``condition``), after the paper: ``"lab"`` (§4.3-4.5: blackout curtains, one fixed light, the
-wire attached by hand: small posture noise) and ``"room"`` (§4.6: sunny / cloudy / night light, the wire picked
-automatically: larger tilt, pre-bend and a random grasp position along the wire, clutter on the bench). In both the
-hole moves (the block turns about a pivot behind the hole and is placed with an offset) and the camera adds
-exposure, white balance and sensor noise. ``lighting=None`` takes the condition's (lab: curtain, room: mixed).
-
-``reset(seed=..., options=...)`` draws every random quantity from the seeded generator (scene/world.py lists the
-ranges). ``options`` may pin any of them for tests and demos: ``theta_deg``, ``grasp_offset_mm`` (y, z),
-``start_mm`` (gripper x, y, z), ``tilt_deg`` (about y, z), ``reach_mm``, ``block_offset_mm`` (x, y, z),
-``tip_load_n`` (x, y, z), ``lighting``, each within the range it is drawn from (``start_mm``: the gripper
-workspace; the posture options: the widest condition's); other keys are ignored. A bad action or option raises
-``ValueError`` and changes nothing.
-"""
+"""WireInsertionEnv: the bundled MuJoCo wire-insertion scene as a gymnasium env; its class docstring is the spec."""
 
 from __future__ import annotations
 
 import dataclasses
-import json
+import warnings
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from lerobot_lhi.contract import CAMERAS, CONTROL_HZ, MAX_EPISODE_STEPS, REF_CAMERAS, TASK, V_MAX_MM_S, Failure
+from lerobot_lhi.contract import CAMERAS, CONTROL_HZ, MAX_EPISODE_STEPS, REF_CAMERAS, TASK, V_MAX_MM_S  # noqa: F401
 from lerobot_lhi.errors import UserError
 from lerobot_lhi.scene.cameras import SensorModel, StereoCamera
 from lerobot_lhi.scene.world import (
@@ -57,6 +25,101 @@ PULLBACK_MM_S = -2.0
 
 
 class WireInsertionEnv(gym.Env):
+    """
+    ## Description
+    The paper's task in MuJoCo: a robot gripper holds a copper wire (0.8 mm across) and inserts it into a 1.8 mm hole
+    in a 1 mm face plate, seen through a stereo camera. Two things change in every episode, as in the paper: where
+    the hole is (the block turns by theta in [0, 30] deg about a post behind the hole and is placed with an offset)
+    and how the wire sits in the fingers (grasp offset in [-5, 5] mm, tilt, pre-bend, reach). The two failures are
+    the paper's: the tip passes outside the hole, or the wire bends on the plate. ``condition`` picks the set-up:
+    ``"lab"`` (§4.3-4.5: blackout curtains, one fixed light, the wire attached by hand) or ``"room"`` (§4.6: sunny /
+    cloudy / night light, the wire picked automatically: larger tilt, pre-bend and reach, clutter on the bench).
+    ``lerobot_lhi/scene/world.py`` lists every range.
+
+    ## Action Space
+    The robot tip's linear velocity in the world frame (+x = insertion direction, z up), ``Box(-20, 20, (3,),
+    float32)``. Each component is clipped to ``V_MAX_MM_S`` = 20 mm/s (faster pushes make the wire snap through
+    the face plate inside one physics step); a NaN / inf or non-numeric action raises ``ValueError`` before
+    anything reaches the physics. Control runs at 20 Hz (``CONTROL_HZ``): each step holds the velocity for 50
+    physics steps of 1 ms (converted to m/s once, in ``step``: the physics is SI).
+
+    | Num | Action               | Min | Max | Unit |
+    |-----|----------------------|-----|-----|------|
+    | 0   | tip velocity along x | -20 | 20  | mm/s |
+    | 1   | tip velocity along y | -20 | 20  | mm/s |
+    | 2   | tip velocity along z | -20 | 20  | mm/s |
+
+    ## Observation Space
+    A ``Dict``; images are HWC ``uint8``, rendered at ``render_size`` and area-averaged down to ``image_size``.
+
+    | Key                | Space                                             | Meaning                                    |
+    |--------------------|---------------------------------------------------|--------------------------------------------|
+    | `pixels/left`      | `Box(0, 255, (image_size, image_size, 3), uint8)` | left eye of the stereo camera              |
+    | `pixels/right`     | as `left`                                         | right eye                                  |
+    | `pixels/left_ref`  | as `left`, only with `reference_images`           | the no-wire image L^-1 (§4.6), per episode |
+    | `pixels/right_ref` | as `left`, only with `reference_images`           | R^-1                                       |
+    | `agent_pos`        | `Box(-200, 200, (3,), float32)`                   | gripper (robot tip) position in mm, world frame, origin at the nominal hole centre |
+
+    ## Rewards
+    1.0 on the step that ends a successful insertion, else 0.
+
+    ## Starting State
+    The gripper starts at p_home (a straight, centred wire's tip 12 mm in front of the nominal hole) plus, with
+    ``start_noise``, p_noise ~ U[-2, 2] mm in x and U[-3, 3] mm in y and z (Algorithm 1). Every random quantity of
+    an episode (hole pose, wire posture, lighting jitter, camera exposure, white balance and sensor noise) is drawn
+    from the generator seeded by ``reset(seed=...)``; ``options`` may pin any of them (below).
+
+    ## Episode End
+    ### Termination
+    1. The gripper's x reaches p_end (the loop condition of Algorithms 1-3): a success iff the wire tip is through
+       the hole, else ``info["failure"]`` is ``"outside_hole"``, ``"wire_bent"`` or ``"not_inserted"``. A tip
+       outside the hole or a bent wire earlier on is reported in ``info`` without ending the episode, so recovery
+       stays possible.
+    2. A penetration / instability guard fires: ``info["failure"]`` is ``"penetration"`` or ``"unstable"``.
+
+    ### Truncation
+    By ``gym.make``'s ``TimeLimit``: ``MAX_EPISODE_STEPS`` = 200 steps (10 s) unless ``max_episode_steps`` says
+    otherwise; the env itself has no time limit. ``gym.make`` then applies ``EpisodeOutcome``, which names a
+    truncation ``info["failure"] = "timeout"`` (and logs outcomes: ``lerobot_lhi/env/wrappers.py``).
+
+    ## Info
+    ``is_success``, ``failure`` (a ``Failure`` or None), ``outside_hole`` / ``wire_bent`` (now),
+    ``ever_outside_hole`` / ``ever_wire_bent`` (this episode), ``pullbacks`` (runs of steps with an x-velocity
+    below -2 mm/s, each counted once) and ``lighting`` (the episode's preset).
+
+    ## Arguments
+    ```python
+    import gymnasium as gym
+    import lerobot_lhi.env  # registers the id
+    env = gym.make("lerobot_lhi/WireInsertion-v0", condition="room", image_size=64, max_episode_steps=400)
+    ```
+
+    | Parameter          | Type          | Default       | Description                                               |
+    |--------------------|---------------|---------------|-----------------------------------------------------------|
+    | `image_size`       | **int**       | `128`         | observed image side in px (the paper's 128 per eye)       |
+    | `render_size`      | **int**       | `128`         | side the camera renders at before the area-average down   |
+    | `condition`        | **str**       | `"lab"`       | `"lab"` or `"room"` (see Description)                     |
+    | `lighting`         | **str**, None | `None`        | `curtain`, `sunny`, `cloudy`, `night` or `mixed` (1)      |
+    | `reference_images` | **bool**      | `True`        | also observe the no-wire pair `left_ref`, `right_ref`     |
+    | `start_noise`      | **bool**      | `True`        | start at p_home + p_noise (Algorithms 1-2) (2)            |
+    | `render_images`    | **bool**      | `True`        | False: no rendering, zero pixels (physics-only runs)      |
+    | `render_mode`      | **str**, None | `"rgb_array"` | `render()`: the side-by-side stereo frame, `render_size`  |
+
+    (1) ``mixed`` draws one of the room's per episode; None takes the condition's (lab: curtain, room: mixed).
+    (2) False: at p_home exactly, as Algorithm 3's autonomous runs; the random draws are the same either way.
+    ``timeout_steps`` is accepted and ignored (a ``DeprecationWarning``): the ``TimeLimit`` is the one limit.
+
+    ## Reset options
+    ``reset(options=...)`` pins an episode's draws (tests, demos), each within the range it is drawn from (the
+    posture options: the widest condition's); a bad value raises ``ValueError`` and changes nothing, other keys are
+    ignored. ``theta_deg`` (block yaw), ``grasp_offset_mm`` (y, z), ``start_mm`` (gripper x, y, z, within its
+    workspace), ``tilt_deg`` (about y, z), ``reach_mm``, ``block_offset_mm`` (x, y, z), ``tip_load_n`` (x, y, z),
+    ``lighting``.
+
+    ## Version History
+    * v0: the scene of this reproduction.
+    """
+
     metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ}
     task = TASK
     task_description = TASK
@@ -69,19 +132,13 @@ class WireInsertionEnv(gym.Env):
         reference_images: bool = True,
         render_mode: str | None = "rgb_array",
         render_images: bool = True,
-        timeout_steps: int = MAX_EPISODE_STEPS,
-        outcome_log: str | None = None,
         start_noise: bool = True,
         condition: str = "lab",
+        timeout_steps: int | None = None,
     ):
-        """``render_images=False`` skips all rendering (pixels are zeros): for physics-only benchmarks and oracles.
-
-        ``start_noise=False`` starts every episode at p_home exactly (Algorithm 3's autonomous runs); True adds
-        p_noise (Algorithms 1-2). The random draws are the same either way.
-
-        ``outcome_log``: append one JSON line per finished episode (seed, success, failure, pull-backs, steps) to this
-        file — how evaluations get the failure breakdown that lerobot-eval's own ``eval_info.json`` does not keep.
-        """
+        if timeout_steps is not None:  # lerobot_lhi/recording still passes it beside max_episode_steps
+            warnings.warn("WireInsertionEnv(timeout_steps=...) is ignored: the TimeLimit wrapper (gym.make's "
+                          "max_episode_steps) ends episodes", DeprecationWarning, stacklevel=2)
         if condition not in CONDITION_CHOICES:
             raise ValueError(f"condition={condition!r}: expected one of {CONDITION_CHOICES}")
         lighting = CONDITIONS[condition].lighting if lighting is None else lighting
@@ -92,9 +149,7 @@ class WireInsertionEnv(gym.Env):
         self.image_size, self.render_size = image_size, render_size
         self.condition, self.lighting, self.reference_images = condition, lighting, reference_images
         self.render_mode, self.render_images = render_mode, render_images
-        self.timeout_steps, self.start_noise = timeout_steps, start_noise
-        self.outcome_log = outcome_log
-        self._seed: int | None = None
+        self.start_noise = start_noise
         self._pullbacks, self._retreating = 0, False
         self.world = WireWorld(substeps=SUBSTEPS)
         self.camera = StereoCamera(self.world.model, image_size, render_size) if render_images else None
@@ -107,18 +162,15 @@ class WireInsertionEnv(gym.Env):
         self.action_space = spaces.Box(-V_MAX_MM_S, V_MAX_MM_S, (3,), np.float32)
         self._refs: dict[str, np.ndarray] = {}
         self._full_pair: tuple[np.ndarray, np.ndarray] | None = None
-        self._done = False
 
     # --- gym API ---------------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         lighting, pinned = _override(self.lighting, options)  # a bad option changes nothing, not even the rng
         super().reset(seed=seed)
-        self._seed = seed
         self._pullbacks, self._retreating = 0, False
         params = EpisodeParams.sample(self.np_random, lighting, self.start_noise, self.condition)
         params = dataclasses.replace(params, **pinned)
         self.world.reset(params)
-        self._done = False
         self._refs = {}
         if self.camera is not None:
             self.camera.sensor = SensorModel(params.exposure, params.white_balance, params.noise_std,
@@ -137,21 +189,15 @@ class WireInsertionEnv(gym.Env):
         self._pullbacks += retreating and not self._retreating
         self._retreating = retreating
         guard = self.world.monitor.guard
-        success, failure = False, None
-        terminated = truncated = False
+        success, failure, terminated = False, None, False
         if guard:
             terminated, failure = True, guard
         elif self.world.reached_end():
             terminated = True
             failure = self.world.final_failure()
             success = failure is None
-        elif self.world.n_steps >= self.timeout_steps:
-            truncated, failure = True, Failure.TIMEOUT
-        self._done = terminated or truncated
-        if self._done and self.outcome_log:
-            self._log_outcome(success, failure)
         reward = 1.0 if success else 0.0
-        return self._obs(), reward, terminated, truncated, self._info(failure, success)
+        return self._obs(), reward, terminated, False, self._info(failure, success)
 
     def render(self):
         """Side-by-side stereo frame (render_size x 2*render_size), what the paper's operator saw in the HMD."""
@@ -188,14 +234,6 @@ class WireInsertionEnv(gym.Env):
             blank = np.zeros_like(left)
             pixels.update({c: self._refs.get(c, blank).copy() for c in REF_CAMERAS})
         return {"pixels": pixels, "agent_pos": (self.world.gripper_pos() * 1e3).astype(np.float32)}
-
-    def _log_outcome(self, success: bool, failure: str | None) -> None:
-        record = {"seed": self._seed, "success": bool(success), "failure": failure, "pullbacks": self._pullbacks,
-                  "steps": self.world.n_steps, "lighting": self.world.params.lighting, "condition": self.condition,
-                  "ever_outside_hole": bool(self.world.monitor.ever_outside_hole),
-                  "ever_wire_bent": bool(self.world.monitor.ever_wire_bent)}
-        with open(self.outcome_log, "a") as f:
-            f.write(json.dumps(record) + "\n")
 
     def _info(self, failure: str | None, success: bool) -> dict:
         mon = self.world.monitor

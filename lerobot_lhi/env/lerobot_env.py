@@ -1,18 +1,24 @@
 """``--env.type=wire_insertion`` for lerobot-eval / lerobot-train's in-training eval.
 
 The features map the env's observation keys to LeRobot's names: ``pixels/<cam>`` -> ``observation.images.<cam>``
-(left, right, and left_ref, right_ref when ``reference_images``), ``agent_pos`` -> ``observation.state``.
+(left, right, and left_ref, right_ref when ``reference_images``), ``agent_pos`` -> ``observation.state``. Each env is
+``gym.make``'s (the ``TimeLimit`` at ``episode_length``, then ``EpisodeOutcome``, which appends every finished
+episode to ``outcome_log`` when set).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
+import gymnasium as gym
+from gymnasium.vector import AutoresetMode
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
 from lerobot_lhi.contract import CAMERAS, CONTROL_HZ, GYM_PACKAGE, GYM_TASK, MAX_EPISODE_STEPS, REF_CAMERAS
+from lerobot_lhi.env.wrappers import outcome_wrapper_spec
 
 
 @EnvConfig.register_subclass("wire_insertion")
@@ -33,7 +39,7 @@ class WireInsertionEnvConfig(EnvConfig):
     # start at p_home + p_noise (Algorithms 1-2); false: at p_home exactly, as in Algorithm 3's autonomous runs
     start_noise: bool = True
     render_mode: str = "rgb_array"
-    # append one JSON line per finished episode (success, failure reason, pull-backs) to this file
+    # append one JSON line per finished episode (seed, success, failure reason, pull-backs, steps) to this file
     outcome_log: str | None = None
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
@@ -56,7 +62,6 @@ class WireInsertionEnvConfig(EnvConfig):
     def gym_kwargs(self) -> dict:
         return {
             "max_episode_steps": self.episode_length,
-            "timeout_steps": self.episode_length,
             "image_size": self.image_size,
             "render_size": self.render_size,
             "condition": self.condition,
@@ -64,5 +69,17 @@ class WireInsertionEnvConfig(EnvConfig):
             "reference_images": self.reference_images,
             "start_noise": self.start_noise,
             "render_mode": self.render_mode,
-            "outcome_log": self.outcome_log,
         }
+
+    def make_env(self):
+        """One env of this config: ``gym.make``'s, its ``EpisodeOutcome`` logging to ``outcome_log``."""
+        logged = (outcome_wrapper_spec(self.outcome_log),)
+        spec = dataclasses.replace(gym.spec(self.gym_id), additional_wrappers=logged)
+        return gym.make(spec, disable_env_checker=self.disable_env_checker, **self.gym_kwargs)
+
+    def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict:
+        """LeRobot's single-task default (``EnvConfig.create_envs``), each env from :meth:`make_env`."""
+        vec_cls, extra = gym.vector.SyncVectorEnv, {}
+        if use_async_envs and n_envs > 1:
+            vec_cls, extra = gym.vector.AsyncVectorEnv, {"context": "forkserver"}
+        return {self.type: {0: vec_cls([self.make_env] * n_envs, autoreset_mode=AutoresetMode.SAME_STEP, **extra)}}

@@ -85,13 +85,9 @@ class LHISimWire(NoCalibration, Robot):
         return float(CONTROL_HZ)
 
     def connect(self, calibrate: bool = True) -> None:
-        from lerobot_lhi.env.gym_env import WireInsertionEnv
-
         if self.is_connected:
             raise RuntimeError(f"{self} is already connected")
-        kwargs = dict(self.config.env.gym_kwargs)
-        kwargs.pop("max_episode_steps")  # gym.make's TimeLimit; the env itself times out at timeout_steps
-        self.env = WireInsertionEnv(**kwargs)
+        self.env = self.config.env.make_env()  # as lerobot-eval makes it: its TimeLimit ends an episode
         _CONNECTED[str(self.id)] = self
         self.new_episode()
 
@@ -106,7 +102,7 @@ class LHISimWire(NoCalibration, Robot):
     def scene_state(self):
         """Privileged scene state (for the scripted oracle teleoperator only, never for a policy)."""
         self._require_connected()
-        return self.env.scene_state()
+        return self.env.unwrapped.scene_state()
 
     def get_observation(self) -> dict:
         self._require_connected()
@@ -124,7 +120,7 @@ class LHISimWire(NoCalibration, Robot):
         self._obs, _, terminated, truncated, self.info = self.env.step(v)
         if terminated or truncated:
             self.last_outcome = {"seed": self.seed, "success": bool(self.info["is_success"]),
-                                 "failure": self.info.get("failure"), "steps": self.env.world.n_steps}
+                                 "failure": self.info.get("failure"), "steps": self.env.unwrapped.world.n_steps}
             self.done = True
             if self.config.auto_reset:
                 logger.info("lhi_sim_wire episode %d ended (%s); starting the next", self.episode, self.last_outcome)
