@@ -22,23 +22,24 @@ patch                      touches                                              
                                                                                     image; lossless, same pixels
 ``set_episode_column``     ``DatasetWriter.episode_buffer``                         Algorithm 2's labels, known only
                                                                                     at the episode's end
-``column_delta_queries``   ``DatasetReader._query_hf_dataset``                      speed, reading: a sample's
-                                                                                    action chunk / frame history
-                                                                                    decodes only its own column
-                                                                                    (ACT's 10-step chunk, 4 cameras
-                                                                                    at 128 px: 93 -> ~11 ms/sample)
-``unread_training_images`` ``lerobot.datasets.factory.make_train_eval_datasets``    speed, reading: stage 2 (features
-                           (and lerobot_train's binding of it)                      from its table) gets batches
-                                                                                    without the cameras: data time
-                                                                                    0.14 -> 0.02 s per step of 32,
-                                                                                    the same checkpoints
+``column_delta_queries``   ``DatasetReader._query_hf_dataset``                      speed, reading (opt-in): a
+                                                                                    sample's action chunk / frame
+                                                                                    history decodes only its own
+                                                                                    column (ACT's 10-step chunk, 4
+                                                                                    cameras at 128 px: 93 -> ~11
+                                                                                    ms/sample)
+``unread_training_images`` ``lerobot.datasets.factory.make_train_eval_datasets``    speed, reading (opt-in): stage 2
+                           (and lerobot_train's binding of it)                      (features from its table) gets
+                                                                                    batches without the cameras:
+                                                                                    data time 0.14 -> 0.02 s per
+                                                                                    step of 32, same checkpoints
 =========================  =======================================================  ===============================
 
 The recorder applies the writing patches to its own dataset only. The two reading patches change LeRobot for every
 dataset of a process, so they are opt-in: the plugin's import (``lerobot_policy_lhi``, which every ``lerobot-*``
 command runs) installs them only where the environment says ``LEROBOT_LHI_READING_PATCHES=1``
-(:data:`READING_PATCHES_ENV`; ``lerobot-lhi reproduce`` sets it for its own commands, so that LeRobot's peers read our
-image datasets as fast as our policy does). Elsewhere importing the plugin leaves LeRobot's functions untouched.
+(:data:`READING_PATCHES_ENV`; ``lerobot-lhi reproduce`` sets it for its own commands, so that LeRobot's peers read
+our image datasets as fast as our policy does). Elsewhere importing the plugin leaves LeRobot's functions untouched.
 The first returns exactly what LeRobot returns; the second acts only for a policy config that names cameras its
 training does not read (``unread_training_cameras``; LeRobot's own have none).
 

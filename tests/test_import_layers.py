@@ -108,10 +108,14 @@ def test_no_import_cycle_but_the_known_one():
 def test_the_layer_check_bites(tmp_path):
     """An upward import, lazy or relative, a policy reaching into the scene and a cycle are all found."""
     pkg = tmp_path / "lerobot_lhi"
-    sources = {"__init__.py": "", "contract.py": "", "scene/__init__.py": "", "scene/world.py":
-               "def f():\n    from lerobot_lhi.recording import record\n", "recording/__init__.py": "",
-               "recording/record.py": "from . import writer\n", "recording/writer.py": "import lerobot_lhi.recording.record\n",
-               "policy/__init__.py": "", "policy/model.py": "from lerobot_lhi.contract import X\nfrom ..scene import world\n"}
+    sources = {
+        "__init__.py": "", "contract.py": "", "scene/__init__.py": "", "recording/__init__.py": "",
+        "policy/__init__.py": "",
+        "scene/world.py": "def f():\n    from lerobot_lhi.recording import record\n",
+        "recording/record.py": "from . import writer\n",
+        "recording/writer.py": "import lerobot_lhi.recording.record\n",
+        "policy/model.py": "from lerobot_lhi.contract import X\nfrom ..scene import world\n",
+    }
     for name, text in sources.items():
         (pkg / name).parent.mkdir(parents=True, exist_ok=True)
         (pkg / name).write_text(text)

@@ -261,7 +261,7 @@ class LHIConfig(SavesSettings, PreTrainedConfig):
     def unread_training_cameras(self) -> tuple[str, ...]:
         """Cameras that training batches need not carry: stage 2 with the feature table reads every frame's
         feature by its ``index`` (the table encodes the frames itself), so decoding them per sample is wasted.
-        ``lerobot_compat.unread_training_images`` drops them from lerobot-train's datasets."""
+        ``lerobot_compat.unread_training_images`` (opt-in) drops them from lerobot-train's datasets."""
         return self.image_keys if self.stage == "recovery" and self.stage2_feature_cache else ()
 
     def get_optimizer_preset(self) -> AdamConfig:
