@@ -513,3 +513,15 @@ def test_the_wall_time_estimate_replays_the_pipelines_scheduling_rule():
     assert est.replay(order, needs, secs, lanes=1) == sum(secs.values())
     with pytest.raises(RuntimeError, match="wait for steps"):
         est.replay(["x", "y"], {"x": ("y",), "y": ("x",)}, {}, lanes=2)
+
+
+def test_the_pipelines_commands_opt_in_to_the_reading_patches(tmp_path):
+    """Installing the plugin leaves LeRobot alone; the pipeline's own commands (ours and the peers' lerobot-train
+    runs alike) ask for the reading patches, and a command's log holds what it printed."""
+    import sys
+
+    from lerobot_lhi.lerobot_compat import READING_PATCHES_ENV
+
+    pipe = Pipeline(ReproduceConfig(preset="micro", output_dir=tmp_path))
+    pipe._run("probe", [sys.executable, "-c", f"import os; print('patches', os.environ.get({READING_PATCHES_ENV!r}))"])
+    assert "patches 1" in (tmp_path / "logs" / "probe.log").read_text()

@@ -41,6 +41,7 @@ from lerobot_lhi.experiments.plan import (
 )
 from lerobot_lhi.experiments.runner import Runner
 from lerobot_lhi.interrupts import raise_on_sigterm
+from lerobot_lhi.lerobot_compat import READING_PATCHES_ENV
 
 log = logging.getLogger(__name__)
 
@@ -106,7 +107,8 @@ class Pipeline:
         self.bin = Path(sys.executable).parent
         # step -> the steps whose outputs it reads; a step not named here reads everything before it (the report)
         self.needs: dict[str, tuple[str, ...]] = {}
-        self.runner = Runner(cfg.parallel_runs)
+        # its lerobot-train runs, ours and the peers', read our image datasets as fast as each other (opt-in patches)
+        self.runner = Runner(cfg.parallel_runs, env={READING_PATCHES_ENV: "1"})
         self._scoring = threading.Lock()
 
     # ---------------------------------------------------------------- plumbing

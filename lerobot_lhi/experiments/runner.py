@@ -22,8 +22,9 @@ log = logging.getLogger(__name__)
 
 
 class Runner:
-    def __init__(self, lanes: int = 1):
+    def __init__(self, lanes: int = 1, env: dict[str, str] | None = None):
         self.lanes = lanes
+        self.env = env or {}  # set for every command it runs, over this process's environment
         self.lane = threading.local()  # the torch threads of the step this thread runs, inside a group
         self._procs: set[subprocess.Popen] = set()  # the commands running now (`stop` ends them)
         self._procs_lock = threading.Lock()
@@ -31,7 +32,7 @@ class Runner:
 
     def run(self, step: str, cmd: list[str], log_path: Path) -> None:
         """Run one command, its output to ``log_path``; raise with the log's tail when it fails."""
-        env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+        env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), **self.env}
         if getattr(self.lane, "threads", None):
             env["OMP_NUM_THREADS"] = env["MKL_NUM_THREADS"] = str(self.lane.threads)
         with open(log_path, "w") as f:
