@@ -15,6 +15,10 @@ patch                      touches                                              
 ``close_files_as_written`` ``DatasetWriter._save_episode_data``,                    crash safety: no footer-less
                            ``LeRobotDatasetMetadata._save_episode_metadata`` /      parquet after a kill -9
                            ``._close_writer``
+``atomic_metadata``        ``write_info`` / ``write_stats`` as                      crash safety: info.json is never
+                           ``dataset_metadata`` and ``dataset_writer`` bind them    seen empty or half written, and
+                                                                                    counts an episode only once its
+                                                                                    stats are on disk
 ``fast_png``               ``DatasetWriter._save_image``                            speed: image storage writes PNG
                                                                                     at zlib level 1 (LeRobot's own
                                                                                     level for video frames) instead
@@ -44,6 +48,7 @@ names cameras its training does not read (``unread_training_cameras``; LeRobot's
 from __future__ import annotations
 
 import contextlib
+import copy
 import inspect
 from importlib.metadata import version
 
@@ -275,6 +280,90 @@ def close_files_as_written(ds) -> None:
 
     writer._save_episode_data = save_data_closed
     meta._save_episode_metadata = save_meta_closed
+
+
+def _replace_with(write, obj, root, name: str) -> None:
+    """LeRobot's own ``write(obj, tmp)`` (same bytes), then ``fsync`` and an atomic rename onto ``root/meta/name``."""
+    import os
+    import shutil
+    from pathlib import Path
+
+    tmp = Path(root) / "tmp_lhi_meta"  # repair() and finalize() remove tmp* folders a kill leaves
+    write(obj, tmp)
+    with open(tmp / "meta" / name, "rb+") as f:
+        os.fsync(f.fileno())
+    os.replace(tmp / "meta" / name, Path(root) / "meta" / name)
+    shutil.rmtree(tmp, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def atomic_metadata(committed_episodes: int):
+    """While saving one episode: LeRobot's ``meta/info.json`` and ``meta/stats.json`` writes become atomic
+    renames, and the ``info.json`` that counts the new episode (more than ``committed_episodes``) is written only
+    after ``stats.json``.
+
+    LeRobot rewrites both files in place (``open(path, "w")``: a kill inside leaves them empty or cut short) and
+    writes ``info.json`` before ``stats.json``. Here the rename of the counting ``info.json`` is the episode's
+    commit point: before it the dataset is the previous one (the recorder's journal rolls the rest back), after it
+    every file of the episode is complete. Patches the two modules' bindings for the block only.
+    """
+    from lerobot.datasets import dataset_metadata, dataset_writer
+
+    info_fn = _require("atomic_metadata", dataset_metadata, "write_info", ("info", "local_dir"))
+    stats_fn = _require("atomic_metadata", dataset_metadata, "write_stats", ("stats", "local_dir"))
+    if getattr(dataset_writer, "write_info", None) is not info_fn:
+        raise LeRobotChanged(f"lerobot_compat.atomic_metadata: dataset_writer no longer binds dataset_metadata's "
+                             f"write_info in lerobot {version('lerobot')} (checked on {', '.join(CHECKED_ON)}).")
+    held: list = []  # the counting info, until stats.json is written
+
+    def write_info(info, local_dir):
+        if info.total_episodes > committed_episodes:
+            held[:] = [(copy.deepcopy(info), local_dir)]
+        else:
+            _replace_with(info_fn, info, local_dir, "info.json")
+
+    def write_stats(stats, local_dir):
+        _replace_with(stats_fn, stats, local_dir, "stats.json")
+        commit()
+
+    def commit():
+        if held:
+            (info, local_dir), held[:] = held[0], []
+            _replace_with(info_fn, info, local_dir, "info.json")
+
+    dataset_metadata.write_info = dataset_writer.write_info = write_info
+    dataset_metadata.write_stats = write_stats
+    try:
+        yield
+        commit()  # a LeRobot that wrote no stats after counting the episode
+    finally:
+        dataset_metadata.write_info = dataset_writer.write_info = info_fn
+        dataset_metadata.write_stats = stats_fn
+
+
+def abandon_writer(ds) -> None:
+    """Release ``ds``'s writer (image-writer threads, streaming encoders, open parquet files) without flushing
+    anything: after a failed write its episode buffer is half consumed and its metadata buffer may hold an episode
+    that ``info.json`` never counted, which ``finalize()`` (or LeRobot's ``__del__`` safety net) would write."""
+    writer, meta = ds.writer, ds.meta
+    if writer is None:
+        return
+    writer.episode_buffer = None
+    with contextlib.suppress(Exception):
+        if writer.image_writer is not None:
+            writer.image_writer.stop()
+    with contextlib.suppress(Exception):
+        writer.cancel_pending_videos()
+    if getattr(meta, "_metadata_buffer", None):
+        meta._metadata_buffer.clear()
+    for owner in (writer, meta):
+        pq = getattr(owner, "_pq_writer", None)
+        with contextlib.suppress(Exception):
+            if pq is not None:
+                pq.close()
+        owner._pq_writer = None
+        owner._finalized = True
+    ds._is_finalized = True
 
 
 # ---------------------------------------------------------------------------------------------------- labels

@@ -169,3 +169,171 @@ def test_a_signal_during_a_save_waits_for_the_commit(tmp_path, monkeypatch):
     assert rec.num_episodes == 1 and not (rec.root / JOURNAL).exists()
     rec.finalize()
     assert _load(rec.root).meta.total_episodes == 1
+
+
+KILL_AT = textwrap.dedent("""
+    import os, sys
+    from pathlib import Path
+    from lerobot_lhi.recording import writer as W
+    from lerobot_lhi.recording.record import DatasetOptions, EnvOptions, RecordConfig, record
+    root, storage, where = Path(sys.argv[1]), sys.argv[2], sys.argv[3]
+    if where == "after_commit":  # info.json counts episode 2 (and stats.json has it), the journal is still there
+        orig = W.DatasetRecorder.save_episode
+        def save(self):
+            real = self.ds.save_episode
+            def saved():
+                real()
+                if self.num_episodes == 3:
+                    os._exit(9)
+            self.ds.save_episode = saved
+            orig(self)
+        W.DatasetRecorder.save_episode = save
+    else:  # "in_info_write": inside LeRobot's rewrite of the info.json that counts episode 2 (open(.., "w") done)
+        from lerobot.datasets import io_utils
+        real_json = io_utils.write_json
+        def write_json(data, fpath):
+            if Path(fpath).name == "info.json" and data.get("total_episodes") == 3:
+                Path(fpath).parent.mkdir(parents=True, exist_ok=True)
+                open(fpath, "w").close()
+                os._exit(9)
+            real_json(data, fpath)
+        io_utils.write_json = write_json
+    record(RecordConfig(mode="manual", episodes=4, progress=False, env=EnvOptions(image_size=32),
+                        dataset=DatasetOptions(repo_id="local/crash", root=str(root), storage=storage)))
+""")
+
+
+def _kill_at(root, where, storage="image"):
+    r = subprocess.run([sys.executable, "-c", KILL_AT, str(root), storage, where], cwd=REPO, env=_env(),
+                       capture_output=True, timeout=120)
+    assert r.returncode == 9, r.stderr[-2000:]
+
+
+def test_resume_keeps_an_episode_info_json_counts(tmp_path):
+    """A kill between the commit (info.json counts the episode) and the journal's removal: --resume keeps it."""
+    root = tmp_path / "ds"
+    _kill_at(root, "after_commit")
+    assert (root / JOURNAL).exists() and _episodes(root) == 3
+    ds = _load(root)
+    assert ds.meta.total_episodes == 3 and len(ds) == ds.meta.total_frames
+    ds[len(ds) - 1]  # the episode the journal was about loads
+    s = record(_cfg(root, 1, resume=True))
+    assert s.dataset_episodes == 4
+    ds = _load(root)
+    assert sorted(np.unique(ds.hf_dataset["episode_index"])) == [0, 1, 2, 3] and len(ds) == ds.meta.total_frames
+
+
+def test_a_kill_inside_the_info_json_rewrite_resumes(tmp_path):
+    """LeRobot rewrites info.json in place: a kill there never leaves it empty now, and a dataset that has an empty
+    one (a recorder of before) is restored from the journal by --resume before it reads info.json."""
+    root = tmp_path / "ds"
+    _kill_at(root, "in_info_write")
+    assert _episodes(root) == 2 and (root / JOURNAL).exists()
+    assert _load(root).meta.total_episodes == 2  # plain LeRobot loads it as it is
+    (root / "meta" / "info.json").write_text("")  # what the in-place rewrite left before
+    s = record(_cfg(root, 1, resume=True))
+    assert s.dataset_episodes == 3
+    ds = _load(root)
+    assert sorted(np.unique(ds.hf_dataset["episode_index"])) == [0, 1, 2] and len(ds) == ds.meta.total_frames
+
+
+def test_two_processes_on_one_root(tmp_path):
+    """A --resume=true on a root another recorder writes to stops with one line and touches nothing; after that
+    recorder is killed -9, its lock is gone with it."""
+    root = tmp_path / "ds"
+    cmd = [sys.executable, "-m", "lerobot_lhi.cli", "record", "--mode=manual", "--dataset.repo_id=local/crash",
+           f"--dataset.root={root}", "--env.image_size=32", "--progress=false", "--dataset.storage=image"]
+    first = subprocess.Popen([*cmd, "--episodes=200"], cwd=REPO, env=_env(), stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 90
+        while time.time() < deadline and _episodes(root) < 1:
+            assert first.poll() is None, "recorder exited early"
+            time.sleep(0.05)
+        second = subprocess.run([*cmd, "--episodes=1", "--resume=true"], cwd=REPO, env=_env(), capture_output=True,
+                                text=True, timeout=120)
+        assert second.returncode == 2, second.stderr[-2000:]
+        assert second.stderr.strip().splitlines()[-1].startswith("lerobot-lhi record: error: ")
+        assert "in use by another recording" in second.stderr and "Traceback" not in second.stderr
+        assert first.poll() is None  # the live recorder goes on
+        n = _episodes(root)
+        while time.time() < deadline and _episodes(root) < n + 1:
+            time.sleep(0.05)
+        assert _episodes(root) >= n + 1, "the first recorder stopped saving"
+        os.kill(first.pid, signal.SIGKILL)
+        first.wait(10)
+    finally:
+        if first.poll() is None:
+            first.kill()
+    n = _episodes(root)
+    third = subprocess.run([*cmd, "--episodes=1", "--resume=true"], cwd=REPO, env=_env(), capture_output=True,
+                           text=True, timeout=120)
+    assert third.returncode == 0, third.stderr[-2000:]
+    assert _load(root).meta.total_episodes == n + 1
+
+
+FULL_DISK = textwrap.dedent("""
+    import os, sys
+    from pathlib import Path
+    from lerobot_lhi.errors import run_main
+    from lerobot_lhi.recording import writer as W
+    from lerobot_lhi.recording.record import main
+    filler = Path(sys.argv[1])
+    orig = W.DatasetRecorder.save_episode
+    def save(self):
+        if self.num_episodes == 2:  # the disk fills up but for 64 KiB as LeRobot starts writing episode 2
+            real = self.ds.writer._save_episode_data
+            def fill_then_save(buffer):
+                st = os.statvfs(filler.parent)
+                with open(filler, "wb") as f:
+                    f.write(b"x" * (st.f_bavail * st.f_frsize - 64 * 1024))
+                return real(buffer)
+            self.ds.writer._save_episode_data = fill_then_save
+        orig(self)
+    W.DatasetRecorder.save_episode = save
+    run_main("lerobot-lhi record", main, sys.argv[2:])
+""")
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 64 MiB tmpfs (needs root and a kernel that lets this process mount one)."""
+    mnt = tmp_path / "disk"
+    mnt.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64m", "tmpfs", str(mnt)], capture_output=True, text=True)
+    if r.returncode:
+        pytest.skip(f"cannot mount a tmpfs here ({r.stderr.strip() or r.returncode})")
+    try:
+        yield mnt
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], check=False)
+
+
+def _one_error_line(r, *words):
+    assert r.returncode == 2, r.stderr[-3000:]
+    lines = [line for line in r.stderr.splitlines() if line.startswith("lerobot-lhi record: error: ")]
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr[-3000:]
+    for w in words:
+        assert w in lines[0], lines[0]
+
+
+@pytest.mark.parametrize("storage", ["image", pytest.param("video", marks=pytest.mark.slow)])
+def test_a_full_disk_or_a_read_only_root_keeps_every_finished_episode(small_disk, storage):
+    root = small_disk / "ds"
+    flags = ["--mode=manual", "--dataset.repo_id=local/crash", f"--dataset.root={root}", "--env.image_size=32",
+             "--progress=false", f"--dataset.storage={storage}"]
+    r = subprocess.run([sys.executable, "-c", FULL_DISK, str(small_disk / "filler"), *flags, "--episodes=4"],
+                       cwd=REPO, env=_env(), capture_output=True, text=True, timeout=180)
+    _one_error_line(r, "cannot write " + str(root), "ENOSPC", "2 finished episodes")
+    ds = _load(root)  # plain LeRobot, no repair step
+    assert ds.meta.total_episodes == 2 and len(ds) == ds.meta.total_frames == len(ds.hf_dataset)
+    ds[len(ds) - 1]
+    assert not (root / JOURNAL).exists() and not (root / "data/chunk-000/file-002.parquet").exists()
+    (small_disk / "filler").unlink()
+    subprocess.run(["mount", "-o", "remount,ro", str(small_disk)], check=True)
+    r = subprocess.run([sys.executable, "-m", "lerobot_lhi.cli", "record", *flags, "--episodes=1", "--resume=true"],
+                       cwd=REPO, env=_env(), capture_output=True, text=True, timeout=180)
+    _one_error_line(r, str(root), "EROFS")
+    subprocess.run(["mount", "-o", "remount,rw", str(small_disk)], check=True)
+    assert record(_cfg(root, 1, resume=True)).dataset_episodes == 3
+    assert _load(root).meta.total_episodes == 3

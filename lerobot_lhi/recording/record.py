@@ -31,7 +31,7 @@ from lerobot_lhi.recording import features as F
 from lerobot_lhi.errors import UserError, check_checkpoint, check_device, in_range, one_of, run_main
 from lerobot_lhi.interrupts import raise_on_sigterm
 from lerobot_lhi.recording.robot_record import RobotLoopOptions
-from lerobot_lhi.recording.writer import (DatasetRecorder, RecordingError, unfinished_creation,
+from lerobot_lhi.recording.writer import (DatasetRecorder, DiskError, RecordingError, check_root, disk_errors,
                                           video_size_problem)
 
 try:  # register LeRobot's Cartesian-delta teleoperators as --teleop.type choices
@@ -332,7 +332,7 @@ def record(cfg: RecordConfig, command: str | None = None) -> Summary:
 
         return record_on_robot(cfg, command)
     root = dataset_root(cfg)
-    resume = _check_root(root, cfg.resume)
+    resume = check_root(root, cfg.resume)  # fails fast; the recorder checks again under the root's lock
     if cfg.mode == "lhi" and not cfg.policy.path:
         raise RecordingError("--mode=lhi needs the weak model: --policy.path=<LeRobot policy checkpoint folder>")
     if cfg.mode == "lhi":
@@ -364,9 +364,11 @@ def record(cfg: RecordConfig, command: str | None = None) -> Summary:
                               image_writer_threads=cfg.dataset.image_writer_threads, vcodec=cfg.dataset.vcodec,
                               fast_image_stats=cfg.dataset.fast_image_stats)
         summary = _record_episodes(cfg, command, root, rec, env, operator, weak, cams)
-    except BaseException:
+    except BaseException as e:
         env.close()
-        if created is not None and (rec is None or rec.num_episodes == 0):
+        # not a root another recorder created meanwhile (refused before this one wrote anything)
+        ours = rec is not None or not isinstance(e, RecordingError) or isinstance(e, DiskError)
+        if created is not None and ours and (rec is None or rec.num_episodes == 0):
             shutil.rmtree(created, ignore_errors=True)
         raise
     if created is not None and rec.num_episodes == 0:
@@ -383,42 +385,13 @@ def record(cfg: RecordConfig, command: str | None = None) -> Summary:
     return summary
 
 
-def _check_root(root: Path, resume: bool) -> bool:
-    """Refuse a --dataset.root that cannot be used; returns whether to append to it (False: create it).
-
-    A folder left by a recording killed before it saved its first episode (see
-    :func:`~lerobot_lhi.recording.writer.unfinished_creation`) is named as such; ``--resume`` starts it over.
-    """
-    if root.exists() and not root.is_dir():
-        raise RecordingError(f"--dataset.root={root} is a file", fix="choose a folder path (it is created)")
-    if not root.exists():
-        if resume:
-            raise RecordingError(f"--resume: {root} does not exist; nothing to resume (drop --resume to create it)")
-        return False
-    broken = unfinished_creation(root)
-    if broken and resume:
-        logger.warning("--resume: %s holds no recorded episode (%s): starting it over", root, broken)
-        shutil.rmtree(root)
-        return False
-    if broken:
-        raise RecordingError(
-            f"--dataset.root={root} holds no recorded episode ({broken}): left by a recording killed before it "
-            "saved one, it does not load", fix=f"pass --resume=true to start it over, or remove it "
-            f"(rm -r {root}) and run again")
-    if not resume:
-        raise RecordingError(f"--dataset.root={root} already exists; pass --resume=true to append episodes to it, "
-                             "or choose a new --dataset.root (nothing was changed)")
-    if not (root / "meta" / "info.json").exists():
-        raise RecordingError(f"--resume: {root} is not a LeRobot dataset (no meta/info.json); nothing to resume")
-    return True
-
-
 def _record_episodes(cfg: RecordConfig, command: str | None, root: Path, rec: DatasetRecorder, env, operator, weak,
                      cams) -> Summary:
     """The episode loop: each finished episode is committed; Ctrl-C / SIGTERM drop only the one in progress."""
     from lerobot_lhi.recording.hub import write_recording_meta
 
-    write_recording_meta(root, command or f"lerobot_lhi.recording.record.record({cfg.mode!r} mode)", cfg)
+    with disk_errors(root, lambda: rec.num_episodes):
+        write_recording_meta(root, command or f"lerobot_lhi.recording.record.record({cfg.mode!r} mode)", cfg)
     summary = Summary(mode=cfg.mode, root=str(root))
     noise = RotationNoise(cfg.noise)
     first = rec.num_episodes

@@ -40,7 +40,7 @@ from lerobot_lhi.operators.base import OperatorCommand
 from lerobot_lhi.recording import features as F
 from lerobot_lhi.recording.labels import intervention_segments, recovery_steps
 from lerobot_lhi.recording.manual import EpisodeResult, _track, derive_seed, make_frame
-from lerobot_lhi.recording.writer import RecordingError
+from lerobot_lhi.recording.writer import RecordingError, check_root, disk_errors
 from lerobot_lhi.robots.cartesian import POS_KEYS, VEL_KEYS
 
 logger = logging.getLogger(__name__)
@@ -214,9 +214,7 @@ def record_on_robot(cfg, command: str | None = None):
 
     root = dataset_root(cfg)
     opts: RobotLoopOptions = cfg.robot_loop
-    if root.exists() and not cfg.resume:
-        raise RecordingError(f"--dataset.root={root} already exists; pass --resume=true to append episodes to it, "
-                             "or choose a new --dataset.root (nothing was changed)")
+    check_root(root, cfg.resume)  # fails fast; the recorder checks again under the root's lock
     if cfg.teleop is None:
         raise RecordingError("--robot.type needs a teleoperator: --teleop.type=... (e.g. lhi_sim_oracle, "
                              "geomagic_touch, keyboard_ee)")
@@ -254,7 +252,8 @@ def record_on_robot(cfg, command: str | None = None):
                               resume=cfg.resume, streaming_encoding=cfg.dataset.streaming_encoding,
                               image_writer_threads=cfg.dataset.image_writer_threads, vcodec=cfg.dataset.vcodec,
                               robot_type=robot.name, fast_image_stats=cfg.dataset.fast_image_stats)
-        write_recording_meta(root, command or f"lerobot_lhi.recording.robot_record({cfg.mode!r} mode)", cfg)
+        with disk_errors(root, lambda: rec.num_episodes):
+            write_recording_meta(root, command or f"lerobot_lhi.recording.robot_record({cfg.mode!r} mode)", cfg)
         noise = RotationNoise(cfg.noise)
         first = rec.num_episodes
         i = 0

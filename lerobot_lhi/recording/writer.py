@@ -7,18 +7,27 @@ hard kill normally leaves an unreadable dataset. Here every episode is *committe
    its own data parquet, episode-metadata parquet and per-camera video file (nothing is appended in place);
 2. each parquet file is closed (footer written) the moment LeRobot has written the episode into it, before the
    video flush (``lerobot_compat.close_files_as_written``), so at every instant the files on disk are complete;
-3. a journal (``<root>/.lhi_pending.json``: the previous ``info.json``/``stats.json`` and the list of files) is
+3. ``meta/stats.json`` and then ``meta/info.json`` are replaced by atomic renames
+   (``lerobot_compat.atomic_metadata``); the rename of the ``info.json`` that counts the episode is its commit;
+4. a journal (``<root>/.lhi_pending.json``: the previous ``info.json``/``stats.json`` and the list of files) is
    written before the save and removed after the commit.
 
 After a kill -9 at any point, plain ``LeRobotDataset(repo_id, root=root)`` loads the committed episodes (a
 half-saved episode's complete files may linger, uncounted by ``info.json``); :func:`repair`, run by
-``lerobot-lhi record --resume=true`` before it appends, rolls such a save back (restores info/stats, deletes the
-files it created) and removes the in-progress episode's temporary frames.
+``lerobot-lhi record --resume=true`` before it reads anything, rolls such a save back (restores info/stats,
+deletes the files it created) or, when ``info.json`` already counts the episode, keeps it; and it removes the
+in-progress episode's temporary frames.
+
+A recorder holds an exclusive ``flock`` on its root folder for its whole life (the kernel drops it when the process
+ends, kill -9 included), so a second recorder on the same root stops with :class:`RootBusy` before touching it.
+A write that fails (full disk, read-only folder) rolls the episode in progress back and raises :class:`DiskError`.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
+import fcntl
 import json
 import logging
 import os
@@ -61,6 +70,65 @@ class RecordingError(UserError):
     """A bad recording request (existing root, schema mismatch, ...). Raised before anything is written."""
 
 
+class RootBusy(RecordingError):
+    """Another process records into (or resumes) this dataset root."""
+
+
+class DiskError(RecordingError):
+    """A dataset file could not be written (full disk, read-only folder, ...); the finished episodes are kept."""
+
+    @classmethod
+    def of(cls, e: OSError, root: Path, episodes: int) -> DiskError:
+        where = e.filename or root
+        cause = f"{errno.errorcode.get(e.errno, e.errno)}: {os.strerror(e.errno)}" if e.errno else str(e)
+        return cls(f"cannot write {where} ({cause})",
+                   fix=f"free space or make {root} writable, then run again with --resume=true: the dataset keeps "
+                       f"its {episodes} finished episodes as they were, the one in progress was dropped")
+
+
+@contextlib.contextmanager
+def disk_errors(root: Path, episodes):
+    """An ``OSError`` of the block as a :class:`DiskError` (``episodes()``: how many the dataset keeps)."""
+    try:
+        yield
+    except OSError as e:
+        raise DiskError.of(e, root, episodes()) from e
+
+
+@contextlib.contextmanager
+def _creation_mutex(root: Path):
+    """Held (blocking, briefly) on the parent folder while a root is created or locked, so that no recorder finds a
+    root between LeRobot's ``mkdir`` and its creator's lock."""
+    root.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(root.parent, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)
+
+
+class RootLock:
+    """An exclusive ``flock`` on the dataset folder itself (no lock file to go stale: the kernel releases it when
+    the holder exits, kill -9 included)."""
+
+    def __init__(self, root: Path):
+        self.root = root
+        self.fd: int | None = os.open(root, os.O_RDONLY | os.O_DIRECTORY)
+        try:
+            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self.release()
+            raise RootBusy(f"--dataset.root={root} is in use by another recording (it holds the folder's lock)",
+                           fix="wait for it to end, or record into another --dataset.root (nothing was changed)"
+                           ) from None
+
+    def release(self) -> None:
+        if self.fd is not None:
+            os.close(self.fd)
+            self.fd = None
+
+
 def video_size_problem(size: int, vcodec: str | None) -> str | None:
     """What frame sizes ``vcodec`` (None: LeRobot's libsvtav1) encodes, if ``size`` x ``size`` is not one of them.
 
@@ -80,6 +148,30 @@ def video_size_problem(size: int, vcodec: str | None) -> str | None:
 
 # what LeRobotDataset.create and our recorder write before the first episode is committed
 _CREATION_FILES = {"meta/info.json", "meta/stats.json", "meta/tasks.parquet", "meta/lhi_recording.json", JOURNAL}
+
+
+def check_root(root: Path, resume: bool) -> bool:
+    """Refuse a --dataset.root that cannot be used; returns whether to append to it (False: create it). Reads only.
+
+    A folder left by a recording killed before it saved its first episode (see :func:`unfinished_creation`) is
+    named as such; ``--resume`` starts it over (the recorder does, under the root's lock).
+    """
+    if root.exists() and not root.is_dir():
+        raise RecordingError(f"--dataset.root={root} is a file", fix="choose a folder path (it is created)")
+    if not root.exists():
+        if resume:
+            raise RecordingError(f"--resume: {root} does not exist; nothing to resume (drop --resume to create it)")
+        return False
+    if resume:
+        return True
+    broken = unfinished_creation(root)
+    if broken:
+        raise RecordingError(
+            f"--dataset.root={root} holds no recorded episode ({broken}): left by a recording killed before it "
+            "saved one, it does not load", fix=f"pass --resume=true to start it over, or remove it "
+            f"(rm -r {root}) and run again")
+    raise RecordingError(f"--dataset.root={root} already exists; pass --resume=true to append episodes to it, "
+                         "or choose a new --dataset.root (nothing was changed)")
 
 
 def unfinished_creation(root: str | Path) -> str | None:
@@ -134,6 +226,25 @@ def _atomic_write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+def _restore(path: Path, text: str | None) -> None:
+    """``path`` back to ``text`` (None: absent); untouched when it already is (no space needed on a full disk)."""
+    if text is None:
+        path.unlink(missing_ok=True)
+        return
+    with contextlib.suppress(OSError, UnicodeDecodeError):
+        if path.read_text() == text:
+            return
+    _atomic_write(path, text)
+
+
+def _counts(info: Path, episodes: int) -> bool:
+    """Whether ``info`` is a complete info.json counting at least ``episodes`` episodes."""
+    try:
+        return int(json.loads(info.read_text())["total_episodes"]) >= episodes
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+
+
 def repair(root: str | Path) -> dict:
     """Bring a dataset left by a killed recording back to its last committed episode. Idempotent.
 
@@ -148,7 +259,9 @@ def repair(root: str | Path) -> dict:
             j = json.loads(journal.read_text())
         except json.JSONDecodeError:  # killed while writing the journal itself: nothing was saved yet
             j = None
-        if j is not None:
+        if j is not None and _counts(root / "meta/info.json", j["episode_index"] + 1):
+            logger.info("%s: the interrupted save of episode %d had committed; kept", root, j["episode_index"])
+        elif j is not None:
             keep = set(j["files"])
             for rel in _rel_files(root):
                 if rel in ("meta/info.json", "meta/stats.json"):
@@ -156,11 +269,8 @@ def repair(root: str | Path) -> dict:
                 if rel not in keep:
                     (root / rel).unlink()
                     removed.append(rel)
-            _atomic_write(root / "meta/info.json", j["info"])
-            if j["stats"] is None:
-                (root / "meta/stats.json").unlink(missing_ok=True)
-            else:
-                _atomic_write(root / "meta/stats.json", j["stats"])
+            _restore(root / "meta/info.json", j["info"])
+            _restore(root / "meta/stats.json", j["stats"])
             rolled_back = True
         journal.unlink()
     for p in list(root.glob("images")) + [p for p in root.glob("tmp*") if p.is_dir()]:
@@ -195,7 +305,12 @@ def check_resumable(root: Path, features: dict, fps: int) -> dict:
 
 
 class DatasetRecorder:
-    """Owns one LeRobotDataset in write mode. ``add_frame`` during an episode, ``save_episode`` commits it."""
+    """Owns one LeRobotDataset in write mode. ``add_frame`` during an episode, ``save_episode`` commits it.
+
+    Holds the root's lock from before it reads anything until :meth:`finalize`. With ``resume`` it first repairs
+    what a killed recording left (:func:`repair`), then starts over a folder that holds no episode
+    (:func:`unfinished_creation`), else checks the schema and appends.
+    """
 
     def __init__(
         self,
@@ -211,40 +326,30 @@ class DatasetRecorder:
         robot_type: str = "wire_insertion_sim",
         fast_image_stats: bool = False,
     ):
-        from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
         self.root = Path(root)
         self.repo_id = repo_id
         self.features = features
+        self.lock: RootLock | None = None
+        self.repair_report = None
         enc_kw = {"streaming_encoding": streaming_encoding, "image_writer_threads": image_writer_threads}
         if vcodec:
             from lerobot.configs.video import RGBEncoderConfig
 
             enc_kw["rgb_encoder"] = RGBEncoderConfig(vcodec=vcodec)
-        if resume:
-            if not self.root.exists():
-                raise RecordingError(f"--resume: {self.root} does not exist; nothing to resume (drop --resume to create it)")
-            info = check_resumable(self.root, features, fps)
-            self.use_videos = any(ft["dtype"] == "video" for ft in info["features"].values())
-            if self.use_videos != use_videos:
-                logger.warning("--resume: keeping the dataset's own storage (%s)", "video" if self.use_videos else "image")
-            self.repair_report = repair(self.root)
-            if not self.use_videos:
-                enc_kw.pop("rgb_encoder", None)
-            self.ds = LeRobotDataset.resume(repo_id, root=self.root, video_backend="pyav", **enc_kw)
-        else:
-            if self.root.exists():
-                raise RecordingError(
-                    f"--dataset.root={self.root} already exists; pass --resume=true to append episodes to it, "
-                    "or choose a new --dataset.root (nothing was changed)"
-                )
-            self.use_videos = use_videos
-            self.repair_report = None
-            self.ds = LeRobotDataset.create(
-                repo_id, fps=fps, features=features, root=self.root, robot_type=robot_type, use_videos=use_videos,
-                data_files_size_in_mb=_TINY_MB, video_files_size_in_mb=_TINY_MB, metadata_buffer_size=1,
-                video_backend="pyav", **enc_kw,
-            )
+        create = dict(fps=fps, features=features, robot_type=robot_type, use_videos=use_videos, enc_kw=enc_kw)
+        resume = check_root(self.root, resume)
+        try:
+            with disk_errors(self.root, lambda: 0):
+                if resume:
+                    self._open(resume_info=lambda: check_resumable(self.root, features, fps), create=create)
+                else:
+                    with _creation_mutex(self.root):
+                        check_root(self.root, False)  # again, now that no other recorder can create it
+                        self._create(**create)
+        except BaseException:
+            if self.lock is not None:
+                self.lock.release()
+            raise
         # one file per episode also when resuming a dataset recorded elsewhere with LeRobot's default file sizes
         # (otherwise the next episode would reopen, i.e. overwrite, the file the previous one was committed to)
         self.ds.meta.info.data_files_size_in_mb = _TINY_MB
@@ -252,9 +357,45 @@ class DatasetRecorder:
         lerobot_compat.close_files_as_written(self.ds)
         lerobot_compat.fast_png(self.ds)
         self._finalized = False
+        self._broken = False  # a failed write left LeRobot's writer half-way: finalize() must not flush it
         self._patches = contextlib.ExitStack()  # held for the recorder's life, released by finalize()
         if fast_image_stats:
             self._patches.enter_context(lerobot_compat.fast_image_stats())
+
+    def _create(self, fps, features, robot_type, use_videos, enc_kw) -> None:
+        """Under the creation mutex: LeRobot creates the root, then it is locked."""
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+        self.use_videos = use_videos
+        self.ds = LeRobotDataset.create(
+            self.repo_id, fps=fps, features=features, root=self.root, robot_type=robot_type, use_videos=use_videos,
+            data_files_size_in_mb=_TINY_MB, video_files_size_in_mb=_TINY_MB, metadata_buffer_size=1,
+            video_backend="pyav", **enc_kw,
+        )
+        self.lock = RootLock(self.root)
+
+    def _open(self, resume_info, create: dict) -> None:
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+        with _creation_mutex(self.root):
+            self.lock = RootLock(self.root)
+        self.repair_report = repair(self.root)  # before reading info.json: the journal may hold its last version
+        broken = unfinished_creation(self.root)
+        if broken:
+            logger.warning("--resume: %s holds no recorded episode (%s): starting it over", self.root, broken)
+            with _creation_mutex(self.root):
+                shutil.rmtree(self.root)
+                self.lock.release()
+                self._create(**create)
+            return
+        info = resume_info()
+        self.use_videos = any(ft["dtype"] == "video" for ft in info["features"].values())
+        if self.use_videos != create["use_videos"]:
+            logger.warning("--resume: keeping the dataset's own storage (%s)", "video" if self.use_videos else "image")
+        enc_kw = dict(create["enc_kw"])
+        if not self.use_videos:
+            enc_kw.pop("rgb_encoder", None)
+        self.ds = LeRobotDataset.resume(self.repo_id, root=self.root, video_backend="pyav", **enc_kw)
 
     @property
     def num_episodes(self) -> int:
@@ -265,27 +406,42 @@ class DatasetRecorder:
         return self.ds.meta.total_frames
 
     def add_frame(self, frame: dict) -> None:
-        self.ds.add_frame({**frame, "task": TASK})
+        try:
+            with disk_errors(self.root, lambda: self.num_episodes):  # image storage writes each frame's PNGs here
+                self.ds.add_frame({**frame, "task": TASK})
+        except DiskError:
+            self._broken = True
+            raise
 
     def set_episode_column(self, key: str, values) -> None:
         """Overwrite a per-frame column of the episode in progress (labels known only at its end)."""
         lerobot_compat.set_episode_column(self.ds, key, values)
 
     def save_episode(self) -> None:
-        """Commit the episode in progress (see the module docstring)."""
+        """Commit the episode in progress (see the module docstring). A failed write rolls it back (the dataset
+        stays as LeRobot loads it, with the episodes before) and raises :class:`DiskError`."""
         meta_dir = self.root / "meta"
         stats = meta_dir / "stats.json"
+        committed = self.num_episodes
         with _signals_held():
             journal = {
-                "episode_index": self.num_episodes,
+                "episode_index": committed,
                 "info": (meta_dir / "info.json").read_text(),
                 "stats": stats.read_text() if stats.exists() else None,
                 "files": _rel_files(self.root),
             }
-            _atomic_write(self.root / JOURNAL, json.dumps(journal))
-            with lerobot_compat.batched_embed_images():
-                self.ds.save_episode()  # each parquet is closed (footer written) as soon as LeRobot has written it
-            (self.root / JOURNAL).unlink()
+            try:
+                with disk_errors(self.root, lambda: committed):
+                    _atomic_write(self.root / JOURNAL, json.dumps(journal))
+                    with lerobot_compat.batched_embed_images(), lerobot_compat.atomic_metadata(committed):
+                        self.ds.save_episode()  # each parquet is closed (footer written) as soon as it is written
+                    (self.root / JOURNAL).unlink()
+            except DiskError:
+                self._broken = True
+                lerobot_compat.abandon_writer(self.ds)  # closes the cut file: deleting it then frees its space
+                with contextlib.suppress(OSError):
+                    repair(self.root)
+                raise
 
     def discard_episode(self) -> None:
         if self.ds.has_pending_frames():
@@ -295,12 +451,17 @@ class DatasetRecorder:
         if self._finalized:
             return
         try:
-            self.discard_episode()
-            self.ds.finalize()
+            if self._broken:  # LeRobot's writer would flush the failed episode: release its resources only
+                lerobot_compat.abandon_writer(self.ds)
+            else:
+                self.discard_episode()
+                self.ds.finalize()
         finally:
             self._finalized = True
             self._patches.close()
-        if not (self.root / JOURNAL).exists():  # leave the in-progress episode's temp folders to repair() otherwise
-            for p in [self.root / "images", *self.root.glob("tmp*")]:
-                if p.is_dir():
-                    shutil.rmtree(p, ignore_errors=True)
+            if not (self.root / JOURNAL).exists():  # leave the in-progress episode's temp folders to repair()
+                for p in [self.root / "images", *self.root.glob("tmp*")]:
+                    if p.is_dir():
+                        shutil.rmtree(p, ignore_errors=True)
+            if self.lock is not None:
+                self.lock.release()
