@@ -165,3 +165,34 @@ def test_record_train_then_lerobot_rollout_with_our_policy(tmp_path):
     log = r.stdout + r.stderr
     assert r.returncode == 0, log[-3000:]
     assert "Robot connected: lhi_sim_wire" in log and "Rollout finished" in log
+
+
+def _lerobot(command: str, *flags, tmp_path) -> str:
+    env = dict(os.environ, HF_LEROBOT_HOME=str(tmp_path / "hfl"), HF_HUB_OFFLINE="1")
+    r = subprocess.run([str(BIN / command), *flags], capture_output=True, text=True, cwd=REPO, env=env, timeout=600)
+    log = r.stdout + r.stderr
+    assert r.returncode == 0, log[-3000:]  # (LeRobot logs torchcodec's load failure as a traceback: not ours)
+    return log
+
+
+def test_lerobots_own_record_teleoperate_and_replay_on_the_sim_robot(tmp_path):
+    """`lerobot-record`, `lerobot-teleoperate`, `lerobot-replay` (the installed commands) with our robot and
+    teleoperator types: LeRobot reads ``robot.cameras`` and connects the teleoperator before the robot."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    robot = ["--robot.type=lhi_sim_wire", "--robot.env.image_size=32", "--robot.env.reference_images=false"]
+    teleop = ["--teleop.type=lhi_sim_oracle", "--teleop.watch=false"]
+    root = tmp_path / "rec"
+    _lerobot("lerobot-record", *robot, "--robot.env.episode_length=10", *teleop, "--dataset.repo_id=local/x",
+             f"--dataset.root={root}", "--dataset.num_episodes=2", "--dataset.single_task=insert the wire",
+             "--dataset.episode_time_s=1", "--dataset.reset_time_s=0", "--dataset.fps=20", "--dataset.video=false",
+             "--dataset.push_to_hub=false", "--display_data=false", "--play_sounds=false", tmp_path=tmp_path)
+    ds = LeRobotDataset("local/x", root=root)
+    assert ds.meta.total_episodes == 2 and len(ds) > 0
+    assert {"observation.images.left", "observation.images.right", "action"} <= set(ds.meta.features)
+    assert np.abs(np.asarray(ds.hf_dataset.with_format("numpy")["action"])).max() > 0  # the oracle drove
+    log = _lerobot("lerobot-teleoperate", *robot, *teleop, "--fps=20", "--teleop_time_s=1", "--display_data=false",
+                   tmp_path=tmp_path)
+    assert "lhi_sim_wire robots are connected" not in log
+    _lerobot("lerobot-replay", *robot, "--dataset.repo_id=local/x", f"--dataset.root={root}",
+             "--dataset.episode=0", "--dataset.fps=20", "--play_sounds=false", tmp_path=tmp_path)

@@ -68,6 +68,11 @@ class LHISimWire(NoCalibration, Robot):
         return CAMERAS + (REF_CAMERAS if self.config.env.reference_images else ())
 
     @property
+    def cameras(self) -> dict:
+        """The rendered cameras by name (LeRobot's commands size their image writers by ``len(robot.cameras)``)."""
+        return dict.fromkeys(self.cameras_names)
+
+    @property
     def observation_features(self) -> dict:
         img = (self.config.env.image_size, self.config.env.image_size, 3)
         return {**cartesian_state_features(), **{c: img for c in self.cameras_names}}

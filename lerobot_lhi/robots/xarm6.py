@@ -80,6 +80,12 @@ class LHIXArm6(NoCalibration, Robot):
         self.tripped: dict[str, int] = {"speed": 0, "workspace": 0}  # commands limited since connect
 
     @property
+    def cameras(self) -> dict:
+        """The eyes by name, both read from the one ZED (LeRobot's commands size their image writers by
+        ``len(robot.cameras)``)."""
+        return dict.fromkeys(CAMERAS, self.stereo) if self.stereo is not None else {}
+
+    @property
     def observation_features(self) -> dict:
         feats = cartesian_state_features()
         if self.stereo is not None:

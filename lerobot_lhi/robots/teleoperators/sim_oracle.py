@@ -25,6 +25,7 @@ class LHISimOracle(NoCalibration, Teleoperator):
         self.config = config
         self.oracle = OracleOperator(watch=config.watch, human_like=config.human_like)
         self.robot = None
+        self._connected = False
         self._episode = None
 
     @property
@@ -37,12 +38,22 @@ class LHISimOracle(NoCalibration, Teleoperator):
 
     @property
     def is_connected(self) -> bool:
-        return self.robot is not None
+        return self._connected
 
     def connect(self, calibrate: bool = True) -> None:
+        """Connects lazily: the robot it watches is looked up at the first action, since LeRobot's commands connect
+        the teleoperator before the robot (lerobot-teleoperate, lerobot-record)."""
+        self._connected = True
+
+    def _watched(self):
         from lerobot_lhi.robots.sim_wire import connected_sim_robot
 
-        self.robot = connected_sim_robot(self.config.robot_id)
+        if not self._connected:
+            raise RuntimeError(f"{self} is not connected")
+        if self.robot is None or not self.robot.is_connected:
+            self.robot = connected_sim_robot(self.config.robot_id)
+            self._episode = None
+        return self.robot
 
     def _follow_episode(self) -> None:
         if self.robot.episode != self._episode:  # a new scene: the oracle starts over with its seed
@@ -50,8 +61,7 @@ class LHISimOracle(NoCalibration, Teleoperator):
             self.oracle.reset(self.robot.seed)
 
     def get_action(self) -> dict:
-        if self.robot is None:
-            raise RuntimeError(f"{self} is not connected")
+        self._watched()
         self._follow_episode()
         cmd = self.oracle.act(None, self.robot.scene_state())
         return dict(zip(VEL_KEYS, (float(x) for x in cmd.velocity)))
@@ -66,3 +76,4 @@ class LHISimOracle(NoCalibration, Teleoperator):
 
     def disconnect(self) -> None:
         self.robot = None
+        self._connected = False
