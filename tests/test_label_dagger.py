@@ -199,3 +199,41 @@ def test_image_storage_labels_match_the_recorders(tmp_path):
     for key in (F.INTERVENTION_LABEL, F.RECOVERY_STEPS):
         np.testing.assert_array_equal(_col(a, key), _col(b, key), err_msg=key)
     np.testing.assert_array_equal(b[5]["observation.images.left"], a[5]["observation.images.left"])
+
+
+KILLED_LABEL = """
+import os, signal, sys
+from lerobot_lhi.recording import relabel
+def killed(*args):  # a kill once LeRobot has written the whole hidden copy
+    os.kill(os.getpid(), signal.SIGTERM)
+relabel._write_stats = killed
+relabel.main(sys.argv[1:])
+"""
+
+
+def test_label_cli_quiet_one_line_errors_and_no_copy_after_a_kill(tmp_path):
+    from policy_fixtures import make_dataset
+
+    labels = (F.INTERVENTION_LABEL, F.RECOVERY_STEPS, F.POLICY_ACTION, F.EXECUTED_ACTION, F.NOISE_ANGLES)
+    src = make_dataset(tmp_path / "src", n_episodes=2, ep_len=5, image_size=32, lhi=True, use_videos=True,
+                       drop=labels).root
+    env = dict(os.environ, HF_HUB_OFFLINE="1")
+    cli = [sys.executable, "-m", "lerobot_lhi.cli", "label"]
+    before = _tree_hash(src)
+    r = subprocess.run([sys.executable, "-c", KILLED_LABEL, f"--root={src}"], capture_output=True, text=True,
+                       env=env, timeout=300)
+    assert r.returncode != 0 and _tree_hash(src) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["src"], "a hidden copy was left"
+    r = subprocess.run([*cli, f"--root={src}", f"--output_root={tmp_path / 'out'}"], capture_output=True, text=True,
+                       env=env, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert r.stdout.strip().startswith("labelled ") and len((r.stdout + r.stderr).strip().splitlines()) == 1, \
+        r.stdout + r.stderr  # the summary alone: no torchcodec tracebacks, no progress bars
+    assert subprocess.run([*cli, "--help"], capture_output=True, text=True, env=env).stdout.startswith(
+        "usage: lerobot-lhi label")
+    for broken in ("", '{"codebase_version": "v3.0", "feat'):
+        (src / "meta" / "info.json").write_text(broken)
+        r = subprocess.run([*cli, f"--root={src}", f"--output_root={tmp_path / 'o2'}"], capture_output=True,
+                           text=True, env=env, timeout=300)
+        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-3000:]
+        assert r.stderr.strip().splitlines() == [r.stderr.strip()] and "meta/info.json" in r.stderr

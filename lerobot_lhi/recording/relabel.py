@@ -22,15 +22,17 @@ label columns of our schema (``recording/features.py``), per frame:
 With LeRobot's corrections-only DAgger (its default) every frame is a correction: each episode is one
 intervention segment. Per-episode and dataset statistics of the new columns are written as LeRobot's recorder
 writes them. The result is built beside the target by LeRobot's own ``dataset_tools.add_features``, checked by
-loading it, and only then moved into place: on any failure the source is untouched and nothing is left behind.
+loading it, and only then moved into place: on any failure, Ctrl-C or kill the source is untouched and nothing is
+left behind (a kill -9 leaves the hidden copy, which the next run removes). It holds the source's lock meanwhile,
+so it never labels a dataset a recorder is writing.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import shutil
+import signal
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,15 +40,18 @@ from pathlib import Path
 import draccus
 import numpy as np
 
+from lerobot_lhi.errors import UserError, read_json, run_main
+from lerobot_lhi.interrupts import raise_on_sigterm
 from lerobot_lhi.recording import features as F
 from lerobot_lhi.recording.labels import intervention_segments, recovery_steps_per_episode
+from lerobot_lhi.recording.writer import RootLock
 
 logger = logging.getLogger(__name__)
 
 _META_OWN = {"info.json", "stats.json", "tasks.parquet", "episodes"}  # written by add_features itself
 
 
-class LabelError(RuntimeError):
+class LabelError(UserError):
     """A dataset that cannot be labelled (not DAgger data, already labelled, ...). Nothing was changed."""
 
 
@@ -79,7 +84,10 @@ def _check_source(root: Path) -> dict:
     info_path = root / "meta" / "info.json"
     if not info_path.exists():
         raise LabelError(f"--root={root} is not a LeRobot dataset (no meta/info.json)")
-    feats = json.loads(info_path.read_text())["features"]
+    info = read_json(info_path, f"--root={root}: meta/info.json", fix="restore it from a copy (nothing was changed)")
+    feats = info.get("features") if isinstance(info, dict) else None
+    if not isinstance(feats, dict):
+        raise LabelError(f"--root={root}: meta/info.json is not a LeRobot info file (no 'features')")
     if F.INTERVENTION not in feats:
         raise LabelError(f"--root={root} has no '{F.INTERVENTION}' column: record it with "
                          "lerobot-rollout --strategy.type=dagger (LeRobot's DAgger writes it)")
@@ -159,7 +167,7 @@ def _build(src: Path, tmp: Path, repo_id: str) -> LabelSummary:
     df = _frame_table(src)
     ep = df["episode_index"].to_numpy()
     cols = label_columns(df[F.INTERVENTION].to_numpy(), ep, np.stack(df[F.ACTION].to_numpy()), feats)
-    source = LeRobotDataset(repo_id, root=src)
+    source = LeRobotDataset(repo_id, root=src, video_backend="pyav")
     if source.meta.total_frames != len(df):
         raise LabelError(f"--root={src}: info.json counts {source.meta.total_frames} frames, the data files hold {len(df)}")
     add_features(source, {k: (v, ft) for k, (v, ft) in cols.items()}, output_dir=tmp, repo_id=repo_id)
@@ -167,7 +175,7 @@ def _build(src: Path, tmp: Path, repo_id: str) -> LabelSummary:
     for p in (src / "meta").iterdir():  # our recording metadata, a card, ...: everything add_features does not write
         if p.name not in _META_OWN and not (tmp / "meta" / p.name).exists():
             (shutil.copytree if p.is_dir() else shutil.copy2)(p, tmp / "meta" / p.name)
-    out = LeRobotDataset(repo_id, root=tmp)  # the check: it loads, frame for frame, with the labels
+    out = LeRobotDataset(repo_id, root=tmp, video_backend="pyav")  # the check: it loads, frame for frame, with the labels
     if out.meta.total_frames != len(df) or out.meta.total_episodes != source.meta.total_episodes:
         raise LabelError(f"labelled copy has {out.meta.total_episodes} episodes / {out.meta.total_frames} frames, "
                          f"the source {source.meta.total_episodes} / {len(df)}")
@@ -197,11 +205,17 @@ def label(cfg: LabelConfig) -> LabelSummary:
     tmp = target.parent / f".{target.name}.lhi_label_tmp"
     shutil.rmtree(tmp, ignore_errors=True)  # left by a killed earlier run of ours
     target.parent.mkdir(parents=True, exist_ok=True)
+    lock = RootLock(src)
+    prev_term = raise_on_sigterm()  # a kill removes the copy like Ctrl-C does
     try:
         summary = _build(src, tmp, repo_id)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
+        lock.release()
         raise
+    finally:
+        if prev_term is not None:
+            signal.signal(signal.SIGTERM, prev_term)
     if target == src:  # swap: both renames are atomic; the source comes back if the second fails
         old = src.parent / f".{src.name}.lhi_label_old"
         shutil.rmtree(old, ignore_errors=True)
@@ -215,23 +229,26 @@ def label(cfg: LabelConfig) -> LabelSummary:
         shutil.rmtree(old, ignore_errors=True)
     else:
         os.rename(tmp, target)
+    lock.release()
     summary.root = str(target)
     return summary
 
 
 def main(argv: list[str] | None = None) -> LabelSummary:
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    """``lerobot-lhi label``: prints its summary line; LeRobot's own progress logs only as warnings."""
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    # add_features opens its output without a video backend: LeRobot then probes torchcodec (which does not load
+    # here) and logs each failed attempt's traceback; every dataset this command reads is opened with pyav
+    logging.getLogger("lerobot.utils.import_utils").setLevel(logging.ERROR)
+    os.environ.setdefault("TQDM_DISABLE", "1")  # add_features' per-file progress bars
     import datasets
 
     datasets.disable_progress_bars()
-    cfg = draccus.parse(LabelConfig, args=sys.argv[1:] if argv is None else list(argv))
-    try:
-        summary = label(cfg)
-    except LabelError as e:
-        sys.exit(f"lerobot-lhi label: error: {e}")
+    cfg = draccus.parse(LabelConfig, args=sys.argv[1:] if argv is None else list(argv), prog="lerobot-lhi label")
+    summary = label(cfg)
     print(summary.text())
     return summary
 
 
 if __name__ == "__main__":
-    main()
+    run_main("lerobot-lhi label", main, sys.argv[1:])
