@@ -170,3 +170,13 @@ def test_fast_image_stats_match_lerobots(tmp_path):
     for cam in ("observation.images.left", "observation.images.right"):
         for k, tol in (("mean", 0.01), ("std", 0.01), ("q50", 0.03), ("q01", 0.12), ("q99", 0.12)):
             np.testing.assert_allclose(stats[True][cam][k], stats[False][cam][k], atol=tol, err_msg=f"{cam} {k}")
+
+
+def test_summary_names_failures_by_their_value():
+    from lerobot_lhi.contract import Failure
+    from lerobot_lhi.recording.manual import EpisodeResult
+    from lerobot_lhi.recording.record import Summary
+
+    s = Summary(mode="manual", root="x")
+    s.add(EpisodeResult(seed=0, frames=3, failure=Failure.TIMEOUT))
+    assert s.failures == {"timeout": 1} and "failures {'timeout': 1}" in s.text()

@@ -3,6 +3,7 @@ nothing on disk changed (no dataset folder created, nothing pre-existing touched
 
 import hashlib
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -71,6 +72,9 @@ CASES = [
     ("record --mode=foo", "--mode: got 'foo'"),
     ("record --lhi_trigger=never", "--lhi_trigger: got 'never'"),
     ("record --env.max_episode_steps=0", "--env.max_episode_steps: got 0"),
+    ("record --noise.amplitude_min_deg=30 --noise.amplitude_max_deg=5",
+     "--noise.amplitude_min_deg=30.0 is above --noise.amplitude_max_deg=5.0"),
+    ("record --noise.length_min=0", "--noise.length_min: got 0"),
     ("record --env.kwargs={{\"bogus\":1}}", "--env.kwargs: got ['bogus']"),
     ("record --env.kwargs={{\"render_size\":\"big\"}}", "--env.kwargs render_size: got 'big'"),
     ("record --dataset.vcodec=xyz", "--dataset.vcodec: got 'xyz'"),
@@ -102,7 +106,22 @@ CASES = [
     ("reproduce --preset=foo", "--preset: got 'foo'; expected one of micro, quick, standard, full, long, paper"),
     ("reproduce --seed=-1", "--seed: got -1"),
     ("reproduce --device=gpu", "--device: got 'gpu'"),
+    ("reproduce --preset=micro --only=nosuchstep --output_dir={out}/rep", "--only: got 'nosuchstep'"),  # no folder left
 ]
+
+
+@pytest.mark.parametrize("kwargs,message", [({"image_size": 0}, "image_size: got 0"),
+                                            ({"image_size": 200}, "image_size: got 200; expected an integer in [1, 128]"),
+                                            ({"condition": "garage"}, "condition: got 'garage'")])
+def test_the_env_and_its_lerobot_config_name_a_bad_size_or_condition(kwargs, message):
+    """The gym env (and lerobot-eval's --env.*, parsed into WireInsertionEnvConfig) refuse before MuJoCo renders."""
+    from lerobot_lhi.env.gym_env import WireInsertionEnv
+    from lerobot_lhi.env.lerobot_env import WireInsertionEnvConfig
+
+    with pytest.raises(UserError, match=re.escape(message)):
+        WireInsertionEnv(**kwargs)
+    with pytest.raises(UserError, match=re.escape("--env." + message)):
+        WireInsertionEnvConfig(**kwargs)
 
 
 @pytest.mark.parametrize("line,message", CASES, ids=[c[0].split(" --")[0] + ": " + c[1][:40] for c in CASES])

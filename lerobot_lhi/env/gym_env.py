@@ -42,7 +42,7 @@ import numpy as np
 from gymnasium import spaces
 
 from lerobot_lhi.contract import CAMERAS, CONTROL_HZ, MAX_EPISODE_STEPS, REF_CAMERAS, TASK, V_MAX_MM_S, Failure
-from lerobot_lhi.errors import UserError
+from lerobot_lhi.errors import UserError, in_range, one_of
 from lerobot_lhi.scene.cameras import SensorModel, StereoCamera
 from lerobot_lhi.scene.world import (
     CONDITION_CHOICES, CONDITIONS, GRASP_OFFSET_MM, LIGHTING_CHOICES, PLACEMENT_MM, THETA_RANGE_DEG,
@@ -82,11 +82,12 @@ class WireInsertionEnv(gym.Env):
         ``outcome_log``: append one JSON line per finished episode (seed, success, failure, pull-backs, steps) to this
         file — how evaluations get the failure breakdown that lerobot-eval's own ``eval_info.json`` does not keep.
         """
-        if condition not in CONDITION_CHOICES:
-            raise ValueError(f"condition={condition!r}: expected one of {CONDITION_CHOICES}")
+        one_of("condition", condition, CONDITION_CHOICES)
         lighting = CONDITIONS[condition].lighting if lighting is None else lighting
-        if lighting not in LIGHTING_CHOICES:
-            raise ValueError(f"lighting={lighting!r}: expected one of {LIGHTING_CHOICES}")
+        one_of("lighting", lighting, LIGHTING_CHOICES)
+        in_range("render_size", render_size, 1, integer=True)
+        in_range("image_size", image_size, 1, render_size, integer=True,
+                 fix="images are area-downsampled from render_size" if image_size > render_size else None)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r}: only 'rgb_array' is supported")
         self.image_size, self.render_size = image_size, render_size

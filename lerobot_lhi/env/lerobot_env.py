@@ -12,6 +12,7 @@ from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
+from lerobot_lhi.errors import in_range, one_of
 from lerobot_lhi.contract import CAMERAS, CONTROL_HZ, GYM_PACKAGE, GYM_TASK, MAX_EPISODE_STEPS, REF_CAMERAS
 
 
@@ -39,6 +40,17 @@ class WireInsertionEnvConfig(EnvConfig):
     features_map: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self):
+        from lerobot_lhi.scene.world import CONDITION_CHOICES, LIGHTING_CHOICES
+
+        # checked here, where lerobot-eval parses its flags, not at the env's construction inside its vector env
+        one_of("--env.condition", self.condition, CONDITION_CHOICES)
+        if self.lighting:
+            one_of("--env.lighting", self.lighting, LIGHTING_CHOICES)
+        in_range("--env.render_size", self.render_size, 1, integer=True)
+        in_range("--env.image_size", self.image_size, 1, self.render_size, integer=True,
+                 fix=f"images are area-downsampled from --env.render_size={self.render_size}"
+                 if isinstance(self.image_size, int) and self.image_size > self.render_size else None)
+        in_range("--env.episode_length", self.episode_length, 1, integer=True)
         cams = CAMERAS + (REF_CAMERAS if self.reference_images else ())
         img = PolicyFeature(type=FeatureType.VISUAL, shape=(self.image_size, self.image_size, 3))
         self.features = {

@@ -14,6 +14,7 @@ at once, the earlier in the plan first. Every finished step leaves a marker unde
 the command skips it. Ctrl-C or SIGTERM stops the commands in progress too (none is left running) and exits 130.
 """
 
+import contextlib
 import json
 import logging
 import os
@@ -239,8 +240,11 @@ class Pipeline:
         self.cfg = cfg
         self.p = preset or PRESETS[cfg.preset]
         self.out = Path(cfg.output_dir).resolve()
-        for sub in ("data", "train", "eval", "logs", "done"):
-            (self.out / sub).mkdir(parents=True, exist_ok=True)
+        folders = [self.out / sub for sub in ("data", "train", "eval", "logs", "done")]
+        # what this run creates: removed again when it stops on a bad --only before running anything
+        self._created = [p for p in (*reversed(self.out.parents), self.out, *folders) if not p.exists()]
+        for folder in folders:
+            folder.mkdir(parents=True, exist_ok=True)
         self.bin = Path(sys.executable).parent
         # step -> the steps whose outputs it reads; a step not named here reads everything before it (the report)
         self.needs: dict[str, tuple[str, ...]] = {}
@@ -724,6 +728,9 @@ class Pipeline:
         if self.cfg.only:
             keys = [k.strip() for k in self.cfg.only.split(",") if k.strip()]
             if not any(k in n for n, _ in steps for k in keys):
+                for folder in reversed(self._created):
+                    with contextlib.suppress(OSError):  # only empty ones
+                        folder.rmdir()
                 raise UserError("--only", self.cfg.only, "part of a step's name (comma-separated)",
                                 f"--preset={self.cfg.preset} runs: " + ", ".join(n for n, _ in steps))
             names = {n for n, _ in steps}

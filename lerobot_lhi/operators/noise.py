@@ -41,6 +41,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lerobot_lhi.errors import UserError, in_range
+
 
 @dataclass
 class NoiseConfig:
@@ -64,19 +66,19 @@ class NoiseConfig:
     refractory: int = 6
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.episode_probability <= 1.0:
-            raise ValueError(f"noise.episode_probability must be in [0, 1], got {self.episode_probability}")
-        if not 0.0 <= self.p_occurrence <= 1.0:
-            raise ValueError(f"noise.p_occurrence must be in [0, 1], got {self.p_occurrence}")
-        if not 0.0 <= self.amplitude_min_deg <= self.amplitude_max_deg < 90.0:
-            raise ValueError(
-                "noise amplitudes must satisfy 0 <= amplitude_min_deg <= amplitude_max_deg < 90, got "
-                f"{self.amplitude_min_deg}, {self.amplitude_max_deg}"
-            )
-        if not 1 <= self.length_min <= self.length_max:
-            raise ValueError(f"noise lengths must satisfy 1 <= length_min <= length_max, got {self.length_min}, {self.length_max}")
-        if self.refractory < 0:
-            raise ValueError(f"noise.refractory must be >= 0, got {self.refractory}")
+        in_range("--noise.episode_probability", self.episode_probability, 0.0, 1.0)
+        in_range("--noise.p_occurrence", self.p_occurrence, 0.0, 1.0)
+        in_range("--noise.amplitude_min_deg", self.amplitude_min_deg, 0.0, 89.9)
+        in_range("--noise.amplitude_max_deg", self.amplitude_max_deg, 0.0, 89.9)
+        if self.amplitude_min_deg > self.amplitude_max_deg:
+            raise UserError(f"--noise.amplitude_min_deg={self.amplitude_min_deg} is above "
+                            f"--noise.amplitude_max_deg={self.amplitude_max_deg}", fix="swap them")
+        in_range("--noise.length_min", self.length_min, 1, integer=True)
+        in_range("--noise.length_max", self.length_max, 1, integer=True)
+        if self.length_min > self.length_max:
+            raise UserError(f"--noise.length_min={self.length_min} is above --noise.length_max={self.length_max}",
+                            fix="swap them")
+        in_range("--noise.refractory", self.refractory, 0, integer=True)
 
 
 class TriangularNoise:

@@ -298,7 +298,7 @@ class Summary:
         self.noisy_episodes += int(r.noisy)
         self.noise_events += r.noise_events
         if not r.success:
-            key = r.failure or "none"
+            key = getattr(r.failure, "value", r.failure) or "none"  # Failure.TIMEOUT -> "timeout"
             self.failures[key] = self.failures.get(key, 0) + 1
 
     def text(self) -> str:
