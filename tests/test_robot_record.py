@@ -196,3 +196,31 @@ def test_lerobots_own_record_teleoperate_and_replay_on_the_sim_robot(tmp_path):
     assert "lhi_sim_wire robots are connected" not in log
     _lerobot("lerobot-replay", *robot, "--dataset.repo_id=local/x", f"--dataset.root={root}",
              "--dataset.episode=0", "--dataset.fps=20", "--play_sounds=false", tmp_path=tmp_path)
+
+
+def test_sigterm_stops_the_robot_path_like_the_env_path(tmp_path):
+    """One session for both paths: a kill ends a robot recording as Ctrl-C does (exit 0, the finished episodes
+    finalised, the one in progress dropped), and a run that saved nothing leaves no folder behind."""
+    import signal
+    import time
+
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = tmp_path / "ds"
+    cmd = [sys.executable, "-m", "lerobot_lhi.cli", "record", "--mode=manual", "--robot.type=lhi_sim_wire",
+           "--robot.env.image_size=32", "--robot.env.reference_images=false", "--teleop.type=lhi_sim_oracle",
+           "--teleop.watch=false", "--episodes=200", "--progress=false", "--dataset.storage=image",
+           f"--dataset.root={root}"]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                            env=dict(os.environ, HF_HUB_OFFLINE="1"))
+    deadline = time.time() + 120
+    info = root / "meta" / "info.json"
+    while time.time() < deadline and not (info.exists() and '"total_episodes": 1' in info.read_text()):
+        assert proc.poll() is None, "recorder exited early"
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 0 and "[interrupted]" in out, out
+    ds = LeRobotDataset("local/x", root=root)
+    assert ds.meta.total_episodes >= 1 and len(ds) == ds.meta.total_frames
+    assert not (root / "images").exists()

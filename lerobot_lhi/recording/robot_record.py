@@ -27,11 +27,9 @@ operator's ``SUCCESS`` event on hardware.
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -40,7 +38,7 @@ from lerobot_lhi.operators.base import OperatorCommand
 from lerobot_lhi.recording import features as F
 from lerobot_lhi.recording.labels import intervention_segments, recovery_steps
 from lerobot_lhi.recording.manual import EpisodeResult, _track, derive_seed, make_frame
-from lerobot_lhi.recording.writer import RecordingError, check_root, disk_errors
+from lerobot_lhi.recording.writer import RecordingError, check_root
 from lerobot_lhi.robots.cartesian import POS_KEYS, VEL_KEYS
 
 logger = logging.getLogger(__name__)
@@ -202,19 +200,18 @@ def record_robot_episode(robot, operator: TeleopCommand, mode: str, noise, weak,
 
 def record_on_robot(cfg, command: str | None = None):
     """``lerobot-lhi record`` with ``--robot.type``: what :func:`lerobot_lhi.recording.record.record` does for the
-    env, on a LeRobot robot and teleoperator. Returns its ``Summary``."""
+    env, on a LeRobot robot and teleoperator (the same session: :func:`~lerobot_lhi.recording.session.run_session`).
+    Returns its ``Summary``."""
     import datasets
     from lerobot.robots import make_robot_from_config
     from lerobot.teleoperators import make_teleoperator_from_config
 
     from lerobot_lhi.operators.noise import RotationNoise
-    from lerobot_lhi.recording.hub import write_recording_meta
-    from lerobot_lhi.recording.record import Summary, dataset_root
-    from lerobot_lhi.recording.writer import DatasetRecorder
+    from lerobot_lhi.recording.session import dataset_root, run_session
 
     root = dataset_root(cfg)
     opts: RobotLoopOptions = cfg.robot_loop
-    check_root(root, cfg.resume)  # fails fast; the recorder checks again under the root's lock
+    resume = check_root(root, cfg.resume)  # fails fast; the recorder checks again under the root's lock
     if cfg.teleop is None:
         raise RecordingError("--robot.type needs a teleoperator: --teleop.type=... (e.g. lhi_sim_oracle, "
                              "geomagic_touch, keyboard_ee)")
@@ -237,24 +234,15 @@ def record_on_robot(cfg, command: str | None = None):
     datasets.disable_progress_bars()
     feats = F.dataset_features(shape[0], F.REF_CAMERAS[0] in cams, cfg.dataset.storage == "video")
     teleop = make_teleoperator_from_config(cfg.teleop)
-    robot.connect()
-    summary = Summary(mode=cfg.mode, root=str(root))
-    rec = None
-    t0, c0 = time.perf_counter(), time.process_time()
-    try:
+    noise = RotationNoise(cfg.noise)
+
+    def loop(rec, summary) -> None:
         teleop.connect()
         if opts.intervention_key is not None and opts.intervention_key not in teleop.action_features:
             raise RecordingError(f"--robot_loop.intervention_key={opts.intervention_key!r} is not in the "
                                  f"teleoperator's action {sorted(teleop.action_features)}")
         axes = cfg.teleop_axes or ("-y,x,z" if cfg.teleop.type == "keyboard_ee" else "x,y,z")
         operator = TeleopCommand(teleop, speed_mm_s=cfg.teleop_speed, axes=axes, intervention_key=opts.intervention_key)
-        rec = DatasetRecorder(cfg.dataset.repo_id, root, feats, int(round(fps)), use_videos=cfg.dataset.storage == "video",
-                              resume=cfg.resume, streaming_encoding=cfg.dataset.streaming_encoding,
-                              image_writer_threads=cfg.dataset.image_writer_threads, vcodec=cfg.dataset.vcodec,
-                              robot_type=robot.name, fast_image_stats=cfg.dataset.fast_image_stats)
-        with disk_errors(root, lambda: rec.num_episodes):
-            write_recording_meta(root, command or f"lerobot_lhi.recording.robot_record({cfg.mode!r} mode)", cfg)
-        noise = RotationNoise(cfg.noise)
         first = rec.num_episodes
         i = 0
         while summary.episodes < cfg.episodes:
@@ -263,26 +251,12 @@ def record_on_robot(cfg, command: str | None = None):
             i += 1
             if r is not None:
                 summary.add(r, episode_index=rec.num_episodes - 1)
-    except KeyboardInterrupt:
-        summary.interrupted = True
-        logger.warning("interrupted: the episode in progress is discarded, the finished ones are kept")
-    finally:
-        if rec is not None:
-            rec.finalize()
+
+    def close(summary) -> None:
         robot.disconnect()  # hardware robots stop their motion here
         if teleop.is_connected:
             teleop.disconnect()
-    summary.wall_s = time.perf_counter() - t0
-    summary.cpu_s = time.process_time() - c0
-    summary.frames_per_s = summary.frames / summary.wall_s if summary.wall_s > 0 else 0.0
-    if rec is not None:
-        summary.dataset_episodes, summary.dataset_frames = rec.num_episodes, rec.num_frames
-    if cfg.summary_path:
-        Path(cfg.summary_path).parent.mkdir(parents=True, exist_ok=True)
-        Path(cfg.summary_path).write_text(json.dumps(dataclasses.asdict(summary), indent=2))
-    if cfg.dataset.push_to_hub and not summary.interrupted:
-        from lerobot_lhi.recording.hub import push_dataset
 
-        push_dataset(root, cfg.dataset.repo_id, mode=cfg.mode, private=cfg.dataset.private, tags=cfg.dataset.tags,
-                     license=cfg.dataset.license, record_config=cfg)
-    return summary
+    robot.connect()
+    return run_session(cfg, root, resume, feats, int(round(fps)), robot.name,
+                       command or f"lerobot_lhi.recording.robot_record({cfg.mode!r} mode)", loop, close)
