@@ -205,7 +205,7 @@ def label(cfg: LabelConfig) -> LabelSummary:
     tmp = target.parent / f".{target.name}.lhi_label_tmp"
     shutil.rmtree(tmp, ignore_errors=True)  # left by a killed earlier run of ours
     target.parent.mkdir(parents=True, exist_ok=True)
-    lock = RootLock(src)
+    lock = RootLock(src, "--root")
     prev_term = raise_on_sigterm()  # a kill removes the copy like Ctrl-C does
     try:
         summary = _build(src, tmp, repo_id)

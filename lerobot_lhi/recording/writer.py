@@ -112,16 +112,15 @@ class RootLock:
     """An exclusive ``flock`` on the dataset folder itself (no lock file to go stale: the kernel releases it when
     the holder exits, kill -9 included)."""
 
-    def __init__(self, root: Path):
+    def __init__(self, root: Path, what: str = "--dataset.root"):
         self.root = root
         self.fd: int | None = os.open(root, os.O_RDONLY | os.O_DIRECTORY)
         try:
             fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             self.release()
-            raise RootBusy(f"--dataset.root={root} is in use by another recording (it holds the folder's lock)",
-                           fix="wait for it to end, or record into another --dataset.root (nothing was changed)"
-                           ) from None
+            raise RootBusy(f"{what}={root} is in use by another recording (it holds the folder's lock)",
+                           fix=f"wait for it to end, or use another {what} (nothing was changed)") from None
 
     def release(self) -> None:
         if self.fd is not None:
