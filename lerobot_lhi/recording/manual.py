@@ -65,7 +65,8 @@ def _clip(env, v: np.ndarray) -> np.ndarray:
     return np.clip(v, space.low, space.high).astype(np.float32)
 
 
-def _track(result: EpisodeResult, info: dict) -> None:
+def track_patterns(result: EpisodeResult, info: dict) -> None:
+    """Note in ``result`` the failure patterns a step's ``info`` reports (the env's, or the sim robot's)."""
     result.outside_hole |= bool(info.get("outside_hole", False) or info.get("ever_outside_hole", False))
     result.wire_bent |= bool(info.get("wire_bent", False) or info.get("ever_wire_bent", False))
 
@@ -90,7 +91,7 @@ def record_episode(env, operator, recorder, seed: int, command, camera_names: tu
         v, policy_action, angles, c = step.extra
         info = step.info
         success = bool(info.get("is_success", False)) and step.done
-        _track(result, info)
+        track_patterns(result, info)
         if recorder is not None:
             recorder.add_frame(make_frame(
                 step.obs, action=v, executed=step.action, policy_action=policy_action, angles=angles, c=c,

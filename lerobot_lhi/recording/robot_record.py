@@ -37,7 +37,7 @@ from lerobot_lhi.contract import CONTROL_HZ, V_MAX_MM_S  # the bundled scene's l
 from lerobot_lhi.operators.base import OperatorCommand
 from lerobot_lhi.recording import features as F
 from lerobot_lhi.recording.labels import intervention_segments, recovery_steps
-from lerobot_lhi.recording.manual import EpisodeResult, _track, derive_seed, make_frame
+from lerobot_lhi.recording.manual import EpisodeResult, derive_seed, make_frame, track_patterns
 from lerobot_lhi.recording.writer import RecordingError, check_root
 from lerobot_lhi.robots.cartesian import POS_KEYS, VEL_KEYS
 
@@ -170,7 +170,7 @@ def record_robot_episode(robot, operator: TeleopCommand, mode: str, noise, weak,
             logger.info("episode discarded by the operator (re-record)")
             recorder.discard_episode()
             return None
-        _track(result, getattr(robot, "info", None) or {})
+        track_patterns(result, getattr(robot, "info", None) or {})
         next_obs = env_observation(robot.get_observation(), cams)
         sim_done = bool(getattr(robot, "done", False))
         done = (sim_done or t == max_steps - 1 or any(operator.event(e) for e in ("TERMINATE_EPISODE", "SUCCESS", "FAILURE"))
