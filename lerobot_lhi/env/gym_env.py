@@ -10,7 +10,7 @@ import numpy as np
 from gymnasium import spaces
 
 from lerobot_lhi.contract import CAMERAS, CONTROL_HZ, MAX_EPISODE_STEPS, REF_CAMERAS, TASK, V_MAX_MM_S  # noqa: F401
-from lerobot_lhi.errors import UserError
+from lerobot_lhi.errors import UserError, in_range, one_of
 from lerobot_lhi.scene.cameras import SensorModel, StereoCamera
 from lerobot_lhi.scene.world import (
     CONDITION_CHOICES, CONDITIONS, GRASP_OFFSET_MM, LIGHTING_CHOICES, PLACEMENT_MM, THETA_RANGE_DEG,
@@ -139,11 +139,12 @@ class WireInsertionEnv(gym.Env):
         if timeout_steps is not None:  # lerobot_lhi/recording still passes it beside max_episode_steps
             warnings.warn("WireInsertionEnv(timeout_steps=...) is ignored: the TimeLimit wrapper (gym.make's "
                           "max_episode_steps) ends episodes", DeprecationWarning, stacklevel=2)
-        if condition not in CONDITION_CHOICES:
-            raise ValueError(f"condition={condition!r}: expected one of {CONDITION_CHOICES}")
+        one_of("condition", condition, CONDITION_CHOICES)
         lighting = CONDITIONS[condition].lighting if lighting is None else lighting
-        if lighting not in LIGHTING_CHOICES:
-            raise ValueError(f"lighting={lighting!r}: expected one of {LIGHTING_CHOICES}")
+        one_of("lighting", lighting, LIGHTING_CHOICES)
+        in_range("render_size", render_size, 1, integer=True)
+        in_range("image_size", image_size, 1, render_size, integer=True,
+                 fix="images are area-downsampled from render_size" if image_size > render_size else None)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r}: only 'rgb_array' is supported")
         self.image_size, self.render_size = image_size, render_size
