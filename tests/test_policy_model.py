@@ -217,6 +217,51 @@ def test_algorithm3_frame_classifier_k_countdown_and_threshold():
     assert pol.step_history == [] and pol._k is None
 
 
+def _scripted_frame_policy(probs, k=2.0, **kw):
+    """A one-frame-classifier policy whose classifier returns ``probs`` in turn and whose step predictor says k."""
+    pol = LHIPolicy(make_config(stage="recovery", classifier="frame", recovery_threshold=0.5, **kw)).eval()
+    pol.insertion, pol.recovery = Const(0.5), Const(-0.5)  # -> +10 / -10 mm/s
+    pol.frame_classifier = Scripted([_logit(p) for p in probs])
+    pol.step_predictor = Const(k / pol.config.recovery_steps_scale)
+    pol.step_predictor.forward = lambda f: torch.full((f.shape[0], 1), k / pol.config.recovery_steps_scale)
+    pol.reset()
+    return pol
+
+
+HI, LO = 0.9, 0.1
+
+
+@pytest.mark.parametrize("min_frames, expected", [
+    # the paper's rule: every frame above c_th with k = 0 fires (k = 2 steps of recovery each time)
+    (1, [-10, -10, 10, -10, -10, -10, -10, -10, -10, -10, -10]),
+    # three frames in a row: t0-t1 is a run of two (broken at t2); t3-t5 fires at t5; the run restarts after the
+    # recovery (t7-t9) and fires at t9
+    (3, [10, 10, 10, 10, 10, -10, -10, 10, 10, -10, -10]),
+])
+def test_algorithm3_trigger_min_frames(min_frames, expected):
+    probs = [HI, HI, LO, HI, HI, HI, HI, HI, HI, HI, HI]
+    pol = _scripted_frame_policy(probs, trigger_min_frames=min_frames)
+    assert [pol.select_action(obs())[0, 0].item() for _ in probs] == expected
+    fired = [t for t, h in enumerate(pol.step_history) if h["triggered"][0]]
+    assert fired == ([0, 3, 5, 7, 9] if min_frames == 1 else [5, 9])
+
+
+def test_algorithm3_trigger_refractory_after_recovery():
+    probs = [HI] * 10
+    pol = _scripted_frame_policy(probs, trigger_refractory_steps=3)
+    acts = [pol.select_action(obs())[0, 0].item() for _ in probs]
+    # fires at t0 (recovery t0-t1), none during t2-t4 although p > c_th, fires again at t5 (t5-t6), then t7-t9
+    assert acts == [-10, -10, 10, 10, 10, -10, -10, 10, 10, 10]
+    pol.reset()  # a new episode starts without a cool-down
+    assert pol.select_action(obs())[0, 0].item() == -10
+
+
+@pytest.mark.parametrize("field, value", [("trigger_min_frames", 0), ("trigger_refractory_steps", -1)])
+def test_trigger_rule_bad_values_are_named(field, value):
+    with pytest.raises(ValueError, match=field):
+        make_config(stage="recovery", **{field: value})
+
+
 def test_algorithm3_lstm_reinitialised_during_recovery():
     cfg = make_config(stage="recovery", classifier="lstm", lstm_window=3, recovery_threshold=0.5)
     pol = LHIPolicy(cfg).eval()

@@ -69,6 +69,10 @@ class LHIConfig(PreTrainedConfig):
             so a stage-1 checkpoint is evaluated "without sub-modules" (Tables 1 and 4 first rows).
         recovery_threshold: c_th of Algorithm 3 (``--policy.recovery_threshold=0.7`` in lerobot-eval).
         min_recovery_steps: [OURS] when the classifier fires, k = max(min_recovery_steps, round(k_hat)).
+        trigger_min_frames: [OURS] fire only after this many consecutive frames with p > c_th (counted outside
+            recoveries); default 1 = the paper's rule, one frame above the threshold.
+        trigger_refractory_steps: [OURS] no trigger during the first N steps after a recovery ends (the retry's
+            approach); default 0 = the paper's rule.
         lstm_require_full_window: [OURS] if True the LSTM classifier cannot fire until T frames are in its
             history; default False = partial windows, exactly as trained.
         v_max: action scale in mm/s (actions are regressed as action / v_max); the env's velocity limit is 20 mm/s.
@@ -98,6 +102,8 @@ class LHIConfig(PreTrainedConfig):
     recovery_threshold: float = 0.5
     min_recovery_steps: int = 1
     lstm_require_full_window: bool = False
+    trigger_min_frames: int = 1
+    trigger_refractory_steps: int = 0
 
     # [OURS] append one JSON line per select_action step ({"episode", "t", "p", "k", "k_left", "o_step",
     # "triggered", "recovery"}, one list entry per env) to this file: Fig. 13-style traces from lerobot-eval
@@ -199,6 +205,10 @@ class LHIConfig(PreTrainedConfig):
         if self.lr_warmup_steps < 0 or (self.lr_decay_steps is not None and self.lr_decay_steps <= self.lr_warmup_steps):
             raise ValueError(f"need 0 <= lr_warmup_steps < lr_decay_steps, got {self.lr_warmup_steps} and "
                              f"{self.lr_decay_steps}")
+        if self.trigger_min_frames < 1:
+            raise ValueError(f"trigger_min_frames must be >= 1, got {self.trigger_min_frames}")
+        if self.trigger_refractory_steps < 0:
+            raise ValueError(f"trigger_refractory_steps must be >= 0, got {self.trigger_refractory_steps}")
         if self.n_obs_steps != 1:
             raise ValueError("LHI keeps its own frame history: n_obs_steps must be 1 (use lstm_window)")
 

@@ -8,6 +8,10 @@ Training (``forward``) follows the paper's two stages (see :mod:`configuration_l
     if o_label > c_th and k = 0:  k <- o_step
     if k > 0:  Initialize LSTM;  o <- o_rec;  k <- k - 1
 
+with two optional [OURS] restrictions of the trigger (both off by default, i.e. the paper's rule): o_label > c_th
+on ``trigger_min_frames`` consecutive frames, and none during the ``trigger_refractory_steps`` steps after a
+recovery ends.
+
 The per-step classifier probability and k are exposed for Fig. 13-style plots: ``policy.last_info`` (the latest
 step, tensors of shape (B,)), ``policy.step_history`` (one dict of python lists per step since ``reset()``) and
 step hooks (``register_step_hook``; ``--policy.trace_path`` attaches :class:`~lerobot_lhi.policy.trace.StepTrace`).
@@ -169,6 +173,8 @@ class LHIPolicy(PreTrainedPolicy):
     def reset(self) -> None:
         """Clear Algorithm 3's state (k, the LSTM history) and the per-step info history."""
         self._k: Tensor | None = None
+        self._run: Tensor | None = None  # consecutive frames with p > c_th outside recoveries
+        self._cool: Tensor | None = None  # steps left in which no trigger may fire (after a recovery)
         self._hist: Tensor | None = None
         self._hist_valid: Tensor | None = None
         self.last_info: dict[str, Tensor] = {}
@@ -397,6 +403,8 @@ class LHIPolicy(PreTrainedPolicy):
         b = f.shape[0]
         if self._k is None or self._k.shape[0] != b:
             self._k = torch.zeros(b, dtype=torch.long, device=f.device)
+            self._run = torch.zeros_like(self._k)
+            self._cool = torch.zeros_like(self._k)
             self._hist = f.new_zeros(b, self.config.lstm_window, f.shape[1])
             self._hist_valid = torch.zeros(b, self.config.lstm_window, dtype=torch.bool, device=f.device)
 
@@ -425,7 +433,9 @@ class LHIPolicy(PreTrainedPolicy):
         if cfg.submodules_enabled:
             p = self._classifier_prob(f)
             o_step = self.step_predictor(f)[:, 0] * cfg.recovery_steps_scale
-            trigger = (p > cfg.recovery_threshold) & (self._k == 0)  # if o_label > c_th and k = 0
+            self._run = torch.where(p > cfg.recovery_threshold, self._run + 1, 0)
+            # if o_label > c_th and k = 0 (with the defaults: run >= 1 iff p > c_th, and no cool-down)
+            trigger = (self._run >= cfg.trigger_min_frames) & (self._k == 0) & (self._cool == 0)
             k_new = torch.clamp(torch.round(o_step), min=cfg.min_recovery_steps).long()
             self._k = torch.where(trigger, k_new, self._k)  # k <- o_step
             k_at_decision = self._k.clone()
@@ -433,6 +443,9 @@ class LHIPolicy(PreTrainedPolicy):
             self._hist_valid[rec] = False  # Initialize LSTM (zero state, empty window)
             o = torch.where(rec.unsqueeze(-1), self.recovery(f), o)  # o^t <- o^t_rec
             self._k = self._k - rec.long()  # k <- k - 1
+            self._run = torch.where(rec, 0, self._run)  # a run of frames above c_th starts after the recovery
+            ended = rec & (self._k == 0)
+            self._cool = torch.where(ended, cfg.trigger_refractory_steps, (self._cool - (~rec).long()).clamp(min=0))
         else:
             p = torch.zeros(b, device=f.device)
             o_step = torch.zeros(b, device=f.device)
