@@ -31,3 +31,21 @@ def test_pullbacks_count_runs_of_retreat_and_timeout_is_logged(tmp_path):
     env.close()
     (record,) = [json.loads(line) for line in log.read_text().splitlines()]
     assert record == {**record, "success": False, "failure": "timeout", "pullbacks": 2, "steps": 12}
+
+
+def test_step_log_has_the_reset_and_every_step(tmp_path):
+    log = tmp_path / "steps.jsonl"
+    env = WireInsertionEnv(render_images=False, reference_images=False, step_log=str(log), timeout_steps=5)
+    env.reset(seed=4)
+    start = env.scene_state()
+    for _ in range(5):
+        env.step(np.array([-10, 0, 0], np.float32))
+    end = env.scene_state()
+    env.close()
+    records = [json.loads(line) for line in log.read_text().splitlines()]
+    assert [r["t"] for r in records] == [0, 1, 2, 3, 4, 5] and {r["seed"] for r in records} == {4}
+    assert records[0]["action"] is None and records[1]["action"] == [-10, 0, 0]
+    assert np.allclose(records[0]["tip_block_mm"], start.tip_in_block, atol=1e-3)
+    assert np.allclose(records[-1]["gripper_mm"], end.gripper_pos, atol=1e-3)
+    # 5 steps of -10 mm/s at 20 Hz: the gripper went back 2.5 mm
+    assert np.isclose(records[0]["gripper_mm"][0] - records[-1]["gripper_mm"][0], 2.5, atol=1e-3)

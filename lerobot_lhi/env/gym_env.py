@@ -71,6 +71,7 @@ class WireInsertionEnv(gym.Env):
         render_images: bool = True,
         timeout_steps: int = MAX_EPISODE_STEPS,
         outcome_log: str | None = None,
+        step_log: str | None = None,
         start_noise: bool = True,
         condition: str = "lab",
     ):
@@ -81,6 +82,11 @@ class WireInsertionEnv(gym.Env):
 
         ``outcome_log``: append one JSON line per finished episode (seed, success, failure, pull-backs, steps) to this
         file — how evaluations get the failure breakdown that lerobot-eval's own ``eval_info.json`` does not keep.
+
+        ``step_log``: append one JSON line per state, the reset's (t = 0) and each step's (t = steps taken): seed, t,
+        the action that led there, the gripper and the wire tip (world mm), the tip in the block frame (mm: x into the
+        hole, z up; origin at the hole centre), bend and face force — where along the approach things happen, for
+        diagnosing a closed loop (``lerobot_lhi.experiments.diagnose``).
         """
         if condition not in CONDITION_CHOICES:
             raise ValueError(f"condition={condition!r}: expected one of {CONDITION_CHOICES}")
@@ -94,6 +100,7 @@ class WireInsertionEnv(gym.Env):
         self.render_mode, self.render_images = render_mode, render_images
         self.timeout_steps, self.start_noise = timeout_steps, start_noise
         self.outcome_log = outcome_log
+        self.step_log = step_log
         self._seed: int | None = None
         self._pullbacks, self._retreating = 0, False
         self.world = WireWorld(substeps=SUBSTEPS)
@@ -128,6 +135,8 @@ class WireInsertionEnv(gym.Env):
             self._refs = dict(zip(REF_CAMERAS, (left, right)))
         elif self.camera is not None:  # the same left/right frames with or without the no-wire pair
             self.camera.sensor.skip(self.camera.frame_shape)
+        if self.step_log:
+            self._log_step(None)
         return self._obs(), self._info(failure=None, success=False)
 
     def step(self, action):
@@ -148,6 +157,8 @@ class WireInsertionEnv(gym.Env):
         elif self.world.n_steps >= self.timeout_steps:
             truncated, failure = True, Failure.TIMEOUT
         self._done = terminated or truncated
+        if self.step_log:
+            self._log_step(v)
         if self._done and self.outcome_log:
             self._log_outcome(success, failure)
         reward = 1.0 if success else 0.0
@@ -195,6 +206,15 @@ class WireInsertionEnv(gym.Env):
                   "ever_outside_hole": bool(self.world.monitor.ever_outside_hole),
                   "ever_wire_bent": bool(self.world.monitor.ever_wire_bent)}
         with open(self.outcome_log, "a") as f:
+            f.write(json.dumps(record) + "\n")
+
+    def _log_step(self, action: np.ndarray | None) -> None:
+        s = self.world.state()
+        record = {"seed": self._seed, "t": s.step, "action": None if action is None else np.round(action, 4).tolist(),
+                  "gripper_mm": np.round(s.gripper_pos, 4).tolist(), "tip_mm": np.round(s.tip_pos, 4).tolist(),
+                  "tip_block_mm": np.round(s.tip_in_block, 4).tolist(), "bend_deg": round(float(s.bend_deg), 3),
+                  "face_force_n": round(float(s.face_force), 4), "inserted": s.inserted}
+        with open(self.step_log, "a") as f:
             f.write(json.dumps(record) + "\n")
 
     def _info(self, failure: str | None, success: bool) -> dict:

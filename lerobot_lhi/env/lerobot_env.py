@@ -35,6 +35,8 @@ class WireInsertionEnvConfig(EnvConfig):
     render_mode: str = "rgb_array"
     # append one JSON line per finished episode (success, failure reason, pull-backs) to this file
     outcome_log: str | None = None
+    # append one JSON line per state (reset and every step: action, gripper, wire tip in the block frame) to this file
+    step_log: str | None = None
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
 
@@ -65,4 +67,5 @@ class WireInsertionEnvConfig(EnvConfig):
             "start_noise": self.start_noise,
             "render_mode": self.render_mode,
             "outcome_log": self.outcome_log,
+            "step_log": self.step_log,
         }
