@@ -51,8 +51,8 @@ def test_closed_loop_table_counts_false_triggers_saves_and_loops(run):
     d = dg.diagnose(eps, s1, threshold=0.5, starts=np.array([[-14.0, -1.0, -1.0], [-11.0, 1.0, 2.0]]))
     assert d["successes"] == 1 and d["trigger_loops"] == 1 and d["triggers_per_episode"] == 1.5
     assert (d["false_triggers"], d["saves"], d["ruined"], d["stage1_successes"]) == (1, 1, 1, 1)
-    # seed 1's frames outside its recoveries: t0 (.1), t3 (.1); none above 0.5
-    assert d["frame_fp_rate"] == 0.0 and d["frames_of_inserted_episodes"] == 2
+    # seed 1's frames decided on with k = 0: t0 (.1), t1 (.9, fired), t3 (.1), t4 (.8, fired)
+    assert d["frame_fp_rate"] == 0.5 and d["frames_of_inserted_episodes"] == 4
     (first,) = d["false_trigger_at"]
     assert first["t"] == 1 and first["tip_block_mm"] == [-11.0, 0.5, 1.1] and first["face_force_n"] == 0.5
     # seed 1: recovery 1-3 -> re-triggered at t4 (1 step later), recovery 4-6 ends past the log (no state);

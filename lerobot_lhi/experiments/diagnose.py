@@ -7,7 +7,8 @@ the same seeds' run of the stage-1 model (its ``outcomes.jsonl``: which episodes
 
 * triggers per episode, false triggers (fired in an episode the stage-1 model inserts), saves, ruined episodes,
   trigger loops (a timeout with >= 3 pull-backs);
-* the per-frame false-positive rate on the frames of the episodes the stage-1 model inserts (outside recoveries);
+* the per-frame false-positive rate on the frames of the episodes the stage-1 model inserts (the frames Algorithm 3
+  decides on: outside recoveries, and each trigger's);
 * where the false triggers happen: step, wire tip in the hole's frame (x < 0: in front of the face, z: height above
   the hole centre), bend and face force;
 * where a recovery leaves the wire against where the manual demonstrations start (``--manual_seeds``: their starts,
@@ -176,7 +177,8 @@ def diagnose(episodes: list[Episode], stage1: dict[int, bool] | None = None, thr
             raise UserError("stage-1 evaluation", f"no episode of seeds {missing}", "the same seeds as the model's")
         good = [ep for ep in episodes if stage1[ep.seed]]
         bad = [ep for ep in episodes if not stage1[ep.seed]]
-        neg = np.concatenate([ep.p[~ep.recovery] for ep in good]) if good else np.zeros(0)
+        # the frames Algorithm 3 decided on (k = 0): outside recoveries, and the frame of each trigger
+        neg = np.concatenate([ep.p[~ep.recovery | ep.triggered] for ep in good]) if good else np.zeros(0)
         out |= {"stage1_successes": len(good),
                 "false_triggers": sum(bool(ep.triggered.any()) for ep in good),
                 "saves": sum(ep.success for ep in bad), "ruined": sum(not ep.success for ep in good),
