@@ -112,10 +112,9 @@ def load_episodes(eval_dir: Path) -> list[Episode]:
     episodes = []
     for (_, recs), o in zip(sorted(by_ep.items()), outs):
         recs = sorted(recs, key=lambda r: r["t"])
-        col = lambda key: np.array([r[key][0] for r in recs])  # noqa: E731
+        p, fired, rec = (np.array([r[key][0] for r in recs]) for key in ("p", "triggered", "recovery"))
         episodes.append(Episode(o["seed"], bool(o["success"]), o.get("failure"), int(o.get("pullbacks", 0)),
-                                col("p").astype(float), col("triggered").astype(bool), col("recovery").astype(bool),
-                                steps.get(o["seed"], {})))
+                                p.astype(float), fired.astype(bool), rec.astype(bool), steps.get(o["seed"], {})))
     return episodes
 
 
@@ -232,13 +231,15 @@ def passive_sweep(episodes: list[Episode], thresholds=SWEEP_THRESHOLDS, min_fram
     good = [ep for ep in episodes if ep.success]
     bad = [ep for ep in episodes if not ep.success]
     neg = np.concatenate([ep.p for ep in good]) if good else np.zeros(0)
+    def fires(ep: Episode, th: float, m: int) -> bool:
+        return any(e - s >= m for s, e in runs_of(ep.p > th))
+
     rows = []
     for th in thresholds:
         for m in min_frames:
-            fires = lambda ep: any(e - s >= m for s, e in runs_of(ep.p > th))  # noqa: E731
             rows.append({"threshold": th, "min_frames": m,
-                         "fires_in_inserted": f"{sum(map(fires, good))}/{len(good)}",
-                         "fires_in_failed": f"{sum(map(fires, bad))}/{len(bad)}",
+                         "fires_in_inserted": f"{sum(fires(ep, th, m) for ep in good)}/{len(good)}",
+                         "fires_in_failed": f"{sum(fires(ep, th, m) for ep in bad)}/{len(bad)}",
                          "frame_fp_rate": round(float((neg > th).mean()), 4) if neg.size else None})
     return rows
 
