@@ -54,3 +54,22 @@ def test_lerobot_eval_envs_log_every_episode(tmp_path):
     vec.close()
     records = [json.loads(line) for line in log.read_text().splitlines()]
     assert sorted(r["seed"] for r in records) == [5, 6] and {r["failure"] for r in records} == {"timeout"}
+
+
+def test_step_log_has_the_reset_and_every_step(tmp_path):
+    log = tmp_path / "steps.jsonl"
+    cfg = WireInsertionEnvConfig(reference_images=False, image_size=32, episode_length=5, step_log=str(log))
+    env = cfg.make_env()
+    env.reset(seed=4)
+    start = env.unwrapped.scene_state()
+    for _ in range(5):
+        env.step(np.array([-10, 0, 0], np.float32))
+    end = env.unwrapped.scene_state()
+    env.close()
+    records = [json.loads(line) for line in log.read_text().splitlines()]
+    assert [r["t"] for r in records] == [0, 1, 2, 3, 4, 5] and {r["seed"] for r in records} == {4}
+    assert records[0]["action"] is None and records[1]["action"] == [-10, 0, 0]
+    assert np.allclose(records[0]["tip_block_mm"], start.tip_in_block, atol=1e-3)
+    assert np.allclose(records[-1]["gripper_mm"], end.gripper_pos, atol=1e-3)
+    # 5 steps of -10 mm/s at 20 Hz: the gripper went back 2.5 mm
+    assert np.isclose(records[0]["gripper_mm"][0] - records[-1]["gripper_mm"][0], 2.5, atol=1e-3)

@@ -19,7 +19,7 @@ from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
 from lerobot_lhi.errors import in_range, one_of
 from lerobot_lhi.contract import CAMERAS, CONTROL_HZ, GYM_PACKAGE, GYM_TASK, MAX_EPISODE_STEPS, REF_CAMERAS
-from lerobot_lhi.env.wrappers import outcome_wrapper_spec
+from lerobot_lhi.env.wrappers import outcome_wrapper_spec, step_log_wrapper_spec
 
 
 @EnvConfig.register_subclass("wire_insertion")
@@ -42,6 +42,8 @@ class WireInsertionEnvConfig(EnvConfig):
     render_mode: str = "rgb_array"
     # append one JSON line per finished episode (seed, success, failure reason, pull-backs, steps) to this file
     outcome_log: str | None = None
+    # append one JSON line per state (reset and every step: action, gripper, wire tip in the block frame) to this file
+    step_log: str | None = None
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
 
@@ -84,8 +86,11 @@ class WireInsertionEnvConfig(EnvConfig):
         }
 
     def make_env(self):
-        """One env of this config: ``gym.make``'s, its ``EpisodeOutcome`` logging to ``outcome_log``."""
+        """One env of this config: ``gym.make``'s, its ``EpisodeOutcome`` logging to ``outcome_log`` (and a
+        ``StepLog`` to ``step_log`` when set)."""
         logged = (outcome_wrapper_spec(self.outcome_log),)
+        if self.step_log:
+            logged += (step_log_wrapper_spec(self.step_log),)
         spec = dataclasses.replace(gym.spec(self.gym_id), additional_wrappers=logged)
         return gym.make(spec, disable_env_checker=self.disable_env_checker, **self.gym_kwargs)
 

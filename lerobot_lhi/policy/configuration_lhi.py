@@ -74,6 +74,10 @@ class LHIConfig(SavesSettings, PreTrainedConfig):
             baseline's channel stack): same architecture and parameter count, no stereo disparity.
         recovery_threshold: c_th of Algorithm 3, in (0, 1) (``--policy.recovery_threshold=0.7`` in lerobot-eval).
         min_recovery_steps: [OURS] >= 0; when the classifier fires, k = max(min_recovery_steps, round(k_hat)).
+        trigger_min_frames: [OURS] fire only after this many consecutive frames with p > c_th (counted outside
+            recoveries); 1 (default) = the paper's rule, one frame above the threshold.
+        trigger_refractory_steps: [OURS] no trigger during the first N steps after a recovery ends (the retry's
+            approach); 0 (default) = the paper's rule.
         lstm_require_full_window: [OURS] True: the LSTM classifier cannot fire until T frames are in its history;
             False (default): partial windows, exactly as trained.
         trace_path: [OURS] append one JSON line per ``select_action`` step ({"episode", "t", "p", "k", "k_left",
@@ -145,6 +149,8 @@ class LHIConfig(SavesSettings, PreTrainedConfig):
     recovery_threshold: float = 0.5
     min_recovery_steps: int = 1
     lstm_require_full_window: bool = False
+    trigger_min_frames: int = 1
+    trigger_refractory_steps: int = 0
     trace_path: str | None = None
 
     n_obs_steps: int = 1
@@ -226,6 +232,8 @@ class LHIConfig(SavesSettings, PreTrainedConfig):
                      "lstm_hidden_dim", "step_hidden_dim", "cache_batch_size"):
             in_range(flag(name), getattr(self, name), 1, integer=True)
         in_range(flag("min_recovery_steps"), self.min_recovery_steps, 0, integer=True)
+        in_range(flag("trigger_min_frames"), self.trigger_min_frames, 1, integer=True)
+        in_range(flag("trigger_refractory_steps"), self.trigger_refractory_steps, 0, integer=True)
         if not (_real(self.recovery_threshold) and 0 < self.recovery_threshold < 1):
             raise UserError(flag("recovery_threshold"), self.recovery_threshold,
                             "a probability strictly between 0 and 1")
