@@ -7,7 +7,7 @@ export MUJOCO_GL ?= egl
 export HF_HUB_OFFLINE ?= 1
 export OMP_NUM_THREADS ?= 2
 
-.PHONY: setup reproduce test test-all bench
+.PHONY: setup reproduce test test-all bench lint
 
 setup: $(STAMP)
 
@@ -30,6 +30,10 @@ reproduce: $(STAMP)
 TEST_WORKERS ?= 2
 test: $(STAMP)
 	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile
+
+# LeRobot's lint habits: pyproject.toml's [tool.ruff] (also the pre-commit hook)
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
 
 test-all: $(STAMP)
 	$(PY) -m pytest -q -m ''

@@ -30,7 +30,6 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-
 from lerobot.configs.types import FeatureType, PolicyFeature  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -431,7 +430,6 @@ def bench_train(batch_size: int, n: int) -> dict:
 def bench_data(n_items: int) -> dict:
     """Items/s of LeRobotDataset reads (one item = both cameras) on a synthetic 64x64 image dataset."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
     from policy_fixtures import make_dataset
 
     torch.set_num_threads(1)

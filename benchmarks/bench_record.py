@@ -47,12 +47,19 @@ def main() -> None:
 
     datasets.disable_progress_bars()
 
+    from lerobot_lhi.operators.noise import RotationNoise
+    from lerobot_lhi.operators.oracle import OracleOperator
     from lerobot_lhi.recording import features as F
     from lerobot_lhi.recording.lhi import WatchOracle, WeakPolicy, record_lhi_episode, save_untrained_act
     from lerobot_lhi.recording.manual import record_manual_episode
-    from lerobot_lhi.recording.record import DatasetOptions, EnvOptions, PolicyOptions, RecordConfig, make_env, record
-    from lerobot_lhi.operators.noise import RotationNoise
-    from lerobot_lhi.operators.oracle import OracleOperator
+    from lerobot_lhi.recording.record import (
+        DatasetOptions,
+        EnvOptions,
+        PolicyOptions,
+        RecordConfig,
+        make_env,
+        record,
+    )
 
     tmp = Path(tempfile.mkdtemp(prefix="bench_record_"))
     size = args.image_size
@@ -81,12 +88,12 @@ def main() -> None:
         env = make_env(cfg)
         if mode == "manual":
             op, noise = OracleOperator(human_like=True), RotationNoise()
-            run = lambda: sum(record_manual_episode(env, op, noise, None, s, cams).frames  # noqa: E731
-                              for s in range(args.episodes))
+            run = lambda env=env, op=op, noise=noise: sum(  # noqa: E731
+                record_manual_episode(env, op, noise, None, s, cams).frames for s in range(args.episodes))
         else:
             op, weak = WatchOracle("failure"), WeakPolicy(act, size, cams)
-            run = lambda: sum(record_lhi_episode(env, op, weak, None, s, cams).frames  # noqa: E731
-                              for s in range(args.episodes))
+            run = lambda env=env, op=op, weak=weak: sum(  # noqa: E731
+                record_lhi_episode(env, op, weak, None, s, cams).frames for s in range(args.episodes))
         res = [timed(run) for _ in range(args.repeats)]
         env.close()
         rows.append((mode, "none (scene+operator only)", res, None))

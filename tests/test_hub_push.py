@@ -17,7 +17,6 @@ from lerobot_lhi.errors import UserError
 from lerobot_lhi.recording.hub import build_card, dataset_stats, render_card_description
 from lerobot_lhi.recording.record import DatasetOptions, EnvOptions, RecordConfig, record
 
-
 REPO = Path(__file__).resolve().parents[1]
 FAKE_TOKEN = "hf_FAKEtokenFORtestsONLY0123456789"
 

@@ -17,8 +17,10 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from dagger_recording import record_dagger  # noqa: E402
 
-from lerobot_lhi.recording import features as F  # noqa: E402
-from lerobot_lhi.recording import relabel  # noqa: E402
+from lerobot_lhi.recording import (
+    features as F,  # noqa: E402
+    relabel,  # noqa: E402
+)
 from lerobot_lhi.recording.relabel import LabelConfig, LabelError, label  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]

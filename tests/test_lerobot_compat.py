@@ -38,8 +38,8 @@ def _add_episode(d, n=4, seed=0):
 def test_batched_embed_is_one_call_with_lerobots_result(tmp_path, monkeypatch):
     import datasets
     import datasets.table
-    from PIL import Image
     from lerobot.datasets import dataset_writer, io_utils
+    from PIL import Image
 
     paths = []
     for i in range(5):

@@ -8,7 +8,6 @@ from pathlib import Path
 
 import pytest
 import torch
-
 from lerobot.configs.types import FeatureType, PolicyFeature
 
 from lerobot_lhi.policy.configuration_lhi import LEFT, LEFT_REF, RIGHT, RIGHT_REF, LHIConfig

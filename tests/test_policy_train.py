@@ -164,7 +164,6 @@ def _no_labels(tmp: Path) -> Path:
 def test_policy_json_configs_parse():
     """Every policies/*.json is a valid lerobot-train --config_path (parsed by draccus, not run)."""
     import draccus
-
     from lerobot.configs.train import TrainPipelineConfig
 
     import lerobot_policy_lhi  # noqa: F401  (registers --policy.type=lhi, as LeRobot's plugin discovery does)

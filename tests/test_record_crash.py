@@ -16,7 +16,6 @@ import pytest
 from lerobot_lhi.recording.record import DatasetOptions, EnvOptions, RecordConfig, record
 from lerobot_lhi.recording.writer import JOURNAL, repair
 
-
 REPO = Path(__file__).resolve().parents[1]
 
 

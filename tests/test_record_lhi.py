@@ -12,7 +12,6 @@ from lerobot_lhi.recording.labels import recovery_steps_per_episode
 from lerobot_lhi.recording.record import DatasetOptions, EnvOptions, PolicyOptions, RecordConfig, record
 from lerobot_lhi.recording.writer import RecordingError
 
-
 SIZE = 32
 
 

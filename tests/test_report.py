@@ -3,7 +3,13 @@ import json
 import pytest
 
 from lerobot_lhi.experiments.report import (
-    EvalResult, best_over_thresholds, build_tables, plot_fig13, plot_success, render_markdown, wilson_interval,
+    EvalResult,
+    best_over_thresholds,
+    build_tables,
+    plot_fig13,
+    plot_success,
+    render_markdown,
+    wilson_interval,
     write_results,
 )
 

@@ -1,5 +1,6 @@
 """Stopping `lerobot-lhi reproduce`: a kill of the pipeline's own process ends the commands it started."""
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -13,10 +14,8 @@ REPO = Path(__file__).resolve().parents[1]
 def _children(pid: int) -> set[int]:
     kids = set()
     for task in Path(f"/proc/{pid}/task").glob("*"):
-        try:
+        with contextlib.suppress(OSError):
             kids |= {int(k) for k in (task / "children").read_text().split()}
-        except OSError:
-            pass
     return kids
 
 

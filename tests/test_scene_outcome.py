@@ -6,7 +6,6 @@ from lerobot_lhi.contract import Failure
 from lerobot_lhi.env.gym_env import WireInsertionEnv
 from lerobot_lhi.scene import outcome
 
-
 # a straight wire at its nominal reach in a block at its nominal place: only theta / grasp / start vary below
 STRAIGHT = dict(tilt_deg=(0.0, 0.0), reach_mm=0.0, block_offset_mm=(0.0, 0.0, 0.0), tip_load_n=(0.0, 0.003, 0.0))
 

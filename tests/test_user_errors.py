@@ -32,9 +32,10 @@ def _tiny(root, storage="image", size=SIZE, steps=3, **kw) -> RecordConfig:
 @pytest.fixture(scope="module")
 def files(tmp_path_factory):
     """A small world of inputs: a good dataset, one with a garbage info.json, good and broken checkpoints."""
+    from lerobot.configs import FeatureType, PolicyFeature
+
     from lerobot_lhi.policy.configuration_lhi import LEFT, RIGHT, LHIConfig
     from lerobot_lhi.policy.modeling_lhi import LHIPolicy
-    from lerobot.configs import FeatureType, PolicyFeature
 
     base = tmp_path_factory.mktemp("inputs")
     record(_tiny(base / "ds"))

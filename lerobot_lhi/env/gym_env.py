@@ -13,8 +13,18 @@ from lerobot_lhi.contract import CAMERAS, CONTROL_HZ, MAX_EPISODE_STEPS, REF_CAM
 from lerobot_lhi.errors import UserError, in_range, one_of
 from lerobot_lhi.scene.cameras import SensorModel, StereoCamera
 from lerobot_lhi.scene.world import (
-    CONDITION_CHOICES, CONDITIONS, GRASP_OFFSET_MM, LIGHTING_CHOICES, PLACEMENT_MM, THETA_RANGE_DEG,
-    TIP_COMPLIANCE_M_PER_N, TIP_LOAD_N, WORKSPACE_M, EpisodeParams, SceneState, WireWorld,
+    CONDITION_CHOICES,
+    CONDITIONS,
+    GRASP_OFFSET_MM,
+    LIGHTING_CHOICES,
+    PLACEMENT_MM,
+    THETA_RANGE_DEG,
+    TIP_COMPLIANCE_M_PER_N,
+    TIP_LOAD_N,
+    WORKSPACE_M,
+    EpisodeParams,
+    SceneState,
+    WireWorld,
 )
 
 # TASK, V_MAX_MM_S, CONTROL_HZ and MAX_EPISODE_STEPS are the contract's (lerobot_lhi/contract.py); importable here too

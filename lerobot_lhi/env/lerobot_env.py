@@ -17,9 +17,9 @@ from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
-from lerobot_lhi.errors import in_range, one_of
 from lerobot_lhi.contract import CAMERAS, CONTROL_HZ, GYM_PACKAGE, GYM_TASK, MAX_EPISODE_STEPS, REF_CAMERAS
 from lerobot_lhi.env.wrappers import outcome_wrapper_spec, step_log_wrapper_spec
+from lerobot_lhi.errors import in_range, one_of
 
 
 @EnvConfig.register_subclass("wire_insertion")

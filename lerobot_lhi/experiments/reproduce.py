@@ -37,8 +37,27 @@ from lerobot_lhi.experiments import report
 from lerobot_lhi.experiments.intervention_set import build_hg_set
 from lerobot_lhi.experiments.peers import PEERS, peer_policy_args
 from lerobot_lhi.experiments.plan import (
-    ABLATION, CONDITIONS, EVAL_SEED, EVERY_RUN, HG_SET, HG_SUFFIX, PRESETS, SIZE_CURVE, STAGE1, STAGE2, TABLE4, VAL_SEED,
-    WEAK, WEAK_FROM, Evaluation, Preset, Variant, lhi_schedule, reads_references, replica_name, sized,
+    ABLATION,
+    CONDITIONS,
+    EVAL_SEED,
+    EVERY_RUN,
+    HG_SET,
+    HG_SUFFIX,
+    PRESETS,
+    SIZE_CURVE,
+    STAGE1,
+    STAGE2,
+    TABLE4,
+    VAL_SEED,
+    WEAK,
+    WEAK_FROM,
+    Evaluation,
+    Preset,
+    Variant,
+    lhi_schedule,
+    reads_references,
+    replica_name,
+    sized,
 )
 from lerobot_lhi.experiments.runner import Runner
 from lerobot_lhi.interrupts import raise_on_sigterm
@@ -625,11 +644,9 @@ def machine() -> str:
     from lerobot_lhi.policy.configuration_lhi import fast_cpu_bf16
 
     model = platform.processor() or platform.machine()
-    try:
+    with contextlib.suppress(OSError, StopIteration):
         model = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
                      if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
     return f"{model}, {os.cpu_count()} CPUs, {platform.machine()}, bf16 training {'on' if fast_cpu_bf16() else 'off'}"
 
 

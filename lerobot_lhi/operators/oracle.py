@@ -21,8 +21,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from lerobot_lhi.contract import CONTROL_HZ
-from lerobot_lhi.contract import V_MAX_MM_S as V_MAX  # mm/s, the env's velocity limit
+from lerobot_lhi.contract import (
+    CONTROL_HZ,
+    V_MAX_MM_S as V_MAX,  # mm/s, the env's velocity limit
+)
 from lerobot_lhi.operators.base import OperatorCommand
 from lerobot_lhi.scene.outcome import PLATE_HALF_T, WIRE_R
 from lerobot_lhi.scene.world import WIRE_REACH_M, SceneState

@@ -26,8 +26,16 @@ from dataclasses import dataclass, field
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamConfig
 
-from lerobot_lhi.contract import ACTION, CAMERAS, IMAGE_PREFIX, LABEL_KEYS, RECOVERY_STEPS, REF_CAMERAS, V_MAX_MM_S
-from lerobot_lhi.contract import INTERVENTION_LABEL as INTERVENTION  # the policy's one intervention key: c_t, float
+from lerobot_lhi.contract import (
+    ACTION,
+    CAMERAS,
+    IMAGE_PREFIX,
+    INTERVENTION_LABEL as INTERVENTION,  # the policy's one intervention key: c_t, float
+    LABEL_KEYS,
+    RECOVERY_STEPS,
+    REF_CAMERAS,
+    V_MAX_MM_S,
+)
 from lerobot_lhi.errors import UserError, in_range, one_of
 from lerobot_lhi.lerobot_compat import SavesSettings, fast_cpu_bf16  # noqa: F401  (fast_cpu_bf16: re-exported)
 from lerobot_lhi.policy.schedule import CosineToZeroSchedulerConfig

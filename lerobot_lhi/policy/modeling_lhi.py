@@ -27,9 +27,8 @@ from typing import Any
 
 import torch
 import torch.nn.functional as F  # noqa: N812
-from torch import Tensor
-
 from lerobot.policies.pretrained import PreTrainedPolicy
+from torch import Tensor
 
 from lerobot_lhi.errors import UserError
 from lerobot_lhi.lerobot_compat import ChecksSafetensors

@@ -32,7 +32,15 @@ from pathlib import Path
 import draccus
 import torch
 
-from lerobot_lhi.errors import UserError, check_checkpoint, check_dataset, check_device, in_range, one_of, run_main
+from lerobot_lhi.errors import (
+    UserError,
+    check_checkpoint,
+    check_dataset,
+    check_device,
+    in_range,
+    one_of,
+    run_main,
+)
 
 logger = logging.getLogger(__name__)
 

@@ -28,8 +28,22 @@ from __future__ import annotations
 
 # the keys come from the contract; re-exported so the recording layer reads them as F.<NAME>
 from lerobot_lhi.contract import (  # noqa: F401
-    ACTION, CAMERAS, DONE, EXECUTED_ACTION, IMAGE_PREFIX, INTERVENTION, INTERVENTION_LABEL, LABEL_KEYS, NOISE_ANGLES,
-    POLICY_ACTION, RECOVERY_STEPS, REF_CAMERAS, REWARD, STATE, SUCCESS, TASK,
+    ACTION,
+    CAMERAS,
+    DONE,
+    EXECUTED_ACTION,
+    IMAGE_PREFIX,
+    INTERVENTION,
+    INTERVENTION_LABEL,
+    LABEL_KEYS,
+    NOISE_ANGLES,
+    POLICY_ACTION,
+    RECOVERY_STEPS,
+    REF_CAMERAS,
+    REWARD,
+    STATE,
+    SUCCESS,
+    TASK,
 )
 
 ROBOT_TYPE = "wire_insertion_sim"

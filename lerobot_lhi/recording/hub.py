@@ -147,8 +147,8 @@ def render_card_description(root: str | Path, repo_id: str, mode: str | None = N
 def build_card(root: str | Path, repo_id: str, mode: str | None = None, tags: list[str] | None = None,
                license: str = "apache-2.0"):
     """The full card exactly as ``push_to_hub`` would upload it (LeRobot's template + our description)."""
-    from lerobot.datasets.utils import create_lerobot_dataset_card
     from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+    from lerobot.datasets.utils import create_lerobot_dataset_card
 
     meta = LeRobotDatasetMetadata(repo_id, root=root)
     return create_lerobot_dataset_card(tags=card_tags(root, mode, tags), dataset_info=meta.info, license=license,

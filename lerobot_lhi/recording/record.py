@@ -20,10 +20,10 @@ from typing import Any
 
 import draccus
 
-from lerobot_lhi.operators.noise import NoiseConfig, RotationNoise
 from lerobot_lhi.contract import CONTROL_HZ, GYM_ID
-from lerobot_lhi.recording import features as F
 from lerobot_lhi.errors import UserError, check_checkpoint, check_device, in_range, one_of, run_main
+from lerobot_lhi.operators.noise import NoiseConfig, RotationNoise
+from lerobot_lhi.recording import features as F
 from lerobot_lhi.recording.robot_record import RobotLoopOptions
 from lerobot_lhi.recording.session import Summary, dataset_root, run_session
 from lerobot_lhi.recording.writer import DatasetRecorder, RecordingError, check_root, video_size_problem

@@ -33,7 +33,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lerobot_lhi.contract import CONTROL_HZ, V_MAX_MM_S  # the bundled scene's limit; robots enforce their own too
+from lerobot_lhi.contract import (  # the bundled scene's limit; robots enforce their own too
+    CONTROL_HZ,
+    V_MAX_MM_S,
+)
 from lerobot_lhi.operators.base import OperatorCommand
 from lerobot_lhi.recording import features as F
 from lerobot_lhi.recording.labels import intervention_segments, recovery_steps

@@ -13,6 +13,8 @@ ZED mini's 720p focal length, so a 128 px ROI is about native resolution. The 0.
 
 from __future__ import annotations
 
+import contextlib
+
 import cv2
 import mujoco
 import numpy as np
@@ -150,7 +152,5 @@ class StereoCamera:
             self._con = self._gl = None
 
     def __del__(self) -> None:
-        try:
+        with contextlib.suppress(Exception):  # interpreter shutdown: GL may already be gone
             self.close()
-        except Exception:  # noqa: BLE001  (interpreter shutdown: GL may already be gone)
-            pass
