@@ -287,6 +287,13 @@ def test_every_evaluation_runs_one_env_per_batch(tmp_path, preset, monkeypatch):
         assert f["eval.batch_size"] == "1" and f["eval.use_async_envs"] == "false", ev.key
         assert f["eval.n_episodes"] == str(p.val_episodes if ev.validation else p.eval_episodes), ev.key
         assert f["seed"] == str(200_000 if ev.validation else 100_000), ev.key
+        # one trigger rule for every model with sub-modules, none for a stage-1 model
+        rule = {k: f.get(f"policy.{k}") for k in ("trigger_min_frames", "trigger_refractory_steps")}
+        if ev.threshold is None:
+            assert set(rule.values()) == {None}, ev.key
+        else:
+            assert rule == {"trigger_min_frames": str(p.trigger_min_frames),
+                            "trigger_refractory_steps": str(p.trigger_refractory_steps)}, ev.key
 
 
 def test_a_finished_run_whose_scoring_failed_is_scored_again_not_retrained(tmp_path, monkeypatch):

@@ -48,6 +48,13 @@ class Preset:
     peer_batch_size: int = 16  # ACT / Diffusion run a ResNet-18 per camera: 4-6x our per-sample cost on a CPU
     thresholds: tuple[float, ...] = (0.5, 0.6, 0.7, 0.8)
     table4_threshold: float = 0.5  # §4.6 used 0.5
+    # Algorithm 3's trigger rule for every model with sub-modules (the baseline's and CNN²'s alike): fire after this
+    # many consecutive frames above the threshold, never in the first steps after a recovery ends. The paper's rule
+    # is (1, 0); (3, 10) was chosen on the validation seeds of quick's models, where it ended the baseline's trigger
+    # loops (5/12 -> 12/12 at c_th 0.5) and never did worse on either model (docs/results/
+    # submodules-diagnosis-2026-12-20.md)
+    trigger_min_frames: int = 3
+    trigger_refractory_steps: int = 10
     peers: tuple[str, ...] = ("act", "diffusion")
     # LeRobot's HG-DAgger route: each of these peers (if in ``peers``) is trained again on the manual set plus the
     # LHI set's intervention frames. Not Diffusion: its sampler drops the last horizon - n_action_steps frames of

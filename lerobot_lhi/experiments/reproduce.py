@@ -464,8 +464,10 @@ class Pipeline:
                "--env.start_noise=false",  # Algorithm 3 starts at p_home
                f"--eval.n_episodes={n}", "--eval.batch_size=1", "--eval.use_async_envs=false",
                f"--seed={VAL_SEED if ev.validation else EVAL_SEED}", f"--output_dir={out}"]
-        if threshold is not None:
-            cmd.append(f"--policy.recovery_threshold={threshold}")
+        if threshold is not None:  # a model with sub-modules: Algorithm 3's threshold and trigger rule
+            cmd += [f"--policy.recovery_threshold={threshold}",
+                    f"--policy.trigger_min_frames={self.p.trigger_min_frames}",
+                    f"--policy.trigger_refractory_steps={self.p.trigger_refractory_steps}"]
         if self.p.eval_episode_length:
             cmd.append(f"--env.episode_length={self.p.eval_episode_length}")
         self._run(f"eval_{ev.key}", cmd)
