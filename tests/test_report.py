@@ -1,4 +1,5 @@
 import json
+import math
 
 import pytest
 
@@ -192,3 +193,24 @@ def test_an_ordering_every_replica_agrees_on_is_stated():
 def test_one_run_each_says_training_noise_is_not_covered():
     t = build_tables(_replicas("proposed", [30]) + _replicas("baseline", [20]))
     assert "training noise is not covered" in t["verdicts"]["table1"]
+
+
+def test_sub_modules_against_their_own_stage1_replica_paired_on_the_seeds():
+    """Replica 0's sub-modules rescue 7 episodes and ruin 1 of its stage-1 model's; replica 1's loop in 3 episodes
+    (timeouts after >= 3 pull-backs) its stage-1 replica inserted: counted per replica, tested on the pooled pairs."""
+    n = 12
+    base = [EvalResult("baseline", "curtain", [i >= 7 for i in range(n)], replica=0),
+            EvalResult("baseline", "curtain", [True] * n, replica=1)]
+    sub0 = [i != 7 for i in range(n)]  # rescues 0..6, ruins 7
+    sub1 = [i >= 3 for i in range(n)]  # ruins 0..2, each a trigger loop
+    subs = [EvalResult("baseline+sub", "curtain", sub0, 0.8, failures=[None if s else "outside_hole" for s in sub0],
+                       pullbacks=[1 if i < 7 else 0 for i in range(n)], replica=0),
+            EvalResult("baseline+sub", "curtain", sub1, 0.8, failures=[None if s else "timeout" for s in sub1],
+                       pullbacks=[5 if i < 3 else 0 for i in range(n)], replica=1)]
+    t = build_tables(base + subs)
+    r = t["table3"]["baseline+sub"]["ours"]
+    assert (r["rescued"], r["ruined"], r["loops"]) == (7, 4, 3)
+    assert r["mcnemar_p"] == pytest.approx(2 * sum(math.comb(11, i) for i in range(5)) / 2**11)
+    assert r["false_triggers"] == 3 and r["saves"] == 7
+    md = render_markdown(t)
+    assert "## Sub-modules against their own stage-1 model" in md and "| 20/24 | 17/24 | 7 | 4 |" in md

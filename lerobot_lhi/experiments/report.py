@@ -179,18 +179,35 @@ def breakdown(r: EvalResult, base: EvalResult | None = None) -> dict:
     fired = sum(1 for p in r.pullbacks if p > 0)
     recovered = sum(1 for p, s in zip(r.pullbacks, r.successes) if p > 0 and s)
     out = {"failures": counts, "recovery_fired": fired, "recovery_then_success": recovered}
+    # a trigger loop: the episode ran out of time after 3 or more pull-backs
+    out["loops"] = sum(1 for p, f in zip(r.pullbacks, r.failures) if p >= 3 and f == Failure.TIMEOUT)
     if base is not None and base.n == r.n:
         out["false_triggers"] = sum(1 for p, b in zip(r.pullbacks, base.successes) if p > 0 and b)
         out["saves"] = sum(1 for p, b, s in zip(r.pullbacks, base.successes, r.successes) if p > 0 and not b and s)
+        # paired on the seeds: episodes the sub-modules turned into a success, and into a failure
+        out["rescued"] = sum(1 for b, s in zip(base.successes, r.successes) if s and not b)
+        out["ruined"] = sum(1 for b, s in zip(base.successes, r.successes) if b and not s)
     return out
+
+
+def mcnemar_exact(rescued: int, ruined: int) -> float:
+    """McNemar's exact test (two-sided) of a paired comparison from its discordant pairs: the binomial probability
+    of a split at least this uneven under no effect."""
+    n = rescued + ruined
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(min(rescued, ruined) + 1)) / 2**n
+    return min(1.0, 2 * tail)
 
 
 def _sum_breakdowns(parts: list[dict]) -> dict:
     """``breakdown`` of several replicas, counted together."""
     out = {"failures": {name: sum(p["failures"].get(name, 0) for p in parts) for name in FAILURES}}
-    for key in ("recovery_fired", "recovery_then_success", "false_triggers", "saves"):
+    for key in ("recovery_fired", "recovery_then_success", "loops", "false_triggers", "saves", "rescued", "ruined"):
         if all(key in p for p in parts):
             out[key] = sum(p[key] for p in parts)
+    if "rescued" in out:  # over every replica × seed pair
+        out["mcnemar_p"] = mcnemar_exact(out["rescued"], out["ruined"])
     return out
 
 
@@ -382,6 +399,7 @@ def render_markdown(tables: dict, header: str = "") -> str:
         L += curves_markdown(tables["curves"])
     if tables.get("cost"):
         L += cost_markdown(tables["cost"])
+    L += submodules_markdown(tables)
     L += ["## Failure breakdown", "",
           "False triggers: recovery fired in an episode the same model without sub-modules inserted on the same seed; "
           "saves: it fired where that model failed, and the episode succeeded.", "",
@@ -396,6 +414,33 @@ def render_markdown(tables: dict, header: str = "") -> str:
                 L.append(f"| {tname} | {label} | {light} | {cells} | {r['recovery_fired']} | {r['recovery_then_success']} "
                          f"| {extra} |")
     return "\n".join(L) + "\n"
+
+
+SUBMODULES_CAPTION = ("Each model with sub-modules against its own stage-1 model (each replica against the stage-1 "
+                      "replica it was trained from), episode by episode on the same seeds: *rescued*, the stage-1 "
+                      "model failed and the sub-modules inserted; *ruined*, the reverse. McNemar's exact test on those "
+                      "discordant pairs, counted over every replica × seed pair; a *loop* is an episode that ran out of "
+                      "time after 3 or more pull-backs.")
+
+
+def submodules_markdown(tables: dict) -> list[str]:
+    """results.md's paired comparison of every model with sub-modules against its stage-1 model."""
+    rows = [(v, "curtain", r["ours"], tables["table1"].get(BASE_OF[v], {}).get("ours"))
+            for v, r in tables["table3"].items()]
+    rows += [(v, light, r["ours"], tables["table4"][BASE_OF[v]][light]["ours"])
+             for v, by in tables["table4"].items() if v in BASE_OF for light, r in by.items()]
+    rows = [row for row in rows if row[2]["n"] and "rescued" in row[2]]
+    if not rows:
+        return []
+    L = ["## Sub-modules against their own stage-1 model (paired on the seeds)", "", SUBMODULES_CAPTION, "",
+         "| policy | lighting | with sub-modules | stage 1 alone | rescued | ruined | McNemar exact p | loops | "
+         "false triggers | saves |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for v, light, r, base in rows:
+        alone = f"{base['k']}/{base['n']}" if base and base["n"] else "–"
+        L.append(f"| {NAMES[v]} | {light} | {r['k']}/{r['n']} | {alone} | "
+                 f"{r['rescued']} | {r['ruined']} | {r['mcnemar_p']:.2g} | {r['loops']} | {r['false_triggers']} | "
+                 f"{r['saves']} |")
+    return L + [""]
 
 
 def validation_curves(train_dir: Path) -> dict[str, dict]:
