@@ -167,11 +167,15 @@ def test_policy_json_configs_parse():
     from lerobot.configs.train import TrainPipelineConfig
 
     import lerobot_policy_lhi  # noqa: F401  (registers --policy.type=lhi, as LeRobot's plugin discovery does)
+    from lerobot.policies import ACTConfig, DiffusionConfig  # noqa: F401  (register act, diffusion)
 
     files = sorted((REPO / "policies").glob("*.json"))
     assert len(files) >= 8
     for f in files:
         cfg = draccus.parse(TrainPipelineConfig, config_path=str(f), args=["--dataset.root=/nonexistent"])
+        if f.name.startswith("peer_"):  # LeRobot's own policies as the reproduction runs them
+            assert cfg.policy.type == f.stem.removeprefix("peer_"), f
+            continue
         assert cfg.policy.type == "lhi", f
         assert cfg.policy.stage in ("insertion", "recovery"), f
 

@@ -260,7 +260,7 @@ def test_two_processes_on_one_root(tmp_path):
             time.sleep(0.05)
         assert _episodes(root) >= n + 1, "the first recorder stopped saving"
         os.kill(first.pid, signal.SIGKILL)
-        first.wait(10)
+        first.wait(60)  # a loaded machine can take a while to reap it
     finally:
         if first.poll() is None:
             first.kill()
