@@ -165,9 +165,9 @@ def test_policy_json_configs_parse():
     """Every policies/*.json is a valid lerobot-train --config_path (parsed by draccus, not run)."""
     import draccus
     from lerobot.configs.train import TrainPipelineConfig
+    from lerobot.policies import ACTConfig, DiffusionConfig  # noqa: F401  (register act, diffusion)
 
     import lerobot_policy_lhi  # noqa: F401  (registers --policy.type=lhi, as LeRobot's plugin discovery does)
-    from lerobot.policies import ACTConfig, DiffusionConfig  # noqa: F401  (register act, diffusion)
 
     files = sorted((REPO / "policies").glob("*.json"))
     assert len(files) >= 8
