@@ -17,8 +17,7 @@ from pathlib import Path
 import draccus
 import numpy as np
 
-from lerobot_lhi.contract import CAMERAS, CONTROL_HZ, REF_CAMERAS
-from lerobot_lhi.env.gym_env import WireInsertionEnv
+from lerobot_lhi.contract import CAMERAS, CONTROL_HZ, GYM_ID, REF_CAMERAS
 from lerobot_lhi.errors import UserError, in_range, one_of, run_main
 from lerobot_lhi.operators.base import OperatorCommand
 from lerobot_lhi.operators.oracle import OracleOperator
@@ -125,13 +124,22 @@ def make_operator(name: str):
     return OracleOperator(human_like=name == "human_like", blind=name == "blind")
 
 
+def _make_env(**kwargs):
+    """The registered env, with its time limit (gymnasium's TimeLimit: the bare class has none of its own)."""
+    import gymnasium as gym
+
+    import lerobot_lhi.env  # noqa: F401  (registers the gym id)
+
+    return gym.make(GYM_ID, disable_env_checker=True, **kwargs)
+
+
 def render_episode(cfg: RenderConfig) -> dict:
     """Roll out one episode and write the MP4 and PNG; returns the episode summary plus the paths."""
     import cv2
 
     operator = make_operator(cfg.operator)
-    env = WireInsertionEnv(image_size=cfg.size, render_size=cfg.size, condition=cfg.condition, lighting=cfg.lighting,
-                           reference_images=cfg.reference_images)
+    env = _make_env(image_size=cfg.size, render_size=cfg.size, condition=cfg.condition, lighting=cfg.lighting,
+                    reference_images=cfg.reference_images)
 
     def frame(obs: dict, status: str) -> np.ndarray:
         px = obs["pixels"]
@@ -144,14 +152,14 @@ def render_episode(cfg: RenderConfig) -> dict:
     presses = 0
     for step in rollout(env, operator, cfg.seed):
         if step.t == 0:
-            frames.append(frame(step.obs, f"t=0 {env.world.params.lighting}"))
+            frames.append(frame(step.obs, f"t=0 {env.unwrapped.world.params.lighting}"))
         presses += int(step.command.intervention)
         info = step.info
         flags = " INTERVENTION" if step.command.intervention else ""
         flags += " outside" if info["outside_hole"] else ""
         flags += " bent" if info["wire_bent"] else ""
         frames.append(frame(step.next_obs, f"t={(step.t + 1) / CONTROL_HZ:.2f}s{flags}"))
-        gap = abs(env.scene_state().tip_in_block[0])
+        gap = abs(env.unwrapped.scene_state().tip_in_block[0])
         if gap < best:
             best, closest = gap, frames[-1]
     outcome = "success" if info["is_success"] else f"failure: {info['failure']}"
@@ -194,8 +202,8 @@ def open_viewer(cfg: RenderConfig) -> None:
         raise UserError("--viewer=true needs a display (DISPLAY is not set)", fix="run it on a desktop session")
     operator = make_operator(cfg.operator)
     # the viewer draws: no offscreen cameras
-    env = WireInsertionEnv(condition=cfg.condition, lighting=cfg.lighting, render_images=False)
-    model, data = env.world.model, env.world.data  # one model for every episode (reset only re-poses it)
+    env = _make_env(condition=cfg.condition, lighting=cfg.lighting, render_images=False)
+    model, data = env.unwrapped.world.model, env.unwrapped.world.data  # one model for every episode (reset re-poses)
     seed = cfg.seed
     with mujoco.viewer.launch_passive(model, data, show_right_ui=False) as viewer:  # (joints, controls: none here)
         with viewer.lock():
