@@ -16,13 +16,13 @@ import logging
 import string
 import sys
 from dataclasses import asdict, dataclass, field, is_dataclass
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
 from lerobot_lhi.errors import UserError, check_dataset, one_of, read_json, run_main
 from lerobot_lhi.recording import features as F
+from lerobot_lhi.shipped import shipped_dir
 
 logger = logging.getLogger(__name__)
 
@@ -91,9 +91,8 @@ def dataset_stats(root: str | Path) -> dict:
 
 def cards_dir() -> Path:
     """The card templates: ``lerobot_lhi/datasets_cards/`` in an installed wheel (package data), the repository's
-    top-level ``datasets_cards/`` in a source checkout or an editable install."""
-    shipped = Path(str(resources.files("lerobot_lhi") / "datasets_cards"))
-    return shipped if shipped.is_dir() else Path(__file__).resolve().parents[2] / "datasets_cards"
+    top-level ``datasets_cards/`` in a source checkout or an editable install (``shipped.shipped_dir``)."""
+    return shipped_dir("datasets_cards")
 
 
 def _template(name: str) -> str:
