@@ -34,6 +34,7 @@ test: $(STAMP)
 # LeRobot's lint habits: pyproject.toml's [tool.ruff] (also the pre-commit hook)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 
 test-all: $(STAMP)
 	$(PY) -m pytest -q -m ''

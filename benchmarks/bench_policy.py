@@ -47,6 +47,8 @@ def set_size(size: int) -> None:
     """Every section reads the image size from these module globals."""
     global SIZE, IMG
     SIZE, IMG = size, PolicyFeature(type=FeatureType.VISUAL, shape=(3, size, size))
+
+
 STATE = PolicyFeature(type=FeatureType.STATE, shape=(3,))
 ACT_F = {"action": PolicyFeature(type=FeatureType.ACTION, shape=(3,))}
 
@@ -56,24 +58,42 @@ VARIANTS = {
     "baseline CNN + frame clf (Alg. 3)": dict(extractor="cnn", classifier="frame", stage="recovery"),
     "CNN2 (no sub-modules)": dict(extractor="cnn2", stage="insertion"),
     "CNN2 + frame clf (Alg. 3)": dict(extractor="cnn2", classifier="frame", stage="recovery"),
-    "CNN2 + LSTM5 (proposed, Alg. 3)": dict(extractor="cnn2", classifier="lstm", lstm_window=5, stage="recovery"),
+    "CNN2 + LSTM5 (proposed, Alg. 3)": dict(
+        extractor="cnn2", classifier="lstm", lstm_window=5, stage="recovery"
+    ),
     "CNN2 + LSTM10 (Alg. 3)": dict(extractor="cnn2", classifier="lstm", lstm_window=10, stage="recovery"),
-    "CNN2 + ref + LSTM10 (§4.6, Alg. 3)": dict(extractor="cnn2", classifier="lstm", lstm_window=10,
-                                               use_reference_images=True, stage="recovery"),
+    "CNN2 + ref + LSTM10 (§4.6, Alg. 3)": dict(
+        extractor="cnn2", classifier="lstm", lstm_window=10, use_reference_images=True, stage="recovery"
+    ),
 }
 
 
 def lhi_config(**kw) -> LHIConfig:
     refs = kw.get("use_reference_images", False)
-    inputs = {LEFT: IMG, RIGHT: IMG, "observation.state": STATE} | ({LEFT_REF: IMG, RIGHT_REF: IMG} if refs else {})
+    inputs = {LEFT: IMG, RIGHT: IMG, "observation.state": STATE} | (
+        {LEFT_REF: IMG, RIGHT_REF: IMG} if refs else {}
+    )
     return LHIConfig(input_features=inputs, output_features=dict(ACT_F), device="cpu", **kw)
 
 
 def stats_for(keys) -> dict:
-    s = {k: {"mean": torch.zeros(3, 1, 1), "std": torch.ones(3, 1, 1), "min": torch.zeros(3, 1, 1),
-             "max": torch.ones(3, 1, 1)} for k in keys if "images" in k}
+    s = {
+        k: {
+            "mean": torch.zeros(3, 1, 1),
+            "std": torch.ones(3, 1, 1),
+            "min": torch.zeros(3, 1, 1),
+            "max": torch.ones(3, 1, 1),
+        }
+        for k in keys
+        if "images" in k
+    }
     for k in ("observation.state", "action"):
-        s[k] = {"mean": torch.zeros(3), "std": torch.ones(3), "min": -torch.ones(3) * 20, "max": torch.ones(3) * 20}
+        s[k] = {
+            "mean": torch.zeros(3),
+            "std": torch.ones(3),
+            "min": -torch.ones(3) * 20,
+            "max": torch.ones(3) * 20,
+        }
     return s
 
 
@@ -96,8 +116,9 @@ def _median_ms(fn, n: int, warmup: int = 3) -> float:
     return 1000 * statistics.median(ts)
 
 
-
-def _time_train_step(rows: dict, label: str, pol, opt, batch: dict, batch_size: int, n: int, amp: bool = False) -> None:
+def _time_train_step(
+    rows: dict, label: str, pol, opt, batch: dict, batch_size: int, n: int, amp: bool = False
+) -> None:
     """Median time of one optimizer step (forward, backward, update) into ``rows[label]``, and print it."""
 
     def step():
@@ -126,8 +147,11 @@ def macs_per_step(policy, batch: dict) -> int:
             seq = inp[0].shape[1] if mod.batch_first else inp[0].shape[0]
             total[0] += seq * 4 * mod.hidden_size * (mod.input_size + mod.hidden_size) * mod.num_layers
 
-    hooks = [m.register_forward_hook(hook) for m in policy.modules()
-             if isinstance(m, (torch.nn.modules.conv._ConvNd, torch.nn.Linear, torch.nn.LSTM))]
+    hooks = [
+        m.register_forward_hook(hook)
+        for m in policy.modules()
+        if isinstance(m, (torch.nn.modules.conv._ConvNd, torch.nn.Linear, torch.nn.LSTM))
+    ]
     policy.reset()
     with torch.no_grad():
         policy.select_action(batch)
@@ -187,8 +211,10 @@ def bench_latency(n: int, skip_diffusion_default: bool) -> dict:
     torch.set_num_threads(1)
     rows = {}
     peak = sgemm_gflops()
-    print(f"one thread: {peak:.0f} GFLOP/s on a 1024² fp32 sgemm (the ceiling; 'floor' = 2 x MACs at that rate)",
-          flush=True)
+    print(
+        f"one thread: {peak:.0f} GFLOP/s on a 1024² fp32 sgemm (the ceiling; 'floor' = 2 x MACs at that rate)",
+        flush=True,
+    )
     for name, kw in VARIANTS.items():
         torch.manual_seed(0)
         cfg = lhi_config(**kw)
@@ -200,10 +226,19 @@ def bench_latency(n: int, skip_diffusion_default: bool) -> dict:
         macs = macs_per_step(pol, make_pre(cfg)(env_obs(refs)))
         a, b = time_policy(pol, cfg, refs, n)
         floor = 2 * macs / peak / 1e6
-        rows[name] = {"policy_ms": a, "with_processors_ms": b, "params": sum(p.numel() for p in pol.parameters()),
-                      "gmacs": macs / 1e9, "achieved_gflops": 2 * macs / a / 1e6, "floor_ms": floor}
-        print(f"{name:40s} {a:7.2f} ms  (with processors {b:6.2f} ms)  params {rows[name]['params']:,}  "
-              f"{macs / 1e9:.3f} GMAC: {2 * macs / a / 1e6:.0f} GFLOP/s achieved, floor {floor:.1f} ms", flush=True)
+        rows[name] = {
+            "policy_ms": a,
+            "with_processors_ms": b,
+            "params": sum(p.numel() for p in pol.parameters()),
+            "gmacs": macs / 1e9,
+            "achieved_gflops": 2 * macs / a / 1e6,
+            "floor_ms": floor,
+        }
+        print(
+            f"{name:40s} {a:7.2f} ms  (with processors {b:6.2f} ms)  params {rows[name]['params']:,}  "
+            f"{macs / 1e9:.3f} GMAC: {2 * macs / a / 1e6:.0f} GFLOP/s achieved, floor {floor:.1f} ms",
+            flush=True,
+        )
 
     from lerobot.policies.act.configuration_act import ACTConfig
     from lerobot.policies.act.modeling_act import ACTPolicy
@@ -212,22 +247,58 @@ def bench_latency(n: int, skip_diffusion_default: bool) -> dict:
 
     inputs = {LEFT: IMG, RIGHT: IMG, "observation.state": STATE}
     peers = {
-        "LeRobot ACT default (ResNet18, chunk 100)": (ACTPolicy, ACTConfig(
-            input_features=dict(inputs), output_features=dict(ACT_F), device="cpu",
-            pretrained_backbone_weights=None)),
-        "LeRobot ACT pipeline peer (chunk 10, d128)": (ACTPolicy, ACTConfig(
-            input_features=dict(inputs), output_features=dict(ACT_F), device="cpu", pretrained_backbone_weights=None,
-            chunk_size=10, n_action_steps=1, dim_model=128, dim_feedforward=512, n_encoder_layers=2,
-            n_decoder_layers=1)),
-        "LeRobot Diffusion pipeline peer (10 steps)": (DiffusionPolicy, DiffusionConfig(
-            input_features=dict(inputs), output_features=dict(ACT_F), device="cpu", pretrained_backbone_weights=None,
-            horizon=8, n_action_steps=4, n_obs_steps=2, num_inference_steps=10, crop_shape=(56, 56),
-            down_dims=(64, 128), use_group_norm=False)),
+        "LeRobot ACT default (ResNet18, chunk 100)": (
+            ACTPolicy,
+            ACTConfig(
+                input_features=dict(inputs),
+                output_features=dict(ACT_F),
+                device="cpu",
+                pretrained_backbone_weights=None,
+            ),
+        ),
+        "LeRobot ACT pipeline peer (chunk 10, d128)": (
+            ACTPolicy,
+            ACTConfig(
+                input_features=dict(inputs),
+                output_features=dict(ACT_F),
+                device="cpu",
+                pretrained_backbone_weights=None,
+                chunk_size=10,
+                n_action_steps=1,
+                dim_model=128,
+                dim_feedforward=512,
+                n_encoder_layers=2,
+                n_decoder_layers=1,
+            ),
+        ),
+        "LeRobot Diffusion pipeline peer (10 steps)": (
+            DiffusionPolicy,
+            DiffusionConfig(
+                input_features=dict(inputs),
+                output_features=dict(ACT_F),
+                device="cpu",
+                pretrained_backbone_weights=None,
+                horizon=8,
+                n_action_steps=4,
+                n_obs_steps=2,
+                num_inference_steps=10,
+                crop_shape=(56, 56),
+                down_dims=(64, 128),
+                use_group_norm=False,
+            ),
+        ),
     }
     if not skip_diffusion_default:
-        peers["LeRobot Diffusion default (100 DDPM steps)"] = (DiffusionPolicy, DiffusionConfig(
-            input_features=dict(inputs), output_features=dict(ACT_F), device="cpu", pretrained_backbone_weights=None,
-            crop_shape=(56, 56)))
+        peers["LeRobot Diffusion default (100 DDPM steps)"] = (
+            DiffusionPolicy,
+            DiffusionConfig(
+                input_features=dict(inputs),
+                output_features=dict(ACT_F),
+                device="cpu",
+                pretrained_backbone_weights=None,
+                crop_shape=(56, 56),
+            ),
+        )
     for name, (cls, cfg) in peers.items():
         torch.manual_seed(0)
         pol = cls(cfg)
@@ -248,10 +319,17 @@ def bench_latency(n: int, skip_diffusion_default: bool) -> dict:
         else:
             a, _ = time_policy(pol, cfg, n=reps, closed_loop=True)
             amort = a / cfg.n_action_steps
-        rows[name] = {"policy_ms": a, "amortised_ms": amort, "n_action_steps": cfg.n_action_steps,
-                      "params": sum(p.numel() for p in pol.parameters())}
-        print(f"{name:40s} {a:7.2f} ms per new chunk (amortised over {cfg.n_action_steps} steps: {amort:.2f} ms)"
-              f"  params {rows[name]['params']:,}", flush=True)
+        rows[name] = {
+            "policy_ms": a,
+            "amortised_ms": amort,
+            "n_action_steps": cfg.n_action_steps,
+            "params": sum(p.numel() for p in pol.parameters()),
+        }
+        print(
+            f"{name:40s} {a:7.2f} ms per new chunk (amortised over {cfg.n_action_steps} steps: {amort:.2f} ms)"
+            f"  params {rows[name]['params']:,}",
+            flush=True,
+        )
     return rows
 
 
@@ -276,7 +354,11 @@ def _int8_extractor(model: torch.nn.Module, engine: str, calib: list) -> torch.n
 
     def wrap(mod):
         for name, child in mod.named_children():
-            if isinstance(child, torch.nn.Sequential) and len(child) and isinstance(child[0], torch.nn.Conv2d):
+            if (
+                isinstance(child, torch.nn.Sequential)
+                and len(child)
+                and isinstance(child[0], torch.nn.Conv2d)
+            ):
                 if child[0].padding == "same":  # quantized conv takes explicit padding (odd kernels here)
                     child[0].padding = tuple(k // 2 for k in child[0].kernel_size)
                 tq.fuse_modules(child, [[str(i) for i in range(len(child))]], inplace=True)
@@ -306,7 +388,10 @@ def bench_int8(n: int) -> dict:
     torch.set_num_threads(1)
     rows = {}
     g = torch.Generator().manual_seed(0)
-    calib = [(torch.rand(4, 3, SIZE, SIZE, generator=g), torch.rand(4, 3, SIZE, SIZE, generator=g)) for _ in range(4)]
+    calib = [
+        (torch.rand(4, 3, SIZE, SIZE, generator=g), torch.rand(4, 3, SIZE, SIZE, generator=g))
+        for _ in range(4)
+    ]
     xl, xr = torch.rand(1, 3, SIZE, SIZE, generator=g), torch.rand(1, 3, SIZE, SIZE, generator=g)
     for name, cls in (("baseline CNN", BaselineCNN), ("CNN2", CNN2)):
         torch.manual_seed(0)
@@ -321,9 +406,15 @@ def bench_int8(n: int) -> dict:
                 row[f"int8_{engine}_ms"] = _median_ms(lambda q=q: q(xl, xr), n)
                 row[f"int8_{engine}_rel_err"] = float((q(xl, xr) - ref).abs().max() / ref.abs().max())
         rows[name] = row
-        print(f"{name:14s} extractor fp32 {row['fp32_ms']:6.2f} ms | " + " | ".join(
-            f"int8 {e} {row[f'int8_{e}_ms']:6.2f} ms (max rel. error {row[f'int8_{e}_rel_err']:.3f})"
-            for e in ("x86", "onednn") if f"int8_{e}_ms" in row), flush=True)
+        print(
+            f"{name:14s} extractor fp32 {row['fp32_ms']:6.2f} ms | "
+            + " | ".join(
+                f"int8 {e} {row[f'int8_{e}_ms']:6.2f} ms (max rel. error {row[f'int8_{e}_rel_err']:.3f})"
+                for e in ("x86", "onednn")
+                if f"int8_{e}_ms" in row
+            ),
+            flush=True,
+        )
     return rows
 
 
@@ -333,8 +424,12 @@ def _train_batch(b, refs=False, t=None):
     shape = (b, 3, SIZE, SIZE) if t is None else (b, t, 3, SIZE, SIZE)
     batch = {k: torch.rand(*shape, generator=g) for k in keys}
     lab = (torch.rand(b, 1, generator=g) < 0.2).float()
-    batch |= {"action": torch.randn(b, 3) * 10, "observation.intervention": lab if t is None else lab[:, None].
-              expand(b, t, 1), "observation.recovery_steps": lab * 3, "index": torch.arange(b) + 10}
+    batch |= {
+        "action": torch.randn(b, 3) * 10,
+        "observation.intervention": lab if t is None else lab[:, None].expand(b, t, 1),
+        "observation.recovery_steps": lab * 3,
+        "index": torch.arange(b) + 10,
+    }
     if t is not None:
         batch["observation.recovery_steps"] = batch["observation.recovery_steps"][:, None].expand(b, t, 1)
         batch[LEFT + "_is_pad"] = torch.zeros(b, t, dtype=torch.bool)
@@ -354,7 +449,11 @@ def peer_config(peer: str):
 
     from lerobot_lhi.experiments.peers import peer_policy_args
 
-    args = [a.replace("--policy.", "--", 1) for a in peer_policy_args(peer, SIZE) if not a.startswith("--policy.type")]
+    args = [
+        a.replace("--policy.", "--", 1)
+        for a in peer_policy_args(peer, SIZE)
+        if not a.startswith("--policy.type")
+    ]
     cfg = draccus.parse({"act": ACTConfig, "diffusion": DiffusionConfig}[peer], args=args)
     cfg.output_features, cfg.device = dict(ACT_F), "cpu"
     return cfg
@@ -367,8 +466,11 @@ def _peer_batch(cfg, b: int) -> dict:
     horizon = cfg.horizon if diffusion else cfg.chunk_size
     obs = (b, cfg.n_obs_steps) if diffusion else (b,)
     batch = {k: torch.rand(*obs, 3, SIZE, SIZE, generator=g) for k in cfg.image_features}
-    return batch | {"observation.state": torch.randn(*obs, 3, generator=g), "action": torch.randn(b, horizon, 3, generator=g),
-                    "action_is_pad": torch.zeros(b, horizon, dtype=torch.bool)}
+    return batch | {
+        "observation.state": torch.randn(*obs, 3, generator=g),
+        "action": torch.randn(b, horizon, 3, generator=g),
+        "action_is_pad": torch.zeros(b, horizon, dtype=torch.bool),
+    }
 
 
 def bench_train_peers(n: int) -> dict:
@@ -379,14 +481,17 @@ def bench_train_peers(n: int) -> dict:
     rows = {}
     for threads in THREADS:
         torch.set_num_threads(threads)
-        for name, peer, cls in (("LeRobot ACT pipeline peer", "act", ACTPolicy),
-                                ("LeRobot Diffusion pipeline peer", "diffusion", DiffusionPolicy)):
+        for name, peer, cls in (
+            ("LeRobot ACT pipeline peer", "act", ACTPolicy),
+            ("LeRobot Diffusion pipeline peer", "diffusion", DiffusionPolicy),
+        ):
             torch.manual_seed(0)
             cfg = peer_config(peer)
             pol = cls(cfg).train()
             opt = torch.optim.AdamW(pol.parameters(), lr=1e-4)
-            _time_train_step(rows, f"{name}, fp32 [{threads} thr]", pol, opt, _peer_batch(cfg, PEER_BATCH),
-                             PEER_BATCH, n)
+            _time_train_step(
+                rows, f"{name}, fp32 [{threads} thr]", pol, opt, _peer_batch(cfg, PEER_BATCH), PEER_BATCH, n
+            )
     torch.set_num_threads(1)
     return rows
 
@@ -395,8 +500,11 @@ def bench_train(batch_size: int, n: int) -> dict:
     rows = {}
     for threads in THREADS:
         torch.set_num_threads(threads)
-        stage1 = [("stage 1 baseline CNN", dict(extractor="cnn")), ("stage 1 CNN2", dict(extractor="cnn2")),
-                  ("stage 1 CNN2 + ref", dict(extractor="cnn2", use_reference_images=True))]
+        stage1 = [
+            ("stage 1 baseline CNN", dict(extractor="cnn")),
+            ("stage 1 CNN2", dict(extractor="cnn2")),
+            ("stage 1 CNN2 + ref", dict(extractor="cnn2", use_reference_images=True)),
+        ]
         for (name, kw), amp in [(v, a) for a in (False, True) for v in stage1]:
             name = name + (", bf16 autocast (use_amp)" if amp else ", fp32")
             torch.manual_seed(0)
@@ -407,18 +515,34 @@ def bench_train(batch_size: int, n: int) -> dict:
 
             _time_train_step(rows, f"{name} [{threads} thr]", pol, opt, batch, batch_size, n, amp)
         # stage 2: frozen extractor; cache (heads only) vs delta windows (extractor forward on B*T frames)
-        for name, t in [("stage 2 CNN2 + LSTM5, feature cache", None), ("stage 2 CNN2 + LSTM5, delta windows", 5)]:
+        for name, t in [
+            ("stage 2 CNN2 + LSTM5, feature cache", None),
+            ("stage 2 CNN2 + LSTM5, delta windows", 5),
+        ]:
             torch.manual_seed(0)
-            cfg = lhi_config(stage="recovery", extractor="cnn2", classifier="lstm", lstm_window=5,
-                             stage2_feature_cache=t is None, pos_weight=4.0)
+            cfg = lhi_config(
+                stage="recovery",
+                extractor="cnn2",
+                classifier="lstm",
+                lstm_window=5,
+                stage2_feature_cache=t is None,
+                pos_weight=4.0,
+            )
             pol = LHIPolicy(cfg).train()
             batch = _train_batch(batch_size, t=t)
             if t is None:
-                pol.build_feature_cache(batches=[_train_batch(batch_size) | {"index": torch.arange(batch_size + 20),
-                                                  "episode_index": torch.zeros(batch_size + 20, dtype=torch.long),
-                                                  "observation.intervention": torch.zeros(batch_size + 20, 1),
-                                                  LEFT: torch.rand(batch_size + 20, 3, SIZE, SIZE),
-                                                  RIGHT: torch.rand(batch_size + 20, 3, SIZE, SIZE)}])
+                pol.build_feature_cache(
+                    batches=[
+                        _train_batch(batch_size)
+                        | {
+                            "index": torch.arange(batch_size + 20),
+                            "episode_index": torch.zeros(batch_size + 20, dtype=torch.long),
+                            "observation.intervention": torch.zeros(batch_size + 20, 1),
+                            LEFT: torch.rand(batch_size + 20, 3, SIZE, SIZE),
+                            RIGHT: torch.rand(batch_size + 20, 3, SIZE, SIZE),
+                        }
+                    ]
+                )
                 pol._cache_checked = True
             opt = cfg.get_optimizer_preset().build(pol.get_optim_params())
 
@@ -440,7 +564,11 @@ def bench_data(n_items: int) -> dict:
             dt = None
             if win:
                 ds0 = LeRobotDataset("local/lhi_test", root=Path(tmp) / "ds")
-                dt = {k: [i / ds0.fps for i in range(1 - win, 1)] for k in ds0.meta.features if k.startswith("observation.")}
+                dt = {
+                    k: [i / ds0.fps for i in range(1 - win, 1)]
+                    for k in ds0.meta.features
+                    if k.startswith("observation.")
+                }
             ds = LeRobotDataset("local/lhi_test", root=Path(tmp) / "ds", delta_timestamps=dt)
             idx = np.random.default_rng(0).permutation(len(ds))[:n_items]
             ds[int(idx[0])]
@@ -466,18 +594,41 @@ def bench_e2e(steps: int, batch_size: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         make_dataset(tmp / "ds", n_episodes=10, ep_len=40, lhi=True, reference_images=True)
-        common = ["--policy.device=cpu", "--policy.push_to_hub=false", "--num_workers=0", "--dataset.video_backend=pyav",
-                  "--dataset.repo_id=local/lhi_test", f"--dataset.root={tmp / 'ds'}", f"--batch_size={batch_size}",
-                  f"--log_freq={steps}", f"--steps={steps}", "--wandb.enable=false"]
+        common = [
+            "--policy.device=cpu",
+            "--policy.push_to_hub=false",
+            "--num_workers=0",
+            "--dataset.video_backend=pyav",
+            "--dataset.repo_id=local/lhi_test",
+            f"--dataset.root={tmp / 'ds'}",
+            f"--batch_size={batch_size}",
+            f"--log_freq={steps}",
+            f"--steps={steps}",
+            "--wandb.enable=false",
+        ]
         s1 = tmp / "s1" / "checkpoints" / "last" / "pretrained_model"
-        runs = [("stage 1 CNN2", ["--policy.type=lhi", "--policy.stage=insertion", f"--output_dir={tmp / 's1'}"]),
-                ("stage 1 CNN2 + ref", ["--policy.type=lhi", "--policy.use_reference_images=true",
-                                        f"--output_dir={tmp / 's1r'}"]),
-                ("stage 2 LSTM5, feature cache", [f"--policy.path={s1}", "--policy.stage=recovery",
-                                                  f"--output_dir={tmp / 's2'}"]),
-                ("stage 2 LSTM5, delta windows", [f"--policy.path={s1}", "--policy.stage=recovery",
-                                                  "--policy.stage2_feature_cache=false", f"--steps={max(2, steps // 5)}",
-                                                  f"--log_freq={max(2, steps // 5)}", f"--output_dir={tmp / 's2d'}"])]
+        runs = [
+            ("stage 1 CNN2", ["--policy.type=lhi", "--policy.stage=insertion", f"--output_dir={tmp / 's1'}"]),
+            (
+                "stage 1 CNN2 + ref",
+                ["--policy.type=lhi", "--policy.use_reference_images=true", f"--output_dir={tmp / 's1r'}"],
+            ),
+            (
+                "stage 2 LSTM5, feature cache",
+                [f"--policy.path={s1}", "--policy.stage=recovery", f"--output_dir={tmp / 's2'}"],
+            ),
+            (
+                "stage 2 LSTM5, delta windows",
+                [
+                    f"--policy.path={s1}",
+                    "--policy.stage=recovery",
+                    "--policy.stage2_feature_cache=false",
+                    f"--steps={max(2, steps // 5)}",
+                    f"--log_freq={max(2, steps // 5)}",
+                    f"--output_dir={tmp / 's2d'}",
+                ],
+            ),
+        ]
         for name, args in runs:
             t = time.perf_counter()
             r = subprocess.run([train, *common, *args], capture_output=True, text=True)
@@ -485,8 +636,11 @@ def bench_e2e(steps: int, batch_size: int) -> dict:
             line = [ln for ln in (r.stdout + r.stderr).splitlines() if " smp/s:" in ln]
             kv = {x.split(":")[0]: x.split(":")[1] for x in line[-1].split() if ":" in x} if line else {}
             rows[name] = {"wall_s": wall, **{k: kv.get(k) for k in ("smp/s", "updt_s", "data_s")}}
-            print(f"lerobot-train {name:30s} smp/s {kv.get('smp/s')}  updt_s {kv.get('updt_s')}  data_s "
-                  f"{kv.get('data_s')}  wall {wall:.0f} s (rc {r.returncode})", flush=True)
+            print(
+                f"lerobot-train {name:30s} smp/s {kv.get('smp/s')}  updt_s {kv.get('updt_s')}  data_s "
+                f"{kv.get('data_s')}  wall {wall:.0f} s (rc {r.returncode})",
+                flush=True,
+            )
     return rows
 
 
@@ -503,9 +657,13 @@ def _learnable_set(n: int, seed: int):
     rec = (pos[:, 1] > 6).astype(np.float32)  # "outside the hole": pull back
     action[rec > 0] = [-10, 0, 0]
     k = np.where(rec > 0, np.round(3 + pos[:, 2] / 4).clip(1, 8), 0).astype(np.float32)
-    return {LEFT: to_t(left), RIGHT: to_t(right), "action": torch.from_numpy(action),
-            "observation.intervention": torch.from_numpy(rec)[:, None], "observation.recovery_steps":
-            torch.from_numpy(k)[:, None]}
+    return {
+        LEFT: to_t(left),
+        RIGHT: to_t(right),
+        "action": torch.from_numpy(action),
+        "observation.intervention": torch.from_numpy(rec)[:, None],
+        "observation.recovery_steps": torch.from_numpy(k)[:, None],
+    }
 
 
 def bench_lr(steps1: int, steps2: int, batch_size: int) -> dict:
@@ -533,15 +691,24 @@ def bench_lr(steps1: int, steps2: int, batch_size: int) -> dict:
         with torch.no_grad():
             v = float(pol(val)[0]) * cfg.v_max
         out["stage1"][lr] = v
-        print(f"lr sweep stage 1 (CNN2, {steps1} steps x {batch_size}): lr {lr:.0e}  val RMSE {v:6.2f} mm/s "
-              f"({time.perf_counter() - t0:.0f} s)", flush=True)
+        print(
+            f"lr sweep stage 1 (CNN2, {steps1} steps x {batch_size}): lr {lr:.0e}  val RMSE {v:6.2f} mm/s "
+            f"({time.perf_counter() - t0:.0f} s)",
+            flush=True,
+        )
         if v < best:
             best, best_state = v, pol.state_dict()
     for lr in (1e-5, 1e-4, 3e-4, 1e-3, 3e-3):
         torch.manual_seed(0)
-        cfg = lhi_config(stage="recovery", extractor="cnn2", classifier="frame", optimizer_lr_recovery=lr,
-                         pos_weight=float((1 - train["observation.intervention"].mean()) /
-                                          train["observation.intervention"].mean()))
+        cfg = lhi_config(
+            stage="recovery",
+            extractor="cnn2",
+            classifier="frame",
+            optimizer_lr_recovery=lr,
+            pos_weight=float(
+                (1 - train["observation.intervention"].mean()) / train["observation.intervention"].mean()
+            ),
+        )
         pol = LHIPolicy(cfg)
         pol.load_state_dict(best_state)
         pol.train()
@@ -556,8 +723,11 @@ def bench_lr(steps1: int, steps2: int, batch_size: int) -> dict:
         with torch.no_grad():
             loss, info = pol(val)
         out["stage2"][lr] = {"val_loss": float(loss), "acc": info["acc"]}
-        print(f"lr sweep stage 2 (frame clf, {steps2} steps x {batch_size}): lr {lr:.0e}  val loss {float(loss):.3f}"
-              f"  acc {info['acc']:.3f}", flush=True)
+        print(
+            f"lr sweep stage 2 (frame clf, {steps2} steps x {batch_size}): lr {lr:.0e}  val loss {float(loss):.3f}"
+            f"  acc {info['acc']:.3f}",
+            flush=True,
+        )
     return out
 
 
@@ -567,16 +737,29 @@ def main():
     ap.add_argument("--lr-sweep", action="store_true")
     ap.add_argument("--n", type=int, default=50, help="timed calls per latency measurement")
     ap.add_argument("--batch-size", type=int, default=32)
-    ap.add_argument("--with-diffusion-default", action="store_true",
-                    help="also time LeRobot Diffusion's default config (~100 s per chunk on this CPU)")
+    ap.add_argument(
+        "--with-diffusion-default",
+        action="store_true",
+        help="also time LeRobot Diffusion's default config (~100 s per chunk on this CPU)",
+    )
     ap.add_argument("--lr-steps", type=int, nargs=2, default=[150, 300])
     ap.add_argument("--json", type=str, default=None, help="write the results here")
-    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="thread counts for the training bench")
-    ap.add_argument("--sizes", type=int, nargs="+", default=[64, 96, 128],
-                    help="images per eye (px) for the latency and training sections")
+    ap.add_argument(
+        "--threads", type=int, nargs="+", default=[1, 2], help="thread counts for the training bench"
+    )
+    ap.add_argument(
+        "--sizes",
+        type=int,
+        nargs="+",
+        default=[64, 96, 128],
+        help="images per eye (px) for the latency and training sections",
+    )
     a = ap.parse_args()
-    print(f"torch {torch.__version__}, {os.cpu_count()} cpus, OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}, "
-          f"load {os.getloadavg()[0]:.2f}", flush=True)
+    print(
+        f"torch {torch.__version__}, {os.cpu_count()} cpus, OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}, "
+        f"load {os.getloadavg()[0]:.2f}",
+        flush=True,
+    )
     res = {}
     global THREADS
     THREADS = tuple(a.threads)

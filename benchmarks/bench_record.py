@@ -30,11 +30,16 @@ def main() -> None:
     ap.add_argument("--image_size", type=int, default=128)
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--modes", default="manual,lhi")
-    ap.add_argument("--reference_images", action="store_true", help="also record left_ref/right_ref (4 cameras)")
+    ap.add_argument(
+        "--reference_images", action="store_true", help="also record left_ref/right_ref (4 cameras)"
+    )
     ap.add_argument("--read", action="store_true", help="also time reading each recorded set back (items/s)")
-    ap.add_argument("--storages", default="video,video:h264,video:h264:fs,image",
-                    help="comma list: video[:<vcodec>] (streaming) | image[:t<image_writer_threads>], "
-                         "':fs' = --dataset.fast_image_stats=true")
+    ap.add_argument(
+        "--storages",
+        default="video,video:h264,video:h264:fs,image",
+        help="comma list: video[:<vcodec>] (streaming) | image[:t<image_writer_threads>], "
+        "':fs' = --dataset.fast_image_stats=true",
+    )
     args = ap.parse_args()
 
     import logging
@@ -74,11 +79,20 @@ def main() -> None:
 
     # the weak model's stats come from a small manual set
     seed_set = tmp / "stats_set"
-    record(RecordConfig(mode="manual", episodes=2, progress=False, env=env_opts(),
-                        dataset=DatasetOptions(repo_id="local/bench_stats", root=str(seed_set), storage="image")))
+    record(
+        RecordConfig(
+            mode="manual",
+            episodes=2,
+            progress=False,
+            env=env_opts(),
+            dataset=DatasetOptions(repo_id="local/bench_stats", root=str(seed_set), storage="image"),
+        )
+    )
     from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
 
-    act = save_untrained_act(tmp / "act", size, stats=LeRobotDatasetMetadata("local/bench_stats", root=seed_set).stats)
+    act = save_untrained_act(
+        tmp / "act", size, stats=LeRobotDatasetMetadata("local/bench_stats", root=seed_set).stats
+    )
     cams = F.camera_names(refs)
     reads = {}
 
@@ -89,11 +103,13 @@ def main() -> None:
         if mode == "manual":
             op, noise = OracleOperator(human_like=True), RotationNoise()
             run = lambda env=env, op=op, noise=noise: sum(  # noqa: E731
-                record_manual_episode(env, op, noise, None, s, cams).frames for s in range(args.episodes))
+                record_manual_episode(env, op, noise, None, s, cams).frames for s in range(args.episodes)
+            )
         else:
             op, weak = WatchOracle("failure"), WeakPolicy(act, size, cams)
             run = lambda env=env, op=op, weak=weak: sum(  # noqa: E731
-                record_lhi_episode(env, op, weak, None, s, cams).frames for s in range(args.episodes))
+                record_lhi_episode(env, op, weak, None, s, cams).frames for s in range(args.episodes)
+            )
         res = [timed(run) for _ in range(args.repeats)]
         env.close()
         rows.append((mode, "none (scene+operator only)", res, None))
@@ -107,11 +123,21 @@ def main() -> None:
             res = []
             for r in range(args.repeats):
                 root = tmp / f"{mode}_{spec.replace(':', '_')}_{r}"
-                cfg = RecordConfig(mode=mode, episodes=args.episodes, progress=False, env=env_opts(),
-                                   policy=PolicyOptions(path=str(act) if mode == "lhi" else None),
-                                   dataset=DatasetOptions(repo_id=f"local/bench_{mode}", root=str(root),
-                                                          storage=storage, vcodec=vcodec,
-                                                          image_writer_threads=threads, fast_image_stats=fast))
+                cfg = RecordConfig(
+                    mode=mode,
+                    episodes=args.episodes,
+                    progress=False,
+                    env=env_opts(),
+                    policy=PolicyOptions(path=str(act) if mode == "lhi" else None),
+                    dataset=DatasetOptions(
+                        repo_id=f"local/bench_{mode}",
+                        root=str(root),
+                        storage=storage,
+                        vcodec=vcodec,
+                        image_writer_threads=threads,
+                        fast_image_stats=fast,
+                    ),
+                )
                 summ = record(cfg)  # its wall/CPU span: the episode loop + final flush, set-up excluded
                 res.append((summ.frames, summ.wall_s, summ.cpu_s))
                 if args.read and r == 0:
@@ -125,22 +151,31 @@ def main() -> None:
                         ds[i]
                     reads[(mode, spec)] = n / (time.perf_counter() - w0)
                 shutil.rmtree(root, ignore_errors=True)
-            label = (f"video (streaming {vcodec or 'AV1'})" if storage == "video"
-                     else f"image (PNG in parquet{f', {threads} threads' if threads else ''})")
+            label = (
+                f"video (streaming {vcodec or 'AV1'})"
+                if storage == "video"
+                else f"image (PNG in parquet{f', {threads} threads' if threads else ''})"
+            )
             label += ", fast stats" if fast else ""
             rows.append((mode, label, res, reads.get((mode, spec))))
 
     ncam = len(cams)
-    print(f"\nrecording throughput, {ncam} {size}x{size} cameras, {args.episodes} episodes x {args.repeats} repeats "
-          f"(LHI: untrained tiny ACT weak model, episodes capped at 100 steps)")
-    print(f"{'mode':<7} {'storage':<36} {'frames':>6} {'frames/s (wall)':>16} {'CPU ms/frame':>13}"
-          + (f" {'read items/s':>13}" if args.read else ""))
+    print(
+        f"\nrecording throughput, {ncam} {size}x{size} cameras, {args.episodes} episodes x {args.repeats} repeats "
+        f"(LHI: untrained tiny ACT weak model, episodes capped at 100 steps)"
+    )
+    print(
+        f"{'mode':<7} {'storage':<36} {'frames':>6} {'frames/s (wall)':>16} {'CPU ms/frame':>13}"
+        + (f" {'read items/s':>13}" if args.read else "")
+    )
     for mode, label, res, rd in rows:
         frames = res[0][0]
         fps = statistics.median(f / w for f, w, c in res)
         cpu = statistics.median(1e3 * c / f for f, w, c in res)
-        print(f"{mode:<7} {label:<36} {frames:>6} {fps:>16.0f} {cpu:>13.2f}"
-              + ((f" {rd:>13.0f}" if rd else f" {'':>13}") if args.read else ""))
+        print(
+            f"{mode:<7} {label:<36} {frames:>6} {fps:>16.0f} {cpu:>13.2f}"
+            + ((f" {rd:>13.0f}" if rd else f" {'':>13}") if args.read else "")
+        )
     shutil.rmtree(tmp, ignore_errors=True)
 
 

@@ -40,9 +40,11 @@ def rollouts(env, op, seeds):
 
 
 def line(name, n_ep, steps, t):
-    print(f"{name:<34} {n_ep:4d} ep {steps:6d} steps | {steps / t.wall:7.1f} steps/s wall {steps / t.cpu:7.1f} /CPU-s"
-          f" | {n_ep / t.wall * 60:6.1f} ep/min wall {n_ep / t.cpu * 60:6.1f} /CPU-min"
-          f" | wall {t.wall:6.2f} s CPU {t.cpu:6.2f} s")
+    print(
+        f"{name:<34} {n_ep:4d} ep {steps:6d} steps | {steps / t.wall:7.1f} steps/s wall {steps / t.cpu:7.1f} /CPU-s"
+        f" | {n_ep / t.wall * 60:6.1f} ep/min wall {n_ep / t.cpu * 60:6.1f} /CPU-min"
+        f" | wall {t.wall:6.2f} s CPU {t.cpu:6.2f} s"
+    )
 
 
 def main() -> None:
@@ -50,12 +52,16 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=100, help="seeded oracle episodes per lighting preset")
     ap.add_argument("--timing_episodes", type=int, default=30)
     ap.add_argument("--quick", action="store_true", help="10 episodes per preset, 10 timing episodes")
-    ap.add_argument("--headless", action="store_true", help="success runs without rendering (the oracle never looks)")
+    ap.add_argument(
+        "--headless", action="store_true", help="success runs without rendering (the oracle never looks)"
+    )
     args = ap.parse_args()
     if args.quick:
         args.episodes, args.timing_episodes = 10, 10
     seeds = range(args.timing_episodes)
-    print(f"cpus={os.cpu_count()} load={os.getloadavg()[0]:.2f}  (20 Hz control, 50 x 1 ms substeps, 128 px per eye)")
+    print(
+        f"cpus={os.cpu_count()} load={os.getloadavg()[0]:.2f}  (20 Hz control, 50 x 1 ms substeps, 128 px per eye)"
+    )
 
     # rendering cost alone (the camera's sensor model included)
     env = WireInsertionEnv(image_size=128, render_size=128)
@@ -64,7 +70,9 @@ def main() -> None:
     with Clock() as t:
         for _ in range(n):
             env.camera.render_pair(env.world.data)
-    print(f"render: {t.wall / n * 1e3:.2f} ms wall / {t.cpu / n * 1e3:.2f} ms CPU per stereo pair (2 x 128 px + sensor)")
+    print(
+        f"render: {t.wall / n * 1e3:.2f} ms wall / {t.cpu / n * 1e3:.2f} ms CPU per stereo pair (2 x 128 px + sensor)"
+    )
 
     # why 128 px: how much of the 0.8 mm wire survives per image size
     wire_visibility()
@@ -79,19 +87,29 @@ def main() -> None:
         rendered.close()
 
     # success: run each preset's own episodes (its own seeded draws)
-    print(f"\nsuccess over seeds 0..{args.episodes - 1} ({'physics only' if args.headless else 'oracle with stereo + reference rendering'}):")
+    print(
+        f"\nsuccess over seeds 0..{args.episodes - 1} ({'physics only' if args.headless else 'oracle with stereo + reference rendering'}):"
+    )
     for cond in CONDITIONS:
         lights = ("curtain",) if cond == "lab" else (*ROOM_PRESETS, "mixed")
-        for mode, kwargs in (("oracle", {}), ("human-like", {"human_like": True}), ("blind", {"blind": True})):
+        for mode, kwargs in (
+            ("oracle", {}),
+            ("human-like", {"human_like": True}),
+            ("blind", {"blind": True}),
+        ):
             for preset in lights if mode == "oracle" else lights[:1]:
-                e = WireInsertionEnv(render_images=not args.headless and mode == "oracle", lighting=preset, condition=cond)
+                e = WireInsertionEnv(
+                    render_images=not args.headless and mode == "oracle", lighting=preset, condition=cond
+                )
                 results, steps, t = rollouts(e, OracleOperator(**kwargs), range(args.episodes))
                 ok = sum(r["success"] for r in results)
                 fails = collections.Counter(str(r["failure"]) for r in results if not r["success"])
                 bend = np.mean([r["max_bend_deg"] for r in results if r["success"]] or [np.nan])
-                print(f"  {cond:<4} {mode:<10} {preset:<8} {ok:3d}/{len(results)} = {100 * ok / len(results):5.1f} %  "
-                      f"failures {dict(fails)}  mean steps {steps / len(results):.1f}  mean max bend (successes) "
-                      f"{bend:.2f} deg  [{len(results) / t.cpu * 60:.0f} ep/CPU-min]")
+                print(
+                    f"  {cond:<4} {mode:<10} {preset:<8} {ok:3d}/{len(results)} = {100 * ok / len(results):5.1f} %  "
+                    f"failures {dict(fails)}  mean steps {steps / len(results):.1f}  mean max bend (successes) "
+                    f"{bend:.2f} deg  [{len(results) / t.cpu * 60:.0f} ep/CPU-min]"
+                )
                 e.close()
     random_policy(20 if args.quick else 60)
 
@@ -109,8 +127,10 @@ def wire_visibility(seeds=range(5)) -> None:
             px.append((diff > 25).sum())
             contrast.append(diff.max())
         env.close()
-        print(f"wire at {size:3d} px (rendered {render:3d}): {np.mean(px):6.1f} visible wire px/image, "
-              f"peak contrast {np.mean(contrast):5.1f}/255")
+        print(
+            f"wire at {size:3d} px (rendered {render:3d}): {np.mean(px):6.1f} visible wire px/image, "
+            f"peak contrast {np.mean(contrast):5.1f}/255"
+        )
 
 
 def random_policy(n: int = 60) -> None:

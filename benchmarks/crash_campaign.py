@@ -84,9 +84,20 @@ def main() -> None:
 
     def command(mode: str, episodes: int) -> list[str]:
         root = out / mode
-        cmd = [sys.executable, "-m", "lerobot_lhi.cli", "record", f"--mode={mode}", f"--episodes={episodes}",
-               f"--dataset.repo_id=local/{mode}", f"--dataset.root={root}", f"--env.image_size={args.image_size}",
-               f"--dataset.storage={args.storage}", "--progress=false", f"--seed={1000 * (mode == 'lhi')}"]
+        cmd = [
+            sys.executable,
+            "-m",
+            "lerobot_lhi.cli",
+            "record",
+            f"--mode={mode}",
+            f"--episodes={episodes}",
+            f"--dataset.repo_id=local/{mode}",
+            f"--dataset.root={root}",
+            f"--env.image_size={args.image_size}",
+            f"--dataset.storage={args.storage}",
+            "--progress=false",
+            f"--seed={1000 * (mode == 'lhi')}",
+        ]
         if mode == "lhi":
             cmd += [f"--policy.path={weak}", "--env.reference_images=false", "--env.max_episode_steps=60"]
         if root.exists():
@@ -104,16 +115,20 @@ def main() -> None:
         best[mode] = max(best[mode], n)
         row = {"what": what, "mode": mode, "episodes": n, "lost": gone, "unloadable": why}
         rows.append(row)
-        print(f"{what:>16} {mode:>6}: info.json counts {n:3d} episodes, lost {gone}, "
-              f"{'UNLOADABLE: ' + why if why else 'loads'}", flush=True)
+        print(
+            f"{what:>16} {mode:>6}: info.json counts {n:3d} episodes, lost {gone}, "
+            f"{'UNLOADABLE: ' + why if why else 'loads'}",
+            flush=True,
+        )
         return row
 
     t0 = time.time()
     for i in range(args.kills):
         mode = "lhi" if i % 2 else "manual"
         delay = rng.uniform(args.min_delay_s, args.max_delay_s)
-        proc = subprocess.Popen(command(mode, 10_000), cwd=REPO, env=env, stdout=subprocess.DEVNULL,
-                                stderr=subprocess.DEVNULL)
+        proc = subprocess.Popen(
+            command(mode, 10_000), cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+        )
         try:
             proc.wait(delay)
         except subprocess.TimeoutExpired:
@@ -125,8 +140,14 @@ def main() -> None:
         row = check(mode, "final resume")
         if r.returncode != 0 or row["episodes"] != best[mode]:
             print(f"  final resume of {mode} exited {r.returncode}: {r.stderr.strip().splitlines()[-1:]}")
-    figures = {"kills": args.kills, "seed": args.seed, "finished_episodes_lost": lost,
-               "unloadable_after_a_kill": unloadable, "episodes": best, "wall_s": round(time.time() - t0, 1)}
+    figures = {
+        "kills": args.kills,
+        "seed": args.seed,
+        "finished_episodes_lost": lost,
+        "unloadable_after_a_kill": unloadable,
+        "episodes": best,
+        "wall_s": round(time.time() - t0, 1),
+    }
     print(json.dumps(figures))
     if args.json:
         Path(args.json).write_text(json.dumps({**figures, "rows": rows}, indent=2))

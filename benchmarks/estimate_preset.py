@@ -25,7 +25,9 @@ from lerobot_lhi.experiments.plan import EVERY_RUN, PRESETS
 from lerobot_lhi.experiments.reproduce import Pipeline, ReproduceConfig
 
 
-def replay(order: list[str], needs: dict[str, tuple[str, ...]], seconds: dict[str, float], lanes: int) -> float:
+def replay(
+    order: list[str], needs: dict[str, tuple[str, ...]], seconds: dict[str, float], lanes: int
+) -> float:
     """The makespan of ``order`` under the pipeline's rule, each step lasting ``seconds[step]``."""
     pending, running, clock = list(order), [], 0.0  # running: heap of (end time, step)
 
@@ -54,7 +56,9 @@ def main() -> None:
     for path in args.timing:
         seconds.update(json.loads(path.read_text()))
     with tempfile.TemporaryDirectory() as tmp:
-        pipe = Pipeline(ReproduceConfig(preset=args.preset, output_dir=Path(tmp), train_seeds=args.train_seeds))
+        pipe = Pipeline(
+            ReproduceConfig(preset=args.preset, output_dir=Path(tmp), train_seeds=args.train_seeds)
+        )
         order = [name for name, _ in pipe.steps()]
     for name in order:  # a replica not measured: its replica 0's time
         if name not in seconds and (base := re.sub(r"_seed\d+$", "", name)) in seconds:

@@ -12,21 +12,42 @@ import sys
 from lerobot_lhi.errors import run_main
 
 COMMANDS = {
-    "render": ("lerobot_lhi.experiments.render", "write a side-by-side stereo video of an oracle episode (the operator's HMD view)"),
-    "record": ("lerobot_lhi.recording.record", "record manual (Algorithm 1) or LHI (Algorithm 2) demonstrations"),
-    "label": ("lerobot_lhi.recording.relabel", "add LHI labels to a dataset recorded with lerobot-rollout --strategy.type=dagger"),
+    "render": (
+        "lerobot_lhi.experiments.render",
+        "write a side-by-side stereo video of an oracle episode (the operator's HMD view)",
+    ),
+    "record": (
+        "lerobot_lhi.recording.record",
+        "record manual (Algorithm 1) or LHI (Algorithm 2) demonstrations",
+    ),
+    "label": (
+        "lerobot_lhi.recording.relabel",
+        "add LHI labels to a dataset recorded with lerobot-rollout --strategy.type=dagger",
+    ),
     "push": ("lerobot_lhi.recording.hub", "publish a recorded dataset with its card to the Hugging Face Hub"),
-    "validate": ("lerobot_lhi.policy.validate", "score a training run's checkpoints on held-out episodes, keep the best"),
-    "reproduce": ("lerobot_lhi.experiments.reproduce", "reproduce the paper's Tables 1-4 and Fig. 13 in simulation"),
-    "configs": ("lerobot_lhi.shipped", "print where the lerobot-train and env configs (policies/, envs/) are installed"),
+    "validate": (
+        "lerobot_lhi.policy.validate",
+        "score a training run's checkpoints on held-out episodes, keep the best",
+    ),
+    "reproduce": (
+        "lerobot_lhi.experiments.reproduce",
+        "reproduce the paper's Tables 1-4 and Fig. 13 in simulation",
+    ),
+    "configs": (
+        "lerobot_lhi.shipped",
+        "print where the lerobot-train and env configs (policies/, envs/) are installed",
+    ),
 }
 
 
 def _usage() -> str:
     lines = ["usage: lerobot-lhi [--debug] <command> [--option=value ...]", "", "commands:"]
     lines += [f"  {name:<10} {help_}" for name, (_, help_) in COMMANDS.items()]
-    lines += ["", "`lerobot-lhi <command> --help` lists a command's options.",
-              "--debug (or LEROBOT_LHI_DEBUG=1): show the traceback of a user error too."]
+    lines += [
+        "",
+        "`lerobot-lhi <command> --help` lists a command's options.",
+        "--debug (or LEROBOT_LHI_DEBUG=1): show the traceback of a user error too.",
+    ]
     return "\n".join(lines)
 
 
@@ -40,8 +61,10 @@ def main(argv: list[str] | None = None) -> None:
         return
     name, rest = argv[0], argv[1:]
     if name not in COMMANDS:
-        print(f"lerobot-lhi: error: unknown command {name!r}; expected one of {', '.join(COMMANDS)}\n\n{_usage()}",
-              file=sys.stderr)
+        print(
+            f"lerobot-lhi: error: unknown command {name!r}; expected one of {', '.join(COMMANDS)}\n\n{_usage()}",
+            file=sys.stderr,
+        )
         sys.exit(2)
     module = importlib.import_module(COMMANDS[name][0])
     run_main(f"lerobot-lhi {name}", module.main, rest, debug=debug)

@@ -11,7 +11,9 @@ from __future__ import annotations
 from enum import StrEnum
 
 # --- the task and its gymnasium id
-TASK = "insert the wire into the screw terminal hole"  # the dataset's task string and the env's task description
+TASK = (
+    "insert the wire into the screw terminal hole"  # the dataset's task string and the env's task description
+)
 GYM_PACKAGE = "lerobot_lhi"  # lerobot's EnvConfig builds the gym id as f"{package_name}/{task}"
 GYM_TASK = "WireInsertion-v0"
 GYM_ID = f"{GYM_PACKAGE}/{GYM_TASK}"

@@ -47,16 +47,34 @@ def one_of(what: str, value: Any, choices, fix: str | None = None) -> None:
         raise UserError(what, value, "one of " + ", ".join(map(str, choices)), fix)
 
 
-def in_range(what: str, value: Any, lo: float | None = None, hi: float | None = None, fix: str | None = None,
-             integer: bool = False) -> None:
+def in_range(
+    what: str,
+    value: Any,
+    lo: float | None = None,
+    hi: float | None = None,
+    fix: str | None = None,
+    integer: bool = False,
+) -> None:
     """Raise a UserError unless ``lo <= value <= hi`` (either bound may be None) and finite (an int if asked)."""
-    ok = isinstance(value, int) and not isinstance(value, bool) or isinstance(value, float) and math.isfinite(value)
+    ok = (
+        isinstance(value, int)
+        and not isinstance(value, bool)
+        or isinstance(value, float)
+        and math.isfinite(value)
+    )
     ok = ok and (not integer or isinstance(value, int) or value.is_integer())
     ok = ok and (lo is None or value >= lo) and (hi is None or value <= hi)
     if not ok:
         kind = "an integer" if integer else "a finite number"
-        bounds = (f" in [{lo}, {hi}]" if lo is not None and hi is not None else f" >= {lo}" if lo is not None
-                  else f" <= {hi}" if hi is not None else "")
+        bounds = (
+            f" in [{lo}, {hi}]"
+            if lo is not None and hi is not None
+            else f" >= {lo}"
+            if lo is not None
+            else f" <= {hi}"
+            if hi is not None
+            else ""
+        )
         raise UserError(what, value, kind + bounds, fix)
 
 
@@ -94,7 +112,9 @@ def user_error(exc: BaseException) -> BaseException | None:
         if isinstance(seen, UserError):
             return seen
         seen = seen.__cause__ or seen.__context__
-    if any(c.__module__.startswith("draccus") and c.__name__ == "DraccusException" for c in type(exc).__mro__):
+    if any(
+        c.__module__.startswith("draccus") and c.__name__ == "DraccusException" for c in type(exc).__mro__
+    ):
         cause = exc.__cause__
         # a config's own ValueError (e.g. LeRobot's): draccus says only "Couldn't instantiate"; keep the reason
         return UserError(f"{exc} ({cause})") if isinstance(cause, (ValueError, TypeError)) else exc
@@ -116,7 +136,9 @@ def run_main(prog: str, main, argv: list[str], debug: bool = False):
         sys.exit(2)
 
 
-def check_checkpoint(path: str | Path, what: str = "--policy.path", error: type[UserError] = UserError) -> dict:
+def check_checkpoint(
+    path: str | Path, what: str = "--policy.path", error: type[UserError] = UserError
+) -> dict:
     """A LeRobot policy checkpoint folder: ``config.json`` is a JSON object with a ``type`` and ``model.safetensors``
     has a readable header (a truncated copy fails here, naming the file, instead of deep inside the loader).
     Returns the parsed config. Reads only the safetensors header, never the weights. Raises ``error``."""
@@ -131,7 +153,7 @@ def check_checkpoint(path: str | Path, what: str = "--policy.path", error: type[
     except UserError as e:
         raise error(str(e)) from None
     if not isinstance(cfg, dict) or not isinstance(cfg.get("type"), str):
-        raise error(f"{what}: {path / 'config.json'} is not a LeRobot policy config (no \"type\" key)", fix=fix)
+        raise error(f'{what}: {path / "config.json"} is not a LeRobot policy config (no "type" key)', fix=fix)
     weights = path / "model.safetensors"
     if not weights.is_file():
         raise error(f"{what}: {weights} does not exist", fix=fix)
@@ -141,8 +163,10 @@ def check_checkpoint(path: str | Path, what: str = "--policy.path", error: type[
         with safe_open(str(weights), framework="pt") as f:
             f.keys()
     except (SafetensorError, OSError) as e:
-        raise error(f"{what}: {weights} is unreadable ({e}); the file is truncated or not a safetensors file",
-                        fix="copy it again or use another checkpoint") from None
+        raise error(
+            f"{what}: {weights} is unreadable ({e}); the file is truncated or not a safetensors file",
+            fix="copy it again or use another checkpoint",
+        ) from None
     return cfg
 
 
@@ -154,11 +178,21 @@ def check_dataset(root: str | Path, what: str) -> dict:
         raise UserError(f"{what}={root} is not a LeRobot dataset (no such folder)", fix=fix)
     if not (root / "meta" / "info.json").is_file():
         raise UserError(f"{what}={root} is not a LeRobot dataset (no meta/info.json)", fix=fix)
-    info = read_json(root / "meta" / "info.json", f"{what}: meta/info.json",
-                     fix="the dataset's metadata is damaged: restore the file from a copy, or record the set again")
-    if not isinstance(info, dict) or not isinstance(info.get("features"), dict) or "total_episodes" not in info:
-        raise UserError(f"{what}: {root / 'meta' / 'info.json'} is not a LeRobot info file (no features / "
-                        "total_episodes)", fix="restore the file from a copy, or record the set again")
+    info = read_json(
+        root / "meta" / "info.json",
+        f"{what}: meta/info.json",
+        fix="the dataset's metadata is damaged: restore the file from a copy, or record the set again",
+    )
+    if (
+        not isinstance(info, dict)
+        or not isinstance(info.get("features"), dict)
+        or "total_episodes" not in info
+    ):
+        raise UserError(
+            f"{what}: {root / 'meta' / 'info.json'} is not a LeRobot info file (no features / "
+            "total_episodes)",
+            fix="restore the file from a copy, or record the set again",
+        )
     return info
 
 

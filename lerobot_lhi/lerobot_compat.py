@@ -82,7 +82,8 @@ def _require(patch: str, owner, attr: str, params: tuple[str, ...]):
         found = f"now takes ({', '.join(names)}), the patch was written for ({', '.join(params)})"
     raise LeRobotChanged(
         f"lerobot_compat.{patch}: {where} {found} in lerobot {version('lerobot')} (checked on {', '.join(CHECKED_ON)}). "
-        "Re-check the patch against this LeRobot (see lerobot_lhi/lerobot_compat.py) or pin lerobot.")
+        "Re-check the patch against this LeRobot (see lerobot_lhi/lerobot_compat.py) or pin lerobot."
+    )
 
 
 # ---------------------------------------------------------------------------------------------------- speed
@@ -139,8 +140,12 @@ def fast_image_stats():
     from lerobot.datasets import compute_stats
 
     if _STATS["depth"] == 0:
-        _STATS["orig"] = _require("fast_image_stats", compute_stats, "auto_downsample_height_width",
-                                  ("img", "target_size", "max_size_threshold"))
+        _STATS["orig"] = _require(
+            "fast_image_stats",
+            compute_stats,
+            "auto_downsample_height_width",
+            ("img", "target_size", "max_size_threshold"),
+        )
         compute_stats.auto_downsample_height_width = _downsample_for_stats
     _STATS["depth"] += 1
     try:
@@ -190,8 +195,11 @@ def _query_by_column(self, query_indices: dict[str, list[int]]) -> dict:
     import torch
 
     to_rel = self._absolute_to_relative_idx
-    return {key: torch.stack(_column_view(self, key)[q if to_rel is None else [to_rel[i] for i in q]][key])
-            for key, q in query_indices.items() if key not in self._meta.video_keys}
+    return {
+        key: torch.stack(_column_view(self, key)[q if to_rel is None else [to_rel[i] for i in q]][key])
+        for key, q in query_indices.items()
+        if key not in self._meta.video_keys
+    }
 
 
 LEROBOTS_QUERY = {}  # LeRobot's own _query_hf_dataset, once replaced (the tests compare against it)
@@ -204,7 +212,9 @@ def column_delta_queries() -> None:
 
     if DatasetReader._query_hf_dataset is _query_by_column:
         return
-    LEROBOTS_QUERY["fn"] = _require("column_delta_queries", DatasetReader, "_query_hf_dataset", ("query_indices",))
+    LEROBOTS_QUERY["fn"] = _require(
+        "column_delta_queries", DatasetReader, "_query_hf_dataset", ("query_indices",)
+    )
     DatasetReader._query_hf_dataset = _query_by_column
 
 
@@ -234,8 +244,11 @@ def _train_eval_datasets(cfg):
     if keys and not cfg.dataset.image_transforms.enable:
         for ds in (d for d in made if d is not None):
             if dropped := _drop_image_columns(ds, keys):
-                logging.info("lerobot_compat.unread_training_images: %s not decoded (the policy's training does "
-                             "not read them)", ", ".join(dropped))
+                logging.info(
+                    "lerobot_compat.unread_training_images: %s not decoded (the policy's training does "
+                    "not read them)",
+                    ", ".join(dropped),
+                )
     return made
 
 
@@ -251,7 +264,9 @@ def unread_training_images() -> None:
     factory = sys.modules.get("lerobot.datasets.factory")
     if factory is None or factory.make_train_eval_datasets is _train_eval_datasets:
         return
-    LEROBOTS_TRAIN_EVAL["fn"] = own = _require("unread_training_images", factory, "make_train_eval_datasets", ("cfg",))
+    LEROBOTS_TRAIN_EVAL["fn"] = own = _require(
+        "unread_training_images", factory, "make_train_eval_datasets", ("cfg",)
+    )
     factory.make_train_eval_datasets = _train_eval_datasets
     for name in ("lerobot.scripts.lerobot_train", "__main__"):  # lerobot_train binds the name at its import
         script = sys.modules.get(name)
@@ -259,7 +274,9 @@ def unread_training_images() -> None:
             script.make_train_eval_datasets = _train_eval_datasets
 
 
-READING_PATCHES_ENV = "LEROBOT_LHI_READING_PATCHES"  # "1": the plugin's import installs the two reading patches
+READING_PATCHES_ENV = (
+    "LEROBOT_LHI_READING_PATCHES"  # "1": the plugin's import installs the two reading patches
+)
 
 
 def reading_patches_requested(environ=None) -> bool:
@@ -334,8 +351,10 @@ def atomic_metadata(committed_episodes: int):
     info_fn = _require("atomic_metadata", dataset_metadata, "write_info", ("info", "local_dir"))
     stats_fn = _require("atomic_metadata", dataset_metadata, "write_stats", ("stats", "local_dir"))
     if getattr(dataset_writer, "write_info", None) is not info_fn:
-        raise LeRobotChanged(f"lerobot_compat.atomic_metadata: dataset_writer no longer binds dataset_metadata's "
-                             f"write_info in lerobot {version('lerobot')} (checked on {', '.join(CHECKED_ON)}).")
+        raise LeRobotChanged(
+            f"lerobot_compat.atomic_metadata: dataset_writer no longer binds dataset_metadata's "
+            f"write_info in lerobot {version('lerobot')} (checked on {', '.join(CHECKED_ON)})."
+        )
     held: list = []  # the counting info, until stats.json is written
 
     def write_info(info, local_dir):
@@ -394,10 +413,15 @@ def set_episode_column(ds, key: str, values) -> None:
     Algorithm 2's recovery steps). LeRobot has no API for this; its writer keeps the episode as
     ``episode_buffer = {"size": n, key: [one value per frame], ...}`` until ``save_episode``."""
     buf = getattr(ds.writer, "episode_buffer", None)
-    if not isinstance(buf, dict) or not isinstance(buf.get("size"), int) or not isinstance(buf.get(key), list):
+    if (
+        not isinstance(buf, dict)
+        or not isinstance(buf.get("size"), int)
+        or not isinstance(buf.get(key), list)
+    ):
         raise LeRobotChanged(
             f"lerobot_compat.set_episode_column: DatasetWriter.episode_buffer is no longer a dict with 'size' and a "
-            f"list per feature ({key!r}) in lerobot {version('lerobot')} (checked on {', '.join(CHECKED_ON)}).")
+            f"list per feature ({key!r}) in lerobot {version('lerobot')} (checked on {', '.join(CHECKED_ON)})."
+        )
     values = np.asarray(values)
     if len(values) != buf["size"]:
         raise ValueError(f"{key}: {len(values)} values for an episode of {buf['size']} frames")
@@ -445,8 +469,12 @@ class ChecksSafetensors:
         super().__init_subclass__(**kwargs)
         from lerobot.policies.pretrained import PreTrainedPolicy
 
-        _require("ChecksSafetensors", PreTrainedPolicy, "_load_as_safetensor",
-                 ("model", "model_file", "map_location", "strict"))
+        _require(
+            "ChecksSafetensors",
+            PreTrainedPolicy,
+            "_load_as_safetensor",
+            ("model", "model_file", "map_location", "strict"),
+        )
 
     @classmethod
     def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
@@ -458,8 +486,10 @@ class ChecksSafetensors:
             with safe_open(model_file, framework="pt") as f:
                 f.keys()
         except (SafetensorError, OSError) as e:
-            raise UserError(f"{cls.__name__}: {model_file} is unreadable ({e})",
-                            fix="the file is truncated or not a safetensors file: copy the checkpoint again") from None
+            raise UserError(
+                f"{cls.__name__}: {model_file} is unreadable ({e})",
+                fix="the file is truncated or not a safetensors file: copy the checkpoint again",
+            ) from None
         return super()._load_as_safetensor(model, model_file, map_location, strict)
 
 
@@ -471,7 +501,9 @@ def fast_cpu_bf16() -> bool:
     AVX-512, so it cannot be the test. A torch without them: False, fp32 (the safe side)."""
     import torch
 
-    checks = [getattr(torch.cpu, name, None) for name in ("_is_avx512_bf16_supported", "_is_amx_tile_supported")]
+    checks = [
+        getattr(torch.cpu, name, None) for name in ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
+    ]
     try:
         return any(bool(check()) for check in checks if callable(check))
     except Exception:  # noqa: BLE001  (a private check that changed its mind about its arguments: fp32)
@@ -483,7 +515,9 @@ def clear_action_queue(policy) -> None:
     so that the next ``select_action`` predicts a new chunk (the policy benchmark times that)."""
     queues = getattr(policy, "_queues", None)
     if not isinstance(queues, dict) or "action" not in queues:
-        raise LeRobotChanged(f"lerobot_compat.clear_action_queue: {type(policy).__name__}._queues is no longer a dict "
-                             f"with an 'action' queue in lerobot {version('lerobot')} (checked on "
-                             f"{', '.join(CHECKED_ON)}).")
+        raise LeRobotChanged(
+            f"lerobot_compat.clear_action_queue: {type(policy).__name__}._queues is no longer a dict "
+            f"with an 'action' queue in lerobot {version('lerobot')} (checked on "
+            f"{', '.join(CHECKED_ON)})."
+        )
     queues["action"].clear()

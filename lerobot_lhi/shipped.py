@@ -31,5 +31,7 @@ def main(argv: list[str] | None = None) -> None:
     for name in SHIPPED:
         folder = shipped_dir(name)
         print(f"{name}: {folder}")
-        for f in sorted(p.name for p in folder.iterdir() if p.suffix in (".json", ".md") and p.name != "README.md"):
+        for f in sorted(
+            p.name for p in folder.iterdir() if p.suffix in (".json", ".md") and p.name != "README.md"
+        ):
             print(f"  {f}")

@@ -14,13 +14,30 @@ import time
 from pathlib import Path
 
 # (seconds after the start, DAgger event): two corrections, so labels have two intervention segments
-SCHEDULE = ((0.8, "pause_resume"), (0.9, "correction"), (1.6, "correction"), (1.7, "pause_resume"),
-            (2.6, "pause_resume"), (2.7, "correction"), (3.2, "correction"), (3.3, "pause_resume"))
+SCHEDULE = (
+    (0.8, "pause_resume"),
+    (0.9, "correction"),
+    (1.6, "correction"),
+    (1.7, "pause_resume"),
+    (2.6, "pause_resume"),
+    (2.7, "correction"),
+    (3.2, "correction"),
+    (3.3, "pause_resume"),
+)
 
 
-def record_dagger(root: Path, policy_path: Path, *, record_autonomous: bool = True, duration_s: float = 4.0,
-                  episode_s: float | None = 2.0, image_size: int = 64, schedule=SCHEDULE, num_episodes: int = 2,
-                  fps: int = 20) -> str:
+def record_dagger(
+    root: Path,
+    policy_path: Path,
+    *,
+    record_autonomous: bool = True,
+    duration_s: float = 4.0,
+    episode_s: float | None = 2.0,
+    image_size: int = 64,
+    schedule=SCHEDULE,
+    num_episodes: int = 2,
+    fps: int = 20,
+) -> str:
     """Run LeRobot's DAgger rollout; returns the dataset's (time-stamped) repo id. ``episode_s``: rotate the
     continuous recording every so many seconds (LeRobot derives it from a video-size target, minutes here)."""
     from lerobot.configs import PreTrainedConfig
@@ -35,15 +52,28 @@ def record_dagger(root: Path, policy_path: Path, *, record_autonomous: bool = Tr
     policy = PreTrainedConfig.from_pretrained(policy_path)
     policy.pretrained_path = policy_path
     cfg = RolloutConfig(
-        robot=LHISimWireConfig(id="dagger_test", env=WireInsertionEnvConfig(image_size=image_size,
-                                                                          reference_images=False)),
+        robot=LHISimWireConfig(
+            id="dagger_test", env=WireInsertionEnvConfig(image_size=image_size, reference_images=False)
+        ),
         teleop=LHISimOracleConfig(watch=False),
         policy=policy,
-        strategy=DAggerStrategyConfig(num_episodes=num_episodes, record_autonomous=record_autonomous,
-                                      smooth_handover=False),
-        dataset=DatasetRecordConfig(repo_id="local/rollout_dagger", single_task="insert the wire", root=str(root),
-                                    fps=fps, push_to_hub=False, streaming_encoding=True, encoder_threads=1),
-        fps=fps, duration=duration_s, device="cpu", play_sounds=False, return_to_initial_position=False,
+        strategy=DAggerStrategyConfig(
+            num_episodes=num_episodes, record_autonomous=record_autonomous, smooth_handover=False
+        ),
+        dataset=DatasetRecordConfig(
+            repo_id="local/rollout_dagger",
+            single_task="insert the wire",
+            root=str(root),
+            fps=fps,
+            push_to_hub=False,
+            streaming_encoding=True,
+            encoder_threads=1,
+        ),
+        fps=fps,
+        duration=duration_s,
+        device="cpu",
+        play_sounds=False,
+        return_to_initial_position=False,
     )
     stop = threading.Event()
     ctx = build_rollout_context(cfg, stop)
@@ -68,8 +98,9 @@ def record_dagger(root: Path, policy_path: Path, *, record_autonomous: bool = Tr
     return ctx.data.dataset.repo_id
 
 
-def record_dagger_cli(root: Path, policy_path: Path, log_path: Path, *, duration_s: float = 8.0,
-                      timeout_s: float = 300.0) -> str:
+def record_dagger_cli(
+    root: Path, policy_path: Path, log_path: Path, *, duration_s: float = 8.0, timeout_s: float = 300.0
+) -> str:
     """The same through the ``lerobot-rollout`` command itself: the operator's keys (space, tab) go to its
     terminal key listener through a pseudo-terminal. Returns the log."""
     import os
@@ -77,16 +108,33 @@ def record_dagger_cli(root: Path, policy_path: Path, log_path: Path, *, duration
     import subprocess
     import sys
 
-    cmd = [str(Path(sys.executable).parent / "lerobot-rollout"), "--strategy.type=dagger",
-           "--strategy.record_autonomous=true", "--strategy.num_episodes=1", "--strategy.smooth_handover=false",
-           "--robot.type=lhi_sim_wire", "--robot.env.reference_images=false", "--robot.env.image_size=64",
-           "--teleop.type=lhi_sim_oracle",
-           "--teleop.watch=false", f"--policy.path={policy_path}", "--dataset.repo_id=local/rollout_cli",
-           f"--dataset.root={root}", "--dataset.single_task=insert the wire", "--dataset.push_to_hub=false",
-           "--dataset.streaming_encoding=true", "--fps=20", f"--duration={duration_s}", "--device=cpu",
-           "--play_sounds=false", "--return_to_initial_position=false"]
+    cmd = [
+        str(Path(sys.executable).parent / "lerobot-rollout"),
+        "--strategy.type=dagger",
+        "--strategy.record_autonomous=true",
+        "--strategy.num_episodes=1",
+        "--strategy.smooth_handover=false",
+        "--robot.type=lhi_sim_wire",
+        "--robot.env.reference_images=false",
+        "--robot.env.image_size=64",
+        "--teleop.type=lhi_sim_oracle",
+        "--teleop.watch=false",
+        f"--policy.path={policy_path}",
+        "--dataset.repo_id=local/rollout_cli",
+        f"--dataset.root={root}",
+        "--dataset.single_task=insert the wire",
+        "--dataset.push_to_hub=false",
+        "--dataset.streaming_encoding=true",
+        "--fps=20",
+        f"--duration={duration_s}",
+        "--device=cpu",
+        "--play_sounds=false",
+        "--return_to_initial_position=false",
+    ]
     master, slave = pty.openpty()
-    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}  # the terminal backend
+    env = {
+        k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")
+    }  # the terminal backend
     with open(log_path, "w") as log:
         proc = subprocess.Popen(cmd, stdin=slave, stdout=log, stderr=subprocess.STDOUT, env=env)
     os.close(slave)
@@ -94,9 +142,16 @@ def record_dagger_cli(root: Path, policy_path: Path, log_path: Path, *, duration
         deadline = time.monotonic() + timeout_s
         while "recording started" not in log_path.read_text():
             if proc.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError("lerobot-rollout did not start recording:\n" + log_path.read_text()[-3000:])
+                raise RuntimeError(
+                    "lerobot-rollout did not start recording:\n" + log_path.read_text()[-3000:]
+                )
             time.sleep(0.1)
-        for key, wait in ((b" ", 1.0), (b"\t", 0.1), (b"\t", 1.0), (b" ", 0.1)):  # pause, correct, stop, resume
+        for key, wait in (
+            (b" ", 1.0),
+            (b"\t", 0.1),
+            (b"\t", 1.0),
+            (b" ", 0.1),
+        ):  # pause, correct, stop, resume
             time.sleep(wait)
             os.write(master, key)
         proc.wait(timeout=timeout_s)

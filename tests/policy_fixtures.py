@@ -16,10 +16,14 @@ CAMS = ("observation.images.left", "observation.images.right")
 REFS = ("observation.images.left_ref", "observation.images.right_ref")
 
 
-def features(image_size: int = 64, reference_images: bool = False, drop: tuple[str, ...] = (),
-             use_videos: bool = False) -> dict:
-    cam = {"dtype": "video" if use_videos else "image", "shape": (image_size, image_size, 3),
-           "names": ["height", "width", "channels"]}
+def features(
+    image_size: int = 64, reference_images: bool = False, drop: tuple[str, ...] = (), use_videos: bool = False
+) -> dict:
+    cam = {
+        "dtype": "video" if use_videos else "image",
+        "shape": (image_size, image_size, 3),
+        "names": ["height", "width", "channels"],
+    }
     f32 = lambda n, names=None: {"dtype": "float32", "shape": (n,), "names": names}  # noqa: E731
     feats = {k: dict(cam) for k in CAMS + (REFS if reference_images else ())}
     feats |= {
@@ -49,16 +53,33 @@ def _render(pos: np.ndarray, size: int, shift: float, rng: np.random.Generator) 
     return img
 
 
-def make_dataset(root: str | Path, n_episodes: int = 4, ep_len: int = 12, image_size: int = 64,
-                 reference_images: bool = False, lhi: bool = False, drop: tuple[str, ...] = (),
-                 use_videos: bool = False, seed: int = 0, fps: int = 20, repo_id: str = "local/lhi_test"):
+def make_dataset(
+    root: str | Path,
+    n_episodes: int = 4,
+    ep_len: int = 12,
+    image_size: int = 64,
+    reference_images: bool = False,
+    lhi: bool = False,
+    drop: tuple[str, ...] = (),
+    use_videos: bool = False,
+    seed: int = 0,
+    fps: int = 20,
+    repo_id: str = "local/lhi_test",
+):
     """Write a finalized dataset under ``root`` (must not exist) and return the LeRobotDataset."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     rng = np.random.default_rng(seed)
     feats = features(image_size, reference_images, drop, use_videos)
-    ds = LeRobotDataset.create(repo_id=repo_id, fps=fps, features=feats, root=str(root), robot_type="sim_xarm",
-                               use_videos=use_videos, image_writer_threads=0)
+    ds = LeRobotDataset.create(
+        repo_id=repo_id,
+        fps=fps,
+        features=feats,
+        root=str(root),
+        robot_type="sim_xarm",
+        use_videos=use_videos,
+        image_writer_threads=0,
+    )
     for ep in range(n_episodes):
         pos = rng.uniform(-8, 8, 3).astype(np.float32)
         pos[0] = 0.0

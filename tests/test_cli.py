@@ -35,7 +35,10 @@ def test_user_error_is_one_line_and_debug_shows_the_traceback(monkeypatch, capsy
         cli.main(["reproduce", "--preset=foo"])
     assert exc.value.code == 2
     err = capsys.readouterr().err
-    assert err.strip() == "lerobot-lhi reproduce: error: --preset: got 'foo'; expected one of micro, quick, standard, full, long, paper"
+    assert (
+        err.strip()
+        == "lerobot-lhi reproduce: error: --preset: got 'foo'; expected one of micro, quick, standard, full, long, paper"
+    )
     # --debug: the exception propagates with its traceback (draccus wraps a config's UserError: it is the cause)
     monkeypatch.setenv("LEROBOT_LHI_DEBUG", "")
     with pytest.raises(Exception) as exc:
@@ -58,12 +61,29 @@ def test_a_bug_keeps_its_traceback(monkeypatch):
         cli.main(["reproduce"])
 
 
-@pytest.mark.parametrize("command,words", [
-    ("reproduce", ["micro", "quick", "standard", "full", "long", "paper", "--seed", "--device", "cuda", "--output_dir"]),
-    ("validate", ["--run_dir", "--dataset_root", "--episodes", "--eval_split", "--device"]),
-    ("render", ["--operator", "blind", "--lighting", "night", "--size"]),
-    ("push", ["--repo_id", "--root", "--dry_run", "--private"]),
-])
+@pytest.mark.parametrize(
+    "command,words",
+    [
+        (
+            "reproduce",
+            [
+                "micro",
+                "quick",
+                "standard",
+                "full",
+                "long",
+                "paper",
+                "--seed",
+                "--device",
+                "cuda",
+                "--output_dir",
+            ],
+        ),
+        ("validate", ["--run_dir", "--dataset_root", "--episodes", "--eval_split", "--device"]),
+        ("render", ["--operator", "blind", "--lighting", "night", "--size"]),
+        ("push", ["--repo_id", "--root", "--dry_run", "--private"]),
+    ],
+)
 def test_every_option_says_what_it_does(command, words, capsys):
     with pytest.raises(SystemExit) as exc:
         cli.main([command, "--help"])
@@ -77,13 +97,25 @@ def test_every_option_says_what_it_does(command, words, capsys):
 
 
 def test_console_script_is_installed(tmp_path):
-    env = {**os.environ, "PYTHONPATH": str(REPO), "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    env = {
+        **os.environ,
+        "PYTHONPATH": str(REPO),
+        "HF_HUB_OFFLINE": "1",
+        "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
+    }
     assert EXE.exists(), f"{EXE}: pip install -e . installs the lerobot-lhi console script"
-    out = subprocess.run([str(EXE), "reproduce", "--help"], capture_output=True, text=True, env=env, cwd=tmp_path)
+    out = subprocess.run(
+        [str(EXE), "reproduce", "--help"], capture_output=True, text=True, env=env, cwd=tmp_path
+    )
     assert out.returncode == 0 and "micro" in out.stdout and "paper" in out.stdout
     root = tmp_path / "data" / "x16"
-    bad = subprocess.run([str(EXE), "record", "--episodes=1", f"--dataset.root={root}", "--env.image_size=16"],
-                         capture_output=True, text=True, env=env, cwd=tmp_path)
+    bad = subprocess.run(
+        [str(EXE), "record", "--episodes=1", f"--dataset.root={root}", "--env.image_size=16"],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=tmp_path,
+    )
     assert bad.returncode == 2, bad.stderr
     assert "Traceback" not in bad.stderr and "--env.image_size: got 16" in bad.stderr
     assert not (tmp_path / "data").exists() and sorted(os.listdir(tmp_path)) == []

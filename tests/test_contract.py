@@ -11,16 +11,20 @@ from lerobot_lhi.contract import Failure
 
 
 def test_contract_imports_nothing_heavy():
-    code = ("import sys, lerobot_lhi.contract; "
-            "print(sorted(m for m in ('mujoco', 'torch', 'lerobot', 'numpy', 'gymnasium') if m in sys.modules))")
+    code = (
+        "import sys, lerobot_lhi.contract; "
+        "print(sorted(m for m in ('mujoco', 'torch', 'lerobot', 'numpy', 'gymnasium') if m in sys.modules))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
     assert out.stdout.strip() == "[]"
 
 
 def test_failures_are_strings_for_json_and_comparisons():
     assert Failure.OUTSIDE_HOLE == "outside_hole" and "timeout" in set(Failure)
-    assert json.loads(json.dumps({"failure": Failure.WIRE_BENT, Failure.TIMEOUT: 1})) == {"failure": "wire_bent",
-                                                                                          "timeout": 1}
+    assert json.loads(json.dumps({"failure": Failure.WIRE_BENT, Failure.TIMEOUT: 1})) == {
+        "failure": "wire_bent",
+        "timeout": 1,
+    }
     assert f"{Failure.PENETRATION}" == "penetration"
 
 
@@ -28,7 +32,9 @@ def test_report_columns_are_the_contract_failures():
     from lerobot_lhi.experiments import report
 
     assert tuple(Failure) == report.FAILURES
-    counts = report.breakdown(report.EvalResult("p", "curtain", [False, False], failures=["timeout", "wire_bent"]))
+    counts = report.breakdown(
+        report.EvalResult("p", "curtain", [False, False], failures=["timeout", "wire_bent"])
+    )
     assert list(counts["failures"]) == list(Failure) and counts["failures"]["timeout"] == 1
 
 
@@ -37,8 +43,11 @@ def test_scene_reports_contract_failures_at_the_end():
     (it never got through: bent on the face), one in the plate's hole short of the chamber."""
     from lerobot_lhi.scene.outcome import OutcomeMonitor, final_failure
 
-    tips = {Failure.OUTSIDE_HOLE: [1e-3, 6e-3, 0.0], Failure.WIRE_BENT: [-3e-3, 0.0, 0.0],
-            Failure.NOT_INSERTED: [1e-3, 0.0, 0.0]}
+    tips = {
+        Failure.OUTSIDE_HOLE: [1e-3, 6e-3, 0.0],
+        Failure.WIRE_BENT: [-3e-3, 0.0, 0.0],
+        Failure.NOT_INSERTED: [1e-3, 0.0, 0.0],
+    }
     for reason, tip in tips.items():
         got = final_failure(np.array(tip), OutcomeMonitor())
         assert type(got) is Failure and got == reason
@@ -49,7 +58,9 @@ def test_unstable_guard_is_a_contract_failure():
     from lerobot_lhi.scene.outcome import OutcomeMonitor
 
     monitor = OutcomeMonitor()
-    monitor.update(None, None, np.full((4, 3), np.nan), np.zeros(3), 0.0)  # non-finite vertices: before any contact
+    monitor.update(
+        None, None, np.full((4, 3), np.nan), np.zeros(3), 0.0
+    )  # non-finite vertices: before any contact
     assert type(monitor.guard) is Failure and monitor.guard == Failure.UNSTABLE
 
 

@@ -12,17 +12,48 @@ from lerobot_lhi.experiments import diagnose as dg
 def write_eval(folder, episodes):
     """episodes: (seed, success, failure, pullbacks, p list, triggered steps, recovery steps, tips per t or None)."""
     folder.mkdir(parents=True, exist_ok=True)
-    with open(folder / "trace.jsonl", "w") as tr, open(folder / "outcomes.jsonl", "w") as oc, \
-            open(folder / "steps.jsonl", "w") as st:
+    with (
+        open(folder / "trace.jsonl", "w") as tr,
+        open(folder / "outcomes.jsonl", "w") as oc,
+        open(folder / "steps.jsonl", "w") as st,
+    ):
         for i, (seed, success, failure, pullbacks, ps, fired, rec, tips) in enumerate(episodes):
             for t, p in enumerate(ps):
-                tr.write(json.dumps({"episode": i, "t": t, "p": [p], "k": [0], "k_left": [0], "o_step": [3.0],
-                                     "triggered": [t in fired], "recovery": [t in rec]}) + "\n")
+                tr.write(
+                    json.dumps(
+                        {
+                            "episode": i,
+                            "t": t,
+                            "p": [p],
+                            "k": [0],
+                            "k_left": [0],
+                            "o_step": [3.0],
+                            "triggered": [t in fired],
+                            "recovery": [t in rec],
+                        }
+                    )
+                    + "\n"
+                )
                 if tips is not None:
-                    st.write(json.dumps({"seed": seed, "t": t, "tip_block_mm": tips[t], "bend_deg": 1.0,
-                                         "face_force_n": 0.5 * t}) + "\n")
-            oc.write(json.dumps({"seed": seed, "success": success, "failure": failure, "pullbacks": pullbacks}) + "\n")
-        oc.write(json.dumps({"seed": None, "success": False}) + "\n")  # an unseeded autoreset episode: ignored
+                    st.write(
+                        json.dumps(
+                            {
+                                "seed": seed,
+                                "t": t,
+                                "tip_block_mm": tips[t],
+                                "bend_deg": 1.0,
+                                "face_force_n": 0.5 * t,
+                            }
+                        )
+                        + "\n"
+                    )
+            oc.write(
+                json.dumps({"seed": seed, "success": success, "failure": failure, "pullbacks": pullbacks})
+                + "\n"
+            )
+        oc.write(
+            json.dumps({"seed": None, "success": False}) + "\n"
+        )  # an unseeded autoreset episode: ignored
     return folder
 
 
@@ -32,14 +63,22 @@ def tips(n, x0=-12.0):
 
 @pytest.fixture
 def run(tmp_path):
-    model = write_eval(tmp_path / "sub", [
-        # stage 1 inserts seed 1; here it fires at t1 (p .9), pulls back t1-t2, fires again at t4: a loop
-        (1, False, "timeout", 3, [0.1, 0.9, 0.2, 0.1, 0.8, 0.3], {1, 4}, {1, 2, 4, 5}, tips(6)),
-        # stage 1 fails seed 2; here a recovery at t3-t4 saves it
-        (2, True, None, 1, [0.1, 0.2, 0.3, 0.7, 0.4, 0.1], {3}, {3, 4}, tips(6, -10.0)),
-    ])
-    stage1 = write_eval(tmp_path / "s1", [(1, True, None, 0, [0.0], set(), set(), None),
-                                          (2, False, "outside_hole", 0, [0.0], set(), set(), None)])
+    model = write_eval(
+        tmp_path / "sub",
+        [
+            # stage 1 inserts seed 1; here it fires at t1 (p .9), pulls back t1-t2, fires again at t4: a loop
+            (1, False, "timeout", 3, [0.1, 0.9, 0.2, 0.1, 0.8, 0.3], {1, 4}, {1, 2, 4, 5}, tips(6)),
+            # stage 1 fails seed 2; here a recovery at t3-t4 saves it
+            (2, True, None, 1, [0.1, 0.2, 0.3, 0.7, 0.4, 0.1], {3}, {3, 4}, tips(6, -10.0)),
+        ],
+    )
+    stage1 = write_eval(
+        tmp_path / "s1",
+        [
+            (1, True, None, 0, [0.0], set(), set(), None),
+            (2, False, "outside_hole", 0, [0.0], set(), set(), None),
+        ],
+    )
     return model, stage1
 
 
@@ -66,11 +105,17 @@ def test_closed_loop_table_counts_false_triggers_saves_and_loops(run):
 
 
 def test_passive_sweep_counts_rules_that_would_fire(tmp_path):
-    folder = write_eval(tmp_path / "passive", [
-        (1, True, None, 0, [0.6, 0.6, 0.1, 0.95], set(), set(), None),
-        (2, False, "outside_hole", 0, [0.1, 0.75, 0.75, 0.75], set(), set(), None),
-    ])
-    rows = {(r["threshold"], r["min_frames"]): r for r in dg.passive_sweep(dg.load_episodes(folder), (0.5, 0.7), (1, 2, 3))}
+    folder = write_eval(
+        tmp_path / "passive",
+        [
+            (1, True, None, 0, [0.6, 0.6, 0.1, 0.95], set(), set(), None),
+            (2, False, "outside_hole", 0, [0.1, 0.75, 0.75, 0.75], set(), set(), None),
+        ],
+    )
+    rows = {
+        (r["threshold"], r["min_frames"]): r
+        for r in dg.passive_sweep(dg.load_episodes(folder), (0.5, 0.7), (1, 2, 3))
+    }
     assert rows[0.5, 2]["fires_in_inserted"] == "1/1" and rows[0.5, 3]["fires_in_inserted"] == "0/1"
     assert rows[0.7, 1]["fires_in_inserted"] == "1/1" and rows[0.7, 2]["fires_in_inserted"] == "0/1"
     assert rows[0.7, 3]["fires_in_failed"] == "1/1" and rows[0.5, 1]["frame_fp_rate"] == 0.75

@@ -28,11 +28,17 @@ def test_discovery_registers_the_env_type():
 
 
 def test_cli_parsing_and_features():
-    cfg = draccus.parse(_Cli, args=["--env.type=wire_insertion", "--env.lighting=night", "--env.reference_images=false"]).env
+    cfg = draccus.parse(
+        _Cli, args=["--env.type=wire_insertion", "--env.lighting=night", "--env.reference_images=false"]
+    ).env
     assert isinstance(cfg, WireInsertionEnvConfig) and cfg.lighting == "night"
     assert cfg.gym_id == "lerobot_lhi/WireInsertion-v0"
-    assert set(cfg.features_map.values()) == {"action", "observation.state", "observation.images.left",
-                                              "observation.images.right"}
+    assert set(cfg.features_map.values()) == {
+        "action",
+        "observation.state",
+        "observation.images.left",
+        "observation.images.right",
+    }
     assert set(cfg.features) == set(cfg.features_map)  # lerobot needs a map entry for every feature
 
 
@@ -52,10 +58,17 @@ def test_make_env_and_lerobot_observation():
     vec = make_env(cfg, n_envs=1)["wire_insertion"][0]
     obs, info = vec.reset(seed=[0])
     batch = preprocess_observation(obs)
-    assert set(batch) == {"observation.state", "observation.images.left", "observation.images.right",
-                          "observation.images.left_ref", "observation.images.right_ref"}
+    assert set(batch) == {
+        "observation.state",
+        "observation.images.left",
+        "observation.images.right",
+        "observation.images.left_ref",
+        "observation.images.right_ref",
+    }
     assert tuple(batch["observation.images.left"].shape) == (1, 3, 128, 128)
-    assert vec.call("_max_episode_steps") == (3,) and vec.call("task_description")[0].startswith("insert the wire")
+    assert vec.call("_max_episode_steps") == (3,) and vec.call("task_description")[0].startswith(
+        "insert the wire"
+    )
     for _ in range(3):
         obs, rew, term, trunc, info = vec.step(np.zeros((1, 3), np.float32))
     assert trunc[0] and "is_success" in info["final_info"]

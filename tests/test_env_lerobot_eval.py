@@ -20,8 +20,14 @@ CAMS = ("left", "right")
 
 
 def _env(tmp_path):
-    return {**os.environ, "MUJOCO_GL": "egl", "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1",
-            "HF_HOME": str(tmp_path / "hf"), "HF_LEROBOT_HOME": str(tmp_path / "lerobot")}
+    return {
+        **os.environ,
+        "MUJOCO_GL": "egl",
+        "HF_HUB_OFFLINE": "1",
+        "OMP_NUM_THREADS": "1",
+        "HF_HOME": str(tmp_path / "hf"),
+        "HF_LEROBOT_HOME": str(tmp_path / "lerobot"),
+    }
 
 
 def _tiny_act(**kw):
@@ -30,17 +36,38 @@ def _tiny_act(**kw):
 
     inputs = {f"observation.images.{c}": PolicyFeature(FeatureType.VISUAL, (3, 64, 64)) for c in CAMS}
     inputs["observation.state"] = PolicyFeature(FeatureType.STATE, (3,))
-    return ACTConfig(input_features=inputs, output_features={"action": PolicyFeature(FeatureType.ACTION, (3,))},
-                     pretrained_backbone_weights=None, dim_model=32, n_heads=2, dim_feedforward=64,
-                     n_encoder_layers=1, n_decoder_layers=1, n_vae_encoder_layers=1, chunk_size=5,
-                     n_action_steps=5, device="cpu", push_to_hub=False, **kw)
+    return ACTConfig(
+        input_features=inputs,
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (3,))},
+        pretrained_backbone_weights=None,
+        dim_model=32,
+        n_heads=2,
+        dim_feedforward=64,
+        n_encoder_layers=1,
+        n_decoder_layers=1,
+        n_vae_encoder_layers=1,
+        chunk_size=5,
+        n_action_steps=5,
+        device="cpu",
+        push_to_hub=False,
+        **kw,
+    )
 
 
 def _eval(tmp_path, policy_dir, n_episodes=1, extra=()):
     out = tmp_path / "eval"
-    cmd = [str(BIN / "lerobot-eval"), "--env.type=wire_insertion", f"--policy.path={policy_dir}",
-           "--env.reference_images=false", "--env.episode_length=12", f"--eval.n_episodes={n_episodes}",
-           "--eval.batch_size=1", "--policy.device=cpu", f"--output_dir={out}", *extra]
+    cmd = [
+        str(BIN / "lerobot-eval"),
+        "--env.type=wire_insertion",
+        f"--policy.path={policy_dir}",
+        "--env.reference_images=false",
+        "--env.episode_length=12",
+        f"--eval.n_episodes={n_episodes}",
+        "--eval.batch_size=1",
+        "--policy.device=cpu",
+        f"--output_dir={out}",
+        *extra,
+    ]
     proc = subprocess.run(cmd, env=_env(tmp_path), capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     info = json.loads((out / "eval_info.json").read_text())
@@ -54,10 +81,14 @@ def test_lerobot_eval_runs_a_stock_act_checkpoint(tmp_path):
 
     torch.manual_seed(0)
     cfg = _tiny_act()
-    stats = {f"observation.images.{c}": {"mean": torch.full((3, 1, 1), 0.3), "std": torch.full((3, 1, 1), 0.2)}
-             for c in CAMS}
-    stats |= {"observation.state": {"mean": torch.tensor([-40.0, 0, 0]), "std": torch.tensor([5.0, 3, 3])},
-              "action": {"mean": torch.tensor([8.0, 0, 0]), "std": torch.tensor([4.0, 3, 3])}}
+    stats = {
+        f"observation.images.{c}": {"mean": torch.full((3, 1, 1), 0.3), "std": torch.full((3, 1, 1), 0.2)}
+        for c in CAMS
+    }
+    stats |= {
+        "observation.state": {"mean": torch.tensor([-40.0, 0, 0]), "std": torch.tensor([5.0, 3, 3])},
+        "action": {"mean": torch.tensor([8.0, 0, 0]), "std": torch.tensor([4.0, 3, 3])},
+    }
     policy = ACTPolicy(cfg)
     pre, post = make_pre_post_processors(cfg, dataset_stats=stats)
     d = tmp_path / "act"
@@ -77,11 +108,19 @@ def test_record_train_eval_with_act(tmp_path):
 
     cam = {"dtype": "image", "shape": (64, 64, 3), "names": ["height", "width", "channels"]}
     feats = {f"observation.images.{c}": dict(cam) for c in CAMS}
-    feats |= {"observation.state": {"dtype": "float32", "shape": (3,), "names": ["x", "y", "z"]},
-              "action": {"dtype": "float32", "shape": (3,), "names": ["vx", "vy", "vz"]}}
+    feats |= {
+        "observation.state": {"dtype": "float32", "shape": (3,), "names": ["x", "y", "z"]},
+        "action": {"dtype": "float32", "shape": (3,), "names": ["vx", "vy", "vz"]},
+    }
     root = tmp_path / "ds"
-    ds = LeRobotDataset.create(repo_id="local/wire_tiny", fps=CONTROL_HZ, features=feats, root=root,
-                               use_videos=False, image_writer_threads=0)
+    ds = LeRobotDataset.create(
+        repo_id="local/wire_tiny",
+        fps=CONTROL_HZ,
+        features=feats,
+        root=root,
+        use_videos=False,
+        image_writer_threads=0,
+    )
     env, op = WireInsertionEnv(reference_images=False), OracleOperator(human_like=True)
     for seed in range(3):
         obs, _ = env.reset(seed=seed)
@@ -89,19 +128,41 @@ def test_record_train_eval_with_act(tmp_path):
         done = False
         while not done:
             cmd = op.act(obs, env.scene_state())
-            ds.add_frame({"observation.images.left": obs["pixels"]["left"],
-                          "observation.images.right": obs["pixels"]["right"],
-                          "observation.state": obs["agent_pos"], "action": cmd.velocity, "task": TASK})
+            ds.add_frame(
+                {
+                    "observation.images.left": obs["pixels"]["left"],
+                    "observation.images.right": obs["pixels"]["right"],
+                    "observation.state": obs["agent_pos"],
+                    "action": cmd.velocity,
+                    "task": TASK,
+                }
+            )
             obs, _, term, trunc, _ = env.step(cmd.velocity)
             done = term or trunc
         ds.save_episode()
     ds.finalize()
     train = tmp_path / "train"
-    cmd = [str(BIN / "lerobot-train"), "--policy.type=act", "--dataset.repo_id=local/wire_tiny", f"--dataset.root={root}",
-           "--steps=4", "--batch_size=4", "--num_workers=0", "--policy.device=cpu", "--policy.push_to_hub=false",
-           "--policy.pretrained_backbone_weights=null", "--policy.dim_model=32", "--policy.n_heads=2",
-           "--policy.dim_feedforward=64", "--policy.n_encoder_layers=1", "--policy.chunk_size=5",
-           "--policy.n_action_steps=5", "--dataset.use_imagenet_stats=false", f"--output_dir={train}", "--log_freq=2"]
+    cmd = [
+        str(BIN / "lerobot-train"),
+        "--policy.type=act",
+        "--dataset.repo_id=local/wire_tiny",
+        f"--dataset.root={root}",
+        "--steps=4",
+        "--batch_size=4",
+        "--num_workers=0",
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+        "--policy.pretrained_backbone_weights=null",
+        "--policy.dim_model=32",
+        "--policy.n_heads=2",
+        "--policy.dim_feedforward=64",
+        "--policy.n_encoder_layers=1",
+        "--policy.chunk_size=5",
+        "--policy.n_action_steps=5",
+        "--dataset.use_imagenet_stats=false",
+        f"--output_dir={train}",
+        "--log_freq=2",
+    ]
     proc = subprocess.run(cmd, env=_env(tmp_path), capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     info = _eval(tmp_path, train / "checkpoints" / "last" / "pretrained_model", n_episodes=2)

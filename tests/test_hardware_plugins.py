@@ -64,10 +64,14 @@ def test_xarm_velocity_mode_units_and_watchdog(fake_sdks):
 
 def test_xarm_speed_limit_and_workspace(fake_sdks):
     xw, _ = fake_sdks
-    robot = _xarm(max_speed_mm_s=20.0, workspace_min_mm=[200.0, -50.0, 100.0], workspace_max_mm=[300.4, 50.0, 300.0])
+    robot = _xarm(
+        max_speed_mm_s=20.0, workspace_min_mm=[200.0, -50.0, 100.0], workspace_max_mm=[300.4, 50.0, 300.0]
+    )
     robot.connect()
     arm = xw.instances[0]
-    sent = robot.send_action({"x.vel": -30.0, "y.vel": 40.0, "z.vel": 0.0})  # 50 mm/s -> scaled to 20, direction kept
+    sent = robot.send_action(
+        {"x.vel": -30.0, "y.vel": 40.0, "z.vel": 0.0}
+    )  # 50 mm/s -> scaled to 20, direction kept
     assert np.allclose([sent["x.vel"], sent["y.vel"]], [-12.0, 16.0]) and robot.tripped["speed"] == 1
     # tip at x = 300 mm, wall at 300.4: +x for one 50 ms period would cross it -> zeroed, -x and y still pass
     sent = robot.send_action({"x.vel": 10.0, "y.vel": 5.0, "z.vel": 0.0})
@@ -136,8 +140,10 @@ VGA = (672, 376)
 
 def _calibration(path: Path, right_cy_offset: float = 0.0) -> Path:
     eye = "fx=350.0\nfy=350.0\ncx=336.0\ncy={cy}\nk1=0.0\nk2=0.0\np1=0.0\np2=0.0\nk3=0.0\n"
-    path.write_text(f"[LEFT_CAM_VGA]\n{eye.format(cy=188.0)}\n[RIGHT_CAM_VGA]\n{eye.format(cy=188.0 + right_cy_offset)}\n"
-                    "[STEREO]\nBaseline=63.0\nTY=0.0\nTZ=0.0\nCV_VGA=0.0\nRX_VGA=0.0\nRZ_VGA=0.0\n")
+    path.write_text(
+        f"[LEFT_CAM_VGA]\n{eye.format(cy=188.0)}\n[RIGHT_CAM_VGA]\n{eye.format(cy=188.0 + right_cy_offset)}\n"
+        "[STEREO]\nBaseline=63.0\nTY=0.0\nTZ=0.0\nCV_VGA=0.0\nRX_VGA=0.0\nRZ_VGA=0.0\n"
+    )
     return path
 
 
@@ -149,8 +155,8 @@ def _sbs_video(path: Path, left_row: int, right_row: int, frames: int = 4) -> Pa
     out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30, (2 * w, h))
     for _ in range(frames):
         img = np.zeros((h, 2 * w, 3), np.uint8)
-        img[left_row - 2:left_row + 3, 100:600] = 255
-        img[right_row - 2:right_row + 3, w + 100:w + 600] = 255
+        img[left_row - 2 : left_row + 3, 100:600] = 255
+        img[right_row - 2 : right_row + 3, w + 100 : w + 600] = 255
         img[50:70, 300:320] = (0, 0, 255)  # red (BGR) square, left eye only
         out.write(img)
     out.release()
@@ -186,7 +192,9 @@ def test_zed_split_rectify_and_roi(tmp_path):
     left, right = cam.read_pair()
     assert abs(_bar_row(left) - _bar_row(right)) < 1.5
     cam.disconnect()
-    cam = _camera(tmp_path, video, _calibration(tmp_path / "SN1.conf"), roi=[280, 20, 120, 120], output_size=64)
+    cam = _camera(
+        tmp_path, video, _calibration(tmp_path / "SN1.conf"), roi=[280, 20, 120, 120], output_size=64
+    )
     left, right = cam.read_pair()
     assert left.shape == (64, 64, 3) and cam.read().shape == (64, 128, 3)
     assert left[..., 0].max() > 200  # the red square is inside the ROI
@@ -241,7 +249,9 @@ def test_touch_velocity_button_and_servo_thread(fake_sdks, monkeypatch):
         monkeypatch.setattr(hd, "script", lambda t: ([1.0, 1.0, 0.5], 2))  # tremor only, rear button
         time.sleep(0.02)
         a = touch.get_action()
-        assert a["x.vel"] == a["y.vel"] == a["z.vel"] == 0.0 and a["button"] == 0.0  # deadband; button 2 not mapped
+        assert (
+            a["x.vel"] == a["y.vel"] == a["z.vel"] == 0.0 and a["button"] == 0.0
+        )  # deadband; button 2 not mapped
         assert touch.get_teleop_events()[TeleopEvents.SUCCESS] is False
         touch.config.success_button = 2
         assert touch.get_teleop_events()[TeleopEvents.SUCCESS] is True
@@ -268,7 +278,9 @@ def test_touch_without_openhaptics_runtime_says_so(tmp_path, monkeypatch):
     pkg = tmp_path / "pyOpenHaptics"
     pkg.mkdir()
     # what pyopenhaptics does at import when libHD.so is not installed: ctypes.CDLL raises OSError
-    (pkg / "__init__.py").write_text("raise OSError('libHD.so: cannot open shared object file: No such file')\n")
+    (pkg / "__init__.py").write_text(
+        "raise OSError('libHD.so: cannot open shared object file: No such file')\n"
+    )
     monkeypatch.syspath_prepend(str(tmp_path))
     for name in [m for m in sys.modules if m.startswith("pyOpenHaptics")]:
         monkeypatch.delitem(sys.modules, name)
@@ -291,13 +303,27 @@ def test_manual_recording_on_fake_hardware(fake_sdks, tmp_path, monkeypatch):
     monkeypatch.setattr(hd, "script", lambda t: ([0.0, 0.0, -10.0], 0))  # -z (away from the user) = robot +x
     video = _sbs_video(tmp_path / "sbs.avi", 200, 200, frames=200)
     calib = _calibration(tmp_path / "SN.conf")
-    summary = record_main([
-        "--mode=manual", "--robot.type=lhi_xarm6", f"--robot.stereo.index_or_path={video}",
-        f"--robot.stereo.calibration_file={calib}", "--robot.stereo.resolution=VGA", "--robot.stereo.output_size=64",
-        "--robot.stereo.warmup_frames=0", "--robot.home_mm=[300,0,200]", "--teleop.type=geomagic_touch",
-        "--robot_loop.p_end_mm=303", "--robot_loop.fps=50", "--noise.episode_probability=1",
-        "--noise.p_occurrence=0.5", "--episodes=2", f"--dataset.root={tmp_path / 'ds'}", "--dataset.storage=image",
-        "--progress=false"])
+    summary = record_main(
+        [
+            "--mode=manual",
+            "--robot.type=lhi_xarm6",
+            f"--robot.stereo.index_or_path={video}",
+            f"--robot.stereo.calibration_file={calib}",
+            "--robot.stereo.resolution=VGA",
+            "--robot.stereo.output_size=64",
+            "--robot.stereo.warmup_frames=0",
+            "--robot.home_mm=[300,0,200]",
+            "--teleop.type=geomagic_touch",
+            "--robot_loop.p_end_mm=303",
+            "--robot_loop.fps=50",
+            "--noise.episode_probability=1",
+            "--noise.p_occurrence=0.5",
+            "--episodes=2",
+            f"--dataset.root={tmp_path / 'ds'}",
+            "--dataset.storage=image",
+            "--progress=false",
+        ]
+    )
     assert summary.episodes == 2 and summary.noise_events > 0
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -306,6 +332,8 @@ def test_manual_recording_on_fake_hardware(fake_sdks, tmp_path, monkeypatch):
     h = ds.hf_dataset.with_format("numpy")
     action, executed, state = (np.stack(h[k]) for k in (F.ACTION, F.EXECUTED_ACTION, F.STATE))
     np.testing.assert_allclose(action, np.tile([10.0, 0.0, 0.0], (len(action), 1)))  # the clean command
-    assert np.allclose(np.linalg.norm(executed, axis=1), 10.0, atol=1e-3) and not np.allclose(executed, action)
+    assert np.allclose(np.linalg.norm(executed, axis=1), 10.0, atol=1e-3) and not np.allclose(
+        executed, action
+    )
     assert state[:, 0].max() < 303.5 and np.stack(h[F.DONE]).sum() == 2
     assert ds[0]["observation.images.left"].shape == (3, 64, 64)

@@ -55,15 +55,26 @@ class FakeHub:
                     return self._json({"url": f"{hub.url}/datasets/{rid}", "name": req["name"]})
                 if "/preupload/" in p:
                     files = json.loads(body)["files"]
-                    return self._json({"files": [{"path": f["path"], "uploadMode": "regular", "shouldIgnore": False}
-                                                 for f in files]})
+                    return self._json(
+                        {
+                            "files": [
+                                {"path": f["path"], "uploadMode": "regular", "shouldIgnore": False}
+                                for f in files
+                            ]
+                        }
+                    )
                 if "/commit/" in p:
                     for line in body.decode().splitlines():
                         item = json.loads(line)
                         if item.get("key") == "file":
                             hub.files[item["value"]["path"]] = base64.b64decode(item["value"]["content"])
-                    return self._json({"commitUrl": f"{hub.url}/datasets/user/wire_manual/commit/{'a' * 40}", "commitOid": "a" * 40,
-                                       "success": True})
+                    return self._json(
+                        {
+                            "commitUrl": f"{hub.url}/datasets/user/wire_manual/commit/{'a' * 40}",
+                            "commitOid": "a" * 40,
+                            "success": True,
+                        }
+                    )
                 if "/tag/" in p:
                     return self._json({})
                 if p.endswith("/validate-yaml"):
@@ -89,8 +100,15 @@ class FakeHub:
 @pytest.fixture(scope="module")
 def manual_root(tmp_path_factory):
     root = tmp_path_factory.mktemp("hub") / "manual"
-    record(RecordConfig(mode="manual", episodes=2, progress=False, env=EnvOptions(image_size=32),
-                        dataset=DatasetOptions(repo_id="local/hub_manual", root=str(root), storage="image")))
+    record(
+        RecordConfig(
+            mode="manual",
+            episodes=2,
+            progress=False,
+            env=EnvOptions(image_size=32),
+            dataset=DatasetOptions(repo_id="local/hub_manual", root=str(root), storage="image"),
+        )
+    )
     return root
 
 
@@ -100,7 +118,12 @@ def test_card_content(manual_root):
     desc = render_card_description(manual_root, "user/wire_manual")
     assert "Algorithm 1" in desc and "triangular" in desc
     assert not re.search(r"\$[a-z_]+", desc), re.findall(r"\$[a-z_]+", desc)  # every placeholder filled
-    for key in ("observation.images.left", "observation.noise_angles", "observation.recovery_steps", "intervention"):
+    for key in (
+        "observation.images.left",
+        "observation.noise_angles",
+        "observation.recovery_steps",
+        "intervention",
+    ):
         assert f"`{key}`" in desc
     assert "amplitude_max_deg" in desc and "record(" in desc
     card = build_card(manual_root, "user/wire_manual", tags=["mytag"], license="mit").content
@@ -124,13 +147,31 @@ def test_push_to_fake_hub_without_token_leak(manual_root, tmp_path):
     hub = FakeHub()
     try:
         env = {k: v for k, v in os.environ.items() if not k.startswith("HF_")}
-        env.update(HF_ENDPOINT=hub.url, HF_TOKEN=FAKE_TOKEN, HF_HOME=str(tmp_path / "hf_home"), HF_HUB_OFFLINE="0",
-                   HF_HUB_DISABLE_TELEMETRY="1", HF_HUB_DISABLE_XET="1", MUJOCO_GL="egl", OMP_NUM_THREADS="1")
-        r = subprocess.run([sys.executable, "-c", PUSH, str(manual_root)], cwd=REPO, env=env, capture_output=True,
-                           timeout=120, text=True)
+        env.update(
+            HF_ENDPOINT=hub.url,
+            HF_TOKEN=FAKE_TOKEN,
+            HF_HOME=str(tmp_path / "hf_home"),
+            HF_HUB_OFFLINE="0",
+            HF_HUB_DISABLE_TELEMETRY="1",
+            HF_HUB_DISABLE_XET="1",
+            MUJOCO_GL="egl",
+            OMP_NUM_THREADS="1",
+        )
+        r = subprocess.run(
+            [sys.executable, "-c", PUSH, str(manual_root)],
+            cwd=REPO,
+            env=env,
+            capture_output=True,
+            timeout=120,
+            text=True,
+        )
         assert r.returncode == 0, (r.stdout[-3000:], r.stderr[-3000:])
         create = json.loads(next(b for m, p, b in hub.calls if p == "/api/repos/create"))
-        assert (create.get("visibility") == "private" or create.get("private") is True) and create["type"] == "dataset" and create["name"] == "wire_manual"
+        assert (
+            (create.get("visibility") == "private" or create.get("private") is True)
+            and create["type"] == "dataset"
+            and create["name"] == "wire_manual"
+        )
         assert "meta/info.json" in hub.files and any(f.startswith("data/") for f in hub.files)
         assert not any(f.startswith("images/") for f in hub.files)
         readme = hub.files["README.md"].decode()

@@ -27,11 +27,17 @@ PRESSES = (("Up", 0.8, [SPEED, 0, 0]), ("Left", 0.5, [0, SPEED, 0]), ("Down", 0.
 def x_display():
     missing = [t for t in ("Xvfb", "xdotool") if shutil.which(t) is None]
     if missing:
-        pytest.skip(f"no X server for the keyboard test: {' and '.join(missing)} not found "
-                    "(Debian: apt-get install xvfb xdotool; .ci/run installs them)")
+        pytest.skip(
+            f"no X server for the keyboard test: {' and '.join(missing)} not found "
+            "(Debian: apt-get install xvfb xdotool; .ci/run installs them)"
+        )
     read, write = os.pipe()
-    xvfb = subprocess.Popen(["Xvfb", "-displayfd", str(write), "-screen", "0", "1280x1024x24", "-nolisten", "tcp"],
-                            pass_fds=(write,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    xvfb = subprocess.Popen(
+        ["Xvfb", "-displayfd", str(write), "-screen", "0", "1280x1024x24", "-nolisten", "tcp"],
+        pass_fds=(write,),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     os.close(write)
     with os.fdopen(read) as f:
         number = f.readline().strip()  # Xvfb writes its display number once it accepts clients
@@ -44,8 +50,14 @@ def x_display():
 
 
 def _xdotool(display: str, *args: str) -> str:
-    return subprocess.run(["xdotool", *args], env={**os.environ, "DISPLAY": display}, check=True, timeout=120,
-                          capture_output=True, text=True).stdout
+    return subprocess.run(
+        ["xdotool", *args],
+        env={**os.environ, "DISPLAY": display},
+        check=True,
+        timeout=120,
+        capture_output=True,
+        text=True,
+    ).stdout
 
 
 def _lerobot_lhi() -> list[str]:
@@ -64,21 +76,43 @@ def test_keyboard_drives_the_sim_and_labels_interventions(x_display, tmp_path):
 
     weak = save_untrained_act(tmp_path / "weak", 64)
     root, summary_path = tmp_path / "ds", tmp_path / "summary.json"
-    cmd = [*_lerobot_lhi(), "record", "--mode=lhi", "--operator=human", "--teleop.type=keyboard_ee",
-           f"--policy.path={weak}", "--episodes=1", "--env.image_size=64", "--env.max_episode_steps=200", f"--dataset.root={root}",
-           "--dataset.storage=image", f"--summary_path={summary_path}", "--progress=false", "--preview_reference=true"]
-    proc = subprocess.Popen(cmd, env={**os.environ, "DISPLAY": x_display}, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+    cmd = [
+        *_lerobot_lhi(),
+        "record",
+        "--mode=lhi",
+        "--operator=human",
+        "--teleop.type=keyboard_ee",
+        f"--policy.path={weak}",
+        "--episodes=1",
+        "--env.image_size=64",
+        "--env.max_episode_steps=200",
+        f"--dataset.root={root}",
+        "--dataset.storage=image",
+        f"--summary_path={summary_path}",
+        "--progress=false",
+        "--preview_reference=true",
+    ]
+    proc = subprocess.Popen(
+        cmd,
+        env={**os.environ, "DISPLAY": x_display},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
-        window = _xdotool(x_display, "search", "--sync", "--name", WINDOW).split()[0]  # opens at the episode start
+        window = _xdotool(x_display, "search", "--sync", "--name", WINDOW).split()[
+            0
+        ]  # opens at the episode start
         time.sleep(0.3)
         for key, hold, _ in PRESSES:
             _xdotool(x_display, "keydown", key)
             time.sleep(hold)
             if key == "Down":  # the preview while the button is held
                 shot = np.asarray(ImageGrab.grab(xdisplay=x_display).convert("RGB"))
-                geometry = dict(line.split("=") for line in _xdotool(x_display, "getwindowgeometry", "--shell",
-                                                                     window).split())
+                geometry = dict(
+                    line.split("=")
+                    for line in _xdotool(x_display, "getwindowgeometry", "--shell", window).split()
+                )
             _xdotool(x_display, "keyup", key)
             time.sleep(0.8)  # a release the 20 Hz loop sees even when a loaded machine makes it late
         out, _ = proc.communicate(timeout=180)
@@ -103,11 +137,19 @@ def test_keyboard_drives_the_sim_and_labels_interventions(x_display, tmp_path):
     assert summary["intervention_frames"] == int(c.sum()) and (steps[c == 0] == 0).all()
     # the summary says how well the loop kept 20 Hz (how well depends on the machine's load: not asserted)
     pace, shortest = summary["pacing"], min(hold for _, hold, _ in PRESSES)
-    assert pace["hz"] == 20 and pace["frames"] == summary["frames"] and 0 <= pace["late_frames"] <= pace["frames"]
+    assert (
+        pace["hz"] == 20
+        and pace["frames"] == summary["frames"]
+        and 0 <= pace["late_frames"] <= pace["frames"]
+    )
     assert f"control loop 20 Hz: {pace['late_frames']}/{pace['frames']} frames late" in out
-    if pace["worst_late_ms"] >= 1000 * shortest:  # e.g. beside the other pytest-xdist worker on a slow instance
-        pytest.skip(f"the loop stalled for {pace['worst_late_ms']} ms, longer than the shortest key press "
-                    f"({shortest} s), which the teleoperator's key state then never shows; run this module alone")
+    if (
+        pace["worst_late_ms"] >= 1000 * shortest
+    ):  # e.g. beside the other pytest-xdist worker on a slow instance
+        pytest.skip(
+            f"the loop stalled for {pace['worst_late_ms']} ms, longer than the shortest key press "
+            f"({shortest} s), which the teleoperator's key state then never shows; run this module alone"
+        )
     # one intervention segment per key press, in order, each driving the tip the way its key says
     edges = np.flatnonzero(np.diff(np.concatenate([[0], c, [0]])))
     segments = list(zip(edges[::2], edges[1::2]))
@@ -124,17 +166,19 @@ def test_keyboard_drives_the_sim_and_labels_interventions(x_display, tmp_path):
 
     # the preview: red banner while pressed, both eyes at the render size (128 px) zoomed 3x, no-wire pair below
     x, y, w, h = (int(geometry[k]) for k in ("X", "Y", "WIDTH", "HEIGHT"))
-    view = shot[y:y + h, x:x + w].astype(int)
+    view = shot[y : y + h, x : x + w].astype(int)
     assert (w, h) == (2 * 128 * 3, 26 + 2 * 128 * 3)
     banner = view[5:20, 10:-10]
     assert (np.abs(banner - [200, 30, 30]).sum(-1) < 30).mean() > 0.5
     # 3x nearest zoom of the 128 px render: each aligned 3x3 block is one pixel (inside the red frame, from 6 px in)
-    live = view[26 + 6:26 + 384 - 6, 6:-6]
+    live = view[26 + 6 : 26 + 384 - 6, 6:-6]
     blocks = live.reshape(live.shape[0] // 3, 3, live.shape[1] // 3, 3, 3)
     assert (blocks.max(axis=(1, 3)) == blocks.min(axis=(1, 3))).all()
     px = blocks[:, 0, :, 0]  # the render-size image back
     assert px.std() > 5
-    assert (px[0::2] != px[1::2]).any(axis=(1, 2)).mean() > 0.5  # neighbouring rows differ: not a 64 px upscale
+    assert (px[0::2] != px[1::2]).any(
+        axis=(1, 2)
+    ).mean() > 0.5  # neighbouring rows differ: not a 64 px upscale
     from PIL import Image
 
     Image.fromarray(view.astype(np.uint8)).save(tmp_path / "operator_preview.png")
@@ -143,8 +187,13 @@ def test_keyboard_drives_the_sim_and_labels_interventions(x_display, tmp_path):
 def test_viewer_opens_framed_on_the_hole_and_wire(x_display):
     from PIL import ImageGrab
 
-    proc = subprocess.Popen([*_lerobot_lhi(), "render", "--viewer=true"], env={**os.environ, "DISPLAY": x_display},
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        [*_lerobot_lhi(), "render", "--viewer=true"],
+        env={**os.environ, "DISPLAY": x_display},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         window = _xdotool(x_display, "search", "--sync", "--name", "MuJoCo").split()[0]
         # wait for drawn frames: a loaded machine can take seconds before the first one
@@ -152,11 +201,13 @@ def test_viewer_opens_framed_on_the_hole_and_wire(x_display):
         while True:
             time.sleep(1.0)
             assert proc.poll() is None, proc.communicate()[0]
-            geometry = dict(line.split("=") for line in _xdotool(x_display, "getwindowgeometry", "--shell",
-                                                                 window).split())
+            geometry = dict(
+                line.split("=")
+                for line in _xdotool(x_display, "getwindowgeometry", "--shell", window).split()
+            )
             shot = np.asarray(ImageGrab.grab(xdisplay=x_display).convert("RGB")).astype(int)
             x, y, w, h = (int(geometry[k]) for k in ("X", "Y", "WIDTH", "HEIGHT"))
-            view = shot[y:y + h, x + w // 3:x + w]  # right of the viewer's left panel
+            view = shot[y : y + h, x + w // 3 : x + w]  # right of the viewer's left panel
             r, g, b = view[..., 0], view[..., 1], view[..., 2]
             block = (g > r + 30) & (g > b + 20)  # the green terminal block
             wire = (r > g + 40) & (r > b + 60)  # the orange wire
@@ -208,10 +259,21 @@ def test_preview_leaves_the_recorded_frames_unchanged(x_display, tmp_path, monke
     images = {}
     for preview in (True, False):
         root = tmp_path / f"preview_{preview}"
-        record(RecordConfig(mode="manual", operator="human", preview=preview, preview_reference=True, realtime=False,
-                            episodes=1, seed=5, progress=False, teleop=ScriptedTeleopConfig(calibration_dir=tmp_path / "c"),
-                            env=EnvOptions(image_size=64, max_episode_steps=15),
-                            dataset=DatasetOptions(repo_id="local/p", root=str(root), storage="image")))
+        record(
+            RecordConfig(
+                mode="manual",
+                operator="human",
+                preview=preview,
+                preview_reference=True,
+                realtime=False,
+                episodes=1,
+                seed=5,
+                progress=False,
+                teleop=ScriptedTeleopConfig(calibration_dir=tmp_path / "c"),
+                env=EnvOptions(image_size=64, max_episode_steps=15),
+                dataset=DatasetOptions(repo_id="local/p", root=str(root), storage="image"),
+            )
+        )
         df = pd.concat([pq.read_table(f).to_pandas() for f in sorted(root.glob("data/*/*.parquet"))])
         images[preview] = {k: [img["bytes"] for img in df[k]] for k in F.image_keys(True)}
     assert len(images[True][F.IMAGE_PREFIX + "left"]) == 15

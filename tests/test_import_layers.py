@@ -14,8 +14,16 @@ REPO = Path(__file__).resolve().parents[1]
 
 # the layers, lowest first (docs/DESIGN.md): a module may import its own layer and those below it, never one above
 LAYERS = (
-    ("base", ("lerobot_lhi", "lerobot_lhi.contract", "lerobot_lhi.errors", "lerobot_lhi.interrupts",
-              "lerobot_lhi.lerobot_compat")),
+    (
+        "base",
+        (
+            "lerobot_lhi",
+            "lerobot_lhi.contract",
+            "lerobot_lhi.errors",
+            "lerobot_lhi.interrupts",
+            "lerobot_lhi.lerobot_compat",
+        ),
+    ),
     ("scene", ("lerobot_lhi.scene", "lerobot_lhi.env")),
     ("operators", ("lerobot_lhi.operators",)),
     ("robots", ("lerobot_lhi.robots",)),
@@ -33,8 +41,10 @@ KNOWN_CYCLES: list[set[str]] = []  # record <-> robot_record went with recording
 def import_graph(root: Path) -> dict[str, set[str]]:
     """Module -> the modules of the package at ``root`` it imports, anywhere in its source (a function's lazy import
     too); ``from a import b`` counts as importing ``a.b`` when that is a module."""
-    files = {".".join(f.relative_to(root.parent).with_suffix("").parts).removesuffix(".__init__"): f
-             for f in root.rglob("*.py")}
+    files = {
+        ".".join(f.relative_to(root.parent).with_suffix("").parts).removesuffix(".__init__"): f
+        for f in root.rglob("*.py")
+    }
     graph = {}
     for mod, f in files.items():
         pkg = mod if f.name == "__init__.py" else mod.rpartition(".")[0]
@@ -45,7 +55,7 @@ def import_graph(root: Path) -> dict[str, set[str]]:
             elif isinstance(node, ast.ImportFrom):
                 base = node.module or ""
                 if node.level:
-                    parts = pkg.split(".")[:len(pkg.split(".")) - node.level + 1]
+                    parts = pkg.split(".")[: len(pkg.split(".")) - node.level + 1]
                     base = ".".join(parts + ([node.module] if node.module else []))
                 found |= {base} | {f"{base}.{a.name}" for a in node.names}
         graph[mod] = {m for m in found if m in files and m != mod}
@@ -53,8 +63,12 @@ def import_graph(root: Path) -> dict[str, set[str]]:
 
 
 def layer_of(module: str) -> int:
-    matches = [(len(prefix), i) for i, (_, prefixes) in enumerate(LAYERS) for prefix in prefixes
-               if module == prefix or module.startswith(prefix + ".")]
+    matches = [
+        (len(prefix), i)
+        for i, (_, prefixes) in enumerate(LAYERS)
+        for prefix in prefixes
+        if module == prefix or module.startswith(prefix + ".")
+    ]
     assert matches, f"{module} belongs to no layer: add it to LAYERS"
     return max(matches)[1]
 
@@ -102,14 +116,19 @@ def test_imports_point_down_the_layers():
 
 
 def test_no_import_cycle_but_the_known_one():
-    assert sorted(map(sorted, cycles(import_graph(REPO / "lerobot_lhi")))) == sorted(map(sorted, KNOWN_CYCLES))
+    assert sorted(map(sorted, cycles(import_graph(REPO / "lerobot_lhi")))) == sorted(
+        map(sorted, KNOWN_CYCLES)
+    )
 
 
 def test_the_layer_check_bites(tmp_path):
     """An upward import, lazy or relative, a policy reaching into the scene and a cycle are all found."""
     pkg = tmp_path / "lerobot_lhi"
     sources = {
-        "__init__.py": "", "contract.py": "", "scene/__init__.py": "", "recording/__init__.py": "",
+        "__init__.py": "",
+        "contract.py": "",
+        "scene/__init__.py": "",
+        "recording/__init__.py": "",
         "policy/__init__.py": "",
         "scene/world.py": "def f():\n    from lerobot_lhi.recording import record\n",
         "recording/record.py": "from . import writer\n",
@@ -124,8 +143,10 @@ def test_the_layer_check_bites(tmp_path):
         "lerobot_lhi.policy.model (policy) imports lerobot_lhi.scene (scene)",
         "lerobot_lhi.policy.model (policy) imports lerobot_lhi.scene.world (scene)",
         "lerobot_lhi.scene.world (scene) imports lerobot_lhi.recording (recording)",
-        "lerobot_lhi.scene.world (scene) imports lerobot_lhi.recording.record (recording)"]
+        "lerobot_lhi.scene.world (scene) imports lerobot_lhi.recording.record (recording)",
+    ]
     assert cycles(graph) == [{"lerobot_lhi.recording.record", "lerobot_lhi.recording.writer"}]
+
 
 _BLOCK = """
 import sys
@@ -149,17 +170,22 @@ def _run_without(blocked: set[str], code: str) -> str:
 
 def test_the_block_itself_bites():
     """The hook really makes a package unimportable (else the tests below would prove nothing)."""
-    out = _run_without({"mujoco"}, """
+    out = _run_without(
+        {"mujoco"},
+        """
         try:
             import lerobot_lhi.scene.world
         except ModuleNotFoundError as e:
             print("blocked", e.name)
-    """)
+    """,
+    )
     assert out.strip() == "blocked mujoco"
 
 
 def test_policy_trains_and_acts_without_mujoco():
-    out = _run_without({"mujoco"}, """
+    out = _run_without(
+        {"mujoco"},
+        """
         import sys
         import torch
         from lerobot.configs.types import FeatureType, PolicyFeature
@@ -178,12 +204,15 @@ def test_policy_trains_and_acts_without_mujoco():
         assert policy.select_action(batch).shape == (2, 3)
         ours = sorted(m for m in sys.modules if m.startswith(("lerobot_lhi.scene", "lerobot_lhi.env", "lerobot_lhi.operators")))
         print("loaded:", ours)
-    """)
+    """,
+    )
     assert out.strip() == "loaded: []"
 
 
 def test_discovery_registers_policy_and_hardware_without_mujoco():
-    out = _run_without({"mujoco"}, """
+    out = _run_without(
+        {"mujoco"},
+        """
         import sys
         from lerobot.cameras.configs import CameraConfig
         from lerobot.configs.policies import PreTrainedConfig
@@ -197,12 +226,15 @@ def test_discovery_registers_policy_and_hardware_without_mujoco():
         print("lerobot_policy_lhi" in sys.modules, "lhi" in PreTrainedConfig.get_known_choices(),
               "lhi_xarm6" in RobotConfig.get_known_choices(), "geomagic_touch" in TeleoperatorConfig.get_known_choices(),
               "zed_mini" in CameraConfig.get_known_choices(), "wire_insertion" in EnvConfig.get_known_choices())
-    """)
+    """,
+    )
     assert out.split() == ["True"] * 6  # the scene's EnvConfig registers too: only gym.make loads MuJoCo
 
 
 def test_discovery_registers_everything_with_mujoco():
-    out = _run_without(set(), """
+    out = _run_without(
+        set(),
+        """
         import gymnasium as gym
         from lerobot.envs.configs import EnvConfig
         from lerobot.robots.config import RobotConfig
@@ -212,12 +244,15 @@ def test_discovery_registers_everything_with_mujoco():
         register_third_party_plugins()
         print("wire_insertion" in EnvConfig.get_known_choices(), "lerobot_lhi/WireInsertion-v0" in gym.registry,
               "lhi_sim_wire" in RobotConfig.get_known_choices(), "lhi_sim_oracle" in TeleoperatorConfig.get_known_choices())
-    """)
+    """,
+    )
     assert out.split() == ["True"] * 4
 
 
 def test_scene_and_gym_env_run_without_lerobot():
-    out = _run_without({"lerobot"}, """
+    out = _run_without(
+        {"lerobot"},
+        """
         import sys
         import gymnasium as gym
         import numpy as np
@@ -230,5 +265,6 @@ def test_scene_and_gym_env_run_without_lerobot():
         _, _, terminated, truncated, info = env.step(np.array([5.0, 0.0, 0.0], dtype=np.float32))
         assert not (terminated or truncated) and info["failure"] is None
         print("lerobot loaded:", any(m == "lerobot" or m.startswith("lerobot.") for m in sys.modules))
-    """)
+    """,
+    )
     assert out.strip() == "lerobot loaded: False"

@@ -20,11 +20,25 @@ PEER_KEYS = {"observation.images.left", "observation.images.right", "observation
 
 def test_segments_are_maximal_runs_within_one_episode():
     labels = [0, 1, 1, 0, 1, 1, 1, 0, 0, 1]
-    episode = [0, 0, 0, 0, 0, 1, 1, 1, 2, 2]  # the run at frames 4-6 crosses an episode boundary: two segments
+    episode = [
+        0,
+        0,
+        0,
+        0,
+        0,
+        1,
+        1,
+        1,
+        2,
+        2,
+    ]  # the run at frames 4-6 crosses an episode boundary: two segments
     frame = [0, 1, 2, 3, 4, 0, 1, 2, 0, 1]
     assert intervention_segments(np.array(labels, float)[:, None], np.array(episode), np.array(frame)) == [
-        {"episode": 0, "start": 1, "stop": 3}, {"episode": 0, "start": 4, "stop": 5},
-        {"episode": 1, "start": 0, "stop": 2}, {"episode": 2, "start": 1, "stop": 2}]
+        {"episode": 0, "start": 1, "stop": 3},
+        {"episode": 0, "start": 4, "stop": 5},
+        {"episode": 1, "start": 0, "stop": 2},
+        {"episode": 2, "start": 1, "stop": 2},
+    ]
     assert intervention_segments(np.zeros(3), np.zeros(3), np.arange(3)) == []
 
 
@@ -32,7 +46,9 @@ def test_segments_are_maximal_runs_within_one_episode():
 def sets(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("hg_set")
     manual = make_dataset(tmp / "manual", n_episodes=3, ep_len=6, image_size=16, seed=0, repo_id="local/m")
-    lhi = make_dataset(tmp / "lhi", n_episodes=4, ep_len=9, image_size=16, lhi=True, seed=1, repo_id="local/l")
+    lhi = make_dataset(
+        tmp / "lhi", n_episodes=4, ep_len=9, image_size=16, lhi=True, seed=1, repo_id="local/l"
+    )
     return tmp, manual, lhi
 
 
@@ -58,17 +74,27 @@ def test_the_hg_set_holds_the_manual_set_and_exactly_the_intervention_frames(set
     assert hg.meta.total_episodes == 3 + len(info["segments"])
     assert {s["episode"] for s in info["segments"]} <= set(chosen)
     # only what the peer reads
-    assert {k for k in hg.meta.features if k not in ("timestamp", "frame_index", "episode_index", "index",
-                                                      "task_index")} == PEER_KEYS
+    assert {
+        k
+        for k in hg.meta.features
+        if k not in ("timestamp", "frame_index", "episode_index", "index", "task_index")
+    } == PEER_KEYS
     got = [hg[i] for i in range(len(hg))]
-    for mine, theirs in zip(got[: manual.meta.total_frames], _rows(manual)):  # the manual set, unchanged, first
+    for mine, theirs in zip(
+        got[: manual.meta.total_frames], _rows(manual)
+    ):  # the manual set, unchanged, first
         assert all(torch.equal(mine[k], theirs[k]) for k in PEER_KEYS)
-    segment_frames = got[manual.meta.total_frames:]
-    for mine, theirs in zip(segment_frames, wanted, strict=True):  # the same frames, pixel for pixel, in order
+    segment_frames = got[manual.meta.total_frames :]
+    for mine, theirs in zip(
+        segment_frames, wanted, strict=True
+    ):  # the same frames, pixel for pixel, in order
         assert all(torch.equal(mine[k], theirs[k]) for k in PEER_KEYS)
-    assert all(r["action"][0].item() < 0 for r in segment_frames)  # the fixture's pull-back: operator frames only
+    assert all(
+        r["action"][0].item() < 0 for r in segment_frames
+    )  # the fixture's pull-back: operator frames only
     assert [int(r["episode_index"]) - 3 for r in segment_frames] == [
-        i for i, s in enumerate(info["segments"]) for _ in range(s["stop"] - s["start"])]
+        i for i, s in enumerate(info["segments"]) for _ in range(s["stop"] - s["start"])
+    ]
     assert json.loads((tmp / "hg" / "hg_set.json").read_text()) == info
 
 
@@ -76,6 +102,8 @@ def test_without_interventions_the_hg_set_is_the_manual_set(sets):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     tmp, manual, _ = sets
-    info = build_hg_set(manual.root, manual.repo_id, manual.root, manual.repo_id, [0, 1], tmp / "hg0", "local/hg0")
+    info = build_hg_set(
+        manual.root, manual.repo_id, manual.root, manual.repo_id, [0, 1], tmp / "hg0", "local/hg0"
+    )
     assert info["segments"] == [] and LeRobotDataset("local/hg0", root=tmp / "hg0").meta.total_frames == 18
     assert not (tmp / "hg0.parts").exists()

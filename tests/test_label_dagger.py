@@ -27,8 +27,11 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def _tree_hash(root: Path) -> dict:
-    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
 
 
 def _load(root: Path):
@@ -83,8 +86,8 @@ def test_label_into_new_root(dagger, tmp_path):
         starts = np.flatnonzero(ce & ~np.r_[False, ce[:-1]])
         for s in starts:
             n = int(ke[s])
-            assert n >= 1 and ce[s:s + n].all() and (s + n == len(ce) or not ce[s + n])
-            np.testing.assert_array_equal(ke[s:s + n], np.arange(n, 0, -1))
+            assert n >= 1 and ce[s : s + n].all() and (s + n == len(ce) or not ce[s + n])
+            np.testing.assert_array_equal(ke[s : s + n], np.arange(n, 0, -1))
     assert summary.segments >= 2 and summary.intervention_frames == int(c.sum())
     pa = _col(ds, F.POLICY_ACTION)
     np.testing.assert_allclose(pa[~c], action[~c])
@@ -157,21 +160,63 @@ def test_corrections_only_dagger(weak, tmp_path):
 @pytest.mark.slow
 def test_stage1_and_stage2_train_on_labelled_dagger(dagger, tmp_path):
     out = tmp_path / "labelled"
-    r = subprocess.run([str(Path(sys.executable).parent / "lerobot-lhi"), "label", f"--root={dagger}",
-                        f"--output_root={out}"], capture_output=True, text=True, cwd=REPO, timeout=300)
+    r = subprocess.run(
+        [
+            str(Path(sys.executable).parent / "lerobot-lhi"),
+            "label",
+            f"--root={dagger}",
+            f"--output_root={out}",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=300,
+    )
     assert r.returncode == 0 and "intervention segments" in r.stdout, r.stdout + r.stderr[-3000:]
     env = dict(os.environ, HF_LEROBOT_HOME=str(tmp_path / "hfl"), HF_HUB_OFFLINE="1", WANDB_MODE="disabled")
-    common = [str(Path(sys.executable).parent / "lerobot-train"), "--policy.device=cpu", "--policy.push_to_hub=false",
-              "--num_workers=0", "--dataset.video_backend=pyav", "--dataset.repo_id=local/dagger", "--log_freq=1",
-              "--batch_size=4", f"--dataset.root={out}", "--steps=2"]
-    r = subprocess.run([*common, "--policy.type=lhi", "--policy.stage=insertion", "--policy.extractor=cnn2",
-                        "--policy.use_reference_images=false", f"--output_dir={tmp_path / 's1'}"],
-                       capture_output=True, text=True, cwd=REPO, env=env, timeout=300)
+    common = [
+        str(Path(sys.executable).parent / "lerobot-train"),
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+        "--num_workers=0",
+        "--dataset.video_backend=pyav",
+        "--dataset.repo_id=local/dagger",
+        "--log_freq=1",
+        "--batch_size=4",
+        f"--dataset.root={out}",
+        "--steps=2",
+    ]
+    r = subprocess.run(
+        [
+            *common,
+            "--policy.type=lhi",
+            "--policy.stage=insertion",
+            "--policy.extractor=cnn2",
+            "--policy.use_reference_images=false",
+            f"--output_dir={tmp_path / 's1'}",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        env=env,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
-    r = subprocess.run([*common, f"--policy.path={tmp_path / 's1/checkpoints/last/pretrained_model'}",
-                        "--policy.stage=recovery", "--policy.classifier=lstm", "--policy.lstm_window=5",
-                        f"--output_dir={tmp_path / 's2'}"], capture_output=True, text=True, cwd=REPO, env=env,
-                       timeout=300)
+    r = subprocess.run(
+        [
+            *common,
+            f"--policy.path={tmp_path / 's1/checkpoints/last/pretrained_model'}",
+            "--policy.stage=recovery",
+            "--policy.classifier=lstm",
+            "--policy.lstm_window=5",
+            f"--output_dir={tmp_path / 's2'}",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        env=env,
+        timeout=300,
+    )
     log = r.stdout + r.stderr
     assert r.returncode == 0, log[-3000:]
     assert "labels_seen:1.000" in log and "bce:" in log and "rmse_k:" in log
@@ -217,25 +262,43 @@ def test_label_cli_quiet_one_line_errors_and_no_copy_after_a_kill(tmp_path):
     from policy_fixtures import make_dataset
 
     labels = (F.INTERVENTION_LABEL, F.RECOVERY_STEPS, F.POLICY_ACTION, F.EXECUTED_ACTION, F.NOISE_ANGLES)
-    src = make_dataset(tmp_path / "src", n_episodes=2, ep_len=5, image_size=32, lhi=True, use_videos=True,
-                       drop=labels).root
+    src = make_dataset(
+        tmp_path / "src", n_episodes=2, ep_len=5, image_size=32, lhi=True, use_videos=True, drop=labels
+    ).root
     env = dict(os.environ, HF_HUB_OFFLINE="1")
     cli = [sys.executable, "-m", "lerobot_lhi.cli", "label"]
     before = _tree_hash(src)
-    r = subprocess.run([sys.executable, "-c", KILLED_LABEL, f"--root={src}"], capture_output=True, text=True,
-                       env=env, timeout=300)
+    r = subprocess.run(
+        [sys.executable, "-c", KILLED_LABEL, f"--root={src}"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
     assert r.returncode != 0 and _tree_hash(src) == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["src"], "a hidden copy was left"
-    r = subprocess.run([*cli, f"--root={src}", f"--output_root={tmp_path / 'out'}"], capture_output=True, text=True,
-                       env=env, timeout=300)
+    r = subprocess.run(
+        [*cli, f"--root={src}", f"--output_root={tmp_path / 'out'}"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
-    assert r.stdout.strip().startswith("labelled ") and len((r.stdout + r.stderr).strip().splitlines()) == 1, \
-        r.stdout + r.stderr  # the summary alone: no torchcodec tracebacks, no progress bars
+    assert (
+        r.stdout.strip().startswith("labelled ") and len((r.stdout + r.stderr).strip().splitlines()) == 1
+    ), r.stdout + r.stderr  # the summary alone: no torchcodec tracebacks, no progress bars
     assert subprocess.run([*cli, "--help"], capture_output=True, text=True, env=env).stdout.startswith(
-        "usage: lerobot-lhi label")
+        "usage: lerobot-lhi label"
+    )
     for broken in ("", '{"codebase_version": "v3.0", "feat'):
         (src / "meta" / "info.json").write_text(broken)
-        r = subprocess.run([*cli, f"--root={src}", f"--output_root={tmp_path / 'o2'}"], capture_output=True,
-                           text=True, env=env, timeout=300)
+        r = subprocess.run(
+            [*cli, f"--root={src}", f"--output_root={tmp_path / 'o2'}"],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=300,
+        )
         assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-3000:]
         assert r.stderr.strip().splitlines() == [r.stderr.strip()] and "meta/info.json" in r.stderr

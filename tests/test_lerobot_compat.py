@@ -13,8 +13,14 @@ import torch
 
 from lerobot_lhi import lerobot_compat as C
 
-FEATURES = {"observation.images.left": {"dtype": "image", "shape": (32, 32, 3), "names": ["height", "width", "channels"]},
-            "observation.recovery_steps": {"dtype": "float32", "shape": (1,), "names": None}}
+FEATURES = {
+    "observation.images.left": {
+        "dtype": "image",
+        "shape": (32, 32, 3),
+        "names": ["height", "width", "channels"],
+    },
+    "observation.recovery_steps": {"dtype": "float32", "shape": (1,), "names": None},
+}
 
 
 @pytest.fixture
@@ -22,8 +28,14 @@ def ds(tmp_path, monkeypatch):
     monkeypatch.setenv("HF_LEROBOT_HOME", str(tmp_path / "hf_lerobot"))
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    d = LeRobotDataset.create("local/compat", fps=20, features=FEATURES, root=tmp_path / "ds", use_videos=False,
-                              data_files_size_in_mb=1e-6)
+    d = LeRobotDataset.create(
+        "local/compat",
+        fps=20,
+        features=FEATURES,
+        root=tmp_path / "ds",
+        use_videos=False,
+        data_files_size_in_mb=1e-6,
+    )
     yield d
     d.finalize()
 
@@ -31,8 +43,13 @@ def ds(tmp_path, monkeypatch):
 def _add_episode(d, n=4, seed=0):
     rng = np.random.default_rng(seed)
     for _ in range(n):
-        d.add_frame({"observation.images.left": rng.integers(0, 255, (32, 32, 3), dtype=np.uint8),
-                     "observation.recovery_steps": np.zeros(1, np.float32), "task": "t"})
+        d.add_frame(
+            {
+                "observation.images.left": rng.integers(0, 255, (32, 32, 3), dtype=np.uint8),
+                "observation.recovery_steps": np.zeros(1, np.float32),
+                "task": "t",
+            }
+        )
 
 
 def test_batched_embed_is_one_call_with_lerobots_result(tmp_path, monkeypatch):
@@ -45,8 +62,10 @@ def test_batched_embed_is_one_call_with_lerobots_result(tmp_path, monkeypatch):
     for i in range(5):
         paths.append(str(tmp_path / f"{i}.png"))
         Image.fromarray(np.full((8, 8, 3), i * 40, np.uint8)).save(paths[-1])
-    table = datasets.Dataset.from_dict({"img": paths, "x": list(range(5))},
-                                       features=datasets.Features({"img": datasets.Image(), "x": datasets.Value("int64")}))
+    table = datasets.Dataset.from_dict(
+        {"img": paths, "x": list(range(5))},
+        features=datasets.Features({"img": datasets.Image(), "x": datasets.Value("int64")}),
+    )
     calls = {"lerobot": 0, "ours": 0}
     real = datasets.table.embed_table_storage
 
@@ -54,6 +73,7 @@ def test_batched_embed_is_one_call_with_lerobots_result(tmp_path, monkeypatch):
         def f(*a, **k):
             calls[who] += 1
             return real(*a, **k)
+
         return f
 
     monkeypatch.setattr(io_utils, "embed_table_storage", counting("lerobot"))
@@ -71,7 +91,11 @@ def test_fast_image_stats_subsamples_mid_sized_frames_only_inside():
     from lerobot.datasets import compute_stats
 
     frame = np.zeros((3, 128, 128), np.uint8)
-    assert compute_stats.auto_downsample_height_width(frame).shape == (3, 128, 128)  # LeRobot keeps < 150 px whole
+    assert compute_stats.auto_downsample_height_width(frame).shape == (
+        3,
+        128,
+        128,
+    )  # LeRobot keeps < 150 px whole
     with C.fast_image_stats(), C.fast_image_stats():  # re-entrant: two recorders in one process
         assert compute_stats.auto_downsample_height_width(frame).shape == (3, 64, 64)
         assert compute_stats.auto_downsample_height_width(frame[:, :64, :64]).shape == (3, 64, 64)
@@ -113,15 +137,21 @@ def test_set_episode_column_reaches_the_saved_episode(ds):
     assert col == [3.0, 2.0, 1.0]
 
 
-@pytest.mark.parametrize("patch, module, attr", [
-    ("batched_embed_images", "lerobot.datasets.dataset_writer", "embed_images"),
-    ("fast_image_stats", "lerobot.datasets.compute_stats", "auto_downsample_height_width"),
-])
+@pytest.mark.parametrize(
+    "patch, module, attr",
+    [
+        ("batched_embed_images", "lerobot.datasets.dataset_writer", "embed_images"),
+        ("fast_image_stats", "lerobot.datasets.compute_stats", "auto_downsample_height_width"),
+    ],
+)
 def test_module_patch_guards_name_themselves(monkeypatch, patch, module, attr):
     import importlib
 
     monkeypatch.setattr(importlib.import_module(module), attr, lambda img, *, new_arg=None: img)
-    with pytest.raises(C.LeRobotChanged, match=f"lerobot_compat.{patch}: .*{attr} now takes"), getattr(C, patch)():
+    with (
+        pytest.raises(C.LeRobotChanged, match=f"lerobot_compat.{patch}: .*{attr} now takes"),
+        getattr(C, patch)(),
+    ):
         pass
 
 
@@ -196,15 +226,23 @@ def _two_camera_set(tmp_path):
     """A 2-episode image dataset with two PNG cameras, as the recorder writes them."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    feats = {**FEATURES, "observation.images.right": FEATURES["observation.images.left"],
-             "action": {"dtype": "float32", "shape": (3,), "names": None}}
+    feats = {
+        **FEATURES,
+        "observation.images.right": FEATURES["observation.images.left"],
+        "action": {"dtype": "float32", "shape": (3,), "names": None},
+    }
     d = LeRobotDataset.create("local/compat", fps=20, features=feats, root=tmp_path / "ds", use_videos=False)
     rng = np.random.default_rng(0)
     for n in (5, 4):
         for _ in range(n):
-            d.add_frame({k: rng.integers(0, 255, (32, 32, 3), dtype=np.uint8) for k in feats if "images" in k}
-                        | {"observation.recovery_steps": np.zeros(1, np.float32), "task": "t",
-                           "action": rng.normal(size=3).astype(np.float32)})
+            d.add_frame(
+                {k: rng.integers(0, 255, (32, 32, 3), dtype=np.uint8) for k in feats if "images" in k}
+                | {
+                    "observation.recovery_steps": np.zeros(1, np.float32),
+                    "task": "t",
+                    "action": rng.normal(size=3).astype(np.float32),
+                }
+            )
         d.save_episode()
     d.finalize()
     return d.root
@@ -253,12 +291,17 @@ def test_delta_queries_read_only_their_column_and_return_lerobots_samples(tmp_pa
     root = _two_camera_set(tmp_path)
     theirs, their_decodes = _chunked(root, C.LEROBOTS_QUERY["fn"])
     ours, our_decodes = _chunked(root, C._query_by_column)
-    assert (their_decodes, our_decodes) == (9 * 2 * (1 + 3), 9 * 2)  # LeRobot: both cameras of every chunk row too
+    assert (their_decodes, our_decodes) == (
+        9 * 2 * (1 + 3),
+        9 * 2,
+    )  # LeRobot: both cameras of every chunk row too
     for a, b in zip(theirs, ours, strict=True):
         assert a.keys() == b.keys()
         for k in a:
             assert torch.equal(a[k], b[k]) if isinstance(a[k], torch.Tensor) else a[k] == b[k], k
-    assert torch.equal(ours[4]["action_is_pad"], torch.tensor([False, True, True]))  # an episode's end is padded
+    assert torch.equal(
+        ours[4]["action_is_pad"], torch.tensor([False, True, True])
+    )  # an episode's end is padded
 
 
 def test_the_delta_query_patch_guards_itself(monkeypatch):
@@ -288,13 +331,26 @@ def test_stage2_training_batches_come_without_the_cameras_it_reads_from_its_tabl
     monkeypatch.setenv("HF_LEROBOT_HOME", str(tmp_path / "hf_lerobot"))
     root = _two_camera_set(tmp_path)
     cams = {"observation.images.left", "observation.images.right"}
-    monkeypatch.setitem(C.LEROBOTS_TRAIN_EVAL, "fn", lambda cfg: (
-        LeRobotDataset("local/compat", root=root), LeRobotDataset("local/compat", root=root, episodes=[1])))
+    monkeypatch.setitem(
+        C.LEROBOTS_TRAIN_EVAL,
+        "fn",
+        lambda cfg: (
+            LeRobotDataset("local/compat", root=root),
+            LeRobotDataset("local/compat", root=root, episodes=[1]),
+        ),
+    )
+
     def rows(policy, transforms=False):
-        cfg = SimpleNamespace(policy=policy, dataset=SimpleNamespace(image_transforms=SimpleNamespace(enable=transforms)))
+        cfg = SimpleNamespace(
+            policy=policy, dataset=SimpleNamespace(image_transforms=SimpleNamespace(enable=transforms))
+        )
         with _counting_decodes() as calls:
             train, held_out = C._train_eval_datasets(cfg)
-            return [train[i] for i in range(len(train))], [held_out[i] for i in range(len(held_out))], calls[0]
+            return (
+                [train[i] for i in range(len(train))],
+                [held_out[i] for i in range(len(held_out))],
+                calls[0],
+            )
 
     full, full_held, decoded = rows(LHIConfig(stage="insertion"))
     assert decoded == 2 * (9 + 4) and cams <= set(full[0]) and len(full_held) == 4
@@ -304,8 +360,10 @@ def test_stage2_training_batches_come_without_the_cameras_it_reads_from_its_tabl
         assert set(a) - set(b) == cams
         for k in b:
             assert torch.equal(a[k], b[k]) if isinstance(a[k], torch.Tensor) else a[k] == b[k], k
-    for kept in (rows(LHIConfig(stage="recovery", classifier="lstm", stage2_feature_cache=False)),
-                 rows(LHIConfig(stage="recovery"), transforms=True)):
+    for kept in (
+        rows(LHIConfig(stage="recovery", classifier="lstm", stage2_feature_cache=False)),
+        rows(LHIConfig(stage="recovery"), transforms=True),
+    ):
         assert kept[2] == 2 * (9 + 4) and cams <= set(kept[0][0])
 
 
@@ -313,7 +371,9 @@ def test_the_training_dataset_patch_guards_itself(monkeypatch):
     from lerobot.datasets import factory
 
     monkeypatch.setattr(factory, "make_train_eval_datasets", lambda cfg, extra=None: None)
-    with pytest.raises(C.LeRobotChanged, match="unread_training_images: .*make_train_eval_datasets now takes"):
+    with pytest.raises(
+        C.LeRobotChanged, match="unread_training_images: .*make_train_eval_datasets now takes"
+    ):
         C.unread_training_images()
 
 
@@ -327,7 +387,9 @@ def test_the_hook_mixins_guard_themselves(monkeypatch):
         type("Config", (C.SavesSettings, PreTrainedConfig), {})
     monkeypatch.delattr(PreTrainedPolicy, "_load_as_safetensor")
     with pytest.raises(C.LeRobotChanged, match="ChecksSafetensors: .*_load_as_safetensor is missing"):
-        type("Policy", (C.ChecksSafetensors, PreTrainedPolicy), {"config_class": PreTrainedConfig, "name": "x"})
+        type(
+            "Policy", (C.ChecksSafetensors, PreTrainedPolicy), {"config_class": PreTrainedConfig, "name": "x"}
+        )
     with pytest.raises(C.LeRobotChanged, match="clear_action_queue: SimpleNamespace._queues"):
         C.clear_action_queue(__import__("types").SimpleNamespace())
 

@@ -40,7 +40,9 @@ def test_watch_mode_intervenes_pulls_back_and_releases(human_like):
     """A blind 'weak policy' drives; the watching oracle presses, pulls back, and releases when safe."""
     env = WireInsertionEnv(render_images=False)
     weak, watch = OracleOperator(blind=True), OracleOperator(watch=True, human_like=human_like)
-    obs, _ = env.reset(seed=0, options=dict(theta_deg=10.0, grasp_offset_mm=(2.5, 2.0), start_mm=(-50.5, 0, 0)))
+    obs, _ = env.reset(
+        seed=0, options=dict(theta_deg=10.0, grasp_offset_mm=(2.5, 2.0), start_mm=(-50.5, 0, 0))
+    )
     weak.reset(0)
     watch.reset(0)
     pressed, released, pulled_back = [], False, False

@@ -17,7 +17,15 @@ sys.path.insert(0, str(Path(__file__).parent))
 from policy_fixtures import make_dataset  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-BUILD_INPUTS = ("pyproject.toml", "README.md", "lerobot_lhi", "lerobot_policy_lhi", "datasets_cards", "policies", "envs")
+BUILD_INPUTS = (
+    "pyproject.toml",
+    "README.md",
+    "lerobot_lhi",
+    "lerobot_policy_lhi",
+    "datasets_cards",
+    "policies",
+    "envs",
+)
 
 
 @pytest.fixture(scope="module")
@@ -30,15 +38,34 @@ def wheel(tmp_path_factory) -> Path:
             shutil.copytree(REPO / name, src / name, ignore=shutil.ignore_patterns("__pycache__"))
         else:
             shutil.copy2(REPO / name, src / name)
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "--no-index", "-q",
-                    "-w", str(tmp / "dist"), str(src)], check=True, capture_output=True, timeout=300)
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "--no-index",
+            "-q",
+            "-w",
+            str(tmp / "dist"),
+            str(src),
+        ],
+        check=True,
+        capture_output=True,
+        timeout=300,
+    )
     return next((tmp / "dist").glob("lerobot_policy_lhi-*.whl"))
 
 
 def test_wheel_holds_every_package_and_the_card_templates(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
-    packages = {p.parent.relative_to(REPO).as_posix() for top in ("lerobot_lhi", "lerobot_policy_lhi")
-                for p in (REPO / top).rglob("__init__.py")}
+    packages = {
+        p.parent.relative_to(REPO).as_posix()
+        for top in ("lerobot_lhi", "lerobot_policy_lhi")
+        for p in (REPO / top).rglob("__init__.py")
+    }
     missing = sorted(p.replace("/", ".") for p in packages if f"{p}/__init__.py" not in names)
     assert not missing, f"add {missing} to [tool.setuptools] packages in pyproject.toml"
     cards = {p.name for p in (REPO / "datasets_cards").glob("*.md")}
@@ -55,16 +82,35 @@ def test_package_data_lists_only_files_that_exist():
 
     setuptools = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]
     dirs = setuptools.get("package-dir", {})
-    unmatched = [f"{pkg}: {pattern}" for pkg, patterns in setuptools["package-data"].items() for pattern in patterns
-                 if not any((REPO / dirs.get(pkg, pkg.replace(".", "/"))).glob(pattern))]
+    unmatched = [
+        f"{pkg}: {pattern}"
+        for pkg, patterns in setuptools["package-data"].items()
+        for pattern in patterns
+        if not any((REPO / dirs.get(pkg, pkg.replace(".", "/"))).glob(pattern))
+    ]
     assert not unmatched, f"listed in [tool.setuptools.package-data] but absent: {unmatched}"
 
 
 def test_installed_wheel_renders_the_real_card(wheel, tmp_path, monkeypatch):
     monkeypatch.setenv("HF_LEROBOT_HOME", str(tmp_path / "hf_lerobot"))
     site = tmp_path / "site"
-    subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--no-index", "-q", "--target", str(site),
-                    str(wheel)], check=True, capture_output=True, timeout=300)
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "install",
+            "--no-deps",
+            "--no-index",
+            "-q",
+            "--target",
+            str(site),
+            str(wheel),
+        ],
+        check=True,
+        capture_output=True,
+        timeout=300,
+    )
     data = make_dataset(tmp_path / "manual", n_episodes=1, ep_len=3).root
     code = (
         "import sys, lerobot_lhi\n"
@@ -78,8 +124,9 @@ def test_installed_wheel_renders_the_real_card(wheel, tmp_path, monkeypatch):
     # -S: no site hooks, so neither the editable install's finder nor any .pth can reach the source tree
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     env["PYTHONPATH"] = os.pathsep.join([str(site), sysconfig.get_paths()["purelib"]])
-    out = subprocess.run([sys.executable, "-S", "-c", code], capture_output=True, text=True, env=env, cwd=tmp_path,
-                         timeout=300)
+    out = subprocess.run(
+        [sys.executable, "-S", "-c", code], capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     module, cards, peer, card = out.stdout.split("\n", 3)
     assert Path(module).is_relative_to(site) and Path(cards) == site / "lerobot_lhi" / "datasets_cards"

@@ -43,9 +43,16 @@ def _policy(meta):
     from lerobot_lhi.policy.modeling_lhi import LHIPolicy
 
     feats = dataset_to_policy_features(meta.features)
-    cfg = LHIConfig(stage="recovery", classifier="lstm", lstm_window=3, pos_weight=3.0, use_amp=False,
-                    device="cpu", input_features={k: v for k, v in feats.items() if k.startswith("observation.")},
-                    output_features={"action": feats["action"]})
+    cfg = LHIConfig(
+        stage="recovery",
+        classifier="lstm",
+        lstm_window=3,
+        pos_weight=3.0,
+        use_amp=False,
+        device="cpu",
+        input_features={k: v for k, v in feats.items() if k.startswith("observation.")},
+        output_features={"action": feats["action"]},
+    )
     torch.manual_seed(0)
     return LHIPolicy(cfg, dataset_meta=meta).train()
 
@@ -54,7 +61,9 @@ def _batch(root: Path) -> dict:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     ds = LeRobotDataset("local/lhi_test", root=root)
-    items = [ds[i] for i in (4, 6, 7, 15, 0, 2, 11, 16)]  # both episodes; recovery frames (c = 1) in one half only
+    items = [
+        ds[i] for i in (4, 6, 7, 15, 0, 2, 11, 16)
+    ]  # both episodes; recovery frames (c = 1) in one half only
     return {k: torch.stack([it[k] for it in items]) for k in items[0] if torch.is_tensor(items[0][k])}
 
 
@@ -94,8 +103,9 @@ def test_two_process_step_equals_one_process_on_the_whole_batch(tmp_path, monkey
     loss, grads, table = _step(_policy(ds.meta), batch)
 
     # fork: the children inherit the imported modules (spawn re-imports LeRobot in each, ~3x the test's time)
-    torch.multiprocessing.start_processes(_rank, args=(str(ds.root), _free_port(), str(tmp_path)), nprocs=2,
-                                          start_method="fork")
+    torch.multiprocessing.start_processes(
+        _rank, args=(str(ds.root), _free_port(), str(tmp_path)), nprocs=2, start_method="fork"
+    )
     for rank in range(2):
         r_loss, r_grads, r_table = torch.load(tmp_path / f"rank{rank}.pt")
         assert r_loss == pytest.approx(loss, abs=1e-6)  # the global batch's loss, not the shard's
@@ -110,9 +120,20 @@ def _train(tmp: Path, procs: int, *args: str) -> str:
     if procs == 1:
         cmd = [TRAIN]
     else:
-        cmd = [str(ACCELERATE), "launch", "--multi_gpu", f"--num_processes={procs}", "--num_machines=1",
-               "--mixed_precision=no", "--dynamo_backend=no", f"--main_process_port={_free_port()}", TRAIN]
-    r = subprocess.run([*cmd, *COMMON, *args], capture_output=True, text=True, env=_env(tmp), cwd=REPO, timeout=300)
+        cmd = [
+            str(ACCELERATE),
+            "launch",
+            "--multi_gpu",
+            f"--num_processes={procs}",
+            "--num_machines=1",
+            "--mixed_precision=no",
+            "--dynamo_backend=no",
+            f"--main_process_port={_free_port()}",
+            TRAIN,
+        ]
+    r = subprocess.run(
+        [*cmd, *COMMON, *args], capture_output=True, text=True, env=_env(tmp), cwd=REPO, timeout=300
+    )
     out = r.stdout + r.stderr
     assert r.returncode == 0, out[-4000:]
     assert f"Effective batch size: {8 // procs} x {procs} = 8" in out, out[-4000:]
@@ -128,8 +149,10 @@ def _files(run: Path) -> set[str]:
 
 
 @pytest.mark.slow  # ~50 s: four lerobot-train runs, two of them through the launcher
-@pytest.mark.skipif(not ACCELERATE.exists(), reason=f"accelerate is not installed ({ACCELERATE} missing): "
-                    "pip install 'lerobot[training]'")
+@pytest.mark.skipif(
+    not ACCELERATE.exists(),
+    reason=f"accelerate is not installed ({ACCELERATE} missing): pip install 'lerobot[training]'",
+)
 def test_accelerate_launch_two_processes_trains_both_stages_like_one(tmp_path):
     """Stage 1 and stage 2 (LSTM classifier, feature table), 4 steps each, 2 x batch 4 vs 1 x batch 8. float32
     (``use_amp=false``): bf16 autocast adds its own noise between batch shapes (measured up to 0.008 here), while
@@ -140,11 +163,28 @@ def test_accelerate_launch_two_processes_trains_both_stages_like_one(tmp_path):
     runs = {}
     for procs in (1, 2):
         s1, s2 = tmp_path / f"s1_{procs}p", tmp_path / f"s2_{procs}p"
-        out1 = _train(tmp_path, procs, "--policy.type=lhi", "--policy.stage=insertion", f"--dataset.root={manual}",
-                      f"--batch_size={8 // procs}", f"--output_dir={s1}", *common)
+        out1 = _train(
+            tmp_path,
+            procs,
+            "--policy.type=lhi",
+            "--policy.stage=insertion",
+            f"--dataset.root={manual}",
+            f"--batch_size={8 // procs}",
+            f"--output_dir={s1}",
+            *common,
+        )
         ck1 = s1 / "checkpoints" / "last" / "pretrained_model"
-        out2 = _train(tmp_path, procs, f"--policy.path={ck1}", "--policy.stage=recovery", "--policy.classifier=lstm",
-                      f"--dataset.root={lhi}", f"--batch_size={8 // procs}", f"--output_dir={s2}", *common)
+        out2 = _train(
+            tmp_path,
+            procs,
+            f"--policy.path={ck1}",
+            "--policy.stage=recovery",
+            "--policy.classifier=lstm",
+            f"--dataset.root={lhi}",
+            f"--batch_size={8 // procs}",
+            f"--output_dir={s2}",
+            *common,
+        )
         runs[procs] = (out1, out2, s1, s2)
     assert "feature cache: 40 frames (encoded over 2 processes)" in runs[2][1]
     for stage in (0, 1):
@@ -153,6 +193,8 @@ def test_accelerate_launch_two_processes_trains_both_stages_like_one(tmp_path):
         assert max(abs(a - b) for a, b in zip(one, two)) <= 2e-3, (stage, one, two)
         run1, run2 = runs[1][2 + stage], runs[2][2 + stage]
         assert _files(run2) == _files(run1)  # rank 1 wrote nothing of its own
-        w1, w2 = (load_file(r / "checkpoints" / "last" / "pretrained_model" / "model.safetensors")
-                  for r in (run1, run2))
+        w1, w2 = (
+            load_file(r / "checkpoints" / "last" / "pretrained_model" / "model.safetensors")
+            for r in (run1, run2)
+        )
         assert all(torch.allclose(w1[k], w2[k], atol=1e-4) for k in w1)

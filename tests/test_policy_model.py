@@ -33,8 +33,13 @@ def make_config(size=64, refs=False, **kw) -> LHIConfig:
     inputs = {LEFT: img, RIGHT: img, "observation.state": PolicyFeature(type=FeatureType.STATE, shape=(3,))}
     if refs:
         inputs |= {LEFT_REF: img, RIGHT_REF: img}
-    return LHIConfig(input_features=inputs, output_features={"action": PolicyFeature(type=FeatureType.ACTION,
-                     shape=(3,))}, device="cpu", use_reference_images=refs, **kw)
+    return LHIConfig(
+        input_features=inputs,
+        output_features={"action": PolicyFeature(type=FeatureType.ACTION, shape=(3,))},
+        device="cpu",
+        use_reference_images=refs,
+        **kw,
+    )
 
 
 def obs(b=1, size=64, refs=False, seed=0):
@@ -49,10 +54,20 @@ def test_cnn2_shapes_match_the_model_doc():
     x = torch.rand(1, 3, 128, 128)
     shapes = dict(net.trace_shapes(x, x))
     expected = {
-        "input": (3, 128, 128), "L1 augment": (6, 128, 128), "L1 cm-pool": (18, 62, 62), "L1 conv": (12, 62, 62),
-        "L2 augment": (24, 62, 62), "L2 cm-pool": (72, 29, 29), "L2 conv": (24, 29, 29),
-        "L3 augment": (48, 29, 29), "L3 cm-pool": (144, 25, 25), "L3 conv": (40, 25, 25),
-        "merge": (80, 25, 25), "head0": (128, 23, 23), "head1": (64, 23, 23), "head2": (16, 23, 23),
+        "input": (3, 128, 128),
+        "L1 augment": (6, 128, 128),
+        "L1 cm-pool": (18, 62, 62),
+        "L1 conv": (12, 62, 62),
+        "L2 augment": (24, 62, 62),
+        "L2 cm-pool": (72, 29, 29),
+        "L2 conv": (24, 29, 29),
+        "L3 augment": (48, 29, 29),
+        "L3 cm-pool": (144, 25, 25),
+        "L3 conv": (40, 25, 25),
+        "merge": (80, 25, 25),
+        "head0": (128, 23, 23),
+        "head1": (64, 23, 23),
+        "head2": (16, 23, 23),
         "flatten": (8464,),
     }
     assert shapes == expected
@@ -95,8 +110,9 @@ def test_cm_pool_hand_made_tensor():
     assert ys[0, 1, 0, 0] == z[0, 0, 1:4, 1:4].max() and ys[0, 0, 2, 2] == z[0, 0, 4:9, 4:9].max()
 
 
-@pytest.mark.parametrize("shape,stride", [((2, 4, 64, 64), 2), ((2, 4, 30, 30), 2), ((1, 3, 13, 13), 1),
-                                          ((1, 2, 9, 10), 2)])
+@pytest.mark.parametrize(
+    "shape,stride", [((2, 4, 64, 64), 2), ((2, 4, 30, 30), 2), ((1, 3, 13, 13), 1), ((1, 2, 9, 10), 2)]
+)
 def test_cm_pool_fast_path_equals_reference(shape, stride):
     x = torch.randn(*shape)
     assert torch.equal(cm_pool(x, (1, 3, 5), stride), cm_pool_reference(x, (1, 3, 5), stride))
@@ -135,8 +151,14 @@ def test_lstm_masked_prefix_equals_fresh_run():
     valid = torch.tensor([[False, False, True, True, True]])
     assert torch.allclose(lstm(seq, valid), lstm(seq[:, 2:]), atol=1e-6)
     ref = torch.nn.LSTM(8, 16, batch_first=True)
-    ref.load_state_dict({"weight_ih_l0": lstm.cell.weight_ih, "weight_hh_l0": lstm.cell.weight_hh,
-                         "bias_ih_l0": lstm.cell.bias_ih, "bias_hh_l0": lstm.cell.bias_hh})
+    ref.load_state_dict(
+        {
+            "weight_ih_l0": lstm.cell.weight_ih,
+            "weight_hh_l0": lstm.cell.weight_hh,
+            "bias_ih_l0": lstm.cell.bias_ih,
+            "bias_hh_l0": lstm.cell.bias_hh,
+        }
+    )
     out, _ = ref(seq)
     assert torch.allclose(lstm.out(out[:, -1]).squeeze(-1), lstm(seq), atol=1e-6)
 
@@ -151,9 +173,11 @@ def test_stage2_freezes_extractor_and_insertion(extractor):
     rec0 = pol.recovery.net[0].weight.clone()
     opt = torch.optim.Adam(pol.get_optim_params(), lr=1e-2)
     for i in range(3):
-        batch = obs(4, seed=i) | {"action": torch.randn(4, 3) * 10,
-                                  "observation.intervention": torch.tensor([[1.0], [0.0], [1.0], [0.0]]),
-                                  "observation.recovery_steps": torch.tensor([[3.0], [0.0], [2.0], [0.0]])}
+        batch = obs(4, seed=i) | {
+            "action": torch.randn(4, 3) * 10,
+            "observation.intervention": torch.tensor([[1.0], [0.0], [1.0], [0.0]]),
+            "observation.recovery_steps": torch.tensor([[3.0], [0.0], [2.0], [0.0]]),
+        }
         loss, info = pol(batch)
         opt.zero_grad()
         loss.backward()
@@ -230,13 +254,16 @@ def _scripted_frame_policy(probs, k=2.0, **kw):
 HI, LO = 0.9, 0.1
 
 
-@pytest.mark.parametrize("min_frames, expected", [
-    # the paper's rule: every frame above c_th with k = 0 fires (k = 2 steps of recovery each time)
-    (1, [-10, -10, 10, -10, -10, -10, -10, -10, -10, -10, -10]),
-    # three frames in a row: t0-t1 is a run of two (broken at t2); t3-t5 fires at t5; the run restarts after the
-    # recovery (t7-t9) and fires at t9
-    (3, [10, 10, 10, 10, 10, -10, -10, 10, 10, -10, -10]),
-])
+@pytest.mark.parametrize(
+    "min_frames, expected",
+    [
+        # the paper's rule: every frame above c_th with k = 0 fires (k = 2 steps of recovery each time)
+        (1, [-10, -10, 10, -10, -10, -10, -10, -10, -10, -10, -10]),
+        # three frames in a row: t0-t1 is a run of two (broken at t2); t3-t5 fires at t5; the run restarts after the
+        # recovery (t7-t9) and fires at t9
+        (3, [10, 10, 10, 10, 10, -10, -10, 10, 10, -10, -10]),
+    ],
+)
 def test_algorithm3_trigger_min_frames(min_frames, expected):
     probs = [HI, HI, LO, HI, HI, HI, HI, HI, HI, HI, HI]
     pol = _scripted_frame_policy(probs, trigger_min_frames=min_frames)
@@ -301,8 +328,10 @@ def test_stage1_checkpoint_runs_without_submodules():
 
 
 # ---------------------------------------------------------------- round trip
-@pytest.mark.parametrize("variant", [dict(extractor="cnn2", classifier="lstm", refs=True),
-                                     dict(extractor="cnn", classifier="frame")])
+@pytest.mark.parametrize(
+    "variant",
+    [dict(extractor="cnn2", classifier="lstm", refs=True), dict(extractor="cnn", classifier="frame")],
+)
 def test_save_from_pretrained_round_trip(tmp_path, variant):
     from lerobot.policies.factory import make_pre_post_processors
 
@@ -334,7 +363,9 @@ def test_missing_features_are_named(tmp_path):
     meta = make_dataset(tmp_path / "noright", n_episodes=1, ep_len=2, drop=("observation.images.right",)).meta
     with pytest.raises(ValueError, match="observation.images.right"):
         LHIPolicy(make_config(), dataset_meta=meta)
-    meta = make_dataset(tmp_path / "nolabels", n_episodes=1, ep_len=2, drop=("observation.intervention",)).meta
+    meta = make_dataset(
+        tmp_path / "nolabels", n_episodes=1, ep_len=2, drop=("observation.intervention",)
+    ).meta
     LHIPolicy(make_config(stage="insertion"), dataset_meta=meta)  # stage 1 does not need labels
     with pytest.raises(ValueError, match="observation.intervention"):
         LHIPolicy(make_config(stage="recovery"), dataset_meta=meta)
@@ -359,11 +390,14 @@ def test_loss_terms_combine_exactly_over_batches(stage):
     torch.manual_seed(0)
     pol = LHIPolicy(make_config(stage=stage, classifier="frame", pos_weight=3.0)).eval()
     lab = torch.tensor([[1.0], [0.0], [0.0], [1.0], [0.0], [0.0]])
-    full = obs(6) | {"action": torch.randn(6, 3) * 10, "observation.intervention": lab,
-                     "observation.recovery_steps": lab * 4}
+    full = obs(6) | {
+        "action": torch.randn(6, 3) * 10,
+        "observation.intervention": lab,
+        "observation.recovery_steps": lab * 4,
+    }
     with torch.no_grad():
         loss, info = pol(full)
-        parts = [pol.loss_terms({k: v[i:i + 3] for k, v in full.items()}) for i in (0, 3)]
+        parts = [pol.loss_terms({k: v[i : i + 3] for k, v in full.items()}) for i in (0, 3)]
         loss2, info2 = pol.combine_loss_terms({k: torch.cat([p[k] for p in parts]) for k in parts[0]})
         per = pol(full, reduction="none")[0]
     assert torch.allclose(loss, loss2, atol=1e-6) and info.keys() == info2.keys()

@@ -35,9 +35,11 @@ def test_table_windows_stay_inside_the_episode_and_after_a_recovery_segment():
     table = FeatureTable.build(lambda b: b["index"].float()[:, None], batches, INTERVENTION)
     seq, valid = table.window(torch.tensor([1, 5, 9]), length=4)
     assert seq[1, :, 0].tolist() == [2, 3, 4, 5]
-    assert valid.tolist() == [[False, False, True, True],   # frame 1: two frames before the episode start
-                              [False, False, True, True],   # frame 5: frames 2-3 are episode 0
-                              [False, True, True, True]]    # frame 9: frame 6 ends a recovery segment
+    assert valid.tolist() == [
+        [False, False, True, True],  # frame 1: two frames before the episode start
+        [False, False, True, True],  # frame 5: frames 2-3 are episode 0
+        [False, True, True, True],
+    ]  # frame 9: frame 6 ends a recovery segment
 
 
 def test_fast_image_read_equals_lerobot_dataset_items(tmp_path):
@@ -50,7 +52,9 @@ def test_fast_image_read_equals_lerobot_dataset_items(tmp_path):
         want = torch.stack([it[key].reshape(-1) for it in items])
         assert torch.equal(got.to(want.dtype), want), key
     # data-parallel build: three processes' contiguous shares cover every frame once, in order
-    shares = [list(frame_batches(ds, (LEFT, RIGHT), INTERVENTION, batch_size=4, shard=(i, 3))) for i in range(3)]
+    shares = [
+        list(frame_batches(ds, (LEFT, RIGHT), INTERVENTION, batch_size=4, shard=(i, 3))) for i in range(3)
+    ]
     assert [len(b["index"]) for s in shares for b in s] == [3, 3, 4]
     assert torch.cat([b["index"] for s in shares for b in s]).tolist() == list(range(10))
 
@@ -68,13 +72,21 @@ def test_step_trace_numbers_episodes_from_reset(tmp_path):
     assert isinstance(pol._step_hooks[0], StepTrace)
 
 
-@pytest.mark.skipif(not Path("/proc/cpuinfo").exists(), reason="reads the CPU's flags from Linux's /proc/cpuinfo")
+@pytest.mark.skipif(
+    not Path("/proc/cpuinfo").exists(), reason="reads the CPU's flags from Linux's /proc/cpuinfo"
+)
 def test_use_amp_auto_turns_bf16_on_only_where_the_cpu_has_bf16_instructions():
     """An AVX-512 Xeon without AVX512-BF16 passes oneDNN's bf16 check yet trains 2.6x slower under autocast."""
     from lerobot_lhi.policy.configuration_lhi import fast_cpu_bf16
 
-    flags = next((line.split(":", 1)[1].split() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                  if line.startswith("flags")), [])
+    flags = next(
+        (
+            line.split(":", 1)[1].split()
+            for line in Path("/proc/cpuinfo").read_text().splitlines()
+            if line.startswith("flags")
+        ),
+        [],
+    )
     assert fast_cpu_bf16() == bool({"avx512_bf16", "amx_bf16"} & set(flags))
     assert make_config().use_amp == fast_cpu_bf16()
 

@@ -22,8 +22,13 @@ REPO = Path(__file__).resolve().parents[1]
 def _env():
     import datasets.config
 
-    return {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "HF_HUB_OFFLINE": "1",
-            "OMP_NUM_THREADS": "1", "HF_DATASETS_CACHE": str(datasets.config.HF_DATASETS_CACHE)}
+    return {
+        **os.environ,
+        "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
+        "HF_HUB_OFFLINE": "1",
+        "OMP_NUM_THREADS": "1",
+        "HF_DATASETS_CACHE": str(datasets.config.HF_DATASETS_CACHE),
+    }
 
 
 def _episodes(root):
@@ -40,14 +45,30 @@ def _load(root):
 
 
 def _cfg(root, episodes, resume=False):
-    return RecordConfig(mode="manual", episodes=episodes, progress=False, resume=resume, env=EnvOptions(image_size=32),
-                        dataset=DatasetOptions(repo_id="local/crash", root=str(root), storage="video"))
+    return RecordConfig(
+        mode="manual",
+        episodes=episodes,
+        progress=False,
+        resume=resume,
+        env=EnvOptions(image_size=32),
+        dataset=DatasetOptions(repo_id="local/crash", root=str(root), storage="video"),
+    )
 
 
 def test_kill_9_during_recording_keeps_finished_episodes_then_resume(tmp_path):
     root = tmp_path / "ds"
-    cmd = [sys.executable, "-m", "lerobot_lhi.cli", "record", "--mode=manual", "--episodes=200",
-           "--dataset.repo_id=local/crash", f"--dataset.root={root}", "--env.image_size=32", "--progress=false"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "lerobot_lhi.cli",
+        "record",
+        "--mode=manual",
+        "--episodes=200",
+        "--dataset.repo_id=local/crash",
+        f"--dataset.root={root}",
+        "--env.image_size=32",
+        "--progress=false",
+    ]
     proc = subprocess.Popen(cmd, cwd=REPO, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.time() + 90
@@ -97,8 +118,13 @@ CRASH_IN_SAVE = textwrap.dedent("""
 def test_kill_inside_a_save_is_rolled_back(tmp_path):
     for storage in ("video", "image"):
         root = tmp_path / storage
-        r = subprocess.run([sys.executable, "-c", CRASH_IN_SAVE, str(root), storage], cwd=REPO, env=_env(),
-                           capture_output=True, timeout=120)
+        r = subprocess.run(
+            [sys.executable, "-c", CRASH_IN_SAVE, str(root), storage],
+            cwd=REPO,
+            env=_env(),
+            capture_output=True,
+            timeout=120,
+        )
         assert r.returncode == 9, r.stderr[-2000:]
         assert (root / JOURNAL).exists() and _episodes(root) == 2
         ds = _load(root)  # still loads as it is: every file on disk is complete, info.json counts 2 episodes
@@ -120,9 +146,21 @@ def test_kill_inside_a_save_is_rolled_back(tmp_path):
 def test_sigint_and_sigterm_stop_cleanly(tmp_path, sig):
     """Ctrl-C / kill: the episode in progress is dropped, the finished ones are finalised, exit code 0."""
     root = tmp_path / sig.name
-    cmd = [sys.executable, "-m", "lerobot_lhi.cli", "record", "--mode=manual", "--episodes=200",
-           "--dataset.repo_id=local/crash", f"--dataset.root={root}", "--env.image_size=32", "--progress=false"]
-    proc = subprocess.Popen(cmd, cwd=REPO, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    cmd = [
+        sys.executable,
+        "-m",
+        "lerobot_lhi.cli",
+        "record",
+        "--mode=manual",
+        "--episodes=200",
+        "--dataset.repo_id=local/crash",
+        f"--dataset.root={root}",
+        "--env.image_size=32",
+        "--progress=false",
+    ]
+    proc = subprocess.Popen(
+        cmd, cwd=REPO, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True
+    )
     deadline = time.time() + 90
     while time.time() < deadline and _episodes(root) < 2:
         time.sleep(0.05)
@@ -143,13 +181,30 @@ def test_a_signal_during_a_save_waits_for_the_commit(tmp_path, monkeypatch):
     from lerobot_lhi.recording.writer import DatasetRecorder
 
     monkeypatch.setenv("HF_LEROBOT_HOME", str(tmp_path / "hf_lerobot"))
-    rec = DatasetRecorder("local/crash", tmp_path / "ds", F.dataset_features(16, False, use_videos=False), fps=20,
-                          use_videos=False)
+    rec = DatasetRecorder(
+        "local/crash",
+        tmp_path / "ds",
+        F.dataset_features(16, False, use_videos=False),
+        fps=20,
+        use_videos=False,
+    )
     cams = F.camera_names(False)
     obs = {"pixels": {c: np.zeros((16, 16, 3), np.uint8) for c in cams}, "agent_pos": np.zeros(3)}
     for t in range(3):
-        rec.add_frame(make_frame(obs, action=np.zeros(3), executed=np.zeros(3), policy_action=np.zeros(3),
-                                 angles=(0, 0), c=False, reward=0.0, done=t == 2, success=False, camera_names=cams))
+        rec.add_frame(
+            make_frame(
+                obs,
+                action=np.zeros(3),
+                executed=np.zeros(3),
+                policy_action=np.zeros(3),
+                angles=(0, 0),
+                c=False,
+                reward=0.0,
+                done=t == 2,
+                success=False,
+                camera_names=cams,
+            )
+        )
     real = rec.ds.save_episode
 
     def interrupted_save():
@@ -203,8 +258,13 @@ KILL_AT = textwrap.dedent("""
 
 
 def _kill_at(root, where, storage="image"):
-    r = subprocess.run([sys.executable, "-c", KILL_AT, str(root), storage, where], cwd=REPO, env=_env(),
-                       capture_output=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-c", KILL_AT, str(root), storage, where],
+        cwd=REPO,
+        env=_env(),
+        capture_output=True,
+        timeout=120,
+    )
     assert r.returncode == 9, r.stderr[-2000:]
 
 
@@ -219,7 +279,9 @@ def test_resume_keeps_an_episode_info_json_counts(tmp_path):
     s = record(_cfg(root, 1, resume=True))
     assert s.dataset_episodes == 4
     ds = _load(root)
-    assert sorted(np.unique(ds.hf_dataset["episode_index"])) == [0, 1, 2, 3] and len(ds) == ds.meta.total_frames
+    assert (
+        sorted(np.unique(ds.hf_dataset["episode_index"])) == [0, 1, 2, 3] and len(ds) == ds.meta.total_frames
+    )
 
 
 def test_a_kill_inside_the_info_json_rewrite_resumes(tmp_path):
@@ -240,17 +302,34 @@ def test_two_processes_on_one_root(tmp_path):
     """A --resume=true on a root another recorder writes to stops with one line and touches nothing; after that
     recorder is killed -9, its lock is gone with it."""
     root = tmp_path / "ds"
-    cmd = [sys.executable, "-m", "lerobot_lhi.cli", "record", "--mode=manual", "--dataset.repo_id=local/crash",
-           f"--dataset.root={root}", "--env.image_size=32", "--progress=false", "--dataset.storage=image"]
-    first = subprocess.Popen([*cmd, "--episodes=200"], cwd=REPO, env=_env(), stdout=subprocess.DEVNULL,
-                             stderr=subprocess.DEVNULL)
+    cmd = [
+        sys.executable,
+        "-m",
+        "lerobot_lhi.cli",
+        "record",
+        "--mode=manual",
+        "--dataset.repo_id=local/crash",
+        f"--dataset.root={root}",
+        "--env.image_size=32",
+        "--progress=false",
+        "--dataset.storage=image",
+    ]
+    first = subprocess.Popen(
+        [*cmd, "--episodes=200"], cwd=REPO, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     try:
         deadline = time.time() + 90
         while time.time() < deadline and _episodes(root) < 1:
             assert first.poll() is None, "recorder exited early"
             time.sleep(0.05)
-        second = subprocess.run([*cmd, "--episodes=1", "--resume=true"], cwd=REPO, env=_env(), capture_output=True,
-                                text=True, timeout=120)
+        second = subprocess.run(
+            [*cmd, "--episodes=1", "--resume=true"],
+            cwd=REPO,
+            env=_env(),
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert second.returncode == 2, second.stderr[-2000:]
         assert second.stderr.strip().splitlines()[-1].startswith("lerobot-lhi record: error: ")
         assert "in use by another recording" in second.stderr and "Traceback" not in second.stderr
@@ -265,8 +344,14 @@ def test_two_processes_on_one_root(tmp_path):
         if first.poll() is None:
             first.kill()
     n = _episodes(root)
-    third = subprocess.run([*cmd, "--episodes=1", "--resume=true"], cwd=REPO, env=_env(), capture_output=True,
-                           text=True, timeout=120)
+    third = subprocess.run(
+        [*cmd, "--episodes=1", "--resume=true"],
+        cwd=REPO,
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert third.returncode == 0, third.stderr[-2000:]
     assert _load(root).meta.total_episodes == n + 1
 
@@ -299,7 +384,9 @@ def small_disk(tmp_path):
     """A 64 MiB tmpfs (needs root and a kernel that lets this process mount one)."""
     mnt = tmp_path / "disk"
     mnt.mkdir()
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64m", "tmpfs", str(mnt)], capture_output=True, text=True)
+    r = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=64m", "tmpfs", str(mnt)], capture_output=True, text=True
+    )
     if r.returncode:
         pytest.skip(f"cannot mount a tmpfs here ({r.stderr.strip() or r.returncode})")
     try:
@@ -319,10 +406,22 @@ def _one_error_line(r, *words):
 @pytest.mark.parametrize("storage", ["image", pytest.param("video", marks=pytest.mark.slow)])
 def test_a_full_disk_or_a_read_only_root_keeps_every_finished_episode(small_disk, storage):
     root = small_disk / "ds"
-    flags = ["--mode=manual", "--dataset.repo_id=local/crash", f"--dataset.root={root}", "--env.image_size=32",
-             "--progress=false", f"--dataset.storage={storage}"]
-    r = subprocess.run([sys.executable, "-c", FULL_DISK, str(small_disk / "filler"), *flags, "--episodes=4"],
-                       cwd=REPO, env=_env(), capture_output=True, text=True, timeout=180)
+    flags = [
+        "--mode=manual",
+        "--dataset.repo_id=local/crash",
+        f"--dataset.root={root}",
+        "--env.image_size=32",
+        "--progress=false",
+        f"--dataset.storage={storage}",
+    ]
+    r = subprocess.run(
+        [sys.executable, "-c", FULL_DISK, str(small_disk / "filler"), *flags, "--episodes=4"],
+        cwd=REPO,
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
     _one_error_line(r, "cannot write " + str(root), "ENOSPC", "2 finished episodes")
     ds = _load(root)  # plain LeRobot, no repair step
     assert ds.meta.total_episodes == 2 and len(ds) == ds.meta.total_frames == len(ds.hf_dataset)
@@ -330,8 +429,14 @@ def test_a_full_disk_or_a_read_only_root_keeps_every_finished_episode(small_disk
     assert not (root / JOURNAL).exists() and not (root / "data/chunk-000/file-002.parquet").exists()
     (small_disk / "filler").unlink()
     subprocess.run(["mount", "-o", "remount,ro", str(small_disk)], check=True)
-    r = subprocess.run([sys.executable, "-m", "lerobot_lhi.cli", "record", *flags, "--episodes=1", "--resume=true"],
-                       cwd=REPO, env=_env(), capture_output=True, text=True, timeout=180)
+    r = subprocess.run(
+        [sys.executable, "-m", "lerobot_lhi.cli", "record", *flags, "--episodes=1", "--resume=true"],
+        cwd=REPO,
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
     _one_error_line(r, str(root), "EROFS")
     subprocess.run(["mount", "-o", "remount,rw", str(small_disk)], check=True)
     assert record(_cfg(root, 1, resume=True)).dataset_episodes == 3

@@ -18,8 +18,10 @@ SIZE = 32
 def _columns(root):
     import pyarrow.parquet as pq
 
-    return pd.concat([pq.read_table(f).to_pandas() for f in sorted(Path(root, "data").glob("*/*.parquet"))],
-                     ignore_index=True)
+    return pd.concat(
+        [pq.read_table(f).to_pandas() for f in sorted(Path(root, "data").glob("*/*.parquet"))],
+        ignore_index=True,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -30,8 +32,15 @@ def weak_act(tmp_path_factory):
     from lerobot_lhi.recording.lhi import save_untrained_act
 
     base = tmp_path_factory.mktemp("lhi")
-    record(RecordConfig(mode="manual", episodes=1, progress=False, env=EnvOptions(image_size=SIZE),
-                        dataset=DatasetOptions(repo_id="local/m", root=str(base / "manual"), storage="image")))
+    record(
+        RecordConfig(
+            mode="manual",
+            episodes=1,
+            progress=False,
+            env=EnvOptions(image_size=SIZE),
+            dataset=DatasetOptions(repo_id="local/m", root=str(base / "manual"), storage="image"),
+        )
+    )
     stats = LeRobotDatasetMetadata("local/m", root=base / "manual").stats
     return save_untrained_act(base / "act", SIZE, stats=stats), base
 
@@ -40,9 +49,15 @@ def weak_act(tmp_path_factory):
 def lhi_set(weak_act):
     act, base = weak_act
     root = base / "lhi"
-    cfg = RecordConfig(mode="lhi", episodes=3, seed=0, progress=False, policy=PolicyOptions(path=str(act)),
-                       env=EnvOptions(image_size=SIZE, max_episode_steps=120),
-                       dataset=DatasetOptions(repo_id="local/lhi", root=str(root), storage="video"))
+    cfg = RecordConfig(
+        mode="lhi",
+        episodes=3,
+        seed=0,
+        progress=False,
+        policy=PolicyOptions(path=str(act)),
+        env=EnvOptions(image_size=SIZE, max_episode_steps=120),
+        dataset=DatasetOptions(repo_id="local/lhi", root=str(root), storage="video"),
+    )
     return root, record(cfg)
 
 
@@ -53,15 +68,18 @@ def test_lhi_set_loads_with_both_label_classes(lhi_set):
     ds = LeRobotDataset("local/lhi", root=root, video_backend="pyav")
     assert ds.meta.total_episodes == 3 and len(ds) == summary.frames
     for k, ft in F.dataset_features(SIZE, True, use_videos=True).items():
-        assert ds.features[k]["dtype"] == ft["dtype"] and tuple(ds.features[k]["shape"]) == tuple(ft["shape"]), k
+        assert ds.features[k]["dtype"] == ft["dtype"] and tuple(ds.features[k]["shape"]) == tuple(
+            ft["shape"]
+        ), k
     df = _columns(root)
     c = df[F.INTERVENTION].to_numpy().astype(bool)
     assert c.any() and (~c).any()  # both label classes
     np.testing.assert_array_equal(df[F.INTERVENTION_LABEL].to_numpy(), c.astype(np.float32))
     assert summary.interventions > 0 and summary.intervention_frames == int(c.sum())
     # recovery steps = steps remaining in each intervention segment, per episode
-    np.testing.assert_array_equal(df[F.RECOVERY_STEPS].to_numpy(),
-                                  recovery_steps_per_episode(c, df["episode_index"].to_numpy()))
+    np.testing.assert_array_equal(
+        df[F.RECOVERY_STEPS].to_numpy(), recovery_steps_per_episode(c, df["episode_index"].to_numpy())
+    )
     # executed = operator's command while pressed, the weak policy's action otherwise
     act = np.stack(df[F.ACTION].to_numpy())
     exe = np.stack(df[F.EXECUTED_ACTION].to_numpy())
@@ -90,14 +108,29 @@ def test_weak_policy_with_wrong_inputs_is_refused(weak_act, tmp_path):
 
     bad = save_untrained_act(tmp_path / "act48", 48)
     root = tmp_path / "never"
-    cfg = RecordConfig(mode="lhi", episodes=1, progress=False, policy=PolicyOptions(path=str(bad)),
-                       env=EnvOptions(image_size=SIZE), dataset=DatasetOptions(repo_id="local/x", root=str(root)))
-    with pytest.raises(RecordingError, match=r"do not match the scene.*observation\.images\.left expects shape \(3, 48, 48\)"):
+    cfg = RecordConfig(
+        mode="lhi",
+        episodes=1,
+        progress=False,
+        policy=PolicyOptions(path=str(bad)),
+        env=EnvOptions(image_size=SIZE),
+        dataset=DatasetOptions(repo_id="local/x", root=str(root)),
+    )
+    with pytest.raises(
+        RecordingError, match=r"do not match the scene.*observation\.images\.left expects shape \(3, 48, 48\)"
+    ):
         record(cfg)
     assert not root.exists()
     with pytest.raises(RecordingError, match="no config.json"):
-        record(RecordConfig(mode="lhi", episodes=1, progress=False, policy=PolicyOptions(path=str(tmp_path)),
-                            dataset=DatasetOptions(repo_id="local/x", root=str(root))))
+        record(
+            RecordConfig(
+                mode="lhi",
+                episodes=1,
+                progress=False,
+                policy=PolicyOptions(path=str(tmp_path)),
+                dataset=DatasetOptions(repo_id="local/x", root=str(root)),
+            )
+        )
     assert not root.exists()
 
 
@@ -118,7 +151,13 @@ def test_labels_survive_lerobot_preprocessor_fresh_and_pretrained(lhi_set, weak_
     loaded, _ = make_pre_post_processors(cfg, pretrained_path=str(act))
     for pre in (fresh, loaded):
         out = pre(dict(batch))
-        for key in (F.INTERVENTION_LABEL, F.RECOVERY_STEPS, F.POLICY_ACTION, F.EXECUTED_ACTION, F.NOISE_ANGLES):
+        for key in (
+            F.INTERVENTION_LABEL,
+            F.RECOVERY_STEPS,
+            F.POLICY_ACTION,
+            F.EXECUTED_ACTION,
+            F.NOISE_ANGLES,
+        ):
             assert key in out, key
             torch.testing.assert_close(out[key].cpu(), batch[key])
 
@@ -147,12 +186,21 @@ def test_lhi_same_seed_same_episode(lhi_set, weak_act):
             pass
 
     tap = Tap()
-    r = record_lhi_episode(env, WatchOracle("failure"), WeakPolicy(act, SIZE, F.camera_names(True)), tap, seed=0,
-                           camera_names=F.camera_names(True))
+    r = record_lhi_episode(
+        env,
+        WatchOracle("failure"),
+        WeakPolicy(act, SIZE, F.camera_names(True)),
+        tap,
+        seed=0,
+        camera_names=F.camera_names(True),
+    )
     env.close()
     df = _columns(root)
     ep0 = df[df.episode_index == 0]
     assert r.frames == len(ep0)
-    np.testing.assert_array_equal(np.stack([f[F.EXECUTED_ACTION] for f in tap.frames]),
-                                  np.stack(ep0[F.EXECUTED_ACTION].to_numpy()))
-    np.testing.assert_array_equal([bool(f[F.INTERVENTION][0]) for f in tap.frames], ep0[F.INTERVENTION].to_numpy())
+    np.testing.assert_array_equal(
+        np.stack([f[F.EXECUTED_ACTION] for f in tap.frames]), np.stack(ep0[F.EXECUTED_ACTION].to_numpy())
+    )
+    np.testing.assert_array_equal(
+        [bool(f[F.INTERVENTION][0]) for f in tap.frames], ep0[F.INTERVENTION].to_numpy()
+    )

@@ -15,10 +15,17 @@ from lerobot_lhi.recording.writer import RecordingError
 
 
 def _cfg(root, episodes=3, seed=0, storage="image", resume=False, **kw):
-    return RecordConfig(mode="manual", episodes=episodes, seed=seed, resume=resume, progress=False,
-                        dataset=DatasetOptions(repo_id="local/test_manual", root=str(root), storage=storage),
-                        env=EnvOptions(image_size=32), noise=NoiseConfig(episode_probability=1.0, p_occurrence=0.2),
-                        **kw)
+    return RecordConfig(
+        mode="manual",
+        episodes=episodes,
+        seed=seed,
+        resume=resume,
+        progress=False,
+        dataset=DatasetOptions(repo_id="local/test_manual", root=str(root), storage=storage),
+        env=EnvOptions(image_size=32),
+        noise=NoiseConfig(episode_probability=1.0, p_occurrence=0.2),
+        **kw,
+    )
 
 
 def _load(root):
@@ -88,7 +95,9 @@ def test_same_seed_same_episode(tmp_path, manual_set):
     assert len(a) == len(b)
     for k in (F.ACTION, F.EXECUTED_ACTION, F.NOISE_ANGLES, F.STATE):
         np.testing.assert_array_equal(np.stack(a[k].to_numpy()), np.stack(b[k].to_numpy()))
-    assert [x["bytes"] for x in a["observation.images.left"]] == [x["bytes"] for x in b["observation.images.left"]]
+    assert [x["bytes"] for x in a["observation.images.left"]] == [
+        x["bytes"] for x in b["observation.images.left"]
+    ]
 
 
 def _tree_digest(root):
@@ -143,8 +152,19 @@ def test_resume_a_dataset_written_by_plain_lerobot(tmp_path):
     feats = F.dataset_features(32, reference_images=True, use_videos=False)
     ds = LeRobotDataset.create("local/test_manual", fps=20, features=feats, root=root, use_videos=False)
     for _ in range(5):
-        ds.add_frame({**{k: (np.zeros(ft["shape"], np.uint8) if ft["dtype"] == "image"
-                             else np.zeros(ft["shape"], ft["dtype"])) for k, ft in feats.items()}, "task": F.TASK})
+        ds.add_frame(
+            {
+                **{
+                    k: (
+                        np.zeros(ft["shape"], np.uint8)
+                        if ft["dtype"] == "image"
+                        else np.zeros(ft["shape"], ft["dtype"])
+                    )
+                    for k, ft in feats.items()
+                },
+                "task": F.TASK,
+            }
+        )
     ds.save_episode()
     ds.finalize()
     s = record(_cfg(root, episodes=2, resume=True))
@@ -169,7 +189,9 @@ def test_fast_image_stats_match_lerobots(tmp_path):
         stats[fast] = LeRobotDatasetMetadata("local/test_manual", root=tmp_path / str(fast)).stats
     for cam in ("observation.images.left", "observation.images.right"):
         for k, tol in (("mean", 0.01), ("std", 0.01), ("q50", 0.03), ("q01", 0.12), ("q99", 0.12)):
-            np.testing.assert_allclose(stats[True][cam][k], stats[False][cam][k], atol=tol, err_msg=f"{cam} {k}")
+            np.testing.assert_allclose(
+                stats[True][cam][k], stats[False][cam][k], atol=tol, err_msg=f"{cam} {k}"
+            )
 
 
 def test_summary_names_failures_by_their_value():

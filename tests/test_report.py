@@ -27,25 +27,42 @@ def test_wilson_rejects_impossible_counts():
 
 
 def _run(variant, lighting, k, n, threshold=None, failure="outside_hole", pullbacks=0):
-    return EvalResult(variant, lighting, [True] * k + [False] * (n - k), threshold,
-                      failures=[None] * k + [failure] * (n - k), pullbacks=[pullbacks] * n)
+    return EvalResult(
+        variant,
+        lighting,
+        [True] * k + [False] * (n - k),
+        threshold,
+        failures=[None] * k + [failure] * (n - k),
+        pullbacks=[pullbacks] * n,
+    )
 
 
 def _known_results():
-    res = [_run("baseline", "curtain", 6, 10, failure="not_inserted"), _run("proposed", "curtain", 9, 10, failure="wire_bent")]
+    res = [
+        _run("baseline", "curtain", 6, 10, failure="not_inserted"),
+        _run("proposed", "curtain", 9, 10, failure="wire_bent"),
+    ]
     res += [_run("baseline+sub", "curtain", k, 10, t) for t, k in ((0.5, 5), (0.6, 7), (0.7, 7), (0.8, 4))]
-    res += [_run("proposed+sub", "curtain", k, 10, t, pullbacks=1) for t, k in ((0.5, 9), (0.6, 10), (0.7, 10), (0.8, 8))]
+    res += [
+        _run("proposed+sub", "curtain", k, 10, t, pullbacks=1)
+        for t, k in ((0.5, 9), (0.6, 10), (0.7, 10), (0.8, 8))
+    ]
     for light, (a, b, c) in {"sunny": (5, 8, 9), "cloudy": (6, 8, 10), "night": (4, 9, 9)}.items():
-        res += [_run("proposed", light, a, 10), _run("proposed+ref", light, b, 10),
-                _run("proposed+ref+sub", light, c, 10, 0.5)]
+        res += [
+            _run("proposed", light, a, 10),
+            _run("proposed+ref", light, b, 10),
+            _run("proposed+ref+sub", light, c, 10, 0.5),
+        ]
     res.append(_run("act", "curtain", 3, 10, failure="timeout"))
     return res
 
 
 def test_tables_from_known_eval_results(tmp_path):
     res = _known_results()
-    clf = {"baseline": {"accuracy_pct": 80.0, "correct": 80, "n": 100},
-           "proposed": {"accuracy_pct": 90.0, "correct": 90, "n": 100}}
+    clf = {
+        "baseline": {"accuracy_pct": 80.0, "correct": 80, "n": 100},
+        "proposed": {"accuracy_pct": 90.0, "correct": 90, "n": 100},
+    }
     t = build_tables(res, clf, peers=("act",))
     assert t["table1"]["proposed"]["ours"]["k"] == 9 and t["table1"]["baseline"]["ours"]["n"] == 10
     assert t["table1"]["proposed"]["ours"]["ci95"] == pytest.approx([59.6, 98.2], abs=0.1)
@@ -60,7 +77,11 @@ def test_tables_from_known_eval_results(tmp_path):
     assert "holds" in t["verdicts"]["table1"] and "cannot tell them apart" in t["verdicts"]["table1"]
     assert "holds" in t["verdicts"]["table2"]
     # every failed episode lands in exactly one breakdown column
-    for row in (t["table1"]["baseline"]["ours"], t["table3"]["baseline+sub"]["ours"], t["peers"]["act"]["curtain"]):
+    for row in (
+        t["table1"]["baseline"]["ours"],
+        t["table3"]["baseline+sub"]["ours"],
+        t["peers"]["act"]["curtain"],
+    ):
         assert sum(row["failures"].values()) == row["n"] - row["k"]
     assert t["table1"]["baseline"]["ours"]["failures"]["not_inserted"] == 4
     md, js = write_results(t, res, tmp_path)
@@ -83,17 +104,29 @@ def test_best_over_thresholds_missing_variant_is_none():
 
 
 def test_fig13_plot(tmp_path):
-    p = plot_fig13([0, 0, 1, 1, 0], {"baseline": [0.1, 0.6, 0.7, 0.4, 0.2], "proposed": [0, 0.1, 0.9, 0.8, 0.1]},
-                   tmp_path / "f.png", episode_starts=[0, 3])
+    p = plot_fig13(
+        [0, 0, 1, 1, 0],
+        {"baseline": [0.1, 0.6, 0.7, 0.4, 0.2], "proposed": [0, 0.1, 0.9, 0.8, 0.1]},
+        tmp_path / "f.png",
+        episode_starts=[0, 3],
+    )
     assert p.stat().st_size > 1000
 
 
 def test_false_triggers_and_saves_are_counted_against_the_base_model_on_the_same_seeds():
     from lerobot_lhi.experiments.report import breakdown
 
-    base = EvalResult("proposed", "curtain", [True, True, False, False], failures=[None, None, "wire_bent", "timeout"])
-    sub = EvalResult("proposed+sub", "curtain", [True, False, True, False], 0.7,
-                     failures=[None, "timeout", None, "timeout"], pullbacks=[1, 2, 1, 0])
+    base = EvalResult(
+        "proposed", "curtain", [True, True, False, False], failures=[None, None, "wire_bent", "timeout"]
+    )
+    sub = EvalResult(
+        "proposed+sub",
+        "curtain",
+        [True, False, True, False],
+        0.7,
+        failures=[None, "timeout", None, "timeout"],
+        pullbacks=[1, 2, 1, 0],
+    )
     b = breakdown(sub, base)
     assert b["false_triggers"] == 2  # fired in episodes 0 and 1, which the base model inserted
     assert b["saves"] == 1  # fired in episode 2, which the base model failed, and it succeeded
@@ -117,8 +150,15 @@ def _write_run(train_dir, run, batch, steps_losses, chosen, stage="insertion"):
         ck.mkdir(parents=True)
         (ck / "train_config.json").write_text(json.dumps({"batch_size": batch, "steps": steps_losses[-1][0]}))
         scores.append({"checkpoint": str(ck), "val_loss": loss, **({"stage": stage} if stage else {})})
-    (train_dir / run / "selected.json").write_text(json.dumps(
-        {"checkpoint": scores[chosen]["checkpoint"], "val_loss": scores[chosen]["val_loss"], "scores": scores}))
+    (train_dir / run / "selected.json").write_text(
+        json.dumps(
+            {
+                "checkpoint": scores[chosen]["checkpoint"],
+                "val_loss": scores[chosen]["val_loss"],
+                "scores": scores,
+            }
+        )
+    )
 
 
 def test_validation_curves_from_the_runs_files(tmp_path):
@@ -128,14 +168,23 @@ def test_validation_curves_from_the_runs_files(tmp_path):
     _write_run(train, "proposed", 32, [(100, 0.2), (200, 0.1), (300, 0.12)], chosen=1)
     _write_run(train, "act", 16, [(200, 0.9), (400, 0.5), (600, 0.45)], chosen=2, stage=None)
     _write_run(train, "room_proposed", 32, [(100, 0.3), (200, 0.2)], chosen=1)
-    _write_run(train, "proposed+sub", 32, [(100, 1.0), (200, 0.8)], chosen=1, stage="recovery")  # stage 2: not drawn
+    _write_run(
+        train, "proposed+sub", 32, [(100, 1.0), (200, 0.8)], chosen=1, stage="recovery"
+    )  # stage 2: not drawn
     (train / "weak").mkdir()  # no selected.json: never scored, not drawn
     curves = validation_curves(train)
     assert set(curves) == {"act", "proposed", "room_proposed"}
-    assert curves["proposed"] == {"samples": [3200, 6400, 9600], "val_loss": [0.2, 0.1, 0.12], "selected": 6400}
+    assert curves["proposed"] == {
+        "samples": [3200, 6400, 9600],
+        "val_loss": [0.2, 0.1, 0.12],
+        "selected": 6400,
+    }
     assert curves["act"]["samples"] == [3200, 6400, 9600] and curves["act"]["selected"] == 9600
     md = render_markdown({**build_tables([]), "curves": curves})
-    assert "![validation loss against samples seen](curves.png)" in md and "divided by its value at the first" in md
+    assert (
+        "![validation loss against samples seen](curves.png)" in md
+        and "divided by its value at the first" in md
+    )
     assert "| LeRobot ACT (manual) | 3200, 6400, 9600 | 0.9 → 0.5 → 0.45 | 9600 |" in md
     assert "| Proposed (CNN²), room | 3200, 6400 | 0.3 → 0.2 | 6400 |" in md
     assert plot_curves(curves, tmp_path / "curves.png").stat().st_size > 1000
@@ -144,15 +193,26 @@ def test_validation_curves_from_the_runs_files(tmp_path):
 def test_size_curve_table_verdict_and_plot(tmp_path):
     from lerobot_lhi.experiments.report import plot_sizes, render_markdown
 
-    res = [_run("baseline", "curtain", 6, 10), _run("proposed", "curtain", 9, 10),  # the run's own 128²
-           _run("baseline_64px", "curtain", 8, 10), _run("proposed_64px", "curtain", 7, 10),
-           _run("baseline_96px", "curtain", 7, 10), _run("proposed_96px", "curtain", 8, 10, failure="wire_bent")]
+    res = [
+        _run("baseline", "curtain", 6, 10),
+        _run("proposed", "curtain", 9, 10),  # the run's own 128²
+        _run("baseline_64px", "curtain", 8, 10),
+        _run("proposed_64px", "curtain", 7, 10),
+        _run("baseline_96px", "curtain", 7, 10),
+        _run("proposed_96px", "curtain", 8, 10, failure="wire_bent"),
+    ]
     t = build_tables(res, image_size=128, sizes=(64, 96))
     assert list(t["sizes"]) == [64, 96, 128]
     assert [(t["sizes"][s]["baseline"]["k"], t["sizes"][s]["proposed"]["k"]) for s in (64, 96, 128)] == [
-        (8, 7), (7, 8), (6, 9)]
+        (8, 7),
+        (7, 8),
+        (6, 9),
+    ]
     assert t["sizes"][96]["proposed"]["failures"]["wire_bent"] == 2
-    assert "64²: -10.0 points" in t["verdicts"]["sizes"] and "grows with the image size at every step" in t["verdicts"]["sizes"]
+    assert (
+        "64²: -10.0 points" in t["verdicts"]["sizes"]
+        and "grows with the image size at every step" in t["verdicts"]["sizes"]
+    )
     md = render_markdown(t)
     assert "## Success against image size" in md and "| 64² | 80.0 % (8/10" in md
     assert plot_sizes(t["sizes"], tmp_path / "size.png").stat().st_size > 1000
@@ -199,14 +259,32 @@ def test_sub_modules_against_their_own_stage1_replica_paired_on_the_seeds():
     """Replica 0's sub-modules rescue 7 episodes and ruin 1 of its stage-1 model's; replica 1's loop in 3 episodes
     (timeouts after >= 3 pull-backs) its stage-1 replica inserted: counted per replica, tested on the pooled pairs."""
     n = 12
-    base = [EvalResult("baseline", "curtain", [i >= 7 for i in range(n)], replica=0),
-            EvalResult("baseline", "curtain", [True] * n, replica=1)]
+    base = [
+        EvalResult("baseline", "curtain", [i >= 7 for i in range(n)], replica=0),
+        EvalResult("baseline", "curtain", [True] * n, replica=1),
+    ]
     sub0 = [i != 7 for i in range(n)]  # rescues 0..6, ruins 7
     sub1 = [i >= 3 for i in range(n)]  # ruins 0..2, each a trigger loop
-    subs = [EvalResult("baseline+sub", "curtain", sub0, 0.8, failures=[None if s else "outside_hole" for s in sub0],
-                       pullbacks=[1 if i < 7 else 0 for i in range(n)], replica=0),
-            EvalResult("baseline+sub", "curtain", sub1, 0.8, failures=[None if s else "timeout" for s in sub1],
-                       pullbacks=[5 if i < 3 else 0 for i in range(n)], replica=1)]
+    subs = [
+        EvalResult(
+            "baseline+sub",
+            "curtain",
+            sub0,
+            0.8,
+            failures=[None if s else "outside_hole" for s in sub0],
+            pullbacks=[1 if i < 7 else 0 for i in range(n)],
+            replica=0,
+        ),
+        EvalResult(
+            "baseline+sub",
+            "curtain",
+            sub1,
+            0.8,
+            failures=[None if s else "timeout" for s in sub1],
+            pullbacks=[5 if i < 3 else 0 for i in range(n)],
+            replica=1,
+        ),
+    ]
     t = build_tables(base + subs)
     r = t["table3"]["baseline+sub"]["ours"]
     assert (r["rescued"], r["ruined"], r["loops"]) == (7, 4, 3)

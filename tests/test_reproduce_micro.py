@@ -60,13 +60,24 @@ def test_replicas_differ_in_their_training_seed_only(micro_run):
     cmd = lambda run: (out / "logs" / f"train_{run}.log").read_text().splitlines()[0].split()  # noqa: E731
     a, b = cmd("baseline"), cmd("baseline_seed1")
     differ = [(x, y) for x, y in zip(a, b) if x != y]
-    assert len(a) == len(b) and {x.split("=")[0] for x, _ in differ} == {"--output_dir", "--job_name", "--seed"}
+    assert len(a) == len(b) and {x.split("=")[0] for x, _ in differ} == {
+        "--output_dir",
+        "--job_name",
+        "--seed",
+    }
     assert f"--seed={micro_run.cfg.seed + 1}" in b
     ev = lambda key: (out / "logs" / f"eval_{key}.log").read_text().splitlines()[0].split()  # noqa: E731
     ea, eb = ev("baseline_curtain_None"), ev("baseline_curtain_None_seed1")
-    assert {x.split("=")[0] for x, y in zip(ea, eb) if x != y} == {"--policy.path", "--env.outcome_log", "--output_dir"}
+    assert {x.split("=")[0] for x, y in zip(ea, eb) if x != y} == {
+        "--policy.path",
+        "--env.outcome_log",
+        "--output_dir",
+    }
     t1 = json.loads((out / "results.json").read_text())["tables"]["table1"]
-    assert t1["baseline"]["ours"]["n"] == 2 * micro_run.p.eval_episodes and len(t1["baseline"]["ours"]["runs"]) == 2
+    assert (
+        t1["baseline"]["ours"]["n"] == 2 * micro_run.p.eval_episodes
+        and len(t1["baseline"]["ours"]["runs"]) == 2
+    )
     assert len(t1["proposed"]["ours"]["runs"]) == 1
 
 
@@ -82,14 +93,22 @@ def test_every_model_is_selected_by_validation_loss(micro_run):
     curves = json.loads((micro_run.out / "results.json").read_text())["tables"]["curves"]
     for run in ("baseline", "proposed", "act", "act+hg"):
         selected = json.loads((micro_run.out / "train" / run / "selected.json").read_text())
-        assert len(selected["scores"]) >= 2 and selected["val_loss"] == min(s["val_loss"] for s in selected["scores"])
+        assert len(selected["scores"]) >= 2 and selected["val_loss"] == min(
+            s["val_loss"] for s in selected["scores"]
+        )
         assert curves[run]["val_loss"] == [s["val_loss"] for s in selected["scores"]]
         assert micro_run.checkpoint(run) == Path(selected["checkpoint"])  # what lerobot-eval was given
         assert (micro_run.out / "eval" / f"{run}_curtain_None" / "eval_info.json").exists()
-    for run in ("act", "act+hg"):  # the peers trained and were evaluated on the two eyes + the gripper position
+    for run in (
+        "act",
+        "act+hg",
+    ):  # the peers trained and were evaluated on the two eyes + the gripper position
         config = json.loads((micro_run.checkpoint(run) / "config.json").read_text())
-        assert set(config["input_features"]) == {"observation.images.left", "observation.images.right",
-                                                 "observation.state"}
+        assert set(config["input_features"]) == {
+            "observation.images.left",
+            "observation.images.right",
+            "observation.state",
+        }
     assert "ACT (manual + interventions, HG-DAgger)" in (micro_run.out / "results.md").read_text()
 
 
@@ -110,13 +129,18 @@ def test_the_hg_set_is_the_manual_set_plus_the_lhi_intervention_frames(micro_run
 
 def test_a_finished_pipeline_is_not_redone(micro_run):
     def stamps():
-        return {p.name: p.stat().st_mtime_ns for p in (*(micro_run.out / "done").iterdir(), micro_run.out / "latency.json")
-                if p.name not in EVERY_RUN}
+        return {
+            p.name: p.stat().st_mtime_ns
+            for p in (*(micro_run.out / "done").iterdir(), micro_run.out / "latency.json")
+            if p.name not in EVERY_RUN
+        }
 
     before = stamps()
     Pipeline(micro_run.cfg).run()
     assert stamps() == before  # nothing retrained, re-evaluated or re-measured (latency.json untouched)
-    assert (micro_run.out / "results.md").stat().st_mtime_ns > max(before.values())  # only the report is rebuilt
+    assert (micro_run.out / "results.md").stat().st_mtime_ns > max(
+        before.values()
+    )  # only the report is rebuilt
 
 
 def test_every_evaluated_model_has_its_budget_and_inference_cost(micro_run):
@@ -135,7 +159,10 @@ def test_every_evaluated_model_has_its_budget_and_inference_cost(micro_run):
     assert cost["act+hg"]["dataset"] == "hg_lab" and cost["proposed+sub"]["dataset"] == "lhi_lab"
     assert all(c["train_s"] > 0 for c in cost.values())
     md = (micro_run.out / "results.md").read_text()
-    assert "## Training budget and inference cost" in md and "| LeRobot ACT (manual + interventions, HG-DAgger) | hg_lab |" in md
+    assert (
+        "## Training budget and inference cost" in md
+        and "| LeRobot ACT (manual + interventions, HG-DAgger) | hg_lab |" in md
+    )
 
 
 def _weights(ckpt: Path) -> dict:
@@ -156,16 +183,27 @@ def test_a_run_kept_on_the_way_is_the_run_it_would_have_been(micro_run):
     m_train, m_val, _ = pipe.split(p.manual_episodes, 0.1)
     policy = ["--policy.type=lhi", "--policy.stage=insertion", "--policy.extractor=cnn2"]
     steps, at = 6, 2  # save_freq 6 // 2 checkpoints = 3: step 2 is not one of the unbroken run's checkpoints
-    pipe.train("k_main", "manual_lab", m_train, steps, [*policy, *lhi_schedule(steps)], m_val,
-               branch=("k_kept", lambda: at))
+    pipe.train(
+        "k_main",
+        "manual_lab",
+        m_train,
+        steps,
+        [*policy, *lhi_schedule(steps)],
+        m_val,
+        branch=("k_kept", lambda: at),
+    )
     pipe.train("k_unbroken", "manual_lab", m_train, steps, [*policy, *lhi_schedule(steps)], m_val)
     pipe.train("k_alone", "manual_lab", m_train, at, [*policy, *lhi_schedule(steps)])
     train = pipe.out / "train"
     names = lambda run: sorted(c.name for c in (train / run / "checkpoints").iterdir())  # noqa: E731
     assert names("k_main") == names("k_unbroken") == ["000003", "000006", "last"]
-    assert names("k_kept") == ["000002", "last"] and pipe.checkpoint("k_kept").resolve().parent.name == "000002"
-    for a, b in ((train / "k_main/checkpoints/000006", train / "k_unbroken/checkpoints/000006"),
-                 (train / "k_kept/checkpoints/000002", train / "k_alone/checkpoints/000002")):
+    assert (
+        names("k_kept") == ["000002", "last"] and pipe.checkpoint("k_kept").resolve().parent.name == "000002"
+    )
+    for a, b in (
+        (train / "k_main/checkpoints/000006", train / "k_unbroken/checkpoints/000006"),
+        (train / "k_kept/checkpoints/000002", train / "k_alone/checkpoints/000002"),
+    ):
         wa, wb = _weights(a), _weights(b)
         assert wa.keys() == wb.keys()
         for k in wa:
@@ -182,6 +220,10 @@ def test_the_weak_model_is_the_cnn2_runs_first_epoch(micro_run):
     pipe = micro_run
     m_train, _, _ = pipe.split(pipe.p.manual_episodes, 0.1)
     epoch = pipe._epoch_steps("manual_lab", m_train)
-    step = json.loads((pipe.checkpoint("weak").parent / "training_state" / "training_step.json").read_text())["step"]
+    step = json.loads((pipe.checkpoint("weak").parent / "training_state" / "training_step.json").read_text())[
+        "step"
+    ]
     assert step == epoch
-    assert f"--policy.path={pipe.checkpoint('weak')}" in (pipe.out / "logs" / "record_lhi_lab.log").read_text()
+    assert (
+        f"--policy.path={pipe.checkpoint('weak')}" in (pipe.out / "logs" / "record_lhi_lab.log").read_text()
+    )

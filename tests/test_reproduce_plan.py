@@ -38,14 +38,22 @@ def test_every_table_cell_is_evaluated_and_steps_are_unique(tmp_path, preset):
             assert (v, "lab", "curtain", t, True) in evals and (v, "lab", "curtain", t, False) not in evals
     for light in ("sunny", "cloudy", "night"):  # Table 4 in the room
         assert ("proposed+ref+sub", "room", light, 0.5, False) in evals
-        assert ("proposed+ref", "room", light, None, False) in evals and ("proposed", "room", light, None, False) in evals
+        assert ("proposed+ref", "room", light, None, False) in evals and (
+            "proposed",
+            "room",
+            light,
+            None,
+            False,
+        ) in evals
     for peer in PRESETS[preset].peers:
         assert (peer, "lab", "curtain", None, False) in evals
     names = [n for n, _ in pipe.steps()]
     assert len(names) == len(set(names))
     # data flows one way: every step comes after the steps it reads, and waits for them (``needs``)
     for cond in ("lab", "room"):
-        cnn2, weak = ("train_proposed", "train_weak") if cond == "lab" else ("train_room_proposed", "train_room_weak")
+        cnn2, weak = (
+            ("train_proposed", "train_weak") if cond == "lab" else ("train_room_proposed", "train_room_weak")
+        )
         manual, lhi = f"record_manual_{cond}", f"record_lhi_{cond}"
         assert names.index(manual) < names.index(weak) < names.index(cnn2) < names.index(lhi)
         assert manual in _reads(pipe, weak) and weak in _reads(pipe, cnn2)
@@ -60,7 +68,8 @@ def test_every_table_cell_is_evaluated_and_steps_are_unique(tmp_path, preset):
     # a selected-threshold evaluation comes after its whole validation sweep
     keys = [e.key for e in pipe.evaluations()]
     assert max(keys.index(f"val_proposed+sub_curtain_{t}") for t in PRESETS[preset].thresholds) < keys.index(
-        "proposed+sub_curtain_selected")
+        "proposed+sub_curtain_selected"
+    )
     for t in PRESETS[preset].thresholds:
         assert f"eval_val_proposed+sub_curtain_{t}" in _reads(pipe, "eval_proposed+sub_curtain_selected")
 
@@ -124,20 +133,31 @@ def test_every_model_follows_one_learning_rate_schedule(steps):
     from lerobot_lhi.experiments.plan import lhi_schedule
     from lerobot_lhi.policy.configuration_lhi import LHIConfig
 
-    policy_args = lambda args: [a.replace("--policy.", "--", 1) for a in args  # noqa: E731
-                                if a.startswith("--policy.") and not a.startswith("--policy.type")]
+    def policy_args(args: list[str]) -> list[str]:
+        return [
+            a.replace("--policy.", "--", 1)
+            for a in args
+            if a.startswith("--policy.") and not a.startswith("--policy.type")
+        ]
+
     ours = draccus.parse(LHIConfig, args=policy_args(lhi_schedule(steps))).get_scheduler_preset()
     diffusion = draccus.parse(DiffusionConfig, args=policy_args(peer_policy_args("diffusion", 64, steps)))
     act = _flags(peer_policy_args("act", 64, steps))
     assert act["scheduler.type"] == "cosine_annealing_with_warmup"
-    act_sched = CosineAnnealingWithWarmupSchedulerConfig(num_warmup_steps=int(act["scheduler.num_warmup_steps"]))
+    act_sched = CosineAnnealingWithWarmupSchedulerConfig(
+        num_warmup_steps=int(act["scheduler.num_warmup_steps"])
+    )
     reference = _lr_curve(act_sched, steps)
     assert reference[-1] < 1e-2 and max(reference) == pytest.approx(1.0, abs=0.02)
-    for curve in (_lr_curve(ours, steps), _lr_curve(ours, steps, built_for=steps // 3),
-                  _lr_curve(diffusion.get_scheduler_preset(), steps)):
+    for curve in (
+        _lr_curve(ours, steps),
+        _lr_curve(ours, steps, built_for=steps // 3),
+        _lr_curve(diffusion.get_scheduler_preset(), steps),
+    ):
         assert curve == pytest.approx(reference, abs=1e-9)
-    assert _lr_curve(LHIConfig(lr_schedule="cosine").get_scheduler_preset(), steps, steps // 3)[steps // 3:] != \
-        pytest.approx(reference[steps // 3:], abs=1e-3)  # unpinned, a run built for a stop decays there
+    assert _lr_curve(LHIConfig(lr_schedule="cosine").get_scheduler_preset(), steps, steps // 3)[
+        steps // 3 :
+    ] != pytest.approx(reference[steps // 3 :], abs=1e-3)  # unpinned, a run built for a stop decays there
 
 
 @pytest.mark.parametrize("peer", ["act", "diffusion"])
@@ -148,13 +168,17 @@ def test_the_peers_read_the_two_eyes_and_the_gripper_position_only(peer):
     from lerobot.policies.act.configuration_act import ACTConfig
     from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
 
-    args = [a.replace("--policy.", "--", 1) for a in peer_policy_args(peer, 96)
-            if a.startswith("--policy.") and not a.startswith("--policy.type")]
+    args = [
+        a.replace("--policy.", "--", 1)
+        for a in peer_policy_args(peer, 96)
+        if a.startswith("--policy.") and not a.startswith("--policy.type")
+    ]
     cfg = draccus.parse({"act": ACTConfig, "diffusion": DiffusionConfig}[peer], args=args)
     assert {k: (f.type, tuple(f.shape)) for k, f in cfg.input_features.items()} == {
         "observation.images.left": (FeatureType.VISUAL, (3, 96, 96)),
         "observation.images.right": (FeatureType.VISUAL, (3, 96, 96)),
-        "observation.state": (FeatureType.STATE, (3,))}
+        "observation.state": (FeatureType.STATE, (3,)),
+    }
     with pytest.raises(ValueError, match="'pi0'"):
         peer_policy_args("pi0", 64)
 
@@ -174,12 +198,23 @@ def test_the_hg_dagger_peer_trains_on_the_lhi_set_and_is_evaluated_on_the_same_s
     pipe = Pipeline(ReproduceConfig(preset=preset, output_dir=tmp_path))
     assert pipe.hg_peers() == ("act+hg",)
     names = [n for n, _ in pipe.steps()]
-    assert (names.index("record_lhi_lab") < names.index("build_hg_lab") < names.index("train_act+hg")
-            < names.index("eval_act+hg_curtain_None"))
-    assert {"record_manual_lab", "record_lhi_lab"} <= _reads(pipe, "build_hg_lab") <= _reads(pipe, "train_act+hg")
+    assert (
+        names.index("record_lhi_lab")
+        < names.index("build_hg_lab")
+        < names.index("train_act+hg")
+        < names.index("eval_act+hg_curtain_None")
+    )
+    assert (
+        {"record_manual_lab", "record_lhi_lab"}
+        <= _reads(pipe, "build_hg_lab")
+        <= _reads(pipe, "train_act+hg")
+    )
     evals = {e.variant: e for e in pipe.evaluations() if not e.validation}
     # the same scene, lighting and seeds as the manual-only peer and our stage-1 models
-    assert (evals["act+hg"].condition, evals["act+hg"].lighting) == (evals["act"].condition, evals["act"].lighting)
+    assert (evals["act+hg"].condition, evals["act+hg"].lighting) == (
+        evals["act"].condition,
+        evals["act"].lighting,
+    )
     assert evals["act+hg"].run == "act+hg"
 
 
@@ -189,8 +224,14 @@ def test_standard_is_the_fair_comparison_and_full_adds_only_the_room(tmp_path):
     std = [n for n, _ in Pipeline(ReproduceConfig(preset="standard", output_dir=tmp_path / "s")).steps()]
     full = [n for n, _ in Pipeline(ReproduceConfig(preset="full", output_dir=tmp_path / "f")).steps()]
     assert not any("room" in n for n in std)
-    for step in ("train_proposed-mono", "train_act", "train_diffusion", "train_act+hg", "eval_proposed_64px_curtain_None",
-                 "eval_baseline_96px_curtain_None"):
+    for step in (
+        "train_proposed-mono",
+        "train_act",
+        "train_diffusion",
+        "train_act+hg",
+        "eval_proposed_64px_curtain_None",
+        "eval_baseline_96px_curtain_None",
+    ):
         assert step in std
     room = lambda n: "room" in n or any(f"_{light}_" in n for light in TABLE4)  # noqa: E731  (Table 4's lightings)
     assert [n for n in full if n in std] == std and all(room(n) for n in full if n not in std)
@@ -217,23 +258,35 @@ def test_one_budget_and_one_checkpoint_rule_for_every_manual_set_model(tmp_path,
     pipe = Pipeline(ReproduceConfig(preset=preset, output_dir=tmp_path))
     cmds, selected = {}, {}
 
-    def fake_run(step, cmd):  # record the command; leave the checkpoint a real run would leave at its last step
+    def fake_run(
+        step, cmd
+    ):  # record the command; leave the checkpoint a real run would leave at its last step
         cmds[step] = cmd
         f = _flags(cmd)
         if "output_dir" in f:
-            (Path(f["output_dir"]) / "checkpoints" / f"{int(f['steps']):06d}" / "pretrained_model").mkdir(parents=True)
+            (Path(f["output_dir"]) / "checkpoints" / f"{int(f['steps']):06d}" / "pretrained_model").mkdir(
+                parents=True
+            )
 
     monkeypatch.setattr(pipe, "_run", fake_run)
-    monkeypatch.setattr(pipe, "_epoch_steps", lambda dataset, episodes: 1)  # the weak model: CNN²'s step 1, kept
-    monkeypatch.setattr(validate, "select_best",
-                        lambda run_dir, root, repo, episodes, **kw: selected.__setitem__(Path(run_dir).name, episodes))
+    monkeypatch.setattr(
+        pipe, "_epoch_steps", lambda dataset, episodes: 1
+    )  # the weak model: CNN²'s step 1, kept
+    monkeypatch.setattr(
+        validate,
+        "select_best",
+        lambda run_dir, root, repo, episodes, **kw: selected.__setitem__(Path(run_dir).name, episodes),
+    )
     m_train, m_val, _ = pipe.split(p.manual_episodes, 0.1)
     l_train, l_val, l_test = pipe.split(p.lhi_episodes, 0.1, 0.1)
     n = p.manual_episodes  # the HG set's index as build_hg_set writes it: one segment per LHI split
     segs = [{"episode": e, "start": 1, "stop": 4} for e in (l_train[0], l_val[0], l_test[0])]
     pipe.dataset("hg_lab").mkdir(parents=True)
     (pipe.dataset("hg_lab") / "hg_set.json").write_text(json.dumps({"manual_episodes": n, "segments": segs}))
-    runs = [v.run for v in pipe.stage1_variants() if v.condition in p.conditions] + [*p.peers, *pipe.hg_peers()]
+    runs = [v.run for v in pipe.stage1_variants() if v.condition in p.conditions] + [
+        *p.peers,
+        *pipe.hg_peers(),
+    ]
     runs += [f"{model}_{size}px" for size in p.sizes for model in ("baseline", "proposed")]  # the size curve
     for name, fn in pipe.steps():
         if name.removeprefix("train_") in runs:
@@ -241,13 +294,19 @@ def test_one_budget_and_one_checkpoint_rule_for_every_manual_set_model(tmp_path,
     ours, n_checkpoints = p.stage1_steps * p.batch_size, set()
     for run in runs:
         f = _flags(cmds.get(f"train_{run}_to_1", cmds[f"train_{run}"]))
-        steps, batch, freq = int(_flags(cmds[f"train_{run}"])["steps"]), int(f["batch_size"]), int(f["save_freq"])
+        steps, batch, freq = (
+            int(_flags(cmds[f"train_{run}"])["steps"]),
+            int(f["batch_size"]),
+            int(f["save_freq"]),
+        )
         assert ours <= steps * batch < ours + batch, run
         # one schedule for every model: warm-up over the same share of its run, then cosine decay to zero at its end
         warmup = max(1, round(steps * WARMUP_FRACTION))
         if run.startswith("diffusion"):  # its own preset's cosine (diffusers'), our warm-up
             assert int(f["policy.scheduler_warmup_steps"]) == warmup, run
-        elif run.startswith("act"):  # its preset has no schedule: LeRobot's cosine with warm-up, given explicitly
+        elif run.startswith(
+            "act"
+        ):  # its preset has no schedule: LeRobot's cosine with warm-up, given explicitly
             assert f["use_policy_training_preset"] == "false" and f["optimizer.type"] == "adamw", run
             assert f["scheduler.type"] == "cosine_annealing_with_warmup", run
             assert int(f["scheduler.num_warmup_steps"]) == warmup, run
@@ -258,10 +317,14 @@ def test_one_budget_and_one_checkpoint_rule_for_every_manual_set_model(tmp_path,
         train = json.loads(f["dataset.episodes"])
         assert selected[run] and not set(selected[run]) & set(train), run  # selected on held-out episodes
     assert len(n_checkpoints) == 1
-    for cond in p.conditions:  # the CNN² run stops after its first epoch, resumes to the same budget, leaves the weak model
+    for cond in (
+        p.conditions
+    ):  # the CNN² run stops after its first epoch, resumes to the same budget, leaves the weak model
         run = "proposed" if cond == "lab" else "room_proposed"
         resume = _flags(cmds[f"train_{run}"])
-        assert resume["resume"] == "true" and resume["config_path"].startswith(str(tmp_path / "train" / run / "checkpoints" / "000001"))
+        assert resume["resume"] == "true" and resume["config_path"].startswith(
+            str(tmp_path / "train" / run / "checkpoints" / "000001")
+        )
         assert pipe.checkpoint("weak" if cond == "lab" else "room_weak").resolve().parent.name == "000001"
     for hg in pipe.hg_peers():
         assert json.loads(_flags(cmds[f"train_{hg}"])["dataset.episodes"]) == m_train + [n]
@@ -292,8 +355,10 @@ def test_every_evaluation_runs_one_env_per_batch(tmp_path, preset, monkeypatch):
         if ev.threshold is None:
             assert set(rule.values()) == {None}, ev.key
         else:
-            assert rule == {"trigger_min_frames": str(p.trigger_min_frames),
-                            "trigger_refractory_steps": str(p.trigger_refractory_steps)}, ev.key
+            assert rule == {
+                "trigger_min_frames": str(p.trigger_min_frames),
+                "trigger_refractory_steps": str(p.trigger_refractory_steps),
+            }, ev.key
 
 
 def test_a_finished_run_whose_scoring_failed_is_scored_again_not_retrained(tmp_path, monkeypatch):
@@ -324,9 +389,16 @@ def test_a_resumed_run_interrupted_resumes_from_the_kept_checkpoint_again(tmp_pa
         cmds.append((step, cmd))
         f = _flags(cmd)
         if "output_dir" in f:
-            (Path(f["output_dir"]) / "checkpoints" / f"{int(f['steps']):06d}" / "pretrained_model").mkdir(parents=True)
-            (Path(f["output_dir"]) / "checkpoints" / f"{int(f['steps']):06d}" / "pretrained_model" /
-             "train_config.json").write_text("{}")
+            (Path(f["output_dir"]) / "checkpoints" / f"{int(f['steps']):06d}" / "pretrained_model").mkdir(
+                parents=True
+            )
+            (
+                Path(f["output_dir"])
+                / "checkpoints"
+                / f"{int(f['steps']):06d}"
+                / "pretrained_model"
+                / "train_config.json"
+            ).write_text("{}")
 
     monkeypatch.setattr(pipe, "_run", fake_run)
     policy, branch = ["--policy.type=lhi"], ("k_weak", lambda: 5)
@@ -337,9 +409,12 @@ def test_a_resumed_run_interrupted_resumes_from_the_kept_checkpoint_again(tmp_pa
     pipe.train("k", "manual_lab", [0], 12, policy, branch=branch)
     assert [s for s, _ in cmds] == ["train_k"]  # the kept checkpoint was there: no second first part
     resume = _flags(cmds[0][1])
-    assert resume["resume"] == "true" and resume["config_path"] == str(ckpts / "000005" / "pretrained_model" /
-                                                                       "train_config.json")
-    assert not (ckpts / "000006").exists() and not (ckpts / "000005").exists()  # the later one went before resuming
+    assert resume["resume"] == "true" and resume["config_path"] == str(
+        ckpts / "000005" / "pretrained_model" / "train_config.json"
+    )
+    assert (
+        not (ckpts / "000006").exists() and not (ckpts / "000005").exists()
+    )  # the later one went before resuming
     assert (tmp_path / "train" / "k_weak" / "checkpoints" / "000005" / "pretrained_model").is_dir()
     assert pipe.checkpoint("k_weak").resolve().parent.name == "000005"
 
@@ -360,7 +435,9 @@ def test_an_interrupted_run_resumes_from_its_last_complete_checkpoint(tmp_path, 
     assert resume["config_path"] == str(ckpts / "000006" / "pretrained_model" / "train_config.json")
     assert not (ckpts / "000012").exists() and (ckpts / "000006").is_dir()
     cmds.clear()
-    (tmp_path / "train" / "j" / "checkpoints" / "000006" / "pretrained_model").mkdir(parents=True)  # no state yet
+    (tmp_path / "train" / "j" / "checkpoints" / "000006" / "pretrained_model").mkdir(
+        parents=True
+    )  # no state yet
     pipe.train("j", "manual_lab", [0], 18, ["--policy.type=lhi"])
     fresh = _flags(cmds[0][1])
     assert "resume" not in fresh and fresh["output_dir"] == str(tmp_path / "train" / "j")
@@ -396,19 +473,27 @@ def test_steps_run_at_once_and_a_failure_waits_for_its_siblings(tmp_path):
             if fail:
                 raise RuntimeError(f"{name} failed")
             time.sleep(0.2)
+
         return fn
 
     pipe.steps = lambda: [("a", together("a")), ("b", together("b")), ("c", lambda: seen.append(("c", None)))]
     pipe.needs = {"a": (), "b": ()}  # c lists none: it waits for both
     pipe.run()
-    assert sorted(seen[:2]) == [("a", max(1, (os.cpu_count() or 1) // 2)), ("b", max(1, (os.cpu_count() or 1) // 2))]
+    assert sorted(seen[:2]) == [
+        ("a", max(1, (os.cpu_count() or 1) // 2)),
+        ("b", max(1, (os.cpu_count() or 1) // 2)),
+    ]
     assert seen[2] == ("c", None) and all(pipe._done(n).exists() for n in "abc")
 
     for n in "abc":
         pipe._done(n).unlink()
     seen.clear()
     barrier.reset()
-    pipe.steps = lambda: [("a", together("a", fail=True)), ("b", together("b")), ("c", lambda: seen.append(("c", None)))]
+    pipe.steps = lambda: [
+        ("a", together("a", fail=True)),
+        ("b", together("b")),
+        ("c", lambda: seen.append(("c", None))),
+    ]
     with pytest.raises(RuntimeError, match="a failed"):
         pipe.run()
     assert pipe._done("b").exists() and not pipe._done("a").exists() and ("c", None) not in seen
@@ -425,8 +510,12 @@ def test_a_step_starts_as_soon_as_what_it_reads_is_done(tmp_path):
         assert c_ran.wait(20), "c did not start while b was running"
         order.append("b")
 
-    pipe.steps = lambda: [("a", lambda: order.append("a")), ("b", b), ("c", lambda: (order.append("c"), c_ran.set())),
-                          ("d", lambda: order.append("d"))]
+    pipe.steps = lambda: [
+        ("a", lambda: order.append("a")),
+        ("b", b),
+        ("c", lambda: (order.append("c"), c_ran.set())),
+        ("d", lambda: order.append("d")),
+    ]
     pipe.needs = {"a": (), "b": (), "c": ("a",), "d": ("b", "c")}
     pipe.run()
     assert order.index("c") < order.index("b") < order.index("d") and order.index("a") < order.index("c")
@@ -445,9 +534,15 @@ def test_a_recording_keeps_the_no_wire_pair_where_a_model_reads_it(tmp_path, mon
     refs = {step: _flags(cmd)["env.reference_images"] for step, cmd in cmds.items()}
     assert len(refs) == 6 and refs == {s: "true" if "room" in s else "false" for s in refs}
     lab = [v for v in pipe.stage1_variants() + STAGE2 if v.condition == "lab"]
-    assert lab and not any(v.reference_images or "--policy.use_reference_images=true" in v.policy_args() for v in lab)
-    assert not any("_ref" in k for peer in ("act", "diffusion") for k in _flags(peer_policy_args(peer, 128))[
-        "policy.input_features"].split('"') if k.startswith("observation"))
+    assert lab and not any(
+        v.reference_images or "--policy.use_reference_images=true" in v.policy_args() for v in lab
+    )
+    assert not any(
+        "_ref" in k
+        for peer in ("act", "diffusion")
+        for k in _flags(peer_policy_args(peer, 128))["policy.input_features"].split('"')
+        if k.startswith("observation")
+    )
 
 
 @pytest.mark.parametrize("preset", ["standard", "full"])
@@ -470,8 +565,9 @@ def test_the_size_curve_rerenders_the_same_episodes_and_keeps_every_rule(tmp_pat
         steps[f"record_manual_lab_{size}px"]()
         rec = _flags(cmds[f"record_manual_lab_{size}px"])
         assert rec["env.image_size"] == str(size) and rec["dataset.root"].endswith(f"manual_lab_{size}px")
-        assert {k: v for k, v in rec.items() if k not in ("env.image_size", "dataset.root", "dataset.repo_id")} == {
-            k: v for k, v in lab.items() if k not in ("env.image_size", "dataset.root", "dataset.repo_id")}
+        assert {
+            k: v for k, v in rec.items() if k not in ("env.image_size", "dataset.root", "dataset.repo_id")
+        } == {k: v for k, v in lab.items() if k not in ("env.image_size", "dataset.root", "dataset.repo_id")}
         for model, extractor in (("baseline", "cnn"), ("proposed", "cnn2")):
             steps[f"train_{model}_{size}px"]()
             f = _flags(cmds[f"train_{model}_{size}px"])
@@ -490,7 +586,15 @@ def test_only_runs_the_named_steps_then_the_report(tmp_path):
     from lerobot_lhi.errors import UserError
 
     ran = []
-    names = ("record_manual_lab", "train_act", "build_hg_lab", "train_act+hg", "train_baseline_32px", "latency", "report")
+    names = (
+        "record_manual_lab",
+        "train_act",
+        "build_hg_lab",
+        "train_act+hg",
+        "train_baseline_32px",
+        "latency",
+        "report",
+    )
     pipe = Pipeline(ReproduceConfig(preset="micro", output_dir=tmp_path, only="hg, px"))
     pipe.steps = lambda: [(n, lambda n=n: ran.append(n)) for n in names]
     pipe.run()
@@ -501,7 +605,9 @@ def test_only_runs_the_named_steps_then_the_report(tmp_path):
     pipe.steps = lambda: [(n, lambda n=n: ran.append(n)) for n in names]
     pipe.run()
     assert ran == ["train_act", "train_baseline_32px", "latency", "report"]
-    with pytest.raises(UserError, match="--only: got 'nothing'.*runs: record_manual_lab, train_weak, train_baseline"):
+    with pytest.raises(
+        UserError, match="--only: got 'nothing'.*runs: record_manual_lab, train_weak, train_baseline"
+    ):
         Pipeline(ReproduceConfig(preset="micro", output_dir=tmp_path, only="nothing")).run()
 
 
@@ -510,7 +616,9 @@ def test_the_wall_time_estimate_replays_the_pipelines_scheduling_rule():
     `lanes` at once; a step without listed needs waits for every step before it."""
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location("estimate_preset", Path(__file__).parents[1] / "benchmarks" / "estimate_preset.py")
+    spec = importlib.util.spec_from_file_location(
+        "estimate_preset", Path(__file__).parents[1] / "benchmarks" / "estimate_preset.py"
+    )
     est = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(est)
     order = ["rec", "train_a", "train_b", "eval_a", "report"]
@@ -530,5 +638,8 @@ def test_the_pipelines_commands_opt_in_to_the_reading_patches(tmp_path):
     from lerobot_lhi.lerobot_compat import READING_PATCHES_ENV
 
     pipe = Pipeline(ReproduceConfig(preset="micro", output_dir=tmp_path))
-    pipe._run("probe", [sys.executable, "-c", f"import os; print('patches', os.environ.get({READING_PATCHES_ENV!r}))"])
+    pipe._run(
+        "probe",
+        [sys.executable, "-c", f"import os; print('patches', os.environ.get({READING_PATCHES_ENV!r}))"],
+    )
     assert "patches 1" in (tmp_path / "logs" / "probe.log").read_text()

@@ -21,10 +21,20 @@ def _children(pid: int) -> set[int]:
 
 def test_a_kill_stops_the_commands_in_progress_and_says_how_to_go_on(tmp_path):
     out = tmp_path / "micro"
-    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen([sys.executable, "-m", "lerobot_lhi.cli", "reproduce", "--preset=micro",
-                             f"--output_dir={out}"], cwd=REPO, env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
+    env = {
+        **os.environ,
+        "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
+        "HF_HUB_OFFLINE": "1",
+        "OMP_NUM_THREADS": "1",
+    }
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "lerobot_lhi.cli", "reproduce", "--preset=micro", f"--output_dir={out}"],
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         deadline, kids = time.time() + 120, set()
         while time.time() < deadline and not kids and proc.poll() is None:

@@ -41,41 +41,82 @@ def weak(tmp_path_factory):
     from lerobot_lhi.recording.lhi import save_untrained_act
 
     # stats of a straight push: the untrained model drives roughly +x, unaimed, so the oracle has failures to catch
-    stats = {f"observation.images.{c}": {"mean": np.full((3, 1, 1), 0.3), "std": np.full((3, 1, 1), 0.2)}
-             for c in ("left", "right")}
-    stats |= {F.STATE: {"mean": np.array([-40.0, 0, 0]), "std": np.array([5.0, 3, 3])},
-              F.ACTION: {"mean": np.array([10.0, 0, 0]), "std": np.array([0.5, 0.5, 0.5])}}
+    stats = {
+        f"observation.images.{c}": {"mean": np.full((3, 1, 1), 0.3), "std": np.full((3, 1, 1), 0.2)}
+        for c in ("left", "right")
+    }
+    stats |= {
+        F.STATE: {"mean": np.array([-40.0, 0, 0]), "std": np.array([5.0, 3, 3])},
+        F.ACTION: {"mean": np.array([10.0, 0, 0]), "std": np.array([0.5, 0.5, 0.5])},
+    }
     return save_untrained_act(tmp_path_factory.mktemp("weak") / "act", 64, ("left", "right"), stats=stats)
 
 
 def test_manual_on_the_sim_robot_is_the_env_recording(tmp_path):
-    env = record_main(["--mode=manual", "--oracle_human_like=false", "--env.reference_images=true",
-                       "--env.image_size=64", f"--dataset.root={tmp_path / 'env'}", *COMMON])
-    rob = record_main(["--mode=manual", "--robot.type=lhi_sim_wire", "--teleop.type=lhi_sim_oracle",
-                       "--teleop.watch=false", "--robot.env.image_size=64", f"--dataset.root={tmp_path / 'robot'}",
-                       f"--summary_path={tmp_path / 'summary.json'}", *COMMON])
+    env = record_main(
+        [
+            "--mode=manual",
+            "--oracle_human_like=false",
+            "--env.reference_images=true",
+            "--env.image_size=64",
+            f"--dataset.root={tmp_path / 'env'}",
+            *COMMON,
+        ]
+    )
+    rob = record_main(
+        [
+            "--mode=manual",
+            "--robot.type=lhi_sim_wire",
+            "--teleop.type=lhi_sim_oracle",
+            "--teleop.watch=false",
+            "--robot.env.image_size=64",
+            f"--dataset.root={tmp_path / 'robot'}",
+            f"--summary_path={tmp_path / 'summary.json'}",
+            *COMMON,
+        ]
+    )
     assert json.loads((tmp_path / "summary.json").read_text())["frames"] == rob.frames
     assert rob.episodes == env.episodes == 2 and rob.frames == env.frames and rob.successes == env.successes
     assert env.noise_events > 0 and rob.noise_events == env.noise_events  # Algorithm 1's noise, same draws
     _assert_same(tmp_path / "env", tmp_path / "robot")
     f = _frames(tmp_path / "robot")
     assert not np.allclose(f[F.ACTION], f[F.EXECUTED_ACTION])  # ṽ = M v executed, clean v stored
-    assert set(F.dataset_features()) <= set(f) | {"observation.images." + c for c in F.CAMERAS + F.REF_CAMERAS}
+    assert set(F.dataset_features()) <= set(f) | {
+        "observation.images." + c for c in F.CAMERAS + F.REF_CAMERAS
+    }
 
 
 def test_lhi_on_the_sim_robot_is_the_env_recording(tmp_path, weak):
     """Algorithm 2: the weak ACT drives, the oracle's button (TeleopEvents.IS_INTERVENTION) takes over."""
     common = ["--mode=lhi", f"--policy.path={weak}", *COMMON]
-    env = record_main([*common, "--lhi_trigger=imminent", "--env.reference_images=false",
-                       "--env.image_size=64", "--env.max_episode_steps=40", f"--dataset.root={tmp_path / 'env'}"])
-    rob = record_main([*common, "--robot.type=lhi_sim_wire", "--robot.env.reference_images=false",
-                       "--robot.env.image_size=64", "--robot.env.episode_length=40", "--teleop.type=lhi_sim_oracle",
-                       f"--dataset.root={tmp_path / 'robot'}"])
+    env = record_main(
+        [
+            *common,
+            "--lhi_trigger=imminent",
+            "--env.reference_images=false",
+            "--env.image_size=64",
+            "--env.max_episode_steps=40",
+            f"--dataset.root={tmp_path / 'env'}",
+        ]
+    )
+    rob = record_main(
+        [
+            *common,
+            "--robot.type=lhi_sim_wire",
+            "--robot.env.reference_images=false",
+            "--robot.env.image_size=64",
+            "--robot.env.episode_length=40",
+            "--teleop.type=lhi_sim_oracle",
+            f"--dataset.root={tmp_path / 'robot'}",
+        ]
+    )
     assert rob.interventions == env.interventions > 0 and rob.intervention_frames == env.intervention_frames
     _assert_same(tmp_path / "env", tmp_path / "robot")
     f = _frames(tmp_path / "robot")
     c = f[F.INTERVENTION_LABEL].reshape(-1) > 0.5
-    np.testing.assert_array_equal(f[F.EXECUTED_ACTION][c], f[F.ACTION][c])  # the operator drives while pressed
+    np.testing.assert_array_equal(
+        f[F.EXECUTED_ACTION][c], f[F.ACTION][c]
+    )  # the operator drives while pressed
     np.testing.assert_array_equal(f[F.EXECUTED_ACTION][~c], f[F.POLICY_ACTION][~c])
     assert f[F.RECOVERY_STEPS].max() >= 1
 
@@ -91,11 +132,24 @@ def test_robot_path_errors_before_writing(tmp_path, weak, capsys):
         assert e.value.code == 2 and message in capsys.readouterr().err
 
     refused(["--robot.type=lhi_sim_wire", f"--dataset.root={root}"], "teleoperator")
-    refused(["--mode=lhi", "--robot.type=lhi_sim_wire", "--teleop.type=lhi_sim_oracle", f"--dataset.root={root}"],
-            "weak model")
-    refused(["--mode=lhi", f"--policy.path={weak}", "--robot.type=lhi_sim_wire", "--robot.env.reference_images=false",
-             "--robot.env.image_size=64", "--teleop.type=lhi_sim_oracle", "--robot_loop.intervention_key=button",
-             "--episodes=1", f"--dataset.root={root}"], "intervention_key")
+    refused(
+        ["--mode=lhi", "--robot.type=lhi_sim_wire", "--teleop.type=lhi_sim_oracle", f"--dataset.root={root}"],
+        "weak model",
+    )
+    refused(
+        [
+            "--mode=lhi",
+            f"--policy.path={weak}",
+            "--robot.type=lhi_sim_wire",
+            "--robot.env.reference_images=false",
+            "--robot.env.image_size=64",
+            "--teleop.type=lhi_sim_oracle",
+            "--robot_loop.intervention_key=button",
+            "--episodes=1",
+            f"--dataset.root={root}",
+        ],
+        "intervention_key",
+    )
     assert not root.exists()
 
 
@@ -130,7 +184,9 @@ def test_sim_robot_under_lerobot_factories():
         assert seeds == [3, 4] and robot.seed == 5
         assert max(abs(v) for v in sent.values()) <= 20.0
         x0 = robot.get_observation()["x.pos"]
-        robot.send_action({"x.pos": x0 + 0.5, "y.pos": obs["y.pos"], "z.pos": obs["z.pos"]})  # a position target
+        robot.send_action(
+            {"x.pos": x0 + 0.5, "y.pos": obs["y.pos"], "z.pos": obs["z.pos"]}
+        )  # a position target
         assert robot.get_observation()["x.pos"] == pytest.approx(x0 + 0.5, abs=0.1)
         with pytest.raises(ValueError, match="x.vel"):
             robot.send_action({"joint_1.pos": 0.0})
@@ -146,22 +202,63 @@ def test_sim_robot_under_lerobot_factories():
 def test_record_train_then_lerobot_rollout_with_our_policy(tmp_path):
     """The whole robot path without hardware: record on the sim robot, train stage 1, deploy with lerobot-rollout."""
     data = tmp_path / "manual"
-    record_main(["--mode=manual", "--robot.type=lhi_sim_wire", "--robot.env.reference_images=false",
-                 "--robot.env.image_size=64", "--teleop.type=lhi_sim_oracle", "--teleop.watch=false", "--episodes=3",
-                 "--progress=false", f"--dataset.root={data}"])
+    record_main(
+        [
+            "--mode=manual",
+            "--robot.type=lhi_sim_wire",
+            "--robot.env.reference_images=false",
+            "--robot.env.image_size=64",
+            "--teleop.type=lhi_sim_oracle",
+            "--teleop.watch=false",
+            "--episodes=3",
+            "--progress=false",
+            f"--dataset.root={data}",
+        ]
+    )
     env = dict(os.environ, HF_LEROBOT_HOME=str(tmp_path / "hfl"), HF_HUB_OFFLINE="1", WANDB_MODE="disabled")
-    r = subprocess.run([str(BIN / "lerobot-train"), "--policy.type=lhi", "--policy.stage=insertion",
-                        "--policy.extractor=cnn2", "--policy.use_reference_images=false", "--policy.device=cpu",
-                        "--policy.push_to_hub=false", "--num_workers=0", "--dataset.video_backend=pyav",
-                        "--dataset.repo_id=local/manual", f"--dataset.root={data}", "--steps=3", "--batch_size=4",
-                        f"--output_dir={tmp_path / 's1'}"], capture_output=True, text=True, cwd=REPO, env=env,
-                       timeout=600)
+    r = subprocess.run(
+        [
+            str(BIN / "lerobot-train"),
+            "--policy.type=lhi",
+            "--policy.stage=insertion",
+            "--policy.extractor=cnn2",
+            "--policy.use_reference_images=false",
+            "--policy.device=cpu",
+            "--policy.push_to_hub=false",
+            "--num_workers=0",
+            "--dataset.video_backend=pyav",
+            "--dataset.repo_id=local/manual",
+            f"--dataset.root={data}",
+            "--steps=3",
+            "--batch_size=4",
+            f"--output_dir={tmp_path / 's1'}",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        env=env,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
-    r = subprocess.run([str(BIN / "lerobot-rollout"), "--strategy.type=base", "--robot.type=lhi_sim_wire",
-                        "--robot.env.reference_images=false", "--robot.env.image_size=64",
-                        f"--policy.path={tmp_path / 's1/checkpoints/last/pretrained_model'}", "--fps=20",
-                        "--duration=3", "--device=cpu", "--play_sounds=false"], capture_output=True, text=True,
-                       cwd=REPO, env=env, timeout=600)
+    r = subprocess.run(
+        [
+            str(BIN / "lerobot-rollout"),
+            "--strategy.type=base",
+            "--robot.type=lhi_sim_wire",
+            "--robot.env.reference_images=false",
+            "--robot.env.image_size=64",
+            f"--policy.path={tmp_path / 's1/checkpoints/last/pretrained_model'}",
+            "--fps=20",
+            "--duration=3",
+            "--device=cpu",
+            "--play_sounds=false",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        env=env,
+        timeout=600,
+    )
     log = r.stdout + r.stderr
     assert r.returncode == 0, log[-3000:]
     assert "Robot connected: lhi_sim_wire" in log and "Rollout finished" in log
@@ -169,7 +266,9 @@ def test_record_train_then_lerobot_rollout_with_our_policy(tmp_path):
 
 def _lerobot(command: str, *flags, tmp_path) -> str:
     env = dict(os.environ, HF_LEROBOT_HOME=str(tmp_path / "hfl"), HF_HUB_OFFLINE="1")
-    r = subprocess.run([str(BIN / command), *flags], capture_output=True, text=True, cwd=REPO, env=env, timeout=600)
+    r = subprocess.run(
+        [str(BIN / command), *flags], capture_output=True, text=True, cwd=REPO, env=env, timeout=600
+    )
     log = r.stdout + r.stderr
     assert r.returncode == 0, log[-3000:]  # (LeRobot logs torchcodec's load failure as a traceback: not ours)
     return log
@@ -183,19 +282,48 @@ def test_lerobots_own_record_teleoperate_and_replay_on_the_sim_robot(tmp_path):
     robot = ["--robot.type=lhi_sim_wire", "--robot.env.image_size=32", "--robot.env.reference_images=false"]
     teleop = ["--teleop.type=lhi_sim_oracle", "--teleop.watch=false"]
     root = tmp_path / "rec"
-    _lerobot("lerobot-record", *robot, "--robot.env.episode_length=10", *teleop, "--dataset.repo_id=local/x",
-             f"--dataset.root={root}", "--dataset.num_episodes=2", "--dataset.single_task=insert the wire",
-             "--dataset.episode_time_s=1", "--dataset.reset_time_s=0", "--dataset.fps=20", "--dataset.video=false",
-             "--dataset.push_to_hub=false", "--display_data=false", "--play_sounds=false", tmp_path=tmp_path)
+    _lerobot(
+        "lerobot-record",
+        *robot,
+        "--robot.env.episode_length=10",
+        *teleop,
+        "--dataset.repo_id=local/x",
+        f"--dataset.root={root}",
+        "--dataset.num_episodes=2",
+        "--dataset.single_task=insert the wire",
+        "--dataset.episode_time_s=1",
+        "--dataset.reset_time_s=0",
+        "--dataset.fps=20",
+        "--dataset.video=false",
+        "--dataset.push_to_hub=false",
+        "--display_data=false",
+        "--play_sounds=false",
+        tmp_path=tmp_path,
+    )
     ds = LeRobotDataset("local/x", root=root)
     assert ds.meta.total_episodes == 2 and len(ds) > 0
     assert {"observation.images.left", "observation.images.right", "action"} <= set(ds.meta.features)
     assert np.abs(np.asarray(ds.hf_dataset.with_format("numpy")["action"])).max() > 0  # the oracle drove
-    log = _lerobot("lerobot-teleoperate", *robot, *teleop, "--fps=20", "--teleop_time_s=1", "--display_data=false",
-                   tmp_path=tmp_path)
+    log = _lerobot(
+        "lerobot-teleoperate",
+        *robot,
+        *teleop,
+        "--fps=20",
+        "--teleop_time_s=1",
+        "--display_data=false",
+        tmp_path=tmp_path,
+    )
     assert "lhi_sim_wire robots are connected" not in log
-    _lerobot("lerobot-replay", *robot, "--dataset.repo_id=local/x", f"--dataset.root={root}",
-             "--dataset.episode=0", "--dataset.fps=20", "--play_sounds=false", tmp_path=tmp_path)
+    _lerobot(
+        "lerobot-replay",
+        *robot,
+        "--dataset.repo_id=local/x",
+        f"--dataset.root={root}",
+        "--dataset.episode=0",
+        "--dataset.fps=20",
+        "--play_sounds=false",
+        tmp_path=tmp_path,
+    )
 
 
 def test_sigterm_stops_the_robot_path_like_the_env_path(tmp_path):
@@ -207,12 +335,30 @@ def test_sigterm_stops_the_robot_path_like_the_env_path(tmp_path):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     root = tmp_path / "ds"
-    cmd = [sys.executable, "-m", "lerobot_lhi.cli", "record", "--mode=manual", "--robot.type=lhi_sim_wire",
-           "--robot.env.image_size=32", "--robot.env.reference_images=false", "--teleop.type=lhi_sim_oracle",
-           "--teleop.watch=false", "--episodes=200", "--progress=false", "--dataset.storage=image",
-           f"--dataset.root={root}"]
-    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-                            env=dict(os.environ, HF_HUB_OFFLINE="1"))
+    cmd = [
+        sys.executable,
+        "-m",
+        "lerobot_lhi.cli",
+        "record",
+        "--mode=manual",
+        "--robot.type=lhi_sim_wire",
+        "--robot.env.image_size=32",
+        "--robot.env.reference_images=false",
+        "--teleop.type=lhi_sim_oracle",
+        "--teleop.watch=false",
+        "--episodes=200",
+        "--progress=false",
+        "--dataset.storage=image",
+        f"--dataset.root={root}",
+    ]
+    proc = subprocess.Popen(
+        cmd,
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        env=dict(os.environ, HF_HUB_OFFLINE="1"),
+    )
     deadline = time.time() + 120
     info = root / "meta" / "info.json"
     while time.time() < deadline and not (info.exists() and '"total_episodes": 1' in info.read_text()):

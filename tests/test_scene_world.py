@@ -29,7 +29,9 @@ def test_randomisation_ranges(condition):
     assert 0.0 <= theta.min() < 3 and 27 < theta.max() <= 30.0
     assert np.all(np.abs(grasp) <= 5.0) and np.all(np.abs(grasp).max(0) > 4.5)
     assert np.all(np.abs(noise) <= world.P_NOISE_MM + 1e-9)
-    assert np.all(np.abs(block) <= world.PLACEMENT_MM + 1e-9) and np.all(np.abs(block[:, :2]).max(0) > 0.9 * world.PLACEMENT_MM[:2])
+    assert np.all(np.abs(block) <= world.PLACEMENT_MM + 1e-9) and np.all(
+        np.abs(block[:, :2]).max(0) > 0.9 * world.PLACEMENT_MM[:2]
+    )
     assert np.all(np.abs(tilt) <= c.tilt_deg) and np.all(np.abs(tilt).max(0) > 0.9 * c.tilt_deg)
     assert np.all(np.abs(reach) <= c.reach_mm) and np.abs(reach).max() > 0.9 * c.reach_mm
     bend_mm = bend * world.TIP_COMPLIANCE_M_PER_N * 1e3
@@ -77,8 +79,9 @@ def test_the_hole_moves_with_theta_about_the_pivot():
 
 def test_posture_draws_change_the_tip_pose():
     w = WireWorld()
-    base = dataclasses.replace(EpisodeParams.sample(np.random.default_rng(3)), tilt=np.zeros(2), reach=0.0,
-                               tip_load=np.zeros(3))
+    base = dataclasses.replace(
+        EpisodeParams.sample(np.random.default_rng(3)), tilt=np.zeros(2), reach=0.0, tip_load=np.zeros(3)
+    )
     w.reset(base)
     s0 = w.state()
     expect = (base.start + np.array([world.WIRE_REACH_M, *base.grasp_offset])) * 1e3  # straight wire
@@ -86,7 +89,9 @@ def test_posture_draws_change_the_tip_pose():
     np.testing.assert_allclose(s0.tip_dir, [1, 0, 0], atol=1e-9)
     w.reset(dataclasses.replace(base, tilt=np.radians([0.0, 4.0])))  # about z: the tip swings in y
     s = w.state()
-    assert s.tip_pos[1] - s0.tip_pos[1] == pytest.approx(world.WIRE_REACH_M * 1e3 * np.sin(np.radians(4)), rel=1e-3)
+    assert s.tip_pos[1] - s0.tip_pos[1] == pytest.approx(
+        world.WIRE_REACH_M * 1e3 * np.sin(np.radians(4)), rel=1e-3
+    )
     assert np.degrees(np.arccos(s.tip_dir[0])) == pytest.approx(4.0, abs=0.05)
     w.reset(dataclasses.replace(base, reach=1.5e-3))
     assert w.state().tip_pos[0] - s0.tip_pos[0] == pytest.approx(1.5, abs=1e-6)
@@ -169,7 +174,9 @@ def test_lighting_presets_change_what_the_camera_sees():
     n = {k: v[2] for k, v in stats.items()}
     assert b["night"] < b["curtain"] < b["cloudy"] < b["sunny"]
     assert c["sunny"] > 1.3 * max(c["curtain"], c["cloudy"])  # sunlight glints on the copper
-    assert n["night"] > 2 * max(n["curtain"], n["cloudy"], n["sunny"]) > 0  # the night gain amplifies sensor noise
+    assert (
+        n["night"] > 2 * max(n["curtain"], n["cloudy"], n["sunny"]) > 0
+    )  # the night gain amplifies sensor noise
 
 
 def test_dropping_a_camera_does_not_blank_another():

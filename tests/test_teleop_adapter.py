@@ -53,8 +53,10 @@ class ScriptedTeleop(Teleoperator):
         return {"delta_x": -1.0 if pressed else 1.0, "delta_y": -0.1, "delta_z": 0.0}
 
     def get_teleop_events(self):
-        return {TeleopEvents.IS_INTERVENTION: self.config.press_from <= self.t - 1 < self.config.press_to,
-                TeleopEvents.TERMINATE_EPISODE: False}
+        return {
+            TeleopEvents.IS_INTERVENTION: self.config.press_from <= self.t - 1 < self.config.press_to,
+            TeleopEvents.TERMINATE_EPISODE: False,
+        }
 
     def send_feedback(self, feedback):
         pass
@@ -90,7 +92,9 @@ def test_adapter_rejects_non_cartesian_teleop():
 
 
 def test_stereo_preview_compose():
-    px = {k: np.full((8, 8, 3), i, np.uint8) for i, k in enumerate(["left", "right", "left_ref", "right_ref"])}
+    px = {
+        k: np.full((8, 8, 3), i, np.uint8) for i, k in enumerate(["left", "right", "left_ref", "right_ref"])
+    }
     pair = np.concatenate([px["left"], px["right"]], axis=1)
     refs = np.concatenate([px["left_ref"], px["right_ref"]], axis=1)
     img = T.StereoPreview.compose(pair, refs, scale=2)
@@ -101,15 +105,18 @@ def test_stereo_preview_compose():
     banner = T.StereoPreview.compose(pair, None, scale=2, cue=cue)
     assert banner.shape == (T.StereoPreview.BANNER_PX + 16, 32, 3)
     assert tuple(banner[10, 8]) == (200, 30, 30)  # red while the button is held
-    released = T.StereoPreview.compose(pair, None, scale=2, cue=T.Cue(0.5, np.zeros(3), lhi=True, presses=1,
-                                                                     recovery_frames=3))
+    released = T.StereoPreview.compose(
+        pair, None, scale=2, cue=T.Cue(0.5, np.zeros(3), lhi=True, presses=1, recovery_frames=3)
+    )
     assert tuple(released[10, 8]) == (40, 40, 40)
 
 
-@pytest.mark.parametrize("teleop_type, package, extra", [("keyboard_ee", "pynput", "keyboard"),
-                                                         ("gamepad", "pygame", "gamepad")])
-def test_missing_teleop_package_is_one_line_naming_the_extra(tmp_path, monkeypatch, capsys, teleop_type, package,
-                                                            extra):
+@pytest.mark.parametrize(
+    "teleop_type, package, extra", [("keyboard_ee", "pynput", "keyboard"), ("gamepad", "pygame", "gamepad")]
+)
+def test_missing_teleop_package_is_one_line_naming_the_extra(
+    tmp_path, monkeypatch, capsys, teleop_type, package, extra
+):
     """A fresh install without the teleoperator's package: LeRobot's own check fails, we print one line."""
     from lerobot.utils import import_utils
 
@@ -119,8 +126,16 @@ def test_missing_teleop_package_is_one_line_naming_the_extra(tmp_path, monkeypat
     monkeypatch.setattr(T, "has_display", lambda: True)
     root = tmp_path / "never"
     with pytest.raises(SystemExit) as e:
-        cli.main(["record", "--mode=manual", "--operator=human", f"--teleop.type={teleop_type}",
-                  f"--dataset.root={root}", "--progress=false"])
+        cli.main(
+            [
+                "record",
+                "--mode=manual",
+                "--operator=human",
+                f"--teleop.type={teleop_type}",
+                f"--dataset.root={root}",
+                "--progress=false",
+            ]
+        )
     assert e.value.code == 2
     msg = capsys.readouterr().err.strip()
     assert msg.startswith(f"lerobot-lhi record: error: --teleop.type={teleop_type} needs {package}")
@@ -133,9 +148,14 @@ def test_human_mode_without_display_is_a_clear_error(tmp_path, monkeypatch):
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     monkeypatch.setattr(T.sys, "platform", "linux")
     root = tmp_path / "never"
-    cfg = RecordConfig(mode="manual", operator="human", episodes=1, progress=False,
-                       teleop=ScriptedTeleopConfig(calibration_dir=tmp_path / "c"),
-                       dataset=DatasetOptions(repo_id="local/x", root=str(root)))
+    cfg = RecordConfig(
+        mode="manual",
+        operator="human",
+        episodes=1,
+        progress=False,
+        teleop=ScriptedTeleopConfig(calibration_dir=tmp_path / "c"),
+        dataset=DatasetOptions(repo_id="local/x", root=str(root)),
+    )
     with pytest.raises(T.NoDisplayError, match="needs a display.*--operator=oracle"):
         record(cfg)
     assert not root.exists()
@@ -143,8 +163,15 @@ def test_human_mode_without_display_is_a_clear_error(tmp_path, monkeypatch):
         T.StereoPreview()
     monkeypatch.setenv("DISPLAY", ":99")
     with pytest.raises(RecordingError, match="--teleop.type"):
-        record(RecordConfig(mode="manual", operator="human", episodes=1, progress=False,
-                            dataset=DatasetOptions(repo_id="local/x", root=str(root))))
+        record(
+            RecordConfig(
+                mode="manual",
+                operator="human",
+                episodes=1,
+                progress=False,
+                dataset=DatasetOptions(repo_id="local/x", root=str(root)),
+            )
+        )
     assert not root.exists()
 
 
@@ -155,10 +182,19 @@ def test_record_manual_and_lhi_with_scripted_teleop(tmp_path, monkeypatch):
     monkeypatch.setattr(T, "has_display", lambda: True)
     monkeypatch.setattr(lt, "make_teleoperator_from_config", lambda c: ScriptedTeleop(c))
     root = tmp_path / "manual"
-    s = record(RecordConfig(mode="manual", operator="human", preview=False, realtime=False, episodes=1, progress=False,
-                            teleop=ScriptedTeleopConfig(calibration_dir=tmp_path / "c"),
-                            env=EnvOptions(image_size=32, max_episode_steps=60),
-                            dataset=DatasetOptions(repo_id="local/t", root=str(root), storage="image")))
+    s = record(
+        RecordConfig(
+            mode="manual",
+            operator="human",
+            preview=False,
+            realtime=False,
+            episodes=1,
+            progress=False,
+            teleop=ScriptedTeleopConfig(calibration_dir=tmp_path / "c"),
+            env=EnvOptions(image_size=32, max_episode_steps=60),
+            dataset=DatasetOptions(repo_id="local/t", root=str(root), storage="image"),
+        )
+    )
     assert s.dataset_episodes == 1
     import pyarrow.parquet as pq
 
@@ -170,13 +206,24 @@ def test_record_manual_and_lhi_with_scripted_teleop(tmp_path, monkeypatch):
 
     from lerobot_lhi.recording.lhi import save_untrained_act
 
-    act_dir = save_untrained_act(tmp_path / "act", 32, stats=LeRobotDatasetMetadata("local/t", root=root).stats)
+    act_dir = save_untrained_act(
+        tmp_path / "act", 32, stats=LeRobotDatasetMetadata("local/t", root=root).stats
+    )
     root2 = tmp_path / "lhi"
-    s2 = record(RecordConfig(mode="lhi", operator="human", preview=False, realtime=False, episodes=1, progress=False,
-                             teleop=ScriptedTeleopConfig(calibration_dir=tmp_path / "c", press_from=5, press_to=12),
-                             policy=PolicyOptions(path=str(act_dir)),
-                             env=EnvOptions(image_size=32, max_episode_steps=40),
-                             dataset=DatasetOptions(repo_id="local/t2", root=str(root2), storage="image")))
+    s2 = record(
+        RecordConfig(
+            mode="lhi",
+            operator="human",
+            preview=False,
+            realtime=False,
+            episodes=1,
+            progress=False,
+            teleop=ScriptedTeleopConfig(calibration_dir=tmp_path / "c", press_from=5, press_to=12),
+            policy=PolicyOptions(path=str(act_dir)),
+            env=EnvOptions(image_size=32, max_episode_steps=40),
+            dataset=DatasetOptions(repo_id="local/t2", root=str(root2), storage="image"),
+        )
+    )
     df2 = pd.concat([pq.read_table(f).to_pandas() for f in sorted(Path(root2, "data").glob("*/*.parquet"))])
     c = df2[F.INTERVENTION].to_numpy()
     assert c[5:12].all() and not c[:5].any() and s2.interventions == 1

@@ -24,9 +24,13 @@ POLICY_SIZE = 48  # CNN² needs at least 40 px (36 fails inside its dummy forwar
 
 
 def _tiny(root, storage="image", size=SIZE, steps=3, **kw) -> RecordConfig:
-    return RecordConfig(mode="manual", episodes=1, progress=False,
-                        env=EnvOptions(image_size=size, max_episode_steps=steps, **kw),
-                        dataset=DatasetOptions(repo_id="local/tiny", root=str(root), storage=storage))
+    return RecordConfig(
+        mode="manual",
+        episodes=1,
+        progress=False,
+        env=EnvOptions(image_size=size, max_episode_steps=steps, **kw),
+        dataset=DatasetOptions(repo_id="local/tiny", root=str(root), storage=storage),
+    )
 
 
 @pytest.fixture(scope="module")
@@ -42,8 +46,11 @@ def files(tmp_path_factory):
     shutil.copytree(base / "ds", base / "garbage_info")
     (base / "garbage_info" / "meta" / "info.json").write_text("{not json")
     img = PolicyFeature(type=FeatureType.VISUAL, shape=(3, POLICY_SIZE, POLICY_SIZE))
-    cfg = LHIConfig(input_features={LEFT: img, RIGHT: img}, device="cpu",
-                    output_features={"action": PolicyFeature(type=FeatureType.ACTION, shape=(3,))})
+    cfg = LHIConfig(
+        input_features={LEFT: img, RIGHT: img},
+        device="cpu",
+        output_features={"action": PolicyFeature(type=FeatureType.ACTION, shape=(3,))},
+    )
     LHIPolicy(cfg).save_pretrained(base / "ckpt")
     shutil.copytree(base / "ckpt", base / "truncated")
     weights = base / "truncated" / "model.safetensors"
@@ -54,8 +61,10 @@ def files(tmp_path_factory):
 
 
 def _snapshot(root: Path) -> dict:
-    return {p.relative_to(root).as_posix(): hashlib.sha1(p.read_bytes()).hexdigest() if p.is_file() else "dir"
-            for p in sorted(root.rglob("*"))}
+    return {
+        p.relative_to(root).as_posix(): hashlib.sha1(p.read_bytes()).hexdigest() if p.is_file() else "dir"
+        for p in sorted(root.rglob("*"))
+    }
 
 
 CASES = [
@@ -73,18 +82,23 @@ CASES = [
     ("record --mode=foo", "--mode: got 'foo'"),
     ("record --lhi_trigger=never", "--lhi_trigger: got 'never'"),
     ("record --env.max_episode_steps=0", "--env.max_episode_steps: got 0"),
-    ("record --noise.amplitude_min_deg=30 --noise.amplitude_max_deg=5",
-     "--noise.amplitude_min_deg=30.0 is above --noise.amplitude_max_deg=5.0"),
+    (
+        "record --noise.amplitude_min_deg=30 --noise.amplitude_max_deg=5",
+        "--noise.amplitude_min_deg=30.0 is above --noise.amplitude_max_deg=5.0",
+    ),
     ("record --noise.length_min=0", "--noise.length_min: got 0"),
-    ("record --env.kwargs={{\"bogus\":1}}", "--env.kwargs: got ['bogus']"),
-    ("record --env.kwargs={{\"render_size\":\"big\"}}", "--env.kwargs render_size: got 'big'"),
+    ('record --env.kwargs={{"bogus":1}}', "--env.kwargs: got ['bogus']"),
+    ('record --env.kwargs={{"render_size":"big"}}', "--env.kwargs render_size: got 'big'"),
     ("record --dataset.vcodec=xyz", "--dataset.vcodec: got 'xyz'"),
     ("record --dataset.repo_id=a/b/c", "--dataset.repo_id: got 'a/b/c'"),
     ("record --mode=lhi --policy.path={in}/garbage_config", "garbage_config/config.json) is not valid JSON"),
     ("record --mode=lhi --policy.path={in}/truncated", "truncated/model.safetensors is unreadable"),
     ("record --mode=lhi --policy.path={in}/ckpt --policy.device=gpu", "--policy.device: got 'gpu'"),
     ("record --dataset.root={in}/ds", "already exists; pass --resume=true"),
-    ("record --resume=true --dataset.root={in}/garbage_info", "garbage_info/meta/info.json) is not valid JSON"),
+    (
+        "record --resume=true --dataset.root={in}/garbage_info",
+        "garbage_info/meta/info.json) is not valid JSON",
+    ),
     ("record --resume=true --dataset.root={out}/missing", "does not exist; nothing to resume"),
     # render
     ("render --size=0", "--size: got 0"),
@@ -95,25 +109,42 @@ CASES = [
     ("push --repo_id=not_a_valid_id!! --root={in}/ds --dry_run=true", "--repo_id: got 'not_a_valid_id!!'"),
     ("push --repo_id=a/b/c --root={in}/ds --dry_run=true", "--repo_id: got 'a/b/c'"),
     ("push --repo_id=a/b --root={in}/ds --dry_run=true --mode=foo", "--mode: got 'foo'"),
-    ("push --repo_id=a/b --root={in}/garbage_info --dry_run=true", "garbage_info/meta/info.json) is not valid JSON"),
+    (
+        "push --repo_id=a/b --root={in}/garbage_info --dry_run=true",
+        "garbage_info/meta/info.json) is not valid JSON",
+    ),
     ("push --repo_id=a/b --root={out}/missing --dry_run=true", "missing is not a LeRobot dataset"),
     # validate
     ("validate --run_dir={in}/truncated --dataset_root={in}/ds", "truncated/model.safetensors is unreadable"),
     ("validate --run_dir={in}/garbage_config --dataset_root={in}/ds", "config.json) is not valid JSON"),
     ("validate --run_dir={in}/ckpt --dataset_root={in}/garbage_info", "meta/info.json) is not valid JSON"),
-    ("validate --run_dir={in}/ckpt --dataset_root={in}/ds --episodes=[7]", "--episodes: got [7]; expected episode"),
+    (
+        "validate --run_dir={in}/ckpt --dataset_root={in}/ds --episodes=[7]",
+        "--episodes: got [7]; expected episode",
+    ),
     ("validate --run_dir={out} --dataset_root={in}/ds", "holds no checkpoints"),
     # reproduce
-    ("reproduce --preset=foo", "--preset: got 'foo'; expected one of micro, quick, standard, full, long, paper"),
+    (
+        "reproduce --preset=foo",
+        "--preset: got 'foo'; expected one of micro, quick, standard, full, long, paper",
+    ),
     ("reproduce --seed=-1", "--seed: got -1"),
     ("reproduce --device=gpu", "--device: got 'gpu'"),
-    ("reproduce --preset=micro --only=nosuchstep --output_dir={out}/rep", "--only: got 'nosuchstep'"),  # no folder left
+    (
+        "reproduce --preset=micro --only=nosuchstep --output_dir={out}/rep",
+        "--only: got 'nosuchstep'",
+    ),  # no folder left
 ]
 
 
-@pytest.mark.parametrize("kwargs,message", [({"image_size": 0}, "image_size: got 0"),
-                                            ({"image_size": 200}, "image_size: got 200; expected an integer in [1, 128]"),
-                                            ({"condition": "garage"}, "condition: got 'garage'")])
+@pytest.mark.parametrize(
+    "kwargs,message",
+    [
+        ({"image_size": 0}, "image_size: got 0"),
+        ({"image_size": 200}, "image_size: got 200; expected an integer in [1, 128]"),
+        ({"condition": "garage"}, "condition: got 'garage'"),
+    ],
+)
 def test_the_env_and_its_lerobot_config_name_a_bad_size_or_condition(kwargs, message):
     """The gym env (and lerobot-eval's --env.*, parsed into WireInsertionEnvConfig) refuse before MuJoCo renders."""
     from lerobot_lhi.env.gym_env import WireInsertionEnv
@@ -126,12 +157,18 @@ def test_the_env_and_its_lerobot_config_name_a_bad_size_or_condition(kwargs, mes
 
 
 @pytest.mark.parametrize("line,message", CASES, ids=[c[0].split(" --")[0] + ": " + c[1][:40] for c in CASES])
-def test_bad_input_is_one_named_error_and_changes_nothing(line, message, files, tmp_path, monkeypatch, capsys):
+def test_bad_input_is_one_named_error_and_changes_nothing(
+    line, message, files, tmp_path, monkeypatch, capsys
+):
     monkeypatch.chdir(tmp_path)  # a MUJOCO_LOG.TXT or a stray default output would land here
     monkeypatch.delenv("LEROBOT_LHI_DEBUG", raising=False)
     argv = [a.format(**{"in": files, "out": tmp_path}) for a in line.split(" ")]
-    if argv[0] in ("record", "render") and not any(a.startswith(("--dataset.root", "--output")) for a in argv):
-        argv.append(f"--dataset.root={tmp_path}/new/ds" if argv[0] == "record" else f"--output={tmp_path}/r/e.mp4")
+    if argv[0] in ("record", "render") and not any(
+        a.startswith(("--dataset.root", "--output")) for a in argv
+    ):
+        argv.append(
+            f"--dataset.root={tmp_path}/new/ds" if argv[0] == "record" else f"--output={tmp_path}/r/e.mp4"
+        )
     before = _snapshot(files)
     with pytest.raises(SystemExit) as exc:
         cli.main(argv)
@@ -148,9 +185,23 @@ def test_installed_console_script_exits_0_on_success(tmp_path):
     own main returns its Summary)."""
     exe = Path(sys.executable).parent / "lerobot-lhi"
     env = {**os.environ, "PYTHONPATH": str(REPO), "HF_HUB_OFFLINE": "1"}
-    out = subprocess.run([str(exe), "record", "--episodes=1", f"--env.image_size={SIZE}", "--env.max_episode_steps=3",
-                          "--dataset.storage=image", f"--dataset.root={tmp_path / 'ds'}", "--progress=false"],
-                         capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
+    out = subprocess.run(
+        [
+            str(exe),
+            "record",
+            "--episodes=1",
+            f"--env.image_size={SIZE}",
+            "--env.max_episode_steps=3",
+            "--dataset.storage=image",
+            f"--dataset.root={tmp_path / 'ds'}",
+            "--progress=false",
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=tmp_path,
+        timeout=300,
+    )
     assert out.returncode == 0, out.stderr[-2000:]
     assert "recorded 1 manual episodes" in out.stdout
 
@@ -224,18 +275,28 @@ KILL = textwrap.dedent("""
 """)
 
 
-@pytest.mark.parametrize("moment,reason", [("creation", "meta/info.json is empty"),
-                                           ("first_episode", "meta/info.json counts 0 episodes")])
+@pytest.mark.parametrize(
+    "moment,reason",
+    [("creation", "meta/info.json is empty"), ("first_episode", "meta/info.json counts 0 episodes")],
+)
 def test_kill_before_the_first_episode_is_named_and_resume_starts_over(moment, reason, tmp_path, capsys):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     root = tmp_path / "ds"
     env = {**os.environ, "PYTHONPATH": str(REPO), "HF_HUB_OFFLINE": "1"}
-    proc = subprocess.run([sys.executable, "-c", KILL, str(root), moment], env=env, cwd=tmp_path,
-                          capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [sys.executable, "-c", KILL, str(root), moment],
+        env=env,
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == -signal.SIGKILL, proc.stderr
     if moment == "creation":
-        assert (root / "meta" / "info.json").stat().st_size == 0  # the state a real kill at that instant leaves
+        assert (
+            root / "meta" / "info.json"
+        ).stat().st_size == 0  # the state a real kill at that instant leaves
     before = _snapshot(root)
     with pytest.raises(SystemExit) as exc:
         cli.main(["record", "--progress=false", f"--dataset.root={root}", "--env.image_size=32"])
@@ -250,9 +311,23 @@ def test_kill_before_the_first_episode_is_named_and_resume_starts_over(moment, r
 
 
 # --- the env's action / option contract ---------------------------------------------------------------------
-BAD_ACTIONS = [["1", "2", "3"], "123", [1 + 0j, 0, 0], np.array([1 + 0j, 0, 0]), [True, 0, 0],
-               np.array([True, False, True]), {"x": 1}, [10**400, 0, 0], 10**400, None, [1, [2], 3],
-               [np.nan, 0, 0], [0, np.inf, 0], np.zeros(4), np.zeros((1, 3))]
+BAD_ACTIONS = [
+    ["1", "2", "3"],
+    "123",
+    [1 + 0j, 0, 0],
+    np.array([1 + 0j, 0, 0]),
+    [True, 0, 0],
+    np.array([True, False, True]),
+    {"x": 1},
+    [10**400, 0, 0],
+    10**400,
+    None,
+    [1, [2], 3],
+    [np.nan, 0, 0],
+    [0, np.inf, 0],
+    np.zeros(4),
+    np.zeros((1, 3)),
+]
 
 
 @pytest.fixture(scope="module")
@@ -274,11 +349,24 @@ def test_bad_action_raises_value_error_before_physics(env, action):
     env.step([1, 2.0, np.float32(3)])  # still usable; ints, floats and numpy scalars are fine
 
 
-BAD_OPTIONS = [{"start_mm": [np.nan, 0, 0]}, {"start_mm": [1e9, 0, 0]}, {"start_mm": [-50, 0]},
-               {"start_mm": ["-50", 0, 0]}, {"theta_deg": 45.0}, {"theta_deg": np.inf}, {"theta_deg": True},
-               {"grasp_offset_mm": (6.0, 0.0)}, {"grasp_offset_mm": 1.0}, {"lighting": "foo"}, "start_mm",
-               {"tilt_deg": (10.0, 0.0)}, {"reach_mm": np.nan}, {"block_offset_mm": (0.0, 0.0, 5.0)},
-               {"tip_load_n": (1.0, 0.0, 0.0)}, {"tip_load_n": "0.003"}]
+BAD_OPTIONS = [
+    {"start_mm": [np.nan, 0, 0]},
+    {"start_mm": [1e9, 0, 0]},
+    {"start_mm": [-50, 0]},
+    {"start_mm": ["-50", 0, 0]},
+    {"theta_deg": 45.0},
+    {"theta_deg": np.inf},
+    {"theta_deg": True},
+    {"grasp_offset_mm": (6.0, 0.0)},
+    {"grasp_offset_mm": 1.0},
+    {"lighting": "foo"},
+    "start_mm",
+    {"tilt_deg": (10.0, 0.0)},
+    {"reach_mm": np.nan},
+    {"block_offset_mm": (0.0, 0.0, 5.0)},
+    {"tip_load_n": (1.0, 0.0, 0.0)},
+    {"tip_load_n": "0.003"},
+]
 
 
 @pytest.mark.parametrize("options", BAD_OPTIONS, ids=[repr(o)[:30] for o in BAD_OPTIONS])
@@ -291,7 +379,9 @@ def test_bad_reset_option_is_refused_before_mujoco(env, options, tmp_path, monke
         env.reset(seed=4, options=options)
     assert np.array_equal(env.world.gripper_pos(), pos)  # the refused reset changed nothing
     assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
-    obs, _ = env.reset(seed=4, options={"start_mm": (-50.5, 0.0, 0.0), "theta_deg": 30.0, "lighting": "night"})
+    obs, _ = env.reset(
+        seed=4, options={"start_mm": (-50.5, 0.0, 0.0), "theta_deg": 30.0, "lighting": "night"}
+    )
     np.testing.assert_allclose(obs["agent_pos"], [-50.5, 0, 0], atol=1e-4)
     assert env.observation_space["agent_pos"].contains(obs["agent_pos"])
 
@@ -316,22 +406,53 @@ def test_policy_names_both_image_sizes_and_a_truncated_checkpoint(files):
         LHIPolicy.from_pretrained(str(files / "truncated"))
     small = PolicyFeature(type=FeatureType.VISUAL, shape=(3, 24, 24))
     with pytest.raises(UserError, match="24x24 images are too small for the 'cnn2' extractor"):
-        LHIPolicy(LHIConfig(input_features={LEFT: small, RIGHT: small}, device="cpu",
-                            output_features={"action": PolicyFeature(type=FeatureType.ACTION, shape=(3,))}))
+        LHIPolicy(
+            LHIConfig(
+                input_features={LEFT: small, RIGHT: small},
+                device="cpu",
+                output_features={"action": PolicyFeature(type=FeatureType.ACTION, shape=(3,))},
+            )
+        )
 
 
 # --- the policy's config ------------------------------------------------------------------------------------
 BAD_POLICY_FIELDS = [
-    ("stage", "both"), ("extractor", "resnet"), ("classifier", "gru"), ("reference_mode", "sum"),
-    ("cnn2_merge", "max"), ("cnn_pool", "avg"), ("cache_video_backend", "ffmpeg"), ("use_amp", "sometimes"),
-    ("lstm_window", 0), ("feature_dim", 0), ("cnn2_kernel", 2.5), ("action_hidden_dim", -1),
-    ("classifier_hidden_dim", 0), ("lstm_hidden_dim", 0), ("step_hidden_dim", 0), ("cache_batch_size", 0),
-    ("min_recovery_steps", -1), ("recovery_threshold", 1.0), ("recovery_threshold", 0.0),
-    ("recovery_threshold", float("nan")), ("v_max", 0.0), ("recovery_steps_scale", -20.0), ("pos_weight", 0.0),
-    ("max_pos_weight", 0.5), ("recovery_loss_weight", -1.0), ("classifier_loss_weight", float("inf")),
-    ("step_loss_weight", -0.1), ("image_offset", float("nan")), ("cnn2_channels", ()), ("cnn2_strides", (2, 0, 1)),
-    ("cnn2_head_channels", (128, "64")), ("cnn2_scales", (1, 2, 5)), ("cnn_channels", (32, 32)),
-    ("cnn_kernels", (5, 3, 3)), ("cnn_strides", (2, 1, 2, 1, 2)), ("n_obs_steps", 2),
+    ("stage", "both"),
+    ("extractor", "resnet"),
+    ("classifier", "gru"),
+    ("reference_mode", "sum"),
+    ("cnn2_merge", "max"),
+    ("cnn_pool", "avg"),
+    ("cache_video_backend", "ffmpeg"),
+    ("use_amp", "sometimes"),
+    ("lstm_window", 0),
+    ("feature_dim", 0),
+    ("cnn2_kernel", 2.5),
+    ("action_hidden_dim", -1),
+    ("classifier_hidden_dim", 0),
+    ("lstm_hidden_dim", 0),
+    ("step_hidden_dim", 0),
+    ("cache_batch_size", 0),
+    ("min_recovery_steps", -1),
+    ("recovery_threshold", 1.0),
+    ("recovery_threshold", 0.0),
+    ("recovery_threshold", float("nan")),
+    ("v_max", 0.0),
+    ("recovery_steps_scale", -20.0),
+    ("pos_weight", 0.0),
+    ("max_pos_weight", 0.5),
+    ("recovery_loss_weight", -1.0),
+    ("classifier_loss_weight", float("inf")),
+    ("step_loss_weight", -0.1),
+    ("image_offset", float("nan")),
+    ("cnn2_channels", ()),
+    ("cnn2_strides", (2, 0, 1)),
+    ("cnn2_head_channels", (128, "64")),
+    ("cnn2_scales", (1, 2, 5)),
+    ("cnn_channels", (32, 32)),
+    ("cnn_kernels", (5, 3, 3)),
+    ("cnn_strides", (2, 1, 2, 1, 2)),
+    ("n_obs_steps", 2),
 ]
 
 

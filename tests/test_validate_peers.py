@@ -32,18 +32,41 @@ def _act():
     from lerobot.policies.act.configuration_act import ACTConfig
 
     inputs, outputs = _inputs()
-    return ACTConfig(input_features=inputs, output_features=outputs, pretrained_backbone_weights=None, dim_model=16,
-                     n_heads=2, dim_feedforward=32, n_encoder_layers=1, n_decoder_layers=1, n_vae_encoder_layers=1,
-                     chunk_size=CHUNK, n_action_steps=1, device="cpu", push_to_hub=False)
+    return ACTConfig(
+        input_features=inputs,
+        output_features=outputs,
+        pretrained_backbone_weights=None,
+        dim_model=16,
+        n_heads=2,
+        dim_feedforward=32,
+        n_encoder_layers=1,
+        n_decoder_layers=1,
+        n_vae_encoder_layers=1,
+        chunk_size=CHUNK,
+        n_action_steps=1,
+        device="cpu",
+        push_to_hub=False,
+    )
 
 
 def _diffusion():
     from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
 
     inputs, outputs = _inputs()
-    return DiffusionConfig(input_features=inputs, output_features=outputs, pretrained_backbone_weights=None,
-                           horizon=8, n_action_steps=4, n_obs_steps=2, crop_shape=None, down_dims=(16, 32),
-                           use_group_norm=True, num_train_timesteps=20, device="cpu", push_to_hub=False)
+    return DiffusionConfig(
+        input_features=inputs,
+        output_features=outputs,
+        pretrained_backbone_weights=None,
+        horizon=8,
+        n_action_steps=4,
+        n_obs_steps=2,
+        crop_shape=None,
+        down_dims=(16, 32),
+        use_group_norm=True,
+        num_train_timesteps=20,
+        device="cpu",
+        push_to_hub=False,
+    )
 
 
 def _save_run(run_dir: Path, cfg, stats, seeds: list[int]) -> list[Path]:
@@ -74,8 +97,18 @@ def test_a_peer_run_is_scored_in_a_fresh_process(ds, tmp_path):
 
     _save_run(tmp_path / "act", _act(), ds.meta.stats, seeds=[0, 1])
     cli = Path(sys.executable).parent / "lerobot-lhi"
-    out = subprocess.run([str(cli), "validate", f"--run_dir={tmp_path / 'act'}", f"--dataset_root={ds.root}",
-                          f"--dataset_repo_id={ds.repo_id}", "--episodes=[2]"], capture_output=True, text=True)
+    out = subprocess.run(
+        [
+            str(cli),
+            "validate",
+            f"--run_dir={tmp_path / 'act'}",
+            f"--dataset_root={ds.root}",
+            f"--dataset_repo_id={ds.repo_id}",
+            "--episodes=[2]",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert out.returncode == 0, out.stderr[-2000:]
     selected = json.loads((tmp_path / "act" / "selected.json").read_text())
     assert [s["type"] for s in selected["scores"]] == ["act", "act"]
@@ -95,8 +128,12 @@ def test_act_is_scored_on_its_action_chunks(ds, tmp_path):
     assert res["val_loss"] == min(s["val_loss"] for s in res["scores"])
     assert json.loads((tmp_path / "act" / "selected.json").read_text())["checkpoint"] == res["checkpoint"]
     # by hand: chunks of CHUNK future actions (padded past the episode's end), the saved preprocessor, eval mode
-    held = LeRobotDataset(ds.repo_id, root=ds.root, episodes=[2],
-                          delta_timestamps={"action": [i / ds.meta.fps for i in range(CHUNK)]})
+    held = LeRobotDataset(
+        ds.repo_id,
+        root=ds.root,
+        episodes=[2],
+        delta_timestamps={"action": [i / ds.meta.fps for i in range(CHUNK)]},
+    )
     batch = next(iter(torch.utils.data.DataLoader(held, batch_size=8)))
     assert batch["action"].shape == (8, CHUNK, 3) and batch["action_is_pad"][-1, 1:].all()
     policy = ACTPolicy.from_pretrained(str(cks[1])).eval()
@@ -118,6 +155,7 @@ def test_diffusion_checkpoints_are_compared_on_the_same_noise(ds, tmp_path):
     a, b, c = (s["val_loss"] for s in res["scores"])
     assert a == c and a != b and all(s["n_frames"] == 16 for s in res["scores"])
     assert res["checkpoint"] == res["scores"][2 if a <= b else 1]["checkpoint"]  # ties: the later checkpoint
-    other = select_best(tmp_path / "diff", ds.root, ds.repo_id, episodes=[1, 2], batch_size=4, seed=1,
-                        write_selected=False)
+    other = select_best(
+        tmp_path / "diff", ds.root, ds.repo_id, episodes=[1, 2], batch_size=4, seed=1, write_selected=False
+    )
     assert other["scores"][0]["val_loss"] != a  # the seed is what fixes the draws

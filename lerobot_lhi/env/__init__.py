@@ -10,5 +10,9 @@ from lerobot_lhi.contract import GYM_ID, MAX_EPISODE_STEPS
 from lerobot_lhi.env.wrappers import outcome_wrapper_spec
 
 if GYM_ID not in gym.registry:
-    gym.register(id=GYM_ID, entry_point="lerobot_lhi.env.gym_env:WireInsertionEnv", max_episode_steps=MAX_EPISODE_STEPS,
-                 additional_wrappers=(outcome_wrapper_spec(),))
+    gym.register(
+        id=GYM_ID,
+        entry_point="lerobot_lhi.env.gym_env:WireInsertionEnv",
+        max_episode_steps=MAX_EPISODE_STEPS,
+        additional_wrappers=(outcome_wrapper_spec(),),
+    )

@@ -147,14 +147,24 @@ class WireInsertionEnv(gym.Env):
         timeout_steps: int | None = None,
     ):
         if timeout_steps is not None:  # lerobot_lhi/recording still passes it beside max_episode_steps
-            warnings.warn("WireInsertionEnv(timeout_steps=...) is ignored: the TimeLimit wrapper (gym.make's "
-                          "max_episode_steps) ends episodes", DeprecationWarning, stacklevel=2)
+            warnings.warn(
+                "WireInsertionEnv(timeout_steps=...) is ignored: the TimeLimit wrapper (gym.make's "
+                "max_episode_steps) ends episodes",
+                DeprecationWarning,
+                stacklevel=2,
+            )
         one_of("condition", condition, CONDITION_CHOICES)
         lighting = CONDITIONS[condition].lighting if lighting is None else lighting
         one_of("lighting", lighting, LIGHTING_CHOICES)
         in_range("render_size", render_size, 1, integer=True)
-        in_range("image_size", image_size, 1, render_size, integer=True,
-                 fix="images are area-downsampled from render_size" if image_size > render_size else None)
+        in_range(
+            "image_size",
+            image_size,
+            1,
+            render_size,
+            integer=True,
+            fix="images are area-downsampled from render_size" if image_size > render_size else None,
+        )
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r}: only 'rgb_array' is supported")
         self.image_size, self.render_size = image_size, render_size
@@ -166,10 +176,12 @@ class WireInsertionEnv(gym.Env):
         self.camera = StereoCamera(self.world.model, image_size, render_size) if render_images else None
         img = spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
         names = CAMERAS + (REF_CAMERAS if reference_images else ())
-        self.observation_space = spaces.Dict({
-            "pixels": spaces.Dict({n: img for n in names}),
-            "agent_pos": spaces.Box(-POS_BOUND_MM, POS_BOUND_MM, (3,), np.float32),
-        })
+        self.observation_space = spaces.Dict(
+            {
+                "pixels": spaces.Dict({n: img for n in names}),
+                "agent_pos": spaces.Box(-POS_BOUND_MM, POS_BOUND_MM, (3,), np.float32),
+            }
+        )
         self.action_space = spaces.Box(-V_MAX_MM_S, V_MAX_MM_S, (3,), np.float32)
         self._refs: dict[str, np.ndarray] = {}
         self._full_pair: tuple[np.ndarray, np.ndarray] | None = None
@@ -184,8 +196,12 @@ class WireInsertionEnv(gym.Env):
         self.world.reset(params)
         self._refs = {}
         if self.camera is not None:
-            self.camera.sensor = SensorModel(params.exposure, params.white_balance, params.noise_std,
-                                             np.random.default_rng(params.noise_seed))
+            self.camera.sensor = SensorModel(
+                params.exposure,
+                params.white_balance,
+                params.noise_std,
+                np.random.default_rng(params.noise_seed),
+            )
         if self.camera is not None and self.reference_images:
             left, right = self.camera.render_pair(self.world.data, wire=False)
             self._refs = dict(zip(REF_CAMERAS, (left, right)))
@@ -265,8 +281,10 @@ def _real_array(value) -> np.ndarray | None:
 
     Stricter than ``np.asarray``, which turns ``"1"``, ``True`` or ``1+0j`` into numbers and integers beyond int64
     into objects."""
-    if isinstance(value, (str, bytes, dict, bool, np.bool_)) or (isinstance(value, (list, tuple)) and any(
-            isinstance(x, (str, bytes, dict, bool, np.bool_, complex)) for x in value)):
+    if isinstance(value, (str, bytes, dict, bool, np.bool_)) or (
+        isinstance(value, (list, tuple))
+        and any(isinstance(x, (str, bytes, dict, bool, np.bool_, complex)) for x in value)
+    ):
         return None
     try:
         arr = np.asarray(value)
@@ -294,8 +312,11 @@ def _option(options: dict, key: str, n: int, lo, hi) -> np.ndarray:
     value = options.pop(key)
     arr = _real_array(value)
     lo, hi = np.broadcast_to(np.asarray(lo, float), (n,)), np.broadcast_to(np.asarray(hi, float), (n,))
-    allowed = ("a real number" if n == 1 else f"{n} real numbers") + " within " + \
-        ", ".join(f"[{a:g}, {b:g}]" for a, b in zip(lo, hi))
+    allowed = (
+        ("a real number" if n == 1 else f"{n} real numbers")
+        + " within "
+        + ", ".join(f"[{a:g}, {b:g}]" for a, b in zip(lo, hi))
+    )
     if arr is None or arr.shape != ((n,) if n > 1 else ()):
         raise UserError(f"reset option {key!r}", value, allowed)
     arr = arr.reshape(n)
@@ -318,7 +339,9 @@ def _override(lighting: str, options: dict | None) -> tuple[str, dict]:
     if "theta_deg" in options:
         pinned["theta"] = float(np.radians(_option(options, "theta_deg", 1, *THETA_RANGE_DEG)[0]))
     if "grasp_offset_mm" in options:
-        pinned["grasp_offset"] = _option(options, "grasp_offset_mm", 2, -GRASP_OFFSET_MM, GRASP_OFFSET_MM) * 1e-3
+        pinned["grasp_offset"] = (
+            _option(options, "grasp_offset_mm", 2, -GRASP_OFFSET_MM, GRASP_OFFSET_MM) * 1e-3
+        )
     if "start_mm" in options:
         pinned["start"] = _option(options, "start_mm", 3, *(np.round(b * 1e3, 3) for b in WORKSPACE_M)) * 1e-3
     # the posture draws: within the widest condition's ranges

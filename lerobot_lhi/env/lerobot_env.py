@@ -55,9 +55,16 @@ class WireInsertionEnvConfig(EnvConfig):
         if self.lighting:
             one_of("--env.lighting", self.lighting, LIGHTING_CHOICES)
         in_range("--env.render_size", self.render_size, 1, integer=True)
-        in_range("--env.image_size", self.image_size, 1, self.render_size, integer=True,
-                 fix=f"images are area-downsampled from --env.render_size={self.render_size}"
-                 if isinstance(self.image_size, int) and self.image_size > self.render_size else None)
+        in_range(
+            "--env.image_size",
+            self.image_size,
+            1,
+            self.render_size,
+            integer=True,
+            fix=f"images are area-downsampled from --env.render_size={self.render_size}"
+            if isinstance(self.image_size, int) and self.image_size > self.render_size
+            else None,
+        )
         in_range("--env.episode_length", self.episode_length, 1, integer=True)
         cams = CAMERAS + (REF_CAMERAS if self.reference_images else ())
         img = PolicyFeature(type=FeatureType.VISUAL, shape=(self.image_size, self.image_size, 3))
@@ -66,7 +73,11 @@ class WireInsertionEnvConfig(EnvConfig):
             "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(3,)),
             **{f"pixels/{c}": img for c in cams},
         }
-        self.features_map = {ACTION: ACTION, "agent_pos": OBS_STATE, **{f"pixels/{c}": f"{OBS_IMAGES}.{c}" for c in cams}}
+        self.features_map = {
+            ACTION: ACTION,
+            "agent_pos": OBS_STATE,
+            **{f"pixels/{c}": f"{OBS_IMAGES}.{c}" for c in cams},
+        }
 
     @property
     def package_name(self) -> str:
@@ -99,4 +110,6 @@ class WireInsertionEnvConfig(EnvConfig):
         vec_cls, extra = gym.vector.SyncVectorEnv, {}
         if use_async_envs and n_envs > 1:
             vec_cls, extra = gym.vector.AsyncVectorEnv, {"context": "forkserver"}
-        return {self.type: {0: vec_cls([self.make_env] * n_envs, autoreset_mode=AutoresetMode.SAME_STEP, **extra)}}
+        return {
+            self.type: {0: vec_cls([self.make_env] * n_envs, autoreset_mode=AutoresetMode.SAME_STEP, **extra)}
+        }

@@ -40,11 +40,17 @@ class EpisodeOutcome(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if truncated and not terminated and info.get("failure") is None:
             info = {**info, "failure": Failure.TIMEOUT}
         if (terminated or truncated) and self.log_path:
-            record = {"seed": self._seed, "success": bool(info["is_success"]), "failure": info["failure"],
-                      "pullbacks": info["pullbacks"], "steps": self._steps, "lighting": info["lighting"],
-                      "condition": self.get_wrapper_attr("condition"),
-                      "ever_outside_hole": bool(info["ever_outside_hole"]),
-                      "ever_wire_bent": bool(info["ever_wire_bent"])}
+            record = {
+                "seed": self._seed,
+                "success": bool(info["is_success"]),
+                "failure": info["failure"],
+                "pullbacks": info["pullbacks"],
+                "steps": self._steps,
+                "lighting": info["lighting"],
+                "condition": self.get_wrapper_attr("condition"),
+                "ever_outside_hole": bool(info["ever_outside_hole"]),
+                "ever_wire_bent": bool(info["ever_wire_bent"]),
+            }
             with open(self.log_path, "a") as f:
                 f.write(json.dumps(record) + "\n")
         return obs, reward, terminated, truncated, info
@@ -81,10 +87,17 @@ class StepLog(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def _write(self, action: np.ndarray | None) -> None:
         s = self.unwrapped.world.state()
-        record = {"seed": self._seed, "t": s.step, "action": None if action is None else np.round(action, 4).tolist(),
-                  "gripper_mm": np.round(s.gripper_pos, 4).tolist(), "tip_mm": np.round(s.tip_pos, 4).tolist(),
-                  "tip_block_mm": np.round(s.tip_in_block, 4).tolist(), "bend_deg": round(float(s.bend_deg), 3),
-                  "face_force_n": round(float(s.face_force), 4), "inserted": s.inserted}
+        record = {
+            "seed": self._seed,
+            "t": s.step,
+            "action": None if action is None else np.round(action, 4).tolist(),
+            "gripper_mm": np.round(s.gripper_pos, 4).tolist(),
+            "tip_mm": np.round(s.tip_pos, 4).tolist(),
+            "tip_block_mm": np.round(s.tip_in_block, 4).tolist(),
+            "bend_deg": round(float(s.bend_deg), 3),
+            "face_force_n": round(float(s.face_force), 4),
+            "inserted": s.inserted,
+        }
         with open(self.log_path, "a") as f:
             f.write(json.dumps(record) + "\n")
 

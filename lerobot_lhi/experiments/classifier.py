@@ -12,7 +12,9 @@ from lerobot_lhi.contract import INTERVENTION_LABEL
 
 
 @torch.no_grad()
-def classifier_trace(checkpoint: Path, dataset, device: str = "cpu") -> tuple[list[float], list[float], list[int]]:
+def classifier_trace(
+    checkpoint: Path, dataset, device: str = "cpu"
+) -> tuple[list[float], list[float], list[int]]:
     """Recovery probability of one stage-2 checkpoint over every frame of ``dataset`` in order.
 
     The classifier's history is cleared at each episode start, as ``reset()`` does in an evaluation; no recovery
@@ -25,8 +27,11 @@ def classifier_trace(checkpoint: Path, dataset, device: str = "cpu") -> tuple[li
 
     policy = LHIPolicy.from_pretrained(str(checkpoint))
     policy.to(device).eval()
-    pre, _ = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint),
-                                      preprocessor_overrides={"device_processor": {"device": device}})
+    pre, _ = make_pre_post_processors(
+        policy.config,
+        pretrained_path=str(checkpoint),
+        preprocessor_overrides={"device_processor": {"device": device}},
+    )
     probs, labels, starts = [], [], []
     last_ep = None
     for i in tqdm(range(len(dataset)), desc=f"classifier {Path(checkpoint).parents[2].name}", leave=False):
@@ -36,7 +41,9 @@ def classifier_trace(checkpoint: Path, dataset, device: str = "cpu") -> tuple[li
             policy.reset()
             starts.append(i)
             last_ep = ep
-        batch = {k: v.unsqueeze(0) for k, v in item.items() if k.startswith("observation.") and torch.is_tensor(v)}
+        batch = {
+            k: v.unsqueeze(0) for k, v in item.items() if k.startswith("observation.") and torch.is_tensor(v)
+        }
         batch = pre(batch)
         probs.append(float(policy.recovery_probability(batch)[0]))
         labels.append(float(item[INTERVENTION_LABEL].reshape(-1)[-1]))
@@ -46,11 +53,22 @@ def classifier_trace(checkpoint: Path, dataset, device: str = "cpu") -> tuple[li
 def accuracy(probs: list[float], labels: list[float], threshold: float = 0.5) -> dict:
     correct = sum(int((p > threshold) == (y > 0.5)) for p, y in zip(probs, labels, strict=True))
     n = len(labels)
-    return {"accuracy_pct": 100.0 * correct / n if n else float("nan"), "correct": correct, "n": n, "threshold": threshold}
+    return {
+        "accuracy_pct": 100.0 * correct / n if n else float("nan"),
+        "correct": correct,
+        "n": n,
+        "threshold": threshold,
+    }
 
 
-def evaluate_classifiers(checkpoints: dict[str, Path], dataset_root: Path, repo_id: str, episodes: list[int],
-                         out_path: Path, device: str = "cpu") -> dict:
+def evaluate_classifiers(
+    checkpoints: dict[str, Path],
+    dataset_root: Path,
+    repo_id: str,
+    episodes: list[int],
+    out_path: Path,
+    device: str = "cpu",
+) -> dict:
     """Accuracy at 0.5 (Table 2) and the probability traces (Fig. 13) of each named stage-2 checkpoint."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 

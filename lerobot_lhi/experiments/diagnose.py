@@ -73,8 +73,10 @@ def _jsonl(path: Path, what: str) -> list[dict]:
     try:
         lines = path.read_text().splitlines()
     except FileNotFoundError:
-        raise UserError(f"{what} ({path}) does not exist",
-                        fix="evaluate with --policy.trace_path and --env.outcome_log into that folder") from None
+        raise UserError(
+            f"{what} ({path}) does not exist",
+            fix="evaluate with --policy.trace_path and --env.outcome_log into that folder",
+        ) from None
     out = []
     for i, line in enumerate(lines, 1):
         if line.strip():
@@ -99,12 +101,18 @@ def load_episodes(eval_dir: Path) -> list[Episode]:
     by_ep: dict[int, list[dict]] = {}
     for rec in trace:
         if len(rec["p"]) != 1:
-            raise UserError(f"policy trace ({eval_dir / 'trace.jsonl'})", f"{len(rec['p'])} envs per step",
-                            "one env per batch", "evaluate with --eval.batch_size=1")
+            raise UserError(
+                f"policy trace ({eval_dir / 'trace.jsonl'})",
+                f"{len(rec['p'])} envs per step",
+                "one env per batch",
+                "evaluate with --eval.batch_size=1",
+            )
         by_ep.setdefault(rec["episode"], []).append(rec)
     if len(by_ep) != len(outs):
-        raise UserError(f"{eval_dir}: the trace has {len(by_ep)} episodes, the outcome log {len(outs)}",
-                        fix="evaluate into an empty folder (both files are appended to)")
+        raise UserError(
+            f"{eval_dir}: the trace has {len(by_ep)} episodes, the outcome log {len(outs)}",
+            fix="evaluate into an empty folder (both files are appended to)",
+        )
     steps: dict[int, dict[int, dict]] = {}
     if (eval_dir / "steps.jsonl").exists():
         for rec in _jsonl(eval_dir / "steps.jsonl", "step log"):
@@ -113,8 +121,18 @@ def load_episodes(eval_dir: Path) -> list[Episode]:
     for (_, recs), o in zip(sorted(by_ep.items()), outs):
         recs = sorted(recs, key=lambda r: r["t"])
         p, fired, rec = (np.array([r[key][0] for r in recs]) for key in ("p", "triggered", "recovery"))
-        episodes.append(Episode(o["seed"], bool(o["success"]), o.get("failure"), int(o.get("pullbacks", 0)),
-                                p.astype(float), fired.astype(bool), rec.astype(bool), steps.get(o["seed"], {})))
+        episodes.append(
+            Episode(
+                o["seed"],
+                bool(o["success"]),
+                o.get("failure"),
+                int(o.get("pullbacks", 0)),
+                p.astype(float),
+                fired.astype(bool),
+                rec.astype(bool),
+                steps.get(o["seed"], {}),
+            )
+        )
     return episodes
 
 
@@ -139,7 +157,11 @@ def _where(ep: Episode, t: int) -> dict:
     s = ep.states.get(t)
     out = {"seed": ep.seed, "t": t, "p": round(float(ep.p[t]), 3)}
     if s:
-        out |= {"tip_block_mm": s["tip_block_mm"], "bend_deg": s["bend_deg"], "face_force_n": s["face_force_n"]}
+        out |= {
+            "tip_block_mm": s["tip_block_mm"],
+            "bend_deg": s["bend_deg"],
+            "face_force_n": s["face_force_n"],
+        }
     return out
 
 
@@ -153,36 +175,58 @@ def _retry(ep: Episode, end: int, next_trigger: int | None) -> str:
 
 
 def _stats(xs: list[float]) -> dict | None:
-    return {"median": round(statistics.median(xs), 2), "min": round(min(xs), 2), "max": round(max(xs), 2),
-            "n": len(xs)} if xs else None
+    return (
+        {
+            "median": round(statistics.median(xs), 2),
+            "min": round(min(xs), 2),
+            "max": round(max(xs), 2),
+            "n": len(xs),
+        }
+        if xs
+        else None
+    )
 
 
-def diagnose(episodes: list[Episode], stage1: dict[int, bool] | None = None, threshold: float = 0.5,
-             starts: np.ndarray | None = None) -> dict:
+def diagnose(
+    episodes: list[Episode],
+    stage1: dict[int, bool] | None = None,
+    threshold: float = 0.5,
+    starts: np.ndarray | None = None,
+) -> dict:
     """The closed-loop table of one model (see the module doc). ``stage1``: seed -> whether the stage-1 model
     inserted that episode; ``starts``: manual demonstrations' start tips (``manual_starts``)."""
     n = len(episodes)
     triggers = [int(ep.triggered.sum()) for ep in episodes]
-    out: dict = {"episodes": n, "successes": sum(ep.success for ep in episodes),
-                 "timeouts": sum(ep.failure == "timeout" for ep in episodes),
-                 "trigger_loops": sum(bool(ep.loop) for ep in episodes),
-                 "episodes_with_trigger": sum(t > 0 for t in triggers),
-                 "triggers_per_episode": round(sum(triggers) / max(n, 1), 2),
-                 "failures": {f: sum(ep.failure == f for ep in episodes) for f in
-                              sorted({ep.failure for ep in episodes if ep.failure})}}
+    out: dict = {
+        "episodes": n,
+        "successes": sum(ep.success for ep in episodes),
+        "timeouts": sum(ep.failure == "timeout" for ep in episodes),
+        "trigger_loops": sum(bool(ep.loop) for ep in episodes),
+        "episodes_with_trigger": sum(t > 0 for t in triggers),
+        "triggers_per_episode": round(sum(triggers) / max(n, 1), 2),
+        "failures": {
+            f: sum(ep.failure == f for ep in episodes)
+            for f in sorted({ep.failure for ep in episodes if ep.failure})
+        },
+    }
     if stage1 is not None:
         missing = [ep.seed for ep in episodes if ep.seed not in stage1]
         if missing:
-            raise UserError("stage-1 evaluation", f"no episode of seeds {missing}", "the same seeds as the model's")
+            raise UserError(
+                "stage-1 evaluation", f"no episode of seeds {missing}", "the same seeds as the model's"
+            )
         good = [ep for ep in episodes if stage1[ep.seed]]
         bad = [ep for ep in episodes if not stage1[ep.seed]]
         # the frames Algorithm 3 decided on (k = 0): outside recoveries, and the frame of each trigger
         neg = np.concatenate([ep.p[~ep.recovery | ep.triggered] for ep in good]) if good else np.zeros(0)
-        out |= {"stage1_successes": len(good),
-                "false_triggers": sum(bool(ep.triggered.any()) for ep in good),
-                "saves": sum(ep.success for ep in bad), "ruined": sum(not ep.success for ep in good),
-                "frame_fp_rate": round(float((neg > threshold).mean()), 4) if neg.size else None,
-                "frames_of_inserted_episodes": int(neg.size)}
+        out |= {
+            "stage1_successes": len(good),
+            "false_triggers": sum(bool(ep.triggered.any()) for ep in good),
+            "saves": sum(ep.success for ep in bad),
+            "ruined": sum(not ep.success for ep in good),
+            "frame_fp_rate": round(float((neg > threshold).mean()), 4) if neg.size else None,
+            "frames_of_inserted_episodes": int(neg.size),
+        }
         false_first = [_where(ep, int(np.flatnonzero(ep.triggered)[0])) for ep in good if ep.triggered.any()]
         out["false_trigger_at"] = false_first
         out["false_trigger_step"] = _stats([w["t"] for w in false_first])
@@ -201,8 +245,14 @@ def diagnose(episodes: list[Episode], stage1: dict[int, bool] | None = None, thr
             retries.append(_retry(ep, end, nxt))
             s = ep.states.get(end)
             if s:
-                ends.append({"seed": ep.seed, "t": end, "tip_block_mm": s["tip_block_mm"],
-                             "steps_to_next_trigger": None if nxt is None else nxt - end})
+                ends.append(
+                    {
+                        "seed": ep.seed,
+                        "t": end,
+                        "tip_block_mm": s["tip_block_mm"],
+                        "steps_to_next_trigger": None if nxt is None else nxt - end,
+                    }
+                )
     out["recoveries"] = len(retries)
     out["retry_outcomes"] = {r: retries.count(r) for r in sorted(set(retries))}
     gaps = [e["steps_to_next_trigger"] for e in ends if e["steps_to_next_trigger"] is not None]
@@ -220,32 +270,49 @@ def diagnose(episodes: list[Episode], stage1: dict[int, bool] | None = None, thr
     return out
 
 
-def passive_sweep(episodes: list[Episode], thresholds=SWEEP_THRESHOLDS, min_frames=SWEEP_MIN_FRAMES) -> list[dict]:
+def passive_sweep(
+    episodes: list[Episode], thresholds=SWEEP_THRESHOLDS, min_frames=SWEEP_MIN_FRAMES
+) -> list[dict]:
     """From a run with the trigger disabled (p_t traced along the stage-1 model's own episodes): for each rule
     (threshold, minimum run of frames above it), the share of the episodes the stage-1 model inserts in which the
     rule would fire (a false trigger), the share of its failed ones in which it would fire (a chance to save them),
     and the per-frame false-positive rate on the inserted episodes."""
     if any(ep.triggered.any() for ep in episodes):
-        raise UserError("passive sweep", "a run whose trigger fired", "a run evaluated with the trigger disabled",
-                        "evaluate with --policy.recovery_threshold=2 (p_t is traced, Algorithm 3 never fires)")
+        raise UserError(
+            "passive sweep",
+            "a run whose trigger fired",
+            "a run evaluated with the trigger disabled",
+            "evaluate with --policy.recovery_threshold=2 (p_t is traced, Algorithm 3 never fires)",
+        )
     good = [ep for ep in episodes if ep.success]
     bad = [ep for ep in episodes if not ep.success]
     neg = np.concatenate([ep.p for ep in good]) if good else np.zeros(0)
+
     def fires(ep: Episode, th: float, m: int) -> bool:
         return any(e - s >= m for s, e in runs_of(ep.p > th))
 
     rows = []
     for th in thresholds:
         for m in min_frames:
-            rows.append({"threshold": th, "min_frames": m,
-                         "fires_in_inserted": f"{sum(fires(ep, th, m) for ep in good)}/{len(good)}",
-                         "fires_in_failed": f"{sum(fires(ep, th, m) for ep in bad)}/{len(bad)}",
-                         "frame_fp_rate": round(float((neg > th).mean()), 4) if neg.size else None})
+            rows.append(
+                {
+                    "threshold": th,
+                    "min_frames": m,
+                    "fires_in_inserted": f"{sum(fires(ep, th, m) for ep in good)}/{len(good)}",
+                    "fires_in_failed": f"{sum(fires(ep, th, m) for ep in bad)}/{len(bad)}",
+                    "frame_fp_rate": round(float((neg > th).mean()), 4) if neg.size else None,
+                }
+            )
     return rows
 
 
-def plot_closed_loop(episodes: list[Episode], path: Path, title: str, threshold: float = 0.5,
-                     stage1: dict[int, bool] | None = None) -> Path:
+def plot_closed_loop(
+    episodes: list[Episode],
+    path: Path,
+    title: str,
+    threshold: float = 0.5,
+    stage1: dict[int, bool] | None = None,
+) -> Path:
     """p_t over every episode, one panel each: threshold, recovery steps shaded, triggers marked, the outcome (and
     the stage-1 model's on the same seed) in the panel's title."""
     from lerobot_lhi.experiments.report import _pyplot, _save
@@ -254,7 +321,7 @@ def plot_closed_loop(episodes: list[Episode], path: Path, title: str, threshold:
     cols = min(4, max(1, len(episodes)))
     rows = -(-len(episodes) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 1.9 * rows), squeeze=False, sharey=True)
-    for ax in axes.flat[len(episodes):]:
+    for ax in axes.flat[len(episodes) :]:
         ax.axis("off")
     for ax, ep in zip(axes.flat, episodes):
         t = np.arange(len(ep.p))
@@ -269,7 +336,9 @@ def plot_closed_loop(episodes: list[Episode], path: Path, title: str, threshold:
         ax.set_title(f"seed {ep.seed}: {result}, {int(ep.triggered.sum())} trig{s1}", fontsize=7)
         ax.set_ylim(-0.05, 1.05)
         ax.tick_params(labelsize=6)
-    fig.suptitle(f"{title}: p_t (blue), c_th (red dashes), triggers (red), recovery steps (orange)", fontsize=8)
+    fig.suptitle(
+        f"{title}: p_t (blue), c_th (red dashes), triggers (red), recovery steps (orange)", fontsize=8
+    )
     fig.supxlabel("control step (20 Hz)", fontsize=7)
     return _save(plt, fig, path)
 
@@ -289,9 +358,16 @@ def markdown(name: str, d: dict, sweep: list[dict] | None = None) -> str:
             val = "; ".join(f"{k}: {_fmt(v)}" for k, v in val.items())
         lines.append(f"| {key} | {val} |")
     if sweep:
-        lines += ["", "| c_th | min frames | fires in inserted | fires in failed | frame FP rate |", "|---|---|---|---|---|"]
-        lines += [f"| {r['threshold']} | {r['min_frames']} | {r['fires_in_inserted']} | {r['fires_in_failed']} | "
-                  f"{r['frame_fp_rate']} |" for r in sweep]
+        lines += [
+            "",
+            "| c_th | min frames | fires in inserted | fires in failed | frame FP rate |",
+            "|---|---|---|---|---|",
+        ]
+        lines += [
+            f"| {r['threshold']} | {r['min_frames']} | {r['fires_in_inserted']} | {r['fires_in_failed']} | "
+            f"{r['frame_fp_rate']} |"
+            for r in sweep
+        ]
     return "\n".join(lines) + "\n"
 
 
@@ -307,11 +383,19 @@ def _seed_range(text: str) -> list[int]:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(prog="python -m lerobot_lhi.experiments.diagnose", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(
+        prog="python -m lerobot_lhi.experiments.diagnose", description=__doc__.split("\n")[0]
+    )
     ap.add_argument("runs", nargs="+", help="NAME=EVAL_DIR[:STAGE1_EVAL_DIR]")
-    ap.add_argument("--out", type=Path, required=True, help="folder for diagnosis.json, diagnosis.md and figures")
-    ap.add_argument("--threshold", type=float, default=0.5, help="c_th of the runs (frame false-positive rate)")
-    ap.add_argument("--manual_seeds", default=None, help="recording seeds of the manual training set, FIRST-LAST")
+    ap.add_argument(
+        "--out", type=Path, required=True, help="folder for diagnosis.json, diagnosis.md and figures"
+    )
+    ap.add_argument(
+        "--threshold", type=float, default=0.5, help="c_th of the runs (frame false-positive rate)"
+    )
+    ap.add_argument(
+        "--manual_seeds", default=None, help="recording seeds of the manual training set, FIRST-LAST"
+    )
     ap.add_argument("--passive", action="store_true", help="the runs had the trigger disabled: sweep rules")
     args = ap.parse_args(argv)
     starts = manual_starts(_seed_range(args.manual_seeds)) if args.manual_seeds else None
@@ -325,7 +409,9 @@ def main(argv: list[str] | None = None) -> dict:
         episodes = load_episodes(Path(eval_dir))
         stage1 = {o["seed"]: bool(o["success"]) for o in outcomes(Path(stage1_dir))} if stage1_dir else None
         if args.passive and stage1 is None:
-            stage1 = {ep.seed: ep.success for ep in episodes}  # a passive run's episodes are the stage-1 model's
+            stage1 = {
+                ep.seed: ep.success for ep in episodes
+            }  # a passive run's episodes are the stage-1 model's
         d = diagnose(episodes, stage1, args.threshold, starts)
         sweep = passive_sweep(episodes) if args.passive else None
         result[name] = {**d, "sweep": sweep} if sweep else d

@@ -35,7 +35,9 @@ def peer_keys(features: dict) -> list[str]:
     return [k for k in features if k.startswith(IMAGE_PREFIX)] + [STATE, ACTION]
 
 
-def intervention_segments(labels: np.ndarray, episode_index: np.ndarray, frame_index: np.ndarray) -> list[dict]:
+def intervention_segments(
+    labels: np.ndarray, episode_index: np.ndarray, frame_index: np.ndarray
+) -> list[dict]:
     """Maximal runs of consecutive frames with label 1 within one episode: ``{"episode", "start", "stop"}``
     (frame indices, ``stop`` exclusive), in the order the frames come."""
     on = np.asarray(labels).reshape(-1) > 0.5
@@ -50,8 +52,9 @@ def intervention_segments(labels: np.ndarray, episode_index: np.ndarray, frame_i
     return segments
 
 
-def build_intervention_set(lhi_root: str | Path, lhi_repo_id: str, episodes: list[int], root: str | Path,
-                           repo_id: str) -> tuple[object | None, list[dict]]:
+def build_intervention_set(
+    lhi_root: str | Path, lhi_repo_id: str, episodes: list[int], root: str | Path, repo_id: str
+) -> tuple[object | None, list[dict]]:
     """The intervention segments of ``episodes`` of the LHI set as a dataset of their own under ``root``, one
     episode per segment, with only :func:`peer_keys`. Returns the dataset (None when there is no intervention
     frame) and the segments (written to ``root/segments.json``)."""
@@ -60,7 +63,10 @@ def build_intervention_set(lhi_root: str | Path, lhi_repo_id: str, episodes: lis
 
     src = LeRobotDataset(lhi_repo_id, root=lhi_root, episodes=list(episodes), video_backend="pyav")
     table = src.hf_dataset.data  # the selected episodes' rows, read without decoding a frame
-    cols = {k: np.asarray(table.column(k).to_pylist()) for k in (INTERVENTION_LABEL, "episode_index", "frame_index")}
+    cols = {
+        k: np.asarray(table.column(k).to_pylist())
+        for k in (INTERVENTION_LABEL, "episode_index", "frame_index")
+    }
     segments = intervention_segments(cols[INTERVENTION_LABEL], cols["episode_index"], cols["frame_index"])
     root = Path(root)
     if root.exists():
@@ -69,10 +75,15 @@ def build_intervention_set(lhi_root: str | Path, lhi_repo_id: str, episodes: lis
         return None, segments
     keys = peer_keys(src.meta.features)
     visual = [k for k in keys if src.meta.features[k]["dtype"] in ("image", "video")]
-    out = LeRobotDataset.create(repo_id=repo_id, fps=src.meta.fps, root=root, robot_type=src.meta.robot_type,
-                                features={k: src.meta.features[k] for k in keys},
-                                use_videos=any(src.meta.features[k]["dtype"] == "video" for k in visual),
-                                image_writer_threads=2)
+    out = LeRobotDataset.create(
+        repo_id=repo_id,
+        fps=src.meta.fps,
+        root=root,
+        robot_type=src.meta.robot_type,
+        features={k: src.meta.features[k] for k in keys},
+        use_videos=any(src.meta.features[k]["dtype"] == "video" for k in visual),
+        image_writer_threads=2,
+    )
     # row of each (episode, frame) in the source's filtered table
     row = {(int(e), int(f)): i for i, (e, f) in enumerate(zip(cols["episode_index"], cols["frame_index"]))}
     for seg in segments:
@@ -88,8 +99,15 @@ def build_intervention_set(lhi_root: str | Path, lhi_repo_id: str, episodes: lis
     return out, segments
 
 
-def build_hg_set(manual_root: str | Path, manual_repo_id: str, lhi_root: str | Path, lhi_repo_id: str,
-                 lhi_episodes: list[int], root: str | Path, repo_id: str) -> dict:
+def build_hg_set(
+    manual_root: str | Path,
+    manual_repo_id: str,
+    lhi_root: str | Path,
+    lhi_repo_id: str,
+    lhi_episodes: list[int],
+    root: str | Path,
+    repo_id: str,
+) -> dict:
     """The manual set plus the intervention segments of ``lhi_episodes``, aggregated under ``root``.
 
     Returns ``{"manual_episodes": n, "segments": [...]}``: episode ``n + i`` of the result is segment ``i``.
@@ -102,14 +120,19 @@ def build_hg_set(manual_root: str | Path, manual_repo_id: str, lhi_root: str | P
     for p in (root, parts):
         if p.exists():
             shutil.rmtree(p)
-    segs_ds, segments = build_intervention_set(lhi_root, lhi_repo_id, lhi_episodes, parts / "interventions",
-                                               f"{repo_id}_interventions")
+    segs_ds, segments = build_intervention_set(
+        lhi_root, lhi_repo_id, lhi_episodes, parts / "interventions", f"{repo_id}_interventions"
+    )
     manual = LeRobotDataset(manual_repo_id, root=manual_root, video_backend="pyav")
     keep = set(peer_keys(manual.meta.features))
     drop = [k for k, ft in manual.meta.features.items() if k not in keep and k not in DEFAULT_FEATURES]
-    manual = modify_features(manual, remove_features=drop, output_dir=parts / "manual", repo_id=f"{repo_id}_manual")
+    manual = modify_features(
+        manual, remove_features=drop, output_dir=parts / "manual", repo_id=f"{repo_id}_manual"
+    )
     if segs_ds is None:
-        log.warning("the LHI episodes %s hold no intervention frame: the HG set is the manual set alone", lhi_episodes)
+        log.warning(
+            "the LHI episodes %s hold no intervention frame: the HG set is the manual set alone", lhi_episodes
+        )
         shutil.move(str(parts / "manual"), root)
     else:
         merge_datasets([manual, segs_ds], output_repo_id=repo_id, output_dir=root)

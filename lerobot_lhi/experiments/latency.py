@@ -37,8 +37,14 @@ def control_step_ms(checkpoint: str | Path, steps: int = STEPS, seed: int = 0, d
     g = torch.Generator().manual_seed(seed)
 
     def observation() -> dict:
-        return {k: (torch.rand(f.shape, generator=g) if f.type is FeatureType.VISUAL else torch.randn(f.shape, generator=g))
-                for k, f in policy.config.input_features.items()}
+        return {
+            k: (
+                torch.rand(f.shape, generator=g)
+                if f.type is FeatureType.VISUAL
+                else torch.randn(f.shape, generator=g)
+            )
+            for k, f in policy.config.input_features.items()
+        }
 
     policy.reset()
     times = []
@@ -48,8 +54,14 @@ def control_step_ms(checkpoint: str | Path, steps: int = STEPS, seed: int = 0, d
         post(policy.select_action(pre(obs)))
         if i >= WARMUP:
             times.append(1000 * (time.perf_counter() - t0))
-    return {"checkpoint": str(checkpoint), "mean_ms": statistics.fmean(times), "median_ms": statistics.median(times),
-            "max_ms": max(times), "steps": steps, "threads": torch.get_num_threads()}
+    return {
+        "checkpoint": str(checkpoint),
+        "mean_ms": statistics.fmean(times),
+        "median_ms": statistics.median(times),
+        "max_ms": max(times),
+        "steps": steps,
+        "threads": torch.get_num_threads(),
+    }
 
 
 def main(argv: list[str] | None = None) -> dict:

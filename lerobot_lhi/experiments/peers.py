@@ -15,7 +15,12 @@ from lerobot_lhi.shipped import shipped_dir
 
 LEROBOT_DEFAULT_STEPS = 100_000  # lerobot-train's default --steps
 PEERS = ("act", "diffusion")
-TRAINING_KEYS = ("use_policy_training_preset", "optimizer", "scheduler", "policy")  # what a peer's JSON gives a run
+TRAINING_KEYS = (
+    "use_policy_training_preset",
+    "optimizer",
+    "scheduler",
+    "policy",
+)  # what a peer's JSON gives a run
 
 
 def peer_policy_args(peer: str, image_size: int, steps: int = LEROBOT_DEFAULT_STEPS) -> list[str]:
@@ -33,14 +38,18 @@ def peer_policy_args(peer: str, image_size: int, steps: int = LEROBOT_DEFAULT_ST
     if peer not in PEERS:
         raise ValueError(f"unknown peer policy {peer!r}: expected one of {PEERS}")
     saved = json.loads((shipped_dir("policies") / f"peer_{peer}.json").read_text())
-    cfg = {k: v for k, v in saved.items() if k in TRAINING_KEYS}  # the pipeline sets the data, budget and seed
+    cfg = {
+        k: v for k, v in saved.items() if k in TRAINING_KEYS
+    }  # the pipeline sets the data, budget and seed
     warmup = warmup_steps(steps)
     if peer == "act":
         cfg["scheduler"]["num_warmup_steps"] = warmup
     else:
         crop = max(8, image_size - image_size // 8)
         cfg["policy"].update(crop_shape=[crop, crop], scheduler_warmup_steps=warmup)
-    inputs = {f"{IMAGE_PREFIX}{cam}": {"type": "VISUAL", "shape": [3, image_size, image_size]} for cam in CAMERAS}
+    inputs = {
+        f"{IMAGE_PREFIX}{cam}": {"type": "VISUAL", "shape": [3, image_size, image_size]} for cam in CAMERAS
+    }
     inputs[STATE] = {"type": "STATE", "shape": [3]}  # the env's agent_pos: the gripper position in mm
     return [*flags(cfg), f"--policy.input_features={json.dumps(inputs)}"]
 
@@ -53,7 +62,12 @@ def flags(cfg: dict, prefix: str = "--") -> list[str]:
         if isinstance(value, dict):
             out += flags(value, f"{prefix}{key}.")
         else:
-            text = "null" if value is None else str(value).lower() if isinstance(value, bool) else (
-                json.dumps(value, separators=(",", ":")) if isinstance(value, list) else str(value))
+            text = (
+                "null"
+                if value is None
+                else str(value).lower()
+                if isinstance(value, bool)
+                else (json.dumps(value, separators=(",", ":")) if isinstance(value, list) else str(value))
+            )
             out.append(f"{prefix}{key}={text}")
     return out

@@ -78,45 +78,123 @@ class Preset:
 
     @property
     def peer_steps(self) -> int:
-        return -(-self.stage1_steps * self.batch_size // self.peer_batch_size)  # same samples seen, rounded up
+        return -(
+            -self.stage1_steps * self.batch_size // self.peer_batch_size
+        )  # same samples seen, rounded up
 
 
 # the tables' models of ours (not LeRobot's peers, not the size curve's points): what the larger presets replicate
-OURS = ("baseline", "proposed", "proposed-mono", "baseline+sub", "proposed+sub", "proposed+ref", "proposed+ref+sub")
+OURS = (
+    "baseline",
+    "proposed",
+    "proposed-mono",
+    "baseline+sub",
+    "proposed+sub",
+    "proposed+ref",
+    "proposed+ref+sub",
+)
 
 PRESETS: dict[str, Preset] = {
     # the default suite's end-to-end run: every step, a handful of everything
-    "micro": Preset(manual_episodes=4, lhi_episodes=4, image_size=48, stage1_steps=4, stage2_steps=4,
-                    eval_episodes=1, val_episodes=1, batch_size=4, peer_batch_size=4, thresholds=(0.5, 0.7),
-                    peers=("act",), checkpoints=2, videos=1, eval_episode_length=40, train_seeds=2,
-                    replicated=("baseline",)),
+    "micro": Preset(
+        manual_episodes=4,
+        lhi_episodes=4,
+        image_size=48,
+        stage1_steps=4,
+        stage2_steps=4,
+        eval_episodes=1,
+        val_episodes=1,
+        batch_size=4,
+        peer_batch_size=4,
+        thresholds=(0.5, 0.7),
+        peers=("act",),
+        checkpoints=2,
+        videos=1,
+        eval_episode_length=40,
+        train_seeds=2,
+        replicated=("baseline",),
+    ),
     # the lab's Tables 1-3 at the paper's 128² per eye and its 36 evaluations per condition, 20-31 min on the 2-core
     # CPU machines measured (by instance); what it trades for its time: few demonstrations, ~2.5 epochs per model,
     # no room (Table 4), no parallax ablation and no LeRobot peers (they do not fit the budget rule in this time):
     # standard, full
-    "quick": Preset(manual_episodes=120, lhi_episodes=40, image_size=128, stage1_steps=300, stage2_steps=300,
-                    eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), peers=(), ablation=False,
-                    conditions=("lab",), train_seeds=3, replicated=("baseline", "proposed")),
+    "quick": Preset(
+        manual_episodes=120,
+        lhi_episodes=40,
+        image_size=128,
+        stage1_steps=300,
+        stage2_steps=300,
+        eval_episodes=36,
+        val_episodes=12,
+        thresholds=(0.5, 0.6, 0.7, 0.8),
+        peers=(),
+        ablation=False,
+        conditions=("lab",),
+        train_seeds=3,
+        replicated=("baseline", "proposed"),
+    ),
     # the fair comparison: quick's lab data and budget + the parallax ablation, LeRobot's ACT, Diffusion and ACT +
     # interventions (HG-DAgger), every model at quick's 9 600 samples and checkpoint rule, and success against image
     # size (64², 96², 128²): ~2.1-2.3 h on a 2-core Xeon (replayed from its measured steps by
     # benchmarks/estimate_preset.py)
-    "standard": Preset(manual_episodes=120, lhi_episodes=40, image_size=128, stage1_steps=300, stage2_steps=300,
-                       eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), conditions=("lab",),
-                       sizes=(64, 96), train_seeds=3, replicated=OURS),
+    "standard": Preset(
+        manual_episodes=120,
+        lhi_episodes=40,
+        image_size=128,
+        stage1_steps=300,
+        stage2_steps=300,
+        eval_episodes=36,
+        val_episodes=12,
+        thresholds=(0.5, 0.6, 0.7, 0.8),
+        conditions=("lab",),
+        sizes=(64, 96),
+        train_seeds=3,
+        replicated=OURS,
+    ),
     # every table at quick's scale, in one command: standard + the room (Table 4): ~2.9 h on a 2-core Xeon (its
     # steps as measured there, replayed by benchmarks/estimate_preset.py)
-    "full": Preset(manual_episodes=120, lhi_episodes=40, image_size=128, stage1_steps=300, stage2_steps=300,
-                   eval_episodes=36, val_episodes=12, thresholds=(0.5, 0.6, 0.7, 0.8), sizes=(64, 96), train_seeds=3,
-                   replicated=OURS),
+    "full": Preset(
+        manual_episodes=120,
+        lhi_episodes=40,
+        image_size=128,
+        stage1_steps=300,
+        stage2_steps=300,
+        eval_episodes=36,
+        val_episodes=12,
+        thresholds=(0.5, 0.6, 0.7, 0.8),
+        sizes=(64, 96),
+        train_seeds=3,
+        replicated=OURS,
+    ),
     # full at 2x the demonstrations and 2.7x the budget: ~15 h on a 2-core CPU without native bf16 (estimated
     # from measured step costs, not run: ACT 3.3 s per 16 samples at 128² in fp32 on one thread of two)
-    "long": Preset(manual_episodes=240, lhi_episodes=80, image_size=128, stage1_steps=800, stage2_steps=500,
-                   eval_episodes=36, val_episodes=20, sizes=(64, 96), train_seeds=3, replicated=OURS),
+    "long": Preset(
+        manual_episodes=240,
+        lhi_episodes=80,
+        image_size=128,
+        stage1_steps=800,
+        stage2_steps=500,
+        eval_episodes=36,
+        val_episodes=20,
+        sizes=(64, 96),
+        train_seeds=3,
+        replicated=OURS,
+    ),
     # the paper's scale (§4.2-4.6: 600 manual + 300 LHI insertions, 36 trials per condition, 50 epochs), for a GPU
-    "paper": Preset(manual_episodes=600, lhi_episodes=300, image_size=128, stage1_steps=60_000, stage2_steps=25_000,
-                    eval_episodes=36, val_episodes=36, peer_batch_size=32, checkpoints=10, videos=4, train_seeds=3,
-                    replicated=OURS),
+    "paper": Preset(
+        manual_episodes=600,
+        lhi_episodes=300,
+        image_size=128,
+        stage1_steps=60_000,
+        stage2_steps=25_000,
+        eval_episodes=36,
+        val_episodes=36,
+        peer_batch_size=32,
+        checkpoints=10,
+        videos=4,
+        train_seeds=3,
+        replicated=OURS,
+    ),
 }
 
 
@@ -143,7 +221,10 @@ class Variant:
         return name if self.condition == "lab" else f"room_{name}"
 
     def policy_args(self) -> list[str]:
-        args = [f"--policy.extractor={self.extractor}", f"--policy.use_reference_images={str(self.reference_images).lower()}"]
+        args = [
+            f"--policy.extractor={self.extractor}",
+            f"--policy.use_reference_images={str(self.reference_images).lower()}",
+        ]
         if not self.stereo:
             args.append("--policy.stereo=false")
         if self.classifier:
@@ -152,16 +233,25 @@ class Variant:
 
 
 STAGE1 = (
-    Variant("baseline", "cnn"), Variant("proposed", "cnn2"),
-    Variant("proposed", "cnn2", condition="room"), Variant("proposed+ref", "cnn2", reference_images=True, condition="room"),
+    Variant("baseline", "cnn"),
+    Variant("proposed", "cnn2"),
+    Variant("proposed", "cnn2", condition="room"),
+    Variant("proposed+ref", "cnn2", reference_images=True, condition="room"),
 )
 ABLATION = Variant("proposed-mono", "cnn2", stereo=False)  # both pathways see the left eye
 STAGE2 = (
     Variant("baseline+sub", "cnn", classifier="frame", base="baseline"),
     Variant("proposed+sub", "cnn2", classifier="lstm", lstm_window=5, base="proposed"),
     # §4.6: sequence length 10 with the no-wire images
-    Variant("proposed+ref+sub", "cnn2", reference_images=True, classifier="lstm", lstm_window=10,
-            base="room_proposed+ref", condition="room"),
+    Variant(
+        "proposed+ref+sub",
+        "cnn2",
+        reference_images=True,
+        classifier="lstm",
+        lstm_window=10,
+        base="room_proposed+ref",
+        condition="room",
+    ),
 )
 WEAK = {c: Variant("weak", "cnn2", condition=c) for c in CONDITIONS}
 WEAK_FROM = {v.condition: v for v in STAGE1 if v.name == "proposed"}  # the CNN² run whose first epoch it is
@@ -205,5 +295,8 @@ def warmup_steps(steps: int) -> int:
 def lhi_schedule(steps: int) -> list[str]:
     """Our policy's flags for the common schedule over a run of ``steps``: the horizon pinned, so that a run
     stopped on the way and resumed follows the unbroken run's curve (``policy.schedule``)."""
-    return ["--policy.lr_schedule=cosine", f"--policy.lr_warmup_steps={warmup_steps(steps)}",
-            f"--policy.lr_decay_steps={steps}"]
+    return [
+        "--policy.lr_schedule=cosine",
+        f"--policy.lr_warmup_steps={warmup_steps(steps)}",
+        f"--policy.lr_decay_steps={steps}",
+    ]

@@ -87,7 +87,9 @@ def write_mp4(frames: list[np.ndarray], path: Path, fps: int) -> None:
         stream = container.add_stream("libx264", rate=fps)
         stream.width, stream.height, stream.pix_fmt = w - w % 2, h - h % 2, "yuv420p"
         for f in frames:
-            packet = stream.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(f[: h - h % 2, : w - w % 2]), format="rgb24"))
+            packet = stream.encode(
+                av.VideoFrame.from_ndarray(np.ascontiguousarray(f[: h - h % 2, : w - w % 2]), format="rgb24")
+            )
             container.mux(packet)
         container.mux(stream.encode())
 
@@ -138,8 +140,13 @@ def render_episode(cfg: RenderConfig) -> dict:
     import cv2
 
     operator = make_operator(cfg.operator)
-    env = _make_env(image_size=cfg.size, render_size=cfg.size, condition=cfg.condition, lighting=cfg.lighting,
-                    reference_images=cfg.reference_images)
+    env = _make_env(
+        image_size=cfg.size,
+        render_size=cfg.size,
+        condition=cfg.condition,
+        lighting=cfg.lighting,
+        reference_images=cfg.reference_images,
+    )
 
     def frame(obs: dict, status: str) -> np.ndarray:
         px = obs["pixels"]
@@ -168,8 +175,14 @@ def render_episode(cfg: RenderConfig) -> dict:
     png = cfg.output.with_suffix(".png")
     cv2.imwrite(str(png), cv2.cvtColor(closest if closest is not None else frames[0], cv2.COLOR_RGB2BGR))
     env.close()
-    return {"mp4": str(cfg.output), "png": str(png), "frames": len(frames), "steps": step.t + 1, "outcome": outcome,
-            "intervention_steps": presses}
+    return {
+        "mp4": str(cfg.output),
+        "png": str(png),
+        "frames": len(frames),
+        "steps": step.t + 1,
+        "outcome": outcome,
+        "intervention_steps": presses,
+    }
 
 
 def frame_viewer_camera(cam, model, camera: str = "free") -> None:
@@ -199,13 +212,20 @@ def open_viewer(cfg: RenderConfig) -> None:
     import mujoco.viewer
 
     if not os.environ.get("DISPLAY") and sys.platform.startswith("linux"):
-        raise UserError("--viewer=true needs a display (DISPLAY is not set)", fix="run it on a desktop session")
+        raise UserError(
+            "--viewer=true needs a display (DISPLAY is not set)", fix="run it on a desktop session"
+        )
     operator = make_operator(cfg.operator)
     # the viewer draws: no offscreen cameras
     env = _make_env(condition=cfg.condition, lighting=cfg.lighting, render_images=False)
-    model, data = env.unwrapped.world.model, env.unwrapped.world.data  # one model for every episode (reset re-poses)
+    model, data = (
+        env.unwrapped.world.model,
+        env.unwrapped.world.data,
+    )  # one model for every episode (reset re-poses)
     seed = cfg.seed
-    with mujoco.viewer.launch_passive(model, data, show_right_ui=False) as viewer:  # (joints, controls: none here)
+    with mujoco.viewer.launch_passive(
+        model, data, show_right_ui=False
+    ) as viewer:  # (joints, controls: none here)
         with viewer.lock():
             frame_viewer_camera(viewer.cam, model, cfg.viewer_camera)
         while viewer.is_running():
@@ -230,8 +250,10 @@ def main(argv: list[str] | None = None) -> dict | None:
         open_viewer(cfg)
         return None
     summary = render_episode(cfg)
-    print(f"wrote {summary['mp4']} ({summary['frames']} frames) and {summary['png']}: {summary['outcome']}"
-          f" after {summary['steps']} steps")
+    print(
+        f"wrote {summary['mp4']} ({summary['frames']} frames) and {summary['png']}: {summary['outcome']}"
+        f" after {summary['steps']} steps"
+    )
     return summary
 
 

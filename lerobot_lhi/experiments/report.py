@@ -28,13 +28,19 @@ PAPER = {
 # every failure reason the env reports, in the breakdown's column order
 FAILURES = tuple(Failure)
 # the tables' names of every model (training-run names for the peers)
-NAMES = {"baseline": "Baseline (6-layer CNN)", "proposed": "Proposed (CNN²)", "baseline+sub": "Baseline + sub-modules",
-         "proposed+sub": "Proposed + sub-modules (LSTM)", "proposed+ref": "Proposed + (L⁻¹, R⁻¹)",
-         "proposed+ref+sub": "Proposed + (L⁻¹, R⁻¹) + sub-modules",
-         "proposed-mono": "Ablation: CNN² fed one eye (no parallax)",
-         "act": "LeRobot ACT (manual)", "diffusion": "LeRobot Diffusion (manual)",
-         "act+hg": "LeRobot ACT (manual + interventions, HG-DAgger)",
-         "diffusion+hg": "LeRobot Diffusion (manual + interventions, HG-DAgger)"}
+NAMES = {
+    "baseline": "Baseline (6-layer CNN)",
+    "proposed": "Proposed (CNN²)",
+    "baseline+sub": "Baseline + sub-modules",
+    "proposed+sub": "Proposed + sub-modules (LSTM)",
+    "proposed+ref": "Proposed + (L⁻¹, R⁻¹)",
+    "proposed+ref+sub": "Proposed + (L⁻¹, R⁻¹) + sub-modules",
+    "proposed-mono": "Ablation: CNN² fed one eye (no parallax)",
+    "act": "LeRobot ACT (manual)",
+    "diffusion": "LeRobot Diffusion (manual)",
+    "act+hg": "LeRobot ACT (manual + interventions, HG-DAgger)",
+    "diffusion+hg": "LeRobot Diffusion (manual + interventions, HG-DAgger)",
+}
 
 
 def run_name(run: str) -> str:
@@ -90,15 +96,19 @@ def fmt_rate(r: dict) -> str:
         return "–"
     if len(r.get("replicas", ())) > 1:
         reps = r["replicas"]
-        return (f"{r['pct']:.1f} % ({r['k']}/{r['n']} = {len(reps)} × {r['n'] // len(reps)}; replicas "
-                f"{min(reps):.0f}–{max(reps):.0f} %; 95 % CI {r['ci95'][0]:.0f}–{r['ci95'][1]:.0f})")
+        return (
+            f"{r['pct']:.1f} % ({r['k']}/{r['n']} = {len(reps)} × {r['n'] // len(reps)}; replicas "
+            f"{min(reps):.0f}–{max(reps):.0f} %; 95 % CI {r['ci95'][0]:.0f}–{r['ci95'][1]:.0f})"
+        )
     return f"{r['pct']:.1f} % ({r['k']}/{r['n']}, 95 % CI {r['ci95'][0]:.0f}–{r['ci95'][1]:.0f})"
 
 
 BOOTSTRAP_DRAWS = 10_000
-BOOTSTRAP_METHOD = ("a hierarchical bootstrap: each draw resamples the training replicas of each model, then the "
-                    f"evaluation seeds (the same seeds for both models of a comparison: paired), {BOOTSTRAP_DRAWS} "
-                    "draws, seeded; with one replica a model's training noise is not covered")
+BOOTSTRAP_METHOD = (
+    "a hierarchical bootstrap: each draw resamples the training replicas of each model, then the "
+    f"evaluation seeds (the same seeds for both models of a comparison: paired), {BOOTSTRAP_DRAWS} "
+    "draws, seeded; with one replica a model's training noise is not covered"
+)
 
 
 def _bootstrap(groups: list[list[list[bool]]], draws: int = BOOTSTRAP_DRAWS, seed: int = 0):
@@ -183,7 +193,9 @@ def breakdown(r: EvalResult, base: EvalResult | None = None) -> dict:
     out["loops"] = sum(1 for p, f in zip(r.pullbacks, r.failures) if p >= 3 and f == Failure.TIMEOUT)
     if base is not None and base.n == r.n:
         out["false_triggers"] = sum(1 for p, b in zip(r.pullbacks, base.successes) if p > 0 and b)
-        out["saves"] = sum(1 for p, b, s in zip(r.pullbacks, base.successes, r.successes) if p > 0 and not b and s)
+        out["saves"] = sum(
+            1 for p, b, s in zip(r.pullbacks, base.successes, r.successes) if p > 0 and not b and s
+        )
         # paired on the seeds: episodes the sub-modules turned into a success, and into a failure
         out["rescued"] = sum(1 for b, s in zip(base.successes, r.successes) if s and not b)
         out["ruined"] = sum(1 for b, s in zip(base.successes, r.successes) if b and not s)
@@ -203,7 +215,15 @@ def mcnemar_exact(rescued: int, ruined: int) -> float:
 def _sum_breakdowns(parts: list[dict]) -> dict:
     """``breakdown`` of several replicas, counted together."""
     out = {"failures": {name: sum(p["failures"].get(name, 0) for p in parts) for name in FAILURES}}
-    for key in ("recovery_fired", "recovery_then_success", "loops", "false_triggers", "saves", "rescued", "ruined"):
+    for key in (
+        "recovery_fired",
+        "recovery_then_success",
+        "loops",
+        "false_triggers",
+        "saves",
+        "rescued",
+        "ruined",
+    ):
         if all(key in p for p in parts):
             out[key] = sum(p[key] for p in parts)
     if "rescued" in out:  # over every replica × seed pair
@@ -221,27 +241,51 @@ def _verdict(ours_hi: dict, ours_lo: dict, hi_name: str, lo_name: str) -> str:
     if diff is not None:
         d, lo, hi = diff
         n_hi, n_lo = len(ours_hi["runs"]), len(ours_lo["runs"])
-        reps = (f"{n_hi} + {n_lo} training replicas" if max(n_hi, n_lo) > 1
-                else "one training run each: training noise is not covered")
+        reps = (
+            f"{n_hi} + {n_lo} training replicas"
+            if max(n_hi, n_lo) > 1
+            else "one training run each: training noise is not covered"
+        )
         gap = f"difference {d:+.1f} points, 95 % CI {lo:+.1f} to {hi:+.1f} ({reps})"
         if d > 0:
-            sig = "the interval excludes zero" if lo > 0 else "the interval covers zero, so this sample cannot tell them apart"
-            return (f"The paper's ordering holds: {hi_name} {ours_hi['pct']:.1f} % > {lo_name} {ours_lo['pct']:.1f} %, "
-                    f"{gap}: {sig}.")
+            sig = (
+                "the interval excludes zero"
+                if lo > 0
+                else "the interval covers zero, so this sample cannot tell them apart"
+            )
+            return (
+                f"The paper's ordering holds: {hi_name} {ours_hi['pct']:.1f} % > {lo_name} {ours_lo['pct']:.1f} %, "
+                f"{gap}: {sig}."
+            )
         if d == 0:
-            return (f"The paper's ordering does not show here: {hi_name} and {lo_name} tie at {ours_hi['pct']:.1f} % "
-                    f"({gap}).")
-        sig = "the interval excludes zero" if hi < 0 else "the interval covers zero, so this sample cannot tell them apart"
-        return (f"The paper's ordering does NOT hold here: {hi_name} {ours_hi['pct']:.1f} % < {lo_name} "
-                f"{ours_lo['pct']:.1f} %, {gap}: {sig}.")
+            return (
+                f"The paper's ordering does not show here: {hi_name} and {lo_name} tie at {ours_hi['pct']:.1f} % "
+                f"({gap})."
+            )
+        sig = (
+            "the interval excludes zero"
+            if hi < 0
+            else "the interval covers zero, so this sample cannot tell them apart"
+        )
+        return (
+            f"The paper's ordering does NOT hold here: {hi_name} {ours_hi['pct']:.1f} % < {lo_name} "
+            f"{ours_lo['pct']:.1f} %, {gap}: {sig}."
+        )
     if ours_hi["pct"] > ours_lo["pct"]:
-        sig = "and the 95 % intervals do not overlap" if ours_hi["ci95"][0] > ours_lo["ci95"][1] else (
-            "but the 95 % intervals overlap, so this sample cannot tell them apart")
+        sig = (
+            "and the 95 % intervals do not overlap"
+            if ours_hi["ci95"][0] > ours_lo["ci95"][1]
+            else ("but the 95 % intervals overlap, so this sample cannot tell them apart")
+        )
         return f"The paper's ordering holds: {hi_name} {ours_hi['pct']:.1f} % > {lo_name} {ours_lo['pct']:.1f} %, {sig}."
     if ours_hi["pct"] == ours_lo["pct"]:
-        return f"The paper's ordering does not show here: {hi_name} and {lo_name} tie at {ours_hi['pct']:.1f} %."
-    return (f"The paper's ordering does NOT hold here: {hi_name} {ours_hi['pct']:.1f} % < "
-            f"{lo_name} {ours_lo['pct']:.1f} %.")
+        return (
+            f"The paper's ordering does not show here: {hi_name} and {lo_name} tie at {ours_hi['pct']:.1f} %."
+        )
+    return (
+        f"The paper's ordering does NOT hold here: {hi_name} {ours_hi['pct']:.1f} % < "
+        f"{lo_name} {ours_lo['pct']:.1f} %."
+    )
 
 
 SIZE_MODELS = tuple(v.name for v in SIZE_CURVE)  # the size curve: Table 1's two models at other per-eye sizes
@@ -253,29 +297,52 @@ def sized_variant(variant: str, size: int, image_size: int | None) -> str:
 
 
 def _size_verdict(sizes: dict) -> str:
-    gaps = {s: by["proposed"]["pct"] - by["baseline"]["pct"] for s, by in sizes.items()
-            if by["proposed"]["n"] and by["baseline"]["n"]}
+    gaps = {
+        s: by["proposed"]["pct"] - by["baseline"]["pct"]
+        for s, by in sizes.items()
+        if by["proposed"]["n"] and by["baseline"]["n"]
+    }
     if len(gaps) < 2:
         return "Not measured here."
-    text = "; ".join(f"{NAMES[v]}: " + " → ".join(f"{by[v]['pct']:.0f} %" for by in sizes.values()) for v in SIZE_MODELS)
+    text = "; ".join(
+        f"{NAMES[v]}: " + " → ".join(f"{by[v]['pct']:.0f} %" for by in sizes.values()) for v in SIZE_MODELS
+    )
     text += f" (at {' → '.join(f'{s}²' for s in sizes)}). "
-    text += "CNN² minus the baseline CNN: " + ", ".join(f"{s}²: {g:+.1f} points" for s, g in gaps.items()) + ". "
+    text += (
+        "CNN² minus the baseline CNN: " + ", ".join(f"{s}²: {g:+.1f} points" for s, g in gaps.items()) + ". "
+    )
     ordered = [gaps[s] for s in sorted(gaps)]
     if all(b > a for a, b in zip(ordered, ordered[1:])):
-        return text + "The gap grows with the image size at every step, as 'parallax needs resolution' predicts."
-    return text + "The gap does NOT grow with the image size at every step: 'parallax needs resolution' does not hold here."
+        return (
+            text + "The gap grows with the image size at every step, as 'parallax needs resolution' predicts."
+        )
+    return (
+        text
+        + "The gap does NOT grow with the image size at every step: 'parallax needs resolution' does not hold here."
+    )
 
 
-def build_tables(results: list[EvalResult], classifier: dict[str, dict] | None = None,
-                 peers: tuple[str, ...] = (), image_size: int | None = None, sizes: tuple[int, ...] = ()) -> dict:
+def build_tables(
+    results: list[EvalResult],
+    classifier: dict[str, dict] | None = None,
+    peers: tuple[str, ...] = (),
+    image_size: int | None = None,
+    sizes: tuple[int, ...] = (),
+) -> dict:
     """All four tables (ours beside the paper's), the peers' rows, the size curve (``sizes``: its other per-eye sizes,
     ``image_size``: the per-eye size of the unsuffixed runs) and per-run breakdowns, as plain data."""
     classifier = classifier or {}
 
     def cell(variant: str, lighting: str, replica: int, best: bool) -> EvalResult | None:
         runs = [x for x in results if x.replica == replica]
-        return best_over_thresholds(runs, variant, lighting) if best else next(
-            (x for x in runs if x.variant == variant and x.lighting == lighting and not x.validation), None)
+        return (
+            best_over_thresholds(runs, variant, lighting)
+            if best
+            else next(
+                (x for x in runs if x.variant == variant and x.lighting == lighting and not x.validation),
+                None,
+            )
+        )
 
     def row(variant: str, lighting: str, best: bool = False) -> dict:
         """One table cell, pooled over the model's training replicas (each paired with its stage-1 replica)."""
@@ -285,28 +352,47 @@ def build_tables(results: list[EvalResult], classifier: dict[str, dict] | None =
         thresholds = [r.threshold for r in runs]
         out["threshold"] = thresholds[0] if len(set(thresholds)) <= 1 and thresholds else thresholds
         if runs:
-            bases = [cell(BASE_OF[variant], lighting, r.replica, False) or cell(BASE_OF[variant], lighting, 0, False)
-                     if variant in BASE_OF else None for r in runs]
+            bases = [
+                cell(BASE_OF[variant], lighting, r.replica, False)
+                or cell(BASE_OF[variant], lighting, 0, False)
+                if variant in BASE_OF
+                else None
+                for r in runs
+            ]
             parts = [breakdown(r, b) for r, b in zip(runs, bases)]
             out.update(_sum_breakdowns(parts))
         return out
 
-    t1 = {v: {"ours": row(v, "curtain"), "paper": rate(*PAPER["table1"].get(v, (0, 0)))}
-          for v in TABLE1}
+    t1 = {v: {"ours": row(v, "curtain"), "paper": rate(*PAPER["table1"].get(v, (0, 0)))} for v in TABLE1}
     sweep = {}  # the validation sweep of each replica: its threshold is that replica's own choice
     for v in TABLE3:
         for i in sorted({r.replica for r in results if r.variant == v and r.validation} or {0}):
             sweep[v if i == 0 else f"{v} (replica {i})"] = [
-                {"threshold": r.threshold, **rate(r.k, r.n)} for r in results
-                if r.variant == v and r.validation and r.replica == i]
-    t2 = {v: {"ours": classifier.get(v, {}), "paper_accuracy_pct": PAPER["table2"][v]} for v in ("baseline", "proposed")}
-    t3 = {v: {"ours": row(v, "curtain", best=True), "paper": rate(*PAPER["table3"][v])}
-          for v in TABLE3}
-    t4 = {v: {light: {"ours": row(v, light, best=v.endswith("+sub")), "paper": rate(*PAPER["table4"][v][light])}
-              for light in TABLE4} for v in PAPER["table4"]}
+                {"threshold": r.threshold, **rate(r.k, r.n)}
+                for r in results
+                if r.variant == v and r.validation and r.replica == i
+            ]
+    t2 = {
+        v: {"ours": classifier.get(v, {}), "paper_accuracy_pct": PAPER["table2"][v]}
+        for v in ("baseline", "proposed")
+    }
+    t3 = {v: {"ours": row(v, "curtain", best=True), "paper": rate(*PAPER["table3"][v])} for v in TABLE3}
+    t4 = {
+        v: {
+            light: {"ours": row(v, light, best=v.endswith("+sub")), "paper": rate(*PAPER["table4"][v][light])}
+            for light in TABLE4
+        }
+        for v in PAPER["table4"]
+    }
     lightings = ("curtain", *TABLE4)
-    peer_rows = {p: {light: row(p, light) for light in lightings if any(
-        r.variant == p and r.lighting == light for r in results)} for p in peers}
+    peer_rows = {
+        p: {
+            light: row(p, light)
+            for light in lightings
+            if any(r.variant == p and r.lighting == light for r in results)
+        }
+        for p in peers
+    }
 
     def pooled(variant: str) -> dict:
         k = n = 0
@@ -318,64 +404,136 @@ def build_tables(results: list[EvalResult], classifier: dict[str, dict] | None =
     t4_pooled = {v: pooled(v) for v in PAPER["table4"]}
     names = {r.variant for r in results if not r.validation}
     measured = [s for s in sizes if any(sized(v, s) in names for v in SIZE_MODELS)]
-    curve = {size: {v: row(sized_variant(v, size, image_size), "curtain") for v in SIZE_MODELS}
-             for size in sorted({*measured, *([image_size] if measured and image_size else [])})}
+    curve = {
+        size: {v: row(sized_variant(v, size, image_size), "curtain") for v in SIZE_MODELS}
+        for size in sorted({*measured, *([image_size] if measured and image_size else [])})
+    }
     acc = {v: t2[v]["ours"].get("accuracy_pct") for v in t2}
     verdicts = {
-        "table1": _verdict(t1["proposed"]["ours"], t1["baseline"]["ours"], "CNN²", "the baseline CNN") + (
-            "" if not t1["proposed-mono"]["ours"]["n"] else " Parallax ablation (not in the paper; the expected "
-            "ordering is stereo > one eye): " + _verdict(t1["proposed"]["ours"], t1["proposed-mono"]["ours"],
-                                                         "CNN² on the stereo pair", "CNN² fed one eye")
-            .replace("The paper's ordering", "The ordering")),
-        "table2": ("Not measured here." if None in acc.values() else
-                   (f"The paper's ordering holds: LSTM classifier {acc['proposed']:.1f} % > one-frame {acc['baseline']:.1f} %."
-                    if acc["proposed"] > acc["baseline"] else
-                    f"The paper's ordering does NOT hold here: LSTM classifier {acc['proposed']:.1f} % ≤ one-frame "
-                    f"{acc['baseline']:.1f} %.")),
-        "table3": _verdict(t3["proposed+sub"]["ours"], t3["baseline+sub"]["ours"], "CNN² + LSTM sub-modules",
-                           "the baseline with sub-modules"),
-        "table4": " ".join([
-            _verdict(t4_pooled["proposed+ref"], t4_pooled["proposed"], "no-wire images", "without them"),
-            _verdict(t4_pooled["proposed+ref+sub"], t4_pooled["proposed+ref"], "with sub-modules", "without them"),
-        ]),
+        "table1": _verdict(t1["proposed"]["ours"], t1["baseline"]["ours"], "CNN²", "the baseline CNN")
+        + (
+            ""
+            if not t1["proposed-mono"]["ours"]["n"]
+            else " Parallax ablation (not in the paper; the expected "
+            "ordering is stereo > one eye): "
+            + _verdict(
+                t1["proposed"]["ours"],
+                t1["proposed-mono"]["ours"],
+                "CNN² on the stereo pair",
+                "CNN² fed one eye",
+            ).replace("The paper's ordering", "The ordering")
+        ),
+        "table2": (
+            "Not measured here."
+            if None in acc.values()
+            else (
+                f"The paper's ordering holds: LSTM classifier {acc['proposed']:.1f} % > one-frame {acc['baseline']:.1f} %."
+                if acc["proposed"] > acc["baseline"]
+                else f"The paper's ordering does NOT hold here: LSTM classifier {acc['proposed']:.1f} % ≤ one-frame "
+                f"{acc['baseline']:.1f} %."
+            )
+        ),
+        "table3": _verdict(
+            t3["proposed+sub"]["ours"],
+            t3["baseline+sub"]["ours"],
+            "CNN² + LSTM sub-modules",
+            "the baseline with sub-modules",
+        ),
+        "table4": " ".join(
+            [
+                _verdict(t4_pooled["proposed+ref"], t4_pooled["proposed"], "no-wire images", "without them"),
+                _verdict(
+                    t4_pooled["proposed+ref+sub"],
+                    t4_pooled["proposed+ref"],
+                    "with sub-modules",
+                    "without them",
+                ),
+            ]
+        ),
         "sizes": _size_verdict(curve),
     }
-    return {"table1": t1, "table2": t2, "table3": t3, "threshold_sweep": sweep, "table4": t4, "table4_pooled": t4_pooled,
-            "peers": peer_rows, "sizes": curve, "verdicts": verdicts}
+    return {
+        "table1": t1,
+        "table2": t2,
+        "table3": t3,
+        "threshold_sweep": sweep,
+        "table4": t4,
+        "table4_pooled": t4_pooled,
+        "peers": peer_rows,
+        "sizes": curve,
+        "verdicts": verdicts,
+    }
 
 
 def render_markdown(tables: dict, header: str = "") -> str:
     L = [header] if header else []
-    L += ["## Table 1 — success without sub-modules (curtain)", "",
-          "| policy | ours | paper |", "|---|---|---|"]
+    L += [
+        "## Table 1 — success without sub-modules (curtain)",
+        "",
+        "| policy | ours | paper |",
+        "|---|---|---|",
+    ]
     names = NAMES
     for v, r in tables["table1"].items():
         if r["ours"]["n"]:
             L.append(f"| {names[v]} | {fmt_rate(r['ours'])} | {fmt_rate(r['paper'])} |")
-    L += ["", tables["verdicts"]["table1"], "",
-          "## Table 2 — recovery-classifier accuracy on the LHI test split (threshold 0.5)", "",
-          "| classifier | ours | paper |", "|---|---|---|"]
+    L += [
+        "",
+        tables["verdicts"]["table1"],
+        "",
+        "## Table 2 — recovery-classifier accuracy on the LHI test split (threshold 0.5)",
+        "",
+        "| classifier | ours | paper |",
+        "|---|---|---|",
+    ]
     for v, r in tables["table2"].items():
         o = r["ours"]
         ours = f"{o['accuracy_pct']:.1f} % ({o['correct']}/{o['n']} frames)" if o else "–"
-        L.append(f"| {'one-frame (baseline)' if v == 'baseline' else 'LSTM (proposed)'} | {ours} | {r['paper_accuracy_pct']:.1f} % |")
-    L += ["", tables["verdicts"]["table2"], "",
-          "## Table 3 — success with sub-modules (curtain; threshold chosen on validation seeds)", "",
-          "| policy | threshold | ours | paper (best of its sweep) |", "|---|---|---|---|"]
+        L.append(
+            f"| {'one-frame (baseline)' if v == 'baseline' else 'LSTM (proposed)'} | {ours} | {r['paper_accuracy_pct']:.1f} % |"
+        )
+    L += [
+        "",
+        tables["verdicts"]["table2"],
+        "",
+        "## Table 3 — success with sub-modules (curtain; threshold chosen on validation seeds)",
+        "",
+        "| policy | threshold | ours | paper (best of its sweep) |",
+        "|---|---|---|---|",
+    ]
     for v, r in tables["table3"].items():
-        L.append(f"| {names[v]} | {r['ours']['threshold']} | {fmt_rate(r['ours'])} | {fmt_rate(r['paper'])} |")
-    L += ["", tables["verdicts"]["table3"], "", "Validation sweep (validation seeds, never the evaluation seeds):", "",
-          "| policy | " + " | ".join(str(x["threshold"]) for x in next(iter(tables["threshold_sweep"].values()), []))
-          + " |", "|---|" + "---|" * len(next(iter(tables["threshold_sweep"].values()), []))]
+        L.append(
+            f"| {names[v]} | {r['ours']['threshold']} | {fmt_rate(r['ours'])} | {fmt_rate(r['paper'])} |"
+        )
+    L += [
+        "",
+        tables["verdicts"]["table3"],
+        "",
+        "Validation sweep (validation seeds, never the evaluation seeds):",
+        "",
+        "| policy | "
+        + " | ".join(str(x["threshold"]) for x in next(iter(tables["threshold_sweep"].values()), []))
+        + " |",
+        "|---|" + "---|" * len(next(iter(tables["threshold_sweep"].values()), [])),
+    ]
     for v, rows in tables["threshold_sweep"].items():
         model, _, replica = v.partition(" (")
-        L.append(f"| {names[model]}{' (' + replica if replica else ''} | "
-                 + " | ".join(f"{x['k']}/{x['n']}" for x in rows) + " |")
-    L += ["",
-          "## Table 4 — lighting × no-wire images × sub-modules", "",
-          "| policy | lighting | ours | paper |", "|---|---|---|---|"]
+        L.append(
+            f"| {names[model]}{' (' + replica if replica else ''} | "
+            + " | ".join(f"{x['k']}/{x['n']}" for x in rows)
+            + " |"
+        )
+    L += [
+        "",
+        "## Table 4 — lighting × no-wire images × sub-modules",
+        "",
+        "| policy | lighting | ours | paper |",
+        "|---|---|---|---|",
+    ]
     if not any(r["ours"]["n"] for by in tables["table4"].values() for r in by.values()):
-        L.append("| (not run: Table 4 needs the room's own demonstrations; see the standard and paper presets) | | | |")
+        L.append(
+            "| (not run: Table 4 needs the room's own demonstrations; see the standard and paper presets) | | | |"
+        )
     for v, by_light in tables["table4"].items():
         for light, r in by_light.items():
             if r["ours"]["n"] or any(x["ours"]["n"] for by in tables["table4"].values() for x in by.values()):
@@ -388,10 +546,15 @@ def render_markdown(tables: dict, header: str = "") -> str:
                 L.append(f"| {names.get(p, p)} | {light} | {fmt_rate(r)} |")
         L.append("")
     if tables.get("sizes"):
-        L += ["## Success against image size (lab, stage 1, curtain)", "",
-              "The same demonstrations (the same seeds, rendered at the same size and area-averaged to each), the same "
-              "budget and checkpoint rule and the same evaluation seeds at every size.", "",
-              "| per-eye size | " + " | ".join(NAMES[v] for v in SIZE_MODELS) + " |", "|---|" + "---|" * len(SIZE_MODELS)]
+        L += [
+            "## Success against image size (lab, stage 1, curtain)",
+            "",
+            "The same demonstrations (the same seeds, rendered at the same size and area-averaged to each), the same "
+            "budget and checkpoint rule and the same evaluation seeds at every size.",
+            "",
+            "| per-eye size | " + " | ".join(NAMES[v] for v in SIZE_MODELS) + " |",
+            "|---|" + "---|" * len(SIZE_MODELS),
+        ]
         for size, by in tables["sizes"].items():
             L.append(f"| {size}² | " + " | ".join(fmt_rate(by[v]) for v in SIZE_MODELS) + " |")
         L += ["", tables["verdicts"]["sizes"], ""]
@@ -400,46 +563,69 @@ def render_markdown(tables: dict, header: str = "") -> str:
     if tables.get("cost"):
         L += cost_markdown(tables["cost"])
     L += submodules_markdown(tables)
-    L += ["## Failure breakdown", "",
-          "False triggers: recovery fired in an episode the same model without sub-modules inserted on the same seed; "
-          "saves: it fired where that model failed, and the episode succeeded.", "",
-          "| table | policy | lighting | " + " | ".join(f.replace("_", " ") for f in FAILURES)
-          + " | recovery fired | recovered → success | false triggers | saves |",
-          "|---|---|---|" + "---|" * (len(FAILURES) + 4)]
+    L += [
+        "## Failure breakdown",
+        "",
+        "False triggers: recovery fired in an episode the same model without sub-modules inserted on the same seed; "
+        "saves: it fired where that model failed, and the episode succeeded.",
+        "",
+        "| table | policy | lighting | "
+        + " | ".join(f.replace("_", " ") for f in FAILURES)
+        + " | recovery fired | recovered → success | false triggers | saves |",
+        "|---|---|---|" + "---|" * (len(FAILURES) + 4),
+    ]
     for tname, rows in _breakdown_rows(tables):
         for label, light, r in rows:
             if "failures" in r:
                 cells = " | ".join(str(r["failures"].get(f, 0)) for f in FAILURES)
                 extra = " | ".join(str(r.get(k, "–")) for k in ("false_triggers", "saves"))
-                L.append(f"| {tname} | {label} | {light} | {cells} | {r['recovery_fired']} | {r['recovery_then_success']} "
-                         f"| {extra} |")
+                L.append(
+                    f"| {tname} | {label} | {light} | {cells} | {r['recovery_fired']} | {r['recovery_then_success']} "
+                    f"| {extra} |"
+                )
     return "\n".join(L) + "\n"
 
 
-SUBMODULES_CAPTION = ("Each model with sub-modules against its own stage-1 model (each replica against the stage-1 "
-                      "replica it was trained from), episode by episode on the same seeds: *rescued*, the stage-1 "
-                      "model failed and the sub-modules inserted; *ruined*, the reverse. McNemar's exact test on those "
-                      "discordant pairs, counted over every replica × seed pair; a *loop* is an episode that ran out of "
-                      "time after 3 or more pull-backs.")
+SUBMODULES_CAPTION = (
+    "Each model with sub-modules against its own stage-1 model (each replica against the stage-1 "
+    "replica it was trained from), episode by episode on the same seeds: *rescued*, the stage-1 "
+    "model failed and the sub-modules inserted; *ruined*, the reverse. McNemar's exact test on those "
+    "discordant pairs, counted over every replica × seed pair; a *loop* is an episode that ran out of "
+    "time after 3 or more pull-backs."
+)
 
 
 def submodules_markdown(tables: dict) -> list[str]:
     """results.md's paired comparison of every model with sub-modules against its stage-1 model."""
-    rows = [(v, "curtain", r["ours"], tables["table1"].get(BASE_OF[v], {}).get("ours"))
-            for v, r in tables["table3"].items()]
-    rows += [(v, light, r["ours"], tables["table4"][BASE_OF[v]][light]["ours"])
-             for v, by in tables["table4"].items() if v in BASE_OF for light, r in by.items()]
+    rows = [
+        (v, "curtain", r["ours"], tables["table1"].get(BASE_OF[v], {}).get("ours"))
+        for v, r in tables["table3"].items()
+    ]
+    rows += [
+        (v, light, r["ours"], tables["table4"][BASE_OF[v]][light]["ours"])
+        for v, by in tables["table4"].items()
+        if v in BASE_OF
+        for light, r in by.items()
+    ]
     rows = [row for row in rows if row[2]["n"] and "rescued" in row[2]]
     if not rows:
         return []
-    L = ["## Sub-modules against their own stage-1 model (paired on the seeds)", "", SUBMODULES_CAPTION, "",
-         "| policy | lighting | with sub-modules | stage 1 alone | rescued | ruined | McNemar exact p | loops | "
-         "false triggers | saves |", "|---|---|---|---|---|---|---|---|---|---|"]
+    L = [
+        "## Sub-modules against their own stage-1 model (paired on the seeds)",
+        "",
+        SUBMODULES_CAPTION,
+        "",
+        "| policy | lighting | with sub-modules | stage 1 alone | rescued | ruined | McNemar exact p | loops | "
+        "false triggers | saves |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for v, light, r, base in rows:
         alone = f"{base['k']}/{base['n']}" if base and base["n"] else "–"
-        L.append(f"| {NAMES[v]} | {light} | {r['k']}/{r['n']} | {alone} | "
-                 f"{r['rescued']} | {r['ruined']} | {r['mcnemar_p']:.2g} | {r['loops']} | {r['false_triggers']} | "
-                 f"{r['saves']} |")
+        L.append(
+            f"| {NAMES[v]} | {light} | {r['k']}/{r['n']} | {alone} | "
+            f"{r['rescued']} | {r['ruined']} | {r['mcnemar_p']:.2g} | {r['loops']} | {r['false_triggers']} | "
+            f"{r['saves']} |"
+        )
     return L + [""]
 
 
@@ -457,45 +643,68 @@ def validation_curves(train_dir: Path) -> dict[str, dict]:
         samples = []
         for s in scores:
             step = Path(s["checkpoint"]).parent.name  # checkpoints/<step>/pretrained_model
-            cfg = json.loads((sel.parent / "checkpoints" / step / "pretrained_model" / "train_config.json").read_text())
+            cfg = json.loads(
+                (sel.parent / "checkpoints" / step / "pretrained_model" / "train_config.json").read_text()
+            )
             samples.append(int(step) * int(cfg["batch_size"]))
         pick = next(i for i, s in enumerate(scores) if s["checkpoint"] == chosen["checkpoint"])
-        curves[sel.parent.name] = {"samples": samples, "val_loss": [float(s["val_loss"]) for s in scores],
-                                   "selected": samples[pick]}
+        curves[sel.parent.name] = {
+            "samples": samples,
+            "val_loss": [float(s["val_loss"]) for s in scores],
+            "selected": samples[pick],
+        }
     return curves
 
 
-CURVES_CAPTION = ("Validation loss of every model trained from scratch (our stage 1 and LeRobot's peers), at each "
-                  "saved checkpoint, against samples seen (step × batch size). Each model's loss is its own training loss in eval mode on its held-out "
-                  "episodes (ours: RMSE of the scaled action; ACT: L1 of the action chunk; Diffusion: the denoising "
-                  "MSE under one fixed noise draw), divided by its value at the first checkpoint so that all share "
-                  "one axis; the circled point is the checkpoint evaluated (the smallest validation loss).")
+CURVES_CAPTION = (
+    "Validation loss of every model trained from scratch (our stage 1 and LeRobot's peers), at each "
+    "saved checkpoint, against samples seen (step × batch size). Each model's loss is its own training loss in eval mode on its held-out "
+    "episodes (ours: RMSE of the scaled action; ACT: L1 of the action chunk; Diffusion: the denoising "
+    "MSE under one fixed noise draw), divided by its value at the first checkpoint so that all share "
+    "one axis; the circled point is the checkpoint evaluated (the smallest validation loss)."
+)
 
 
 def curves_markdown(curves: dict[str, dict]) -> list[str]:
     """results.md's section on ``curves.png``: the figure, its caption and the numbers it draws."""
-    L = ["## Validation-loss curves", "", "![validation loss against samples seen](curves.png)", "", CURVES_CAPTION,
-         "", "| model | samples seen at each checkpoint | validation loss | evaluated at (samples) |",
-         "|---|---|---|---|"]
+    L = [
+        "## Validation-loss curves",
+        "",
+        "![validation loss against samples seen](curves.png)",
+        "",
+        CURVES_CAPTION,
+        "",
+        "| model | samples seen at each checkpoint | validation loss | evaluated at (samples) |",
+        "|---|---|---|---|",
+    ]
     for run, c in curves.items():
-        L.append(f"| {run_name(run)} | {', '.join(map(str, c['samples']))} | "
-                 f"{' → '.join(f'{v:.4g}' for v in c['val_loss'])} | {c['selected']} |")
+        L.append(
+            f"| {run_name(run)} | {', '.join(map(str, c['samples']))} | "
+            f"{' → '.join(f'{v:.4g}' for v in c['val_loss'])} | {c['selected']} |"
+        )
     return L + [""]
 
 
-COST_CAPTION = ("Training: the set each model learned from (data/<name>), the samples it saw (steps × batch "
-                "size) and the wall time of its training step(s), checkpoint scoring included, with up to two steps "
-                "at a time on one torch thread each (a CNN² run's first epoch, the weak model's step, counted in). "
-                "Inference: one control step as lerobot-eval runs it (preprocessor, select_action, postprocessor) "
-                "at batch 1 on one torch thread, measured after every other step had finished; mean and worst of "
-                "consecutive steps (a chunking policy pays for a new chunk only when its queue runs dry).")
+COST_CAPTION = (
+    "Training: the set each model learned from (data/<name>), the samples it saw (steps × batch "
+    "size) and the wall time of its training step(s), checkpoint scoring included, with up to two steps "
+    "at a time on one torch thread each (a CNN² run's first epoch, the weak model's step, counted in). "
+    "Inference: one control step as lerobot-eval runs it (preprocessor, select_action, postprocessor) "
+    "at batch 1 on one torch thread, measured after every other step had finished; mean and worst of "
+    "consecutive steps (a chunking policy pays for a new chunk only when its queue runs dry)."
+)
 
 
 def cost_markdown(cost: dict[str, dict]) -> list[str]:
     """results.md's section on each evaluated model's training budget and inference cost."""
-    L = ["## Training budget and inference cost", "", COST_CAPTION, "",
-         "| model | trained on | samples seen | training wall time | inference, ms per control step (mean / worst) |",
-         "|---|---|---|---|---|"]
+    L = [
+        "## Training budget and inference cost",
+        "",
+        COST_CAPTION,
+        "",
+        "| model | trained on | samples seen | training wall time | inference, ms per control step (mean / worst) |",
+        "|---|---|---|---|---|",
+    ]
     for run, c in cost.items():
         wall = f"{c['train_s'] / 60:.1f} min" if c.get("train_s") is not None else "–"
         lat = c.get("latency")
@@ -542,10 +751,19 @@ def _breakdown_rows(tables: dict):
     yield "3", [(v, "curtain", r["ours"]) for v, r in tables["table3"].items()]
     yield "4", [(v, light, r["ours"]) for v, by in tables["table4"].items() for light, r in by.items()]
     yield "peers", [(p, light, r) for p, by in tables["peers"].items() for light, r in by.items()]
-    yield "size", [(f"{v} {size}²", "curtain", r) for size, by in tables.get("sizes", {}).items() for v, r in by.items()]
+    yield (
+        "size",
+        [
+            (f"{v} {size}²", "curtain", r)
+            for size, by in tables.get("sizes", {}).items()
+            for v, r in by.items()
+        ],
+    )
 
 
-def write_results(tables: dict, results: list[EvalResult], out_dir: Path, header: str = "") -> tuple[Path, Path]:
+def write_results(
+    tables: dict, results: list[EvalResult], out_dir: Path, header: str = ""
+) -> tuple[Path, Path]:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     md = out_dir / "results.md"
@@ -560,14 +778,27 @@ def plot_success(tables: dict, path: Path) -> Path:
     plt = _pyplot()
     bars = [(f"T1 {v}", r["ours"], r["paper"]) for v, r in tables["table1"].items()]
     bars += [(f"T3 {v}", r["ours"], r["paper"]) for v, r in tables["table3"].items()]
-    bars += [(f"T4 {v} {light}", r["ours"], r["paper"]) for v, by in tables["table4"].items() for light, r in by.items()]
+    bars += [
+        (f"T4 {v} {light}", r["ours"], r["paper"])
+        for v, by in tables["table4"].items()
+        for light, r in by.items()
+    ]
     bars += [(f"{p} {light}", r, None) for p, by in tables["peers"].items() for light, r in by.items()]
     fig, ax = plt.subplots(figsize=(max(8, 0.55 * len(bars)), 4.5))
     xs = range(len(bars))
     ours = [b[1]["pct"] if b[1]["n"] else 0 for b in bars]
-    err = [[max(0, o - b[1]["ci95"][0]) for o, b in zip(ours, bars)], [max(0, b[1]["ci95"][1] - o) for o, b in zip(ours, bars)]]
+    err = [
+        [max(0, o - b[1]["ci95"][0]) for o, b in zip(ours, bars)],
+        [max(0, b[1]["ci95"][1] - o) for o, b in zip(ours, bars)],
+    ]
     ax.bar([x - 0.2 for x in xs], ours, width=0.4, yerr=err, capsize=2, label="ours (sim, 95 % Wilson CI)")
-    ax.bar([x + 0.2 for x in xs], [b[2]["pct"] if b[2] else 0 for b in bars], width=0.4, label="paper (real robot)", alpha=0.6)
+    ax.bar(
+        [x + 0.2 for x in xs],
+        [b[2]["pct"] if b[2] else 0 for b in bars],
+        width=0.4,
+        label="paper (real robot)",
+        alpha=0.6,
+    )
     ax.set_xticks(list(xs), [b[0] for b in bars], rotation=60, ha="right", fontsize=7)
     ax.set_ylabel("success %")
     ax.set_ylim(0, 105)
@@ -586,7 +817,9 @@ def plot_sizes(sizes: dict, path: Path) -> Path | None:
         pts = [sizes[s][v] for s in xs]
         ys = [p["pct"] for p in pts]
         err = [[y - p["ci95"][0] for y, p in zip(ys, pts)], [p["ci95"][1] - y for y, p in zip(ys, pts)]]
-        ax.errorbar([x + (i - 0.5) * 1.5 for x in xs], ys, yerr=err, marker="os"[i], capsize=3, label=NAMES[v])
+        ax.errorbar(
+            [x + (i - 0.5) * 1.5 for x in xs], ys, yerr=err, marker="os"[i], capsize=3, label=NAMES[v]
+        )
     ax.set_xticks(xs, [f"{s}²" for s in xs])
     ax.set_xlabel("per-eye image size")
     ax.set_ylabel("success % (95 % Wilson CI)")
@@ -595,8 +828,12 @@ def plot_sizes(sizes: dict, path: Path) -> Path | None:
     return _save(plt, fig, path)
 
 
-def plot_fig13(labels: list[float], probabilities: dict[str, list[float]], path: Path,
-               episode_starts: list[int] | None = None) -> Path:
+def plot_fig13(
+    labels: list[float],
+    probabilities: dict[str, list[float]],
+    path: Path,
+    episode_starts: list[int] | None = None,
+) -> Path:
     """The paper's Fig. 13: each classifier's recovery probability vs the ground-truth label over consecutive test frames."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(10, 3.2))
@@ -604,8 +841,17 @@ def plot_fig13(labels: list[float], probabilities: dict[str, list[float]], path:
     ax.plot(xs, labels, color="black", lw=1.2, label="ground truth (1 = recovery)")
     markers = {"baseline": "s", "proposed": "x"}
     for name, probs in probabilities.items():
-        ax.plot(xs, probs, marker=markers.get(name, "."), ms=3, lw=0.7,
-                label={"baseline": "one-frame classifier (baseline)", "proposed": "LSTM classifier (proposed)"}.get(name, name))
+        ax.plot(
+            xs,
+            probs,
+            marker=markers.get(name, "."),
+            ms=3,
+            lw=0.7,
+            label={
+                "baseline": "one-frame classifier (baseline)",
+                "proposed": "LSTM classifier (proposed)",
+            }.get(name, name),
+        )
     for s in episode_starts or []:
         ax.axvline(s, color="grey", lw=0.4, ls=":")
     ax.axhline(0.5, color="red", lw=0.5, ls="--")

@@ -32,7 +32,12 @@ class Runner:
 
     def run(self, step: str, cmd: list[str], log_path: Path) -> None:
         """Run one command, its output to ``log_path``; raise with the log's tail when it fails."""
-        env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), **self.env}
+        env = {
+            **os.environ,
+            "HF_HUB_OFFLINE": "1",
+            "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
+            **self.env,
+        }
         if getattr(self.lane, "threads", None):
             env["OMP_NUM_THREADS"] = env["MKL_NUM_THREADS"] = str(self.lane.threads)
         with open(log_path, "w") as f:
@@ -76,8 +81,12 @@ class Runner:
         finally:
             self.lane.threads = None
 
-    def schedule(self, todo: list[tuple[str, Callable[[], None]]], needs: dict[str, tuple[str, ...]],
-                 on_finish: Callable[[list[str]], object] = print) -> None:
+    def schedule(
+        self,
+        todo: list[tuple[str, Callable[[], None]]],
+        needs: dict[str, tuple[str, ...]],
+        on_finish: Callable[[list[str]], object] = print,
+    ) -> None:
         """Run ``todo``: up to ``lanes`` steps at once, each with cores / lanes torch threads; a step starts when
         none of its ``needs`` (every step before it, if it has none listed) is still to run; the earliest such step
         in the plan goes first. After a failure nothing new starts, the running steps finish, and the first failure
@@ -95,7 +104,11 @@ class Runner:
         with ThreadPoolExecutor(lanes) as pool:
             try:
                 while pending or running:
-                    while failure is None and len(running) < lanes and (start := next(filter(ready, pending), None)):
+                    while (
+                        failure is None
+                        and len(running) < lanes
+                        and (start := next(filter(ready, pending), None))
+                    ):
                         pending.remove(start)
                         running[pool.submit(self._in_lane, fns[start], threads)] = start
                     if not running:
@@ -109,8 +122,12 @@ class Runner:
             except KeyboardInterrupt:
                 self.stop()  # before the pool's exit waits for the running steps
                 wait(running, timeout=5)  # the stopped commands' steps end at once
-                if busy := [n for f, n in running.items() if not f.done()]:  # a step that runs in this process
-                    log.warning("stopping: waiting for %s to finish (it runs inside this process)", " + ".join(busy))
+                if busy := [
+                    n for f, n in running.items() if not f.done()
+                ]:  # a step that runs in this process
+                    log.warning(
+                        "stopping: waiting for %s to finish (it runs inside this process)", " + ".join(busy)
+                    )
                 raise
         if failure is not None:
             raise failure

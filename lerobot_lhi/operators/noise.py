@@ -71,13 +71,18 @@ class NoiseConfig:
         in_range("--noise.amplitude_min_deg", self.amplitude_min_deg, 0.0, 89.9)
         in_range("--noise.amplitude_max_deg", self.amplitude_max_deg, 0.0, 89.9)
         if self.amplitude_min_deg > self.amplitude_max_deg:
-            raise UserError(f"--noise.amplitude_min_deg={self.amplitude_min_deg} is above "
-                            f"--noise.amplitude_max_deg={self.amplitude_max_deg}", fix="swap them")
+            raise UserError(
+                f"--noise.amplitude_min_deg={self.amplitude_min_deg} is above "
+                f"--noise.amplitude_max_deg={self.amplitude_max_deg}",
+                fix="swap them",
+            )
         in_range("--noise.length_min", self.length_min, 1, integer=True)
         in_range("--noise.length_max", self.length_max, 1, integer=True)
         if self.length_min > self.length_max:
-            raise UserError(f"--noise.length_min={self.length_min} is above --noise.length_max={self.length_max}",
-                            fix="swap them")
+            raise UserError(
+                f"--noise.length_min={self.length_min} is above --noise.length_max={self.length_max}",
+                fix="swap them",
+            )
         in_range("--noise.refractory", self.refractory, 0, integer=True)
 
 
@@ -105,7 +110,9 @@ class TriangularNoise:
             if self.rng.random() >= cfg.p_occurrence:
                 return 0.0
             sign = 1.0 if self.rng.random() < 0.5 else -1.0
-            self._amplitude = sign * math.radians(self.rng.uniform(cfg.amplitude_min_deg, cfg.amplitude_max_deg))
+            self._amplitude = sign * math.radians(
+                self.rng.uniform(cfg.amplitude_min_deg, cfg.amplitude_max_deg)
+            )
             self._length = int(self.rng.integers(cfg.length_min, cfg.length_max + 1))
             self._tau = 0
             self.events += 1

@@ -68,8 +68,16 @@ class OracleOperator:
             self._tol = self.tol * r.uniform(0.7, 1.2)
             self._jitter = r.uniform(0.2, 0.5)  # mm/s
         else:
-            self._lag, self._kp, self._feed, self._tol, self._jitter = 0, self.kp, self.feed_speed, self.tol, 0.0
-        self._aim = np.array([0.0, *self._rng.normal(0.0, self.aim_error_mm, 2)]) if self.aim_error_mm > 0 else 0.0
+            self._lag, self._kp, self._feed, self._tol, self._jitter = (
+                0,
+                self.kp,
+                self.feed_speed,
+                self.tol,
+                0.0,
+            )
+        self._aim = (
+            np.array([0.0, *self._rng.normal(0.0, self.aim_error_mm, 2)]) if self.aim_error_mm > 0 else 0.0
+        )
 
     # --- the operator protocol -------------------------------------------------------------------------------
     def act(self, observation: dict | None, state: SceneState) -> OperatorCommand:
@@ -141,4 +149,3 @@ class OracleOperator:
 def _yaw(theta: float) -> np.ndarray:
     c, s = np.cos(theta), np.sin(theta)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-

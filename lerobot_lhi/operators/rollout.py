@@ -37,8 +37,13 @@ class Step:
         return bool(self.terminated or self.truncated)
 
 
-def rollout(env, operator, seed: int | None = None, options: dict | None = None,
-            drive: Callable[[dict, OperatorCommand], tuple[np.ndarray, Any]] | None = None) -> Iterator[Step]:
+def rollout(
+    env,
+    operator,
+    seed: int | None = None,
+    options: dict | None = None,
+    drive: Callable[[dict, OperatorCommand], tuple[np.ndarray, Any]] | None = None,
+) -> Iterator[Step]:
     """Reset ``env`` and ``operator`` with ``seed`` and yield every step until the episode terminates or truncates.
 
     ``drive(obs, command) -> (action, extra)`` decides what the robot executes (default: the operator's velocity).
@@ -51,7 +56,9 @@ def rollout(env, operator, seed: int | None = None, options: dict | None = None,
         cmd = operator.act(obs, base.scene_state())
         action, extra = (cmd.velocity, None) if drive is None else drive(obs, cmd)
         next_obs, reward, terminated, truncated, info = env.step(action)
-        yield Step(t, obs, cmd, action, next_obs, float(reward), bool(terminated), bool(truncated), info, extra)
+        yield Step(
+            t, obs, cmd, action, next_obs, float(reward), bool(terminated), bool(truncated), info, extra
+        )
         if terminated or truncated:
             return
         obs, t = next_obs, t + 1
@@ -71,7 +78,15 @@ def run_episode(env, operator, seed: int | None = None, options: dict | None = N
         if on_step is not None:
             on_step(step)
     base = env.unwrapped
-    return {"seed": seed, "success": bool(info["is_success"]), "failure": info["failure"], "steps": steps,
-            "intervention_steps": interventions, "ever_outside_hole": info["ever_outside_hole"],
-            "ever_wire_bent": info["ever_wire_bent"], "max_bend_deg": base.world.monitor.max_bend_deg,
-            "theta_deg": float(np.degrees(base.scene_state().theta)), "lighting": info["lighting"]}
+    return {
+        "seed": seed,
+        "success": bool(info["is_success"]),
+        "failure": info["failure"],
+        "steps": steps,
+        "intervention_steps": interventions,
+        "ever_outside_hole": info["ever_outside_hole"],
+        "ever_wire_bent": info["ever_wire_bent"],
+        "max_bend_deg": base.world.monitor.max_bend_deg,
+        "theta_deg": float(np.degrees(base.scene_state().theta)),
+        "lighting": info["lighting"],
+    }

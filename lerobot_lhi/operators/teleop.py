@@ -131,9 +131,15 @@ class ControlClock:
 
     def report(self) -> dict:
         work = np.asarray(self.work_s) * 1e3 if self.work_s else np.zeros(1)
-        return {"hz": self.hz, "frames": self.ticks, "late_frames": self.late,
-                "late_tolerance_ms": round(1e3 * self.tolerance_s, 1), "worst_late_ms": round(1e3 * self.worst_late_s, 1),
-                "work_ms_median": round(float(np.median(work)), 1), "work_ms_max": round(float(work.max()), 1)}
+        return {
+            "hz": self.hz,
+            "frames": self.ticks,
+            "late_frames": self.late,
+            "late_tolerance_ms": round(1e3 * self.tolerance_s, 1),
+            "worst_late_ms": round(1e3 * self.worst_late_s, 1),
+            "work_ms_median": round(float(np.median(work)), 1),
+            "work_ms_max": round(float(work.max()), 1),
+        }
 
 
 @dataclass
@@ -154,8 +160,10 @@ class Cue:
             return f"manual  t={self.t_s:4.1f}s  {v}"
         if self.pressed:
             return f"INTERVENTION: button pressed  recovery step {self.press_steps}  {v}"
-        return (f"policy drives: button released  t={self.t_s:4.1f}s  presses {self.presses}, "
-                f"recovery steps {self.recovery_frames}")
+        return (
+            f"policy drives: button released  t={self.t_s:4.1f}s  presses {self.presses}, "
+            f"recovery steps {self.recovery_frames}"
+        )
 
 
 class StereoPreview:
@@ -169,8 +177,12 @@ class StereoPreview:
 
     BANNER_PX = 26
 
-    def __init__(self, title: str = "lerobot-lhi: operator view (left | right)", reference: bool = False,
-                 eye_px: int = PREVIEW_EYE_PX):
+    def __init__(
+        self,
+        title: str = "lerobot-lhi: operator view (left | right)",
+        reference: bool = False,
+        eye_px: int = PREVIEW_EYE_PX,
+    ):
         require_display("the stereo preview")
         self.title, self.reference, self.eye_px = title, reference, eye_px
         self._backend = None
@@ -178,7 +190,9 @@ class StereoPreview:
         self.closed = False  # the person closed the window: recording goes on without it
 
     @staticmethod
-    def compose(pair: np.ndarray, refs: np.ndarray | None = None, scale: int = 1, cue: Cue | None = None) -> np.ndarray:
+    def compose(
+        pair: np.ndarray, refs: np.ndarray | None = None, scale: int = 1, cue: Cue | None = None
+    ) -> np.ndarray:
         """(banner + H·scale [+ H·scale], 2W·scale, 3) uint8 from side-by-side (H, 2W, 3) pairs."""
         import cv2
 
@@ -189,7 +203,9 @@ class StereoPreview:
             return np.ascontiguousarray(img)
         banner = np.empty((StereoPreview.BANNER_PX, img.shape[1], 3), np.uint8)
         banner[:] = (200, 30, 30) if cue.pressed else (40, 40, 40)
-        cv2.putText(banner, cue.text(), (8, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+        cv2.putText(
+            banner, cue.text(), (8, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA
+        )
         img = np.concatenate([banner, img], axis=0)
         if cue.pressed:  # a red frame too: visible from the corner of the eye
             cv2.rectangle(img, (0, 0), (img.shape[1] - 1, img.shape[0] - 1), (200, 30, 30), 4)
@@ -261,8 +277,10 @@ class StereoPreview:
             cv2.destroyWindow("__lhi_probe__")
             return "cv2"
         except Exception:  # noqa: BLE001  (opencv-python-headless has no HighGUI)
-            raise TeleopSetupError("the stereo preview needs Tk (python3-tk on Debian/Ubuntu) or opencv-python's "
-                                   "HighGUI; install one, or record with --preview=false") from None
+            raise TeleopSetupError(
+                "the stereo preview needs Tk (python3-tk on Debian/Ubuntu) or opencv-python's "
+                "HighGUI; install one, or record with --preview=false"
+            ) from None
 
     def close(self) -> None:
         self.closed = True
@@ -278,8 +296,16 @@ class StereoPreview:
 class TeleopOperator:
     """Operator protocol around a LeRobot ``Teleoperator`` (``reset(seed)``, ``act(observation, state)``)."""
 
-    def __init__(self, teleop, speed_mm_s: float = 10.0, v_max: float = V_MAX_MM_S,
-                 preview: StereoPreview | None = None, realtime_hz: float | None = None, axes: str = "x,y,z", lhi: bool = False):
+    def __init__(
+        self,
+        teleop,
+        speed_mm_s: float = 10.0,
+        v_max: float = V_MAX_MM_S,
+        preview: StereoPreview | None = None,
+        realtime_hz: float | None = None,
+        axes: str = "x,y,z",
+        lhi: bool = False,
+    ):
         """``realtime_hz``: pace ``act`` to this control rate (a person needs the sim at wall-clock speed).
         ``axes``: which teleop delta drives each world axis (:func:`parse_axes`). ``lhi``: the preview's banner
         shows the intervention button (in manual mode the button means nothing)."""
@@ -394,9 +420,15 @@ class TeleopOperator:
         return self.clock.report() if self.clock is not None else None
 
 
-def make_teleop_operator(teleop_config, speed_mm_s: float = 10.0, preview: bool = True,
-                         realtime_hz: float | None = float(CONTROL_HZ), axes: str | None = None, lhi: bool = False,
-                         preview_reference: bool = False) -> TeleopOperator:
+def make_teleop_operator(
+    teleop_config,
+    speed_mm_s: float = 10.0,
+    preview: bool = True,
+    realtime_hz: float | None = float(CONTROL_HZ),
+    axes: str | None = None,
+    lhi: bool = False,
+    preview_reference: bool = False,
+) -> TeleopOperator:
     """Build and connect the teleoperator from a LeRobot ``TeleoperatorConfig`` (``--teleop.type=...``).
 
     Raises :class:`TeleopSetupError` (one line: what to install or run) when there is no display or the

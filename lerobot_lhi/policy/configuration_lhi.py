@@ -232,46 +232,85 @@ class LHIConfig(SavesSettings, PreTrainedConfig):
         def flag(name: str) -> str:
             return f"--policy.{name}"
 
-        for name, choices in (("stage", STAGES), ("extractor", EXTRACTORS), ("classifier", CLASSIFIERS),
-                              ("reference_mode", REFERENCE_MODES), ("cnn2_merge", CNN2_MERGES),
-                              ("cnn_pool", CNN_POOLS), ("cache_video_backend", VIDEO_BACKENDS)):
+        for name, choices in (
+            ("stage", STAGES),
+            ("extractor", EXTRACTORS),
+            ("classifier", CLASSIFIERS),
+            ("reference_mode", REFERENCE_MODES),
+            ("cnn2_merge", CNN2_MERGES),
+            ("cnn_pool", CNN_POOLS),
+            ("cache_video_backend", VIDEO_BACKENDS),
+        ):
             one_of(flag(name), getattr(self, name), choices)
-        for name in ("lstm_window", "feature_dim", "cnn2_kernel", "action_hidden_dim", "classifier_hidden_dim",
-                     "lstm_hidden_dim", "step_hidden_dim", "cache_batch_size"):
+        for name in (
+            "lstm_window",
+            "feature_dim",
+            "cnn2_kernel",
+            "action_hidden_dim",
+            "classifier_hidden_dim",
+            "lstm_hidden_dim",
+            "step_hidden_dim",
+            "cache_batch_size",
+        ):
             in_range(flag(name), getattr(self, name), 1, integer=True)
         in_range(flag("min_recovery_steps"), self.min_recovery_steps, 0, integer=True)
         in_range(flag("trigger_min_frames"), self.trigger_min_frames, 1, integer=True)
         in_range(flag("trigger_refractory_steps"), self.trigger_refractory_steps, 0, integer=True)
         if not (_real(self.recovery_threshold) and 0 < self.recovery_threshold < 1):
-            raise UserError(flag("recovery_threshold"), self.recovery_threshold,
-                            "a probability strictly between 0 and 1")
-        for name in ("v_max", "recovery_steps_scale", "pos_weight"):  # they divide or weigh: zero is no answer
+            raise UserError(
+                flag("recovery_threshold"), self.recovery_threshold, "a probability strictly between 0 and 1"
+            )
+        for name in (
+            "v_max",
+            "recovery_steps_scale",
+            "pos_weight",
+        ):  # they divide or weigh: zero is no answer
             value = getattr(self, name)
             if not (value is None and name == "pos_weight" or _real(value) and value > 0):
-                raise UserError(flag(name), value, "a finite number > 0" + ", or null" * (name == "pos_weight"))
+                raise UserError(
+                    flag(name), value, "a finite number > 0" + ", or null" * (name == "pos_weight")
+                )
         for name in ("recovery_loss_weight", "classifier_loss_weight", "step_loss_weight"):
             in_range(flag(name), getattr(self, name), 0.0)
         in_range(flag("image_offset"), self.image_offset)
         in_range(flag("max_pos_weight"), self.max_pos_weight, 1.0)
-        for name in ("cnn2_channels", "cnn2_strides", "cnn2_head_channels", "cnn2_scales", "cnn_channels",
-                     "cnn_kernels", "cnn_strides"):
+        for name in (
+            "cnn2_channels",
+            "cnn2_strides",
+            "cnn2_head_channels",
+            "cnn2_scales",
+            "cnn_channels",
+            "cnn_kernels",
+            "cnn_strides",
+        ):
             value = getattr(self, name)
-            if not (isinstance(value, (tuple, list)) and value and all(
-                    isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in value)):
+            if not (
+                isinstance(value, (tuple, list))
+                and value
+                and all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in value)
+            ):
                 raise UserError(flag(name), value, "a non-empty list of integers >= 1")
         if any(v % 2 == 0 for v in self.cnn2_scales):
-            raise UserError(flag("cnn2_scales"), self.cnn2_scales, "odd integers (concentric windows share a centre)")
+            raise UserError(
+                flag("cnn2_scales"), self.cnn2_scales, "odd integers (concentric windows share a centre)"
+            )
         for group in (("cnn2_channels", "cnn2_strides"), ("cnn_channels", "cnn_kernels", "cnn_strides")):
             lengths = [len(getattr(self, name)) for name in group]
             if len(set(lengths)) > 1:
-                raise UserError(" / ".join(map(flag, group)) + " lengths", lengths, "one entry per layer in each")
+                raise UserError(
+                    " / ".join(map(flag, group)) + " lengths", lengths, "one entry per layer in each"
+                )
         one_of(flag("lr_schedule"), self.lr_schedule, LR_SCHEDULES)
         in_range(flag("lr_warmup_steps"), self.lr_warmup_steps, 0, integer=True)
         if self.lr_decay_steps is not None:
             in_range(flag("lr_decay_steps"), self.lr_decay_steps, self.lr_warmup_steps + 1, integer=True)
         if self.n_obs_steps != 1:
-            raise UserError(flag("n_obs_steps"), self.n_obs_steps, "1",
-                            "the LHI policy keeps its own frame history: use --policy.lstm_window")
+            raise UserError(
+                flag("n_obs_steps"),
+                self.n_obs_steps,
+                "1",
+                "the LHI policy keeps its own frame history: use --policy.lstm_window",
+            )
 
     @property
     def submodules_enabled(self) -> bool:
@@ -296,12 +335,16 @@ class LHIConfig(SavesSettings, PreTrainedConfig):
 
     def get_optimizer_preset(self) -> AdamConfig:
         lr = self.optimizer_lr if self.stage == "insertion" else self.optimizer_lr_recovery
-        return AdamConfig(lr=lr, weight_decay=self.optimizer_weight_decay, grad_clip_norm=self.optimizer_grad_clip_norm)
+        return AdamConfig(
+            lr=lr, weight_decay=self.optimizer_weight_decay, grad_clip_norm=self.optimizer_grad_clip_norm
+        )
 
     def get_scheduler_preset(self) -> CosineToZeroSchedulerConfig | None:
         if self.lr_schedule == "constant":
             return None
-        return CosineToZeroSchedulerConfig(num_warmup_steps=self.lr_warmup_steps, num_decay_steps=self.lr_decay_steps)
+        return CosineToZeroSchedulerConfig(
+            num_warmup_steps=self.lr_warmup_steps, num_decay_steps=self.lr_decay_steps
+        )
 
     def validate_features(self, dataset_features: dict | None = None) -> None:
         """Fail early, naming the missing key. Called by the policy's ``__init__`` (lerobot does not call it).
@@ -314,17 +357,23 @@ class LHIConfig(SavesSettings, PreTrainedConfig):
         for key in self.image_keys:
             present = key in dataset_features if dataset_features is not None else key in feats
             if not present:
-                hint = " (use_reference_images=True needs the no-wire reference images)" if "ref" in key else ""
-                raise ValueError(f"LHI policy: required feature '{key}' is missing from the "
-                                 f"{'dataset' if dataset_features is not None else 'input features'}{hint}.")
+                hint = (
+                    " (use_reference_images=True needs the no-wire reference images)" if "ref" in key else ""
+                )
+                raise ValueError(
+                    f"LHI policy: required feature '{key}' is missing from the "
+                    f"{'dataset' if dataset_features is not None else 'input features'}{hint}."
+                )
         shapes = {key: tuple(feats[key].shape) for key in self.image_keys if key in feats}
         if len(set(shapes.values())) > 1:
             raise ValueError(f"LHI policy: every camera must have the same (C, H, W) shape, got {shapes}.")
         if self.stage == "recovery" and dataset_features is not None:
             for key in (INTERVENTION, RECOVERY_STEPS, ACTION):
                 if key not in dataset_features:
-                    raise ValueError(f"LHI policy stage='recovery' needs the label column '{key}' in the dataset "
-                                     "(record it in LHI mode).")
+                    raise ValueError(
+                        f"LHI policy stage='recovery' needs the label column '{key}' in the dataset "
+                        "(record it in LHI mode)."
+                    )
         if self.stage == "insertion" and dataset_features is not None and ACTION not in dataset_features:
             raise ValueError(f"LHI policy stage='insertion' needs '{ACTION}' in the dataset.")
         if self.input_features:

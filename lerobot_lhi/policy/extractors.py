@@ -44,7 +44,9 @@ def _running_max(x: Tensor, dim: int, scales: Sequence[int]) -> dict[int, Tensor
     n = x.shape[dim]
     out = {1: x}
     if max(scales) >= 3:
-        m = torch.maximum(torch.maximum(x.narrow(dim, 0, n - 2), x.narrow(dim, 1, n - 2)), x.narrow(dim, 2, n - 2))
+        m = torch.maximum(
+            torch.maximum(x.narrow(dim, 0, n - 2), x.narrow(dim, 1, n - 2)), x.narrow(dim, 2, n - 2)
+        )
         out[3] = m
         for s in range(5, max(scales) + 1, 2):
             k = m.shape[dim]
@@ -75,7 +77,9 @@ def cm_pool(x: Tensor, scales: Sequence[int] = (1, 3, 5), stride: int = 1) -> Te
     return torch.cat(outs, dim=1)
 
 
-def _conv(cin: int, cout: int, k: int, stride: int = 1, padding: int | str = 0, bn: bool = False) -> nn.Sequential:
+def _conv(
+    cin: int, cout: int, k: int, stride: int = 1, padding: int | str = 0, bn: bool = False
+) -> nn.Sequential:
     layers: list[nn.Module] = [nn.Conv2d(cin, cout, k, stride=stride, padding=padding, bias=not bn)]
     if bn:
         layers.append(nn.BatchNorm2d(cout))
@@ -90,8 +94,16 @@ class DFPBlock(nn.Module):
     code's form for layers 2-3 (``[h_L, h_R]`` / ``[h_R, h_L]``). Weights are not shared between the eyes.
     """
 
-    def __init__(self, cin: int, cout: int, kernel: int, stride: int, scales: Sequence[int] = (1, 3, 5),
-                 diff: bool = True, bn: bool = False):
+    def __init__(
+        self,
+        cin: int,
+        cout: int,
+        kernel: int,
+        stride: int,
+        scales: Sequence[int] = (1, 3, 5),
+        diff: bool = True,
+        bn: bool = False,
+    ):
         super().__init__()
         self.scales, self.stride, self.diff = tuple(scales), stride, diff
         c_pooled = 2 * cin * len(self.scales)
@@ -120,11 +132,21 @@ class CNN2(nn.Module):
     flatten and FC -> ReLU -> ``feature_dim``.
     """
 
-    def __init__(self, in_channels: int = 3, image_size: tuple[int, int] = (64, 64),
-                 channels: Sequence[int] = (12, 24, 40), kernel: int = 5, strides: Sequence[int] = (2, 2, 1),
-                 head_channels: Sequence[int] = (128, 64, 16), scales: Sequence[int] = (1, 3, 5),
-                 diff_every_layer: bool = True, merge: str = "concat", batchnorm: bool = False,
-                 feature_dim: int = 256, channels_last: bool = True):
+    def __init__(
+        self,
+        in_channels: int = 3,
+        image_size: tuple[int, int] = (64, 64),
+        channels: Sequence[int] = (12, 24, 40),
+        kernel: int = 5,
+        strides: Sequence[int] = (2, 2, 1),
+        head_channels: Sequence[int] = (128, 64, 16),
+        scales: Sequence[int] = (1, 3, 5),
+        diff_every_layer: bool = True,
+        merge: str = "concat",
+        batchnorm: bool = False,
+        feature_dim: int = 256,
+        channels_last: bool = True,
+    ):
         super().__init__()
         self.channels_last = channels_last
         if merge not in ("concat", "add"):
@@ -133,7 +155,9 @@ class CNN2(nn.Module):
         blocks, cin = [], in_channels
         for i, (c, s) in enumerate(zip(channels, strides, strict=True)):
             # the first block always subtracts (the official code does it at the input too)
-            blocks.append(DFPBlock(cin, c, kernel, s, scales, diff=(i == 0) or diff_every_layer, bn=batchnorm))
+            blocks.append(
+                DFPBlock(cin, c, kernel, s, scales, diff=(i == 0) or diff_every_layer, bn=batchnorm)
+            )
             cin = c
         self.blocks = nn.ModuleList(blocks)
         hc = [cin * (2 if merge == "concat" else 1), *head_channels]
@@ -141,7 +165,9 @@ class CNN2(nn.Module):
         head += [_conv(hc[i], hc[i + 1], 1, bn=batchnorm) for i in range(1, len(hc) - 1)]
         self.head = nn.Sequential(*head)
         with torch.no_grad():
-            n_flat = self._trunk(torch.zeros(1, in_channels, *image_size), torch.zeros(1, in_channels, *image_size)).numel()
+            n_flat = self._trunk(
+                torch.zeros(1, in_channels, *image_size), torch.zeros(1, in_channels, *image_size)
+            ).numel()
         self.flat_dim = n_flat
         self.fc = nn.Sequential(nn.Flatten(), nn.Linear(n_flat, feature_dim), nn.ReLU(inplace=True))
         self.feature_dim = feature_dim
@@ -186,10 +212,18 @@ class BaselineCNN(nn.Module):
     average pool) -> FC -> ReLU -> ``feature_dim``.
     """
 
-    def __init__(self, in_channels: int = 3, image_size: tuple[int, int] = (64, 64),
-                 channels: Sequence[int] = (32, 32, 64, 64, 128, 128), kernels: Sequence[int] = (5, 3, 3, 3, 3, 3),
-                 strides: Sequence[int] = (2, 1, 2, 1, 2, 1), batchnorm: bool = True, pool: str = "flatten",
-                 feature_dim: int = 256, channels_last: bool = True):
+    def __init__(
+        self,
+        in_channels: int = 3,
+        image_size: tuple[int, int] = (64, 64),
+        channels: Sequence[int] = (32, 32, 64, 64, 128, 128),
+        kernels: Sequence[int] = (5, 3, 3, 3, 3, 3),
+        strides: Sequence[int] = (2, 1, 2, 1, 2, 1),
+        batchnorm: bool = True,
+        pool: str = "flatten",
+        feature_dim: int = 256,
+        channels_last: bool = True,
+    ):
         super().__init__()
         self.channels_last = channels_last
         if pool not in ("flatten", "gap"):

@@ -34,8 +34,9 @@ def open_dataset(meta, video_backend: str):
     return LeRobotDataset(meta.repo_id, root=meta.root, video_backend=video_backend)
 
 
-def frame_batches(dataset, image_keys: tuple[str, ...], label_key: str, batch_size: int,
-                  shard: tuple[int, int] = (0, 1)) -> Iterator[dict]:
+def frame_batches(
+    dataset, image_keys: tuple[str, ...], label_key: str, batch_size: int, shard: tuple[int, int] = (0, 1)
+) -> Iterator[dict]:
     """Single-frame batches of ``image_keys`` + ``index``, ``episode_index`` and ``label_key``, in dataset order;
     ``shard=(i, n)``: only the i-th of n contiguous shares of the frames.
 
@@ -52,7 +53,9 @@ def frame_batches(dataset, image_keys: tuple[str, ...], label_key: str, batch_si
         yield from torch.utils.data.DataLoader(part, batch_size=batch_size, shuffle=False, num_workers=0)
         return
     table = dataset.select_columns([*image_keys, "index", "episode_index", label_key])
-    table.set_transform(hf_transform_to_torch)  # what LeRobotDataset applies to its own rows: PIL -> CHW [0, 1]
+    table.set_transform(
+        hf_transform_to_torch
+    )  # what LeRobotDataset applies to its own rows: PIL -> CHW [0, 1]
     for start in range(lo, hi, batch_size):
         b = table[start : min(start + batch_size, hi)]
         yield {k: torch.stack(list(v)) if isinstance(v, list) else torch.as_tensor(v) for k, v in b.items()}
@@ -74,14 +77,22 @@ class FeatureTable:
 
     @classmethod
     @torch.no_grad()
-    def build(cls, encode: Callable[[dict], Tensor], batches: Iterable[dict], label_key: str,
-              gather: bool = False) -> FeatureTable:
+    def build(
+        cls, encode: Callable[[dict], Tensor], batches: Iterable[dict], label_key: str, gather: bool = False
+    ) -> FeatureTable:
         """``encode(batch) -> (B, D)`` features of each batch (with ``index``, ``episode_index``, ``label_key``).
         ``gather``: the rows of every data-parallel process's ``batches`` (a collective; one process: no-op)."""
         rows = [], [], [], []  # index, episode, label, feature
         for b in batches:
-            for col, x in zip(rows, (b["index"].long().flatten(), b["episode_index"].long().flatten(),
-                                     _current(b[label_key]).float(), encode(b).float())):
+            for col, x in zip(
+                rows,
+                (
+                    b["index"].long().flatten(),
+                    b["episode_index"].long().flatten(),
+                    _current(b[label_key]).float(),
+                    encode(b).float(),
+                ),
+            ):
                 col.append(x.cpu())
         rows = [torch.cat(col) if col else None for col in rows]  # None: this process had no frame
         shares = gather_over_ranks(rows) if gather else [rows]
@@ -89,8 +100,11 @@ class FeatureTable:
         n = int(idx.max()) + 1
         table = cls(torch.zeros(n, f.shape[1]), torch.full((n,), -1, dtype=torch.long), torch.zeros(n))
         table.feats[idx], table.episode[idx], table.label[idx] = f, ep, y
-        logger.info("LHI stage-2 feature cache: %d frames%s", len(idx),
-                    f" (encoded over {len(shares)} processes)" if len(shares) > 1 else "")
+        logger.info(
+            "LHI stage-2 feature cache: %d frames%s",
+            len(idx),
+            f" (encoded over {len(shares)} processes)" if len(shares) > 1 else "",
+        )
         return table
 
     def to(self, device) -> FeatureTable:
@@ -100,7 +114,9 @@ class FeatureTable:
         """The ``length`` frames ending at each ``index`` (B,): features (B, T, D) and which of them the LSTM may
         see (B, T): same episode, present, and not across the end of an earlier intervention segment."""
         n = self.episode.shape[0]
-        idx = index.long().view(-1, 1) + torch.arange(1 - length, 1, device=index.device).view(1, -1)  # (B, T)
+        idx = index.long().view(-1, 1) + torch.arange(1 - length, 1, device=index.device).view(
+            1, -1
+        )  # (B, T)
         inb = (idx >= 0) & (idx < n)
         idc = idx.clamp(0, n - 1)
         not_pad = inb & (self.episode[idc] == self.episode[idc[:, -1:]])

@@ -67,8 +67,13 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
     config_class = LHIConfig
     name = "lhi"
 
-    def __init__(self, config: LHIConfig, dataset_stats: dict[str, dict[str, Tensor]] | None = None,
-                 dataset_meta: Any | None = None, **kwargs):
+    def __init__(
+        self,
+        config: LHIConfig,
+        dataset_stats: dict[str, dict[str, Tensor]] | None = None,
+        dataset_meta: Any | None = None,
+        **kwargs,
+    ):
         super().__init__(config)
         config.validate_features(dataset_meta.features if dataset_meta is not None else None)
         self.config = config
@@ -80,17 +85,39 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
         size = tuple(shape[1:])
         try:  # the extractors size their heads with a dummy forward: too small an image fails inside torch
             if config.extractor == "cnn2":
-                self.extractor = CNN2(in_ch, size, config.cnn2_channels, config.cnn2_kernel, config.cnn2_strides,
-                                      config.cnn2_head_channels, config.cnn2_scales, config.cnn2_diff_every_layer,
-                                      config.cnn2_merge, config.cnn2_batchnorm, config.feature_dim,
-                                      config.channels_last)
+                self.extractor = CNN2(
+                    in_ch,
+                    size,
+                    config.cnn2_channels,
+                    config.cnn2_kernel,
+                    config.cnn2_strides,
+                    config.cnn2_head_channels,
+                    config.cnn2_scales,
+                    config.cnn2_diff_every_layer,
+                    config.cnn2_merge,
+                    config.cnn2_batchnorm,
+                    config.feature_dim,
+                    config.channels_last,
+                )
             else:
-                self.extractor = BaselineCNN(in_ch, size, config.cnn_channels, config.cnn_kernels, config.cnn_strides,
-                                             True, config.cnn_pool, config.feature_dim, config.channels_last)
+                self.extractor = BaselineCNN(
+                    in_ch,
+                    size,
+                    config.cnn_channels,
+                    config.cnn_kernels,
+                    config.cnn_strides,
+                    True,
+                    config.cnn_pool,
+                    config.feature_dim,
+                    config.channels_last,
+                )
         except (RuntimeError, ValueError) as e:
-            raise UserError(f"LHI policy: {size[0]}x{size[1]} images are too small for the {config.extractor!r} "
-                            f"extractor ({e})", fix="record and train on larger images (64 px, as in the "
-                            "reproduction), or use --policy.extractor=cnn") from None
+            raise UserError(
+                f"LHI policy: {size[0]}x{size[1]} images are too small for the {config.extractor!r} "
+                f"extractor ({e})",
+                fix="record and train on larger images (64 px, as in the "
+                "reproduction), or use --policy.extractor=cnn",
+            ) from None
         d = config.feature_dim
         self.insertion = MLPHead(d, config.action_hidden_dim, 3)
         self.recovery = MLPHead(d, config.action_hidden_dim, 3)
@@ -144,8 +171,11 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
         return self
 
     def get_optim_params(self):
-        return [p for p in self.parameters() if p.requires_grad] if self.config.stage == "recovery" else \
-            [*self.extractor.parameters(), *self.insertion.parameters()]
+        return (
+            [p for p in self.parameters() if p.requires_grad]
+            if self.config.stage == "recovery"
+            else [*self.extractor.parameters(), *self.insertion.parameters()]
+        )
 
     def reset(self) -> None:
         """Clear Algorithm 3's state (k, the LSTM history) and the per-step info history."""
@@ -168,10 +198,13 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
             x = batch[key]
             if tuple(x.shape[-3:]) != self._input_shape:
                 c, h, w = self._input_shape
-                raise UserError(f"LHI policy: the shape of input '{key}'", tuple(x.shape),
-                                f"(..., {c}, {h}, {w}): this policy was built for {h}x{w} images",
-                                f"evaluate with --env.image_size={h} (this checkpoint's size), or train a policy "
-                                f"on {x.shape[-2]}x{x.shape[-1]} images")
+                raise UserError(
+                    f"LHI policy: the shape of input '{key}'",
+                    tuple(x.shape),
+                    f"(..., {c}, {h}, {w}): this policy was built for {h}x{w} images",
+                    f"evaluate with --env.image_size={h} (this checkpoint's size), or train a policy "
+                    f"on {x.shape[-2]}x{x.shape[-1]} images",
+                )
             if x.dtype == torch.uint8:
                 x = x.float() / 255.0
             if x.ndim == 5:
@@ -211,9 +244,16 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
         # run by every process's first training forward); batches given by the caller are encoded here in full
         shared = self.training and batches is None and world()[1] > 1
         if batches is None:
-            dataset = dataset if dataset is not None else open_dataset(self._dataset_meta, cfg.cache_video_backend)
-            batches = frame_batches(dataset, cfg.image_keys, INTERVENTION, cfg.cache_batch_size,
-                                    shard=world() if shared else (0, 1))
+            dataset = (
+                dataset if dataset is not None else open_dataset(self._dataset_meta, cfg.cache_video_backend)
+            )
+            batches = frame_batches(
+                dataset,
+                cfg.image_keys,
+                INTERVENTION,
+                cfg.cache_batch_size,
+                shard=world() if shared else (0, 1),
+            )
         was_training = self.extractor.training
         self.extractor.eval()
         dev = next(self.parameters()).device
@@ -243,8 +283,9 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
         with _fp32(batch[ACTION]):  # stage 2: frozen extractor + tiny heads, no gain from bf16
             return self._terms_recovery(batch)
 
-    def combine_loss_terms(self, t: dict[str, Tensor], total: Callable[[Tensor], Tensor] | None = None
-                           ) -> tuple[Tensor, dict]:
+    def combine_loss_terms(
+        self, t: dict[str, Tensor], total: Callable[[Tensor], Tensor] | None = None
+    ) -> tuple[Tensor, dict]:
         """The loss and logged metrics from :meth:`loss_terms`, through sums of the terms: ``total`` (a sum over
         the data-parallel processes, from ``forward``) makes them the global batch's."""
         cfg = self.config
@@ -253,23 +294,43 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
             loss = _rmse(s["se"], s["n"])
             return loss, {"rmse_ins": loss.item(), "rmse_ins_mm_s": loss.item() * cfg.v_max}
         pos, neg = t["pos"], 1 - t["pos"]
-        s = _totals(total, se_rec=t["se_rec"] * pos, se_k=t["se_k"] * pos, se_ins=t["se_ins"] * neg, n_pos=pos,
-                    n_neg=neg, bce=t["bce"], correct=t["correct"], n=torch.ones_like(pos))
+        s = _totals(
+            total,
+            se_rec=t["se_rec"] * pos,
+            se_k=t["se_k"] * pos,
+            se_ins=t["se_ins"] * neg,
+            n_pos=pos,
+            n_neg=neg,
+            bce=t["bce"],
+            correct=t["correct"],
+            n=torch.ones_like(pos),
+        )
         rmse_rec, rmse_k = _rmse(s["se_rec"], s["n_pos"] * 3), _rmse(s["se_k"], s["n_pos"])
         bce = s["bce"] / s["n"]
-        loss = cfg.recovery_loss_weight * rmse_rec + cfg.classifier_loss_weight * bce + cfg.step_loss_weight * rmse_k
+        loss = (
+            cfg.recovery_loss_weight * rmse_rec
+            + cfg.classifier_loss_weight * bce
+            + cfg.step_loss_weight * rmse_k
+        )
         return loss, {
-            "bce": bce.item(), "rmse_rec": rmse_rec.item(), "rmse_k": rmse_k.item(),
-            "acc": (s["correct"] / s["n"]).item(), "frac_rec": (s["n_pos"] / s["n"]).item(),
-            "rmse_ins": _rmse(s["se_ins"], s["n_neg"] * 3).item(), "labels_seen": 1.0,
+            "bce": bce.item(),
+            "rmse_rec": rmse_rec.item(),
+            "rmse_k": rmse_k.item(),
+            "acc": (s["correct"] / s["n"]).item(),
+            "frac_rec": (s["n_pos"] / s["n"]).item(),
+            "rmse_ins": _rmse(s["se_ins"], s["n_neg"] * 3).item(),
+            "labels_seen": 1.0,
         }
 
     def per_sample_loss(self, t: dict[str, Tensor]) -> Tensor:
         cfg = self.config
         if cfg.stage == "insertion":
             return t["se_ins"] / 3 * t["mask_ins"]
-        return (cfg.recovery_loss_weight * t["se_rec"] / 3 * t["pos"] + cfg.classifier_loss_weight * t["bce"]
-                + cfg.step_loss_weight * t["se_k"] * t["pos"])
+        return (
+            cfg.recovery_loss_weight * t["se_rec"] / 3 * t["pos"]
+            + cfg.classifier_loss_weight * t["bce"]
+            + cfg.step_loss_weight * t["se_k"] * t["pos"]
+        )
 
     @staticmethod
     def _last(x: Tensor) -> Tensor:
@@ -297,20 +358,30 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
         cfg = self.config
         for key in (INTERVENTION, RECOVERY_STEPS):
             if key not in batch:
-                raise KeyError(f"LHI policy stage='recovery': label '{key}' did not reach forward() "
-                               "(is the dataset recorded in LHI mode?)")
+                raise KeyError(
+                    f"LHI policy stage='recovery': label '{key}' did not reach forward() "
+                    "(is the dataset recorded in LHI mode?)"
+                )
         y = self._last(batch[INTERVENTION])
         k = self._last(batch[RECOVERY_STEPS])
         left = cfg.image_keys[0]
-        windowed = left in batch and batch[left].ndim == 5  # no cameras: lerobot-train left them out for the table
+        windowed = (
+            left in batch and batch[left].ndim == 5
+        )  # no cameras: lerobot-train left them out for the table
         # stage 2 reads features from the frozen-extractor cache whenever it can (every classifier variant): no
         # extractor forward per step, and T-frame LSTM windows gathered by index instead of loaded by the dataset
-        use_cache = (cfg.stage2_feature_cache and not windowed and "index" in batch
-                     and (self._table is not None or self._dataset_meta is not None))
+        use_cache = (
+            cfg.stage2_feature_cache
+            and not windowed
+            and "index" in batch
+            and (self._table is not None or self._dataset_meta is not None)
+        )
         if cfg.classifier == "lstm" and not windowed and not use_cache:
-            raise RuntimeError("LHI stage 2 with the LSTM classifier needs T-frame windows: train through "
-                               "lerobot-train (feature cache), call policy.build_feature_cache(...) first, or set "
-                               "stage2_feature_cache=false (observation_delta_indices windows).")
+            raise RuntimeError(
+                "LHI stage 2 with the LSTM classifier needs T-frame windows: train through "
+                "lerobot-train (feature cache), call policy.build_feature_cache(...) first, or set "
+                "stage2_feature_cache=false (observation_delta_indices windows)."
+            )
         if use_cache and self._table is None:
             self.build_feature_cache()
         with torch.no_grad():
@@ -320,23 +391,30 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
                 if not self._cache_checked and left in batch:  # the cache must describe this very dataset
                     live = self.features(batch)
                     if not torch.allclose(live, f, atol=1e-4, rtol=1e-3):
-                        raise RuntimeError("LHI feature cache does not match the batch images (different dataset, "
-                                           "or image transforms on?): set --policy.stage2_feature_cache=false")
+                        raise RuntimeError(
+                            "LHI feature cache does not match the batch images (different dataset, "
+                            "or image transforms on?): set --policy.stage2_feature_cache=false"
+                        )
                     self._cache_checked = True
             elif windowed:
                 b, t = batch[left].shape[:2]
                 seq = self.features(batch).view(b, t, -1)
                 f = seq[:, -1]
                 pad = batch.get(left + "_is_pad")
-                not_pad = ~pad.bool() if pad is not None else torch.ones(b, t, dtype=torch.bool, device=f.device)
+                not_pad = (
+                    ~pad.bool() if pad is not None else torch.ones(b, t, dtype=torch.bool, device=f.device)
+                )
                 lab = batch[INTERVENTION]
-                valid = window_valid_mask(not_pad, lab.reshape(b, t, -1)[..., 0] if lab.ndim >= 2 and
-                                          lab.shape[1] == t else None)
+                valid = window_valid_mask(
+                    not_pad, lab.reshape(b, t, -1)[..., 0] if lab.ndim >= 2 and lab.shape[1] == t else None
+                )
             else:
                 f = self.features(batch)
                 seq, valid = f.unsqueeze(1), torch.ones(f.shape[0], 1, dtype=torch.bool, device=f.device)
             v_ins = self.insertion(f)
-        logit = self.lstm_classifier(seq, valid) if cfg.classifier == "lstm" else self.frame_classifier(f)[:, 0]
+        logit = (
+            self.lstm_classifier(seq, valid) if cfg.classifier == "lstm" else self.frame_classifier(f)[:, 0]
+        )
         v_rec = self.recovery(f)
         k_hat = self.step_predictor(f)[:, 0]
         target = self._action_target(batch)
@@ -345,8 +423,14 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
         bce_each = F.binary_cross_entropy_with_logits(logit, pos, pos_weight=pw, reduction="none")
         k_t = k / cfg.recovery_steps_scale
         thr_logit = math.log(cfg.recovery_threshold / (1 - cfg.recovery_threshold))
-        return {"se_rec": ((v_rec - target) ** 2).sum(-1), "se_k": (k_hat - k_t) ** 2, "bce": bce_each, "pos": pos,
-                "se_ins": ((v_ins - target) ** 2).sum(-1).detach(), "correct": ((logit > thr_logit).float() == pos).detach()}
+        return {
+            "se_rec": ((v_rec - target) ** 2).sum(-1),
+            "se_k": (k_hat - k_t) ** 2,
+            "bce": bce_each,
+            "pos": pos,
+            "se_ins": ((v_ins - target) ** 2).sum(-1).detach(),
+            "correct": ((logit > thr_logit).float() == pos).detach(),
+        }
 
     # ------------------------------------------------------------------ inference (Algorithm 3)
     @torch.no_grad()
@@ -355,15 +439,21 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
         the LSTM probability needs the history kept by select_action)."""
         with _fp32(batch[LEFT]):
             f = self.features(batch)
-            return {"feature": f, "o_ins": self.insertion(f), "o_rec": self.recovery(f),
+            return {
+                "feature": f,
+                "o_ins": self.insertion(f),
+                "o_rec": self.recovery(f),
                 "p_frame": torch.sigmoid(self.frame_classifier(f)[:, 0]),
-                "o_step": self.step_predictor(f)[:, 0] * self.config.recovery_steps_scale}
+                "o_step": self.step_predictor(f)[:, 0] * self.config.recovery_steps_scale,
+            }
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """Stateless: the insertion module's action as a chunk of length 1, (B, 1, 3), in mm/s."""
         with _fp32(batch[LEFT]):
-            return (self.heads(batch)["o_ins"] * self.config.v_max).clamp(-self.config.v_max, self.config.v_max)[:, None]
+            return (self.heads(batch)["o_ins"] * self.config.v_max).clamp(
+                -self.config.v_max, self.config.v_max
+            )[:, None]
 
     def _classifier_prob(self, f: Tensor) -> Tensor:
         cfg = self.config
@@ -424,14 +514,22 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
             self._k = self._k - rec.long()  # k <- k - 1
             self._run = torch.where(rec, 0, self._run)  # a run of frames above c_th starts after the recovery
             ended = rec & (self._k == 0)
-            self._cool = torch.where(ended, cfg.trigger_refractory_steps, (self._cool - (~rec).long()).clamp(min=0))
+            self._cool = torch.where(
+                ended, cfg.trigger_refractory_steps, (self._cool - (~rec).long()).clamp(min=0)
+            )
         else:
             p = torch.zeros(b, device=f.device)
             o_step = torch.zeros(b, device=f.device)
             trigger = rec = torch.zeros(b, dtype=torch.bool, device=f.device)
             k_at_decision = torch.zeros(b, dtype=torch.long, device=f.device)
-        self.last_info = {"p": p, "k": k_at_decision, "k_left": self._k.clone(), "o_step": o_step,
-                          "triggered": trigger, "recovery": rec}
+        self.last_info = {
+            "p": p,
+            "k": k_at_decision,
+            "k_left": self._k.clone(),
+            "o_step": o_step,
+            "triggered": trigger,
+            "recovery": rec,
+        }
         rec_info = {key: val.tolist() for key, val in self.last_info.items()}
         self.step_history.append(rec_info)
         for hook in self._step_hooks:

@@ -21,7 +21,6 @@ The held-out episodes are either given (``--episodes='[18,19]'``) or, like lerob
         --dataset_repo_id=local/manual --episodes='[18,19]'
 """
 
-
 import json
 import logging
 import math
@@ -71,8 +70,10 @@ class ValidateConfig:
 
     def __post_init__(self) -> None:
         if not self.run_dir or not self.dataset_root:
-            raise UserError("--run_dir and --dataset_root are required",
-                            fix="e.g. --run_dir=outputs/s1_cnn2 --dataset_root=data/manual")
+            raise UserError(
+                "--run_dir and --dataset_root are required",
+                fix="e.g. --run_dir=outputs/s1_cnn2 --dataset_root=data/manual",
+            )
         if not 0.0 < self.eval_split < 1.0:
             raise UserError("--eval_split", self.eval_split, "a fraction in (0, 1)")
         in_range("--batch_size", self.batch_size, 1, integer=True)
@@ -88,12 +89,17 @@ def checkpoint_dirs(run_dir: str | Path) -> list[Path]:
         cks = [run_dir]
     else:
         ck_root = run_dir / "checkpoints"
-        cks = sorted(p / "pretrained_model" for p in (ck_root.iterdir() if ck_root.is_dir() else ())
-                     if p.name != "last" and (p / "pretrained_model" / "model.safetensors").exists())
+        cks = sorted(
+            p / "pretrained_model"
+            for p in (ck_root.iterdir() if ck_root.is_dir() else ())
+            if p.name != "last" and (p / "pretrained_model" / "model.safetensors").exists()
+        )
     if not cks:
-        raise UserError(f"--run_dir={run_dir} holds no checkpoints (no checkpoints/*/pretrained_model/"
-                        "model.safetensors, and it is no pretrained_model folder itself)",
-                        fix="point it at a lerobot-train --output_dir, or at one pretrained_model folder")
+        raise UserError(
+            f"--run_dir={run_dir} holds no checkpoints (no checkpoints/*/pretrained_model/"
+            "model.safetensors, and it is no pretrained_model folder itself)",
+            fix="point it at a lerobot-train --output_dir, or at one pretrained_model folder",
+        )
     for ck in cks:
         check_checkpoint(ck, "--run_dir")
     return cks
@@ -109,8 +115,9 @@ def policy_type(checkpoint: str | Path) -> str:
     return json.loads((Path(checkpoint) / "config.json").read_text())["type"]
 
 
-def load_batches(dataset_root, repo_id, episodes, batch_size=128, video_backend="pyav", delta_timestamps=None,
-                 raw=False):
+def load_batches(
+    dataset_root, repo_id, episodes, batch_size=128, video_backend="pyav", delta_timestamps=None, raw=False
+):
     """The held-out frames, read once. By default single frames and only the tensors our policy reads (stage-2
     windows come from the feature cache); ``raw``: every key of the batch, as lerobot-train's dataloader hands it to
     the preprocessor, read with ``delta_timestamps`` (a LeRobot policy's action chunks and observation history)."""
@@ -119,8 +126,13 @@ def load_batches(dataset_root, repo_id, episodes, batch_size=128, video_backend=
     meta = LeRobotDatasetMetadata(repo_id, root=dataset_root)
     if episodes is None:
         episodes = held_out_episodes(meta.total_episodes, 0.1)
-    ds = LeRobotDataset(repo_id, root=dataset_root, episodes=list(episodes), video_backend=video_backend,
-                        delta_timestamps=delta_timestamps)
+    ds = LeRobotDataset(
+        repo_id,
+        root=dataset_root,
+        episodes=list(episodes),
+        video_backend=video_backend,
+        delta_timestamps=delta_timestamps,
+    )
     loader = torch.utils.data.DataLoader(ds, batch_size=batch_size, shuffle=False, num_workers=0)
     if raw:
         return list(loader), meta, list(episodes)
@@ -130,8 +142,9 @@ def load_batches(dataset_root, repo_id, episodes, batch_size=128, video_backend=
 
 
 @torch.no_grad()
-def score_checkpoint(checkpoint: str | Path, batches: list[dict], dataset_stats: dict | None = None,
-                     device: str = "cpu") -> dict:
+def score_checkpoint(
+    checkpoint: str | Path, batches: list[dict], dataset_stats: dict | None = None, device: str = "cpu"
+) -> dict:
     """Our policy: the stage's training loss over all the held-out frames at once (global RMSEs, not a mean of batch
     losses), plus the policy's logged metrics over the same frames."""
     from lerobot_lhi.policy.modeling_lhi import LHIPolicy
@@ -147,8 +160,13 @@ def score_checkpoint(checkpoint: str | Path, batches: list[dict], dataset_stats:
             terms.setdefault(k, []).append(v.detach().float().cpu())
     loss, metrics = policy.combine_loss_terms({k: torch.cat(v) for k, v in terms.items()})
     n = sum(len(v) for v in next(iter(terms.values())))
-    return {"checkpoint": str(checkpoint), "stage": policy.config.stage, "val_loss": float(loss), "n_frames": n,
-            **metrics}
+    return {
+        "checkpoint": str(checkpoint),
+        "stage": policy.config.stage,
+        "val_loss": float(loss),
+        "n_frames": n,
+        **metrics,
+    }
 
 
 def register_policy_types() -> None:
@@ -168,13 +186,18 @@ def load_policy(checkpoint: str | Path, device: str = "cpu"):
     register_policy_types()
     policy = get_policy_class(policy_type(checkpoint)).from_pretrained(str(checkpoint))
     policy.to(device).eval()
-    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint),
-                                         preprocessor_overrides={"device_processor": {"device": device}})
+    pre, post = make_pre_post_processors(
+        policy.config,
+        pretrained_path=str(checkpoint),
+        preprocessor_overrides={"device_processor": {"device": device}},
+    )
     return policy, pre, post
 
 
 @torch.no_grad()
-def score_lerobot_checkpoint(checkpoint: str | Path, batches: list[dict], device: str = "cpu", seed: int = 0) -> dict:
+def score_lerobot_checkpoint(
+    checkpoint: str | Path, batches: list[dict], device: str = "cpu", seed: int = 0
+) -> dict:
     """Any LeRobot policy: ``policy.forward(preprocessor(batch))[0]`` in eval mode, the frame-weighted mean over
     the held-out batches (built with the policy's ``delta_timestamps``). The torch ``seed`` is set before the first
     batch: a loss that draws noise (Diffusion) sees the same draws for every checkpoint of a run."""
@@ -185,13 +208,27 @@ def score_lerobot_checkpoint(checkpoint: str | Path, batches: list[dict], device
         loss, _ = policy.forward(preprocessor(dict(b)))
         size = len(b["index"])
         total, n = total + float(loss) * size, n + size
-    return {"checkpoint": str(checkpoint), "type": policy.config.type, "val_loss": total / n, "n_frames": n,
-            "seed": seed}
+    return {
+        "checkpoint": str(checkpoint),
+        "type": policy.config.type,
+        "val_loss": total / n,
+        "n_frames": n,
+        "seed": seed,
+    }
 
 
-def select_best(run_dir: str | Path, dataset_root: str | Path, repo_id: str, episodes: list[int] | None = None,
-                eval_split: float = 0.1, batch_size: int = 128, device: str = "cpu", video_backend: str = "pyav",
-                write_selected: bool = True, seed: int = 0) -> dict:
+def select_best(
+    run_dir: str | Path,
+    dataset_root: str | Path,
+    repo_id: str,
+    episodes: list[int] | None = None,
+    eval_split: float = 0.1,
+    batch_size: int = 128,
+    device: str = "cpu",
+    video_backend: str = "pyav",
+    write_selected: bool = True,
+    seed: int = 0,
+) -> dict:
     """Score all checkpoints of ``run_dir`` (ours or any LeRobot policy) and return (and write to selected.json)
     the best one."""
     n_episodes = check_dataset(dataset_root, "--dataset_root")["total_episodes"]
@@ -200,8 +237,11 @@ def select_best(run_dir: str | Path, dataset_root: str | Path, repo_id: str, epi
         episodes = held_out_episodes(n_episodes, eval_split)
     bad = [e for e in episodes if not (isinstance(e, int) and 0 <= e < n_episodes)]
     if bad or not episodes:
-        raise UserError("--episodes", episodes, f"episode indices in 0..{n_episodes - 1} (the dataset has "
-                        f"{n_episodes} episodes)")
+        raise UserError(
+            "--episodes",
+            episodes,
+            f"episode indices in 0..{n_episodes - 1} (the dataset has {n_episodes} episodes)",
+        )
     if policy_type(cks[0]) == "lhi":
         batches, meta, episodes = load_batches(dataset_root, repo_id, episodes, batch_size, video_backend)
         scores = [score_checkpoint(ck, batches, meta.stats, device) for ck in cks]
@@ -213,15 +253,22 @@ def select_best(run_dir: str | Path, dataset_root: str | Path, repo_id: str, epi
         register_policy_types()  # before the config is parsed: its `type` must be known
 
         # every checkpoint of a run shares its config's chunk and history sizes, so the frames are read once
-        delta = resolve_delta_timestamps(PreTrainedConfig.from_pretrained(str(cks[0])),
-                                         LeRobotDatasetMetadata(repo_id, root=dataset_root))
-        batches, meta, episodes = load_batches(dataset_root, repo_id, episodes, batch_size, video_backend,
-                                               delta_timestamps=delta, raw=True)
+        delta = resolve_delta_timestamps(
+            PreTrainedConfig.from_pretrained(str(cks[0])), LeRobotDatasetMetadata(repo_id, root=dataset_root)
+        )
+        batches, meta, episodes = load_batches(
+            dataset_root, repo_id, episodes, batch_size, video_backend, delta_timestamps=delta, raw=True
+        )
         scores = [score_lerobot_checkpoint(ck, batches, device, seed) for ck in cks]
     for s in scores:
         logger.info("val_loss %.5f  %s", s["val_loss"], s["checkpoint"])
     best = min(reversed(scores), key=lambda s: s["val_loss"])  # ties: the later checkpoint
-    result = {"checkpoint": best["checkpoint"], "val_loss": best["val_loss"], "episodes": episodes, "scores": scores}
+    result = {
+        "checkpoint": best["checkpoint"],
+        "val_loss": best["val_loss"],
+        "episodes": episodes,
+        "scores": scores,
+    }
     if write_selected and not (Path(run_dir) / "model.safetensors").exists():
         (Path(run_dir) / "selected.json").write_text(json.dumps(result, indent=2))
     return result
@@ -229,10 +276,22 @@ def select_best(run_dir: str | Path, dataset_root: str | Path, repo_id: str, epi
 
 def main(argv: list[str] | None = None) -> dict:
     """``lerobot-lhi validate``: parse ``argv`` (default: ``sys.argv[1:]``), score, print and return the result."""
-    cfg = draccus.parse(ValidateConfig, args=sys.argv[1:] if argv is None else argv, prog="lerobot-lhi validate")
+    cfg = draccus.parse(
+        ValidateConfig, args=sys.argv[1:] if argv is None else argv, prog="lerobot-lhi validate"
+    )
     logging.basicConfig(level=logging.INFO)
-    res = select_best(cfg.run_dir, cfg.dataset_root, cfg.dataset_repo_id, cfg.episodes, cfg.eval_split,
-                      cfg.batch_size, cfg.device, cfg.video_backend, cfg.write_selected, cfg.seed)
+    res = select_best(
+        cfg.run_dir,
+        cfg.dataset_root,
+        cfg.dataset_repo_id,
+        cfg.episodes,
+        cfg.eval_split,
+        cfg.batch_size,
+        cfg.device,
+        cfg.video_backend,
+        cfg.write_selected,
+        cfg.seed,
+    )
     for s in res["scores"]:
         print(f"{s['val_loss']:.5f}  {s['checkpoint']}")
     print(f"selected: {res['checkpoint']}  (val_loss {res['val_loss']:.5f}, episodes {res['episodes']})")

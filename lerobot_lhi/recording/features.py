@@ -62,22 +62,27 @@ def image_keys(reference_images: bool = True) -> list[str]:
 
 def dataset_features(image_size: int = 64, reference_images: bool = True, use_videos: bool = True) -> dict:
     """Feature spec for ``LeRobotDataset.create(features=...)``."""
-    cam = {"dtype": "video" if use_videos else "image", "shape": (image_size, image_size, 3),
-           "names": ["height", "width", "channels"]}
+    cam = {
+        "dtype": "video" if use_videos else "image",
+        "shape": (image_size, image_size, 3),
+        "names": ["height", "width", "channels"],
+    }
     feats = {k: dict(cam) for k in image_keys(reference_images)}
-    feats.update({
-        STATE: {"dtype": "float32", "shape": (3,), "names": list(_XYZ)},
-        ACTION: {"dtype": "float32", "shape": (3,), "names": list(_VXYZ)},
-        EXECUTED_ACTION: {"dtype": "float32", "shape": (3,), "names": list(_VXYZ)},
-        POLICY_ACTION: {"dtype": "float32", "shape": (3,), "names": list(_VXYZ)},
-        NOISE_ANGLES: {"dtype": "float32", "shape": (2,), "names": ["alpha", "beta"]},
-        INTERVENTION_LABEL: {"dtype": "float32", "shape": (1,), "names": None},
-        RECOVERY_STEPS: {"dtype": "float32", "shape": (1,), "names": None},
-        INTERVENTION: {"dtype": "bool", "shape": (1,), "names": None},
-        REWARD: {"dtype": "float32", "shape": (1,), "names": None},
-        DONE: {"dtype": "bool", "shape": (1,), "names": None},
-        SUCCESS: {"dtype": "bool", "shape": (1,), "names": None},
-    })
+    feats.update(
+        {
+            STATE: {"dtype": "float32", "shape": (3,), "names": list(_XYZ)},
+            ACTION: {"dtype": "float32", "shape": (3,), "names": list(_VXYZ)},
+            EXECUTED_ACTION: {"dtype": "float32", "shape": (3,), "names": list(_VXYZ)},
+            POLICY_ACTION: {"dtype": "float32", "shape": (3,), "names": list(_VXYZ)},
+            NOISE_ANGLES: {"dtype": "float32", "shape": (2,), "names": ["alpha", "beta"]},
+            INTERVENTION_LABEL: {"dtype": "float32", "shape": (1,), "names": None},
+            RECOVERY_STEPS: {"dtype": "float32", "shape": (1,), "names": None},
+            INTERVENTION: {"dtype": "bool", "shape": (1,), "names": None},
+            REWARD: {"dtype": "float32", "shape": (1,), "names": None},
+            DONE: {"dtype": "bool", "shape": (1,), "names": None},
+            SUCCESS: {"dtype": "bool", "shape": (1,), "names": None},
+        }
+    )
     return feats
 
 
@@ -93,9 +98,11 @@ def schema_signature(features: dict) -> dict:
 
 
 FEATURE_DESCRIPTIONS = {
-    IMAGE_PREFIX + "left": "left camera of the stereo pair (HWC uint8; the operator's HMD view and the policy input)",
+    IMAGE_PREFIX
+    + "left": "left camera of the stereo pair (HWC uint8; the operator's HMD view and the policy input)",
     IMAGE_PREFIX + "right": "right camera of the stereo pair (63 mm baseline, parallel axes)",
-    IMAGE_PREFIX + "left_ref": "left no-wire reference image of the episode (the scene rendered without the wire)",
+    IMAGE_PREFIX
+    + "left_ref": "left no-wire reference image of the episode (the scene rendered without the wire)",
     IMAGE_PREFIX + "right_ref": "right no-wire reference image of the episode",
     STATE: "tip (gripper) position, mm, world frame, +x = insertion direction",
     ACTION: "the operator's command v_t, tip velocity in mm/s: the clean label (Alg. 1 l.13, Alg. 2 l.18)",
@@ -117,6 +124,10 @@ def features_markdown(features: dict) -> str:
     for key, ft in features.items():
         if key in ("timestamp", "frame_index", "episode_index", "index", "task_index"):
             continue
-        rows.append(f"| `{key}` | {ft['dtype']} | {tuple(ft['shape'])} | {FEATURE_DESCRIPTIONS.get(key, '')} |")
-    rows.append("| `timestamp`, `frame_index`, `episode_index`, `index`, `task_index` | | | LeRobot bookkeeping |")
+        rows.append(
+            f"| `{key}` | {ft['dtype']} | {tuple(ft['shape'])} | {FEATURE_DESCRIPTIONS.get(key, '')} |"
+        )
+    rows.append(
+        "| `timestamp`, `frame_index`, `episode_index`, `index`, `task_index` | | | LeRobot bookkeeping |"
+    )
     return "\n".join(rows)

@@ -50,8 +50,13 @@ def check_repo_id(what: str, repo_id: str) -> None:
     else:
         ok = "/" in repo_id
     if not ok:
-        raise UserError(what, repo_id, "<user or org>/<name>, each of letters, digits, '-', '_', '.' (not starting "
-                        "or ending with '-' or '.', at most 96 characters)", "e.g. you/wire_manual")
+        raise UserError(
+            what,
+            repo_id,
+            "<user or org>/<name>, each of letters, digits, '-', '_', '.' (not starting "
+            "or ending with '-' or '.', at most 96 characters)",
+            "e.g. you/wire_manual",
+        )
 
 
 def write_recording_meta(root: Path, command: str, config) -> None:
@@ -74,16 +79,26 @@ def dataset_stats(root: str | Path) -> dict:
     cols = ["episode_index", F.SUCCESS, F.INTERVENTION, F.POLICY_ACTION]
     tables = [pq.read_table(f, columns=cols) for f in files]
     if not tables:
-        return {"episodes": 0, "frames": 0, "successes": 0, "interventions": 0, "intervention_frames": 0,
-                "episodes_with_intervention": 0, "mode": "manual"}
+        return {
+            "episodes": 0,
+            "frames": 0,
+            "successes": 0,
+            "interventions": 0,
+            "intervention_frames": 0,
+            "episodes_with_intervention": 0,
+            "mode": "manual",
+        }
     ep = np.concatenate([t["episode_index"].to_numpy() for t in tables])
     succ = np.concatenate([t[F.SUCCESS].to_numpy(zero_copy_only=False) for t in tables]).astype(bool)
     c = np.concatenate([t[F.INTERVENTION].to_numpy(zero_copy_only=False) for t in tables]).astype(bool)
     pol = np.concatenate([np.stack(t[F.POLICY_ACTION].to_numpy(zero_copy_only=False)) for t in tables])
     starts = c & ~np.r_[False, c[:-1] & (ep[1:] == ep[:-1])]
     return {
-        "episodes": int(len(np.unique(ep))), "frames": int(len(ep)), "successes": int(len(np.unique(ep[succ]))),
-        "interventions": int(starts.sum()), "intervention_frames": int(c.sum()),
+        "episodes": int(len(np.unique(ep))),
+        "frames": int(len(ep)),
+        "successes": int(len(np.unique(ep[succ]))),
+        "interventions": int(starts.sum()),
+        "intervention_frames": int(c.sum()),
         "episodes_with_intervention": int(len(np.unique(ep[c]))),
         "mode": "lhi" if (np.abs(pol).sum() > 0 or c.any()) else "manual",
     }
@@ -98,8 +113,10 @@ def cards_dir() -> Path:
 def _template(name: str) -> str:
     path = cards_dir() / f"{name}.md"
     if not path.exists():
-        raise FileNotFoundError(f"dataset-card template {path} is missing: reinstall lerobot-lhi (the wheel ships "
-                                "datasets_cards/ as lerobot_lhi/datasets_cards/)")
+        raise FileNotFoundError(
+            f"dataset-card template {path} is missing: reinstall lerobot-lhi (the wheel ships "
+            "datasets_cards/ as lerobot_lhi/datasets_cards/)"
+        )
     return path.read_text()
 
 
@@ -112,28 +129,45 @@ def render_card_description(root: str | Path, repo_id: str, mode: str | None = N
     one_of("--mode", mode, ("manual", "lhi"))
     runs = read_json(root / RECORDING_META, RECORDING_META) if (root / RECORDING_META).exists() else []
     cfg = runs[-1]["config"] if runs else {}
-    cams = [k.removeprefix(F.IMAGE_PREFIX) for k, ft in info["features"].items() if ft["dtype"] in ("image", "video")]
-    size = next((ft["shape"][0] for ft in info["features"].values() if ft["dtype"] in ("image", "video")), "?")
+    cams = [
+        k.removeprefix(F.IMAGE_PREFIX)
+        for k, ft in info["features"].items()
+        if ft["dtype"] in ("image", "video")
+    ]
+    size = next(
+        (ft["shape"][0] for ft in info["features"].values() if ft["dtype"] in ("image", "video")), "?"
+    )
     noise = cfg.get("noise") or {}
-    noise_md = "\n".join(["| parameter | value |", "|---|---|"] + [f"| `{k}` | {v} |" for k, v in noise.items()]) \
-        if noise else "(recording configuration not found in meta/lhi_recording.json)"
+    noise_md = (
+        "\n".join(["| parameter | value |", "|---|---|"] + [f"| `{k}` | {v} |" for k, v in noise.items()])
+        if noise
+        else "(recording configuration not found in meta/lhi_recording.json)"
+    )
     n_ep = max(1, st["episodes"])
     values = {
-        "repo_id": repo_id, "episodes": st["episodes"], "frames": st["frames"], "fps": info["fps"],
-        "cameras": ", ".join(f"`{c}`" for c in cams), "image_size": size, "task": F.TASK,
+        "repo_id": repo_id,
+        "episodes": st["episodes"],
+        "frames": st["frames"],
+        "fps": info["fps"],
+        "cameras": ", ".join(f"`{c}`" for c in cams),
+        "image_size": size,
+        "task": F.TASK,
         "outcomes": f"{st['successes']}/{st['episodes']} episodes end in a successful insertion "
-                    f"({st['successes'] / n_ep:.0%})",
+        f"({st['successes'] / n_ep:.0%})",
         "interventions": f"{st['interventions']} intervention segments, {st['intervention_frames']} recovery frames "
-                         f"({st['intervention_frames'] / max(1, st['frames']):.1%} of frames), in "
-                         f"{st['episodes_with_intervention']}/{st['episodes']} episodes",
+        f"({st['intervention_frames'] / max(1, st['frames']):.1%} of frames), in "
+        f"{st['episodes_with_intervention']}/{st['episodes']} episodes",
         "lighting": (cfg.get("env") or {}).get("lighting", "see the recording command"),
-        "operator": {"oracle": "the scene's scripted oracle, headless", "human": "a person with a LeRobot teleoperator"}
-        .get(cfg.get("operator"), cfg.get("operator", "unknown")),
+        "operator": {
+            "oracle": "the scene's scripted oracle, headless",
+            "human": "a person with a LeRobot teleoperator",
+        }.get(cfg.get("operator"), cfg.get("operator", "unknown")),
         "policy": (cfg.get("policy") or {}).get("path") or "unknown",
-        "trigger": {"failure": "once a failure pattern has happened (the paper's \"falls into errors like Fig. 5\")",
-                    "imminent": "when a failure is imminent (near the face and off the hole's line, or early bending)",
-                    "mixed": "once a failure happened or when it is imminent, drawn per episode"}
-        .get(cfg.get("lhi_trigger"), "when a failure happens or is imminent"),
+        "trigger": {
+            "failure": 'once a failure pattern has happened (the paper\'s "falls into errors like Fig. 5")',
+            "imminent": "when a failure is imminent (near the face and off the hole's line, or early bending)",
+            "mixed": "once a failure happened or when it is imminent, drawn per episode",
+        }.get(cfg.get("lhi_trigger"), "when a failure happens or is imminent"),
         "noise": noise_md,
         "command": " ; ".join(r["command"] for r in runs) or "unknown",
         "features": F.features_markdown(info["features"]),
@@ -143,15 +177,25 @@ def render_card_description(root: str | Path, repo_id: str, mode: str | None = N
     return string.Template(_template(mode)).safe_substitute(values)
 
 
-def build_card(root: str | Path, repo_id: str, mode: str | None = None, tags: list[str] | None = None,
-               license: str = "apache-2.0"):
+def build_card(
+    root: str | Path,
+    repo_id: str,
+    mode: str | None = None,
+    tags: list[str] | None = None,
+    license: str = "apache-2.0",
+):
     """The full card exactly as ``push_to_hub`` would upload it (LeRobot's template + our description)."""
     from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
     from lerobot.datasets.utils import create_lerobot_dataset_card
 
     meta = LeRobotDatasetMetadata(repo_id, root=root)
-    return create_lerobot_dataset_card(tags=card_tags(root, mode, tags), dataset_info=meta.info, license=license,
-                                       repo_id=repo_id, **card_kwargs(root, repo_id, mode))
+    return create_lerobot_dataset_card(
+        tags=card_tags(root, mode, tags),
+        dataset_info=meta.info,
+        license=license,
+        repo_id=repo_id,
+        **card_kwargs(root, repo_id, mode),
+    )
 
 
 def card_tags(root, mode: str | None, tags: list[str] | None) -> list[str]:
@@ -163,19 +207,37 @@ def card_tags(root, mode: str | None, tags: list[str] | None) -> list[str]:
 
 
 def card_kwargs(root, repo_id: str, mode: str | None) -> dict:
-    return {"dataset_description": render_card_description(root, repo_id, mode), "paper": PAPER_TITLE,
-            "citation_bibtex": CITATION, "url": URL}
+    return {
+        "dataset_description": render_card_description(root, repo_id, mode),
+        "paper": PAPER_TITLE,
+        "citation_bibtex": CITATION,
+        "url": URL,
+    }
 
 
-def push_dataset(root: str | Path, repo_id: str, mode: str | None = None, private: bool = False,
-                 tags: list[str] | None = None, license: str = "apache-2.0", branch: str | None = None,
-                 push_videos: bool = True, record_config=None) -> None:
+def push_dataset(
+    root: str | Path,
+    repo_id: str,
+    mode: str | None = None,
+    private: bool = False,
+    tags: list[str] | None = None,
+    license: str = "apache-2.0",
+    branch: str | None = None,
+    push_videos: bool = True,
+    record_config=None,
+) -> None:
     """Publish ``root`` to the Hub as ``repo_id`` with LeRobot's ``push_to_hub`` and our card."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     ds = LeRobotDataset(repo_id, root=root, video_backend="pyav")
-    ds.push_to_hub(branch=branch, tags=card_tags(root, mode, tags), license=license, private=private,
-                   push_videos=push_videos, **card_kwargs(root, repo_id, mode))
+    ds.push_to_hub(
+        branch=branch,
+        tags=card_tags(root, mode, tags),
+        license=license,
+        private=private,
+        push_videos=push_videos,
+        **card_kwargs(root, repo_id, mode),
+    )
     logger.info("pushed %s (%d episodes) to the Hub as %s", root, ds.meta.total_episodes, repo_id)
 
 
@@ -202,7 +264,9 @@ class PushConfig:
 
     def __post_init__(self) -> None:
         if not self.repo_id or not self.root:
-            raise UserError("--repo_id and --root are required", fix="e.g. --repo_id=you/wire_manual --root=data/manual")
+            raise UserError(
+                "--repo_id and --root are required", fix="e.g. --repo_id=you/wire_manual --root=data/manual"
+            )
         check_repo_id("--repo_id", self.repo_id)
         if self.mode is not None:
             one_of("--mode", self.mode, ("manual", "lhi"))
@@ -220,7 +284,9 @@ def main(argv: list[str] | None = None) -> None:
     if cfg.dry_run:
         print(build_card(cfg.root, cfg.repo_id, cfg.mode, cfg.tags, cfg.license).content)
         return
-    push_dataset(cfg.root, cfg.repo_id, cfg.mode, cfg.private, cfg.tags, cfg.license, cfg.branch, cfg.push_videos)
+    push_dataset(
+        cfg.root, cfg.repo_id, cfg.mode, cfg.private, cfg.tags, cfg.license, cfg.branch, cfg.push_videos
+    )
 
 
 if __name__ == "__main__":

@@ -42,8 +42,10 @@ def env_policy_features(image_size: int, camera_names: tuple[str, ...]) -> _EnvF
     """What the scene gives a policy, in LeRobot's env-feature form (visual shapes HWC, as EnvConfigs declare)."""
     from lerobot.configs.types import FeatureType, PolicyFeature
 
-    feats = {F.IMAGE_PREFIX + c: PolicyFeature(type=FeatureType.VISUAL, shape=(image_size, image_size, 3))
-             for c in camera_names}
+    feats = {
+        F.IMAGE_PREFIX + c: PolicyFeature(type=FeatureType.VISUAL, shape=(image_size, image_size, 3))
+        for c in camera_names
+    }
     feats[F.STATE] = PolicyFeature(type=FeatureType.STATE, shape=(3,))
     feats[F.ACTION] = PolicyFeature(type=FeatureType.ACTION, shape=(3,))
     return _EnvFeatures(features=feats, features_map={k: k for k in feats})
@@ -61,8 +63,9 @@ def _scene_env_config(image_size: int, camera_names: tuple[str, ...]):
     return cfg
 
 
-def check_policy_inputs(input_features: dict, output_features: dict, image_size: int,
-                        camera_names: tuple[str, ...], path: str) -> None:
+def check_policy_inputs(
+    input_features: dict, output_features: dict, image_size: int, camera_names: tuple[str, ...], path: str
+) -> None:
     """Raise :class:`RecordingError` naming every policy input the scene cannot provide (or with a wrong shape)."""
     provided = {F.IMAGE_PREFIX + c: (3, image_size, image_size) for c in camera_names}
     provided[F.STATE] = (3,)
@@ -72,7 +75,9 @@ def check_policy_inputs(input_features: dict, output_features: dict, image_size:
             continue  # label columns a policy may have kept in its config; never fed at inference
         shape = tuple(ft.shape)
         if key not in provided:
-            problems.append(f"{key} {shape} is not produced by the scene (it gives: {', '.join(sorted(provided))})")
+            problems.append(
+                f"{key} {shape} is not produced by the scene (it gives: {', '.join(sorted(provided))})"
+            )
         elif shape != provided[key]:
             problems.append(f"{key} expects shape {shape}, the scene gives {provided[key]}")
     for key, ft in output_features.items():
@@ -97,7 +102,9 @@ class WeakPolicy:
 
         path = str(path)
         if not (Path(path) / "config.json").exists():
-            raise RecordingError(f"--policy.path={path}: no config.json there (expected a LeRobot policy checkpoint)")
+            raise RecordingError(
+                f"--policy.path={path}: no config.json there (expected a LeRobot policy checkpoint)"
+            )
         cfg = PreTrainedConfig.from_pretrained(path)
         cfg.pretrained_path = Path(path)
         cfg.device = device
@@ -106,7 +113,10 @@ class WeakPolicy:
         self.policy = make_policy(cfg, env_cfg=env_cfg)
         self.policy.eval()
         self.preprocessor, self.postprocessor = make_pre_post_processors(
-            policy_cfg=cfg, pretrained_path=path, preprocessor_overrides={"device_processor": {"device": device}})
+            policy_cfg=cfg,
+            pretrained_path=path,
+            preprocessor_overrides={"device_processor": {"device": device}},
+        )
         self.env_preprocessor = self.env_postprocessor = None
         if hasattr(env_cfg, "get_env_processors"):  # the scene's EnvConfig: exactly lerobot-eval's pipeline
             from lerobot.envs.factory import make_env_pre_post_processors
@@ -157,8 +167,10 @@ class WatchOracle:
         if trigger not in LHI_TRIGGERS:
             raise RecordingError(f"--lhi_trigger must be one of {LHI_TRIGGERS}, got {trigger!r}")
         self.trigger = trigger
-        self._ops = {"failure": OracleOperator(watch=True, **{**_FAILURE_ONLY, **oracle_kwargs}),
-                     "imminent": OracleOperator(watch=True, **oracle_kwargs)}
+        self._ops = {
+            "failure": OracleOperator(watch=True, **{**_FAILURE_ONLY, **oracle_kwargs}),
+            "imminent": OracleOperator(watch=True, **oracle_kwargs),
+        }
         self.trigger_used = "failure" if trigger == "mixed" else trigger
 
     def reset(self, seed: int | None = None) -> None:
@@ -171,8 +183,15 @@ class WatchOracle:
         return self._ops[self.trigger_used].act(observation, state)
 
 
-def record_lhi_episode(env, operator, weak_policy, recorder, seed: int,
-                       camera_names: tuple[str, ...] = F.CAMERAS + F.REF_CAMERAS, on_step=None) -> EpisodeResult:
+def record_lhi_episode(
+    env,
+    operator,
+    weak_policy,
+    recorder,
+    seed: int,
+    camera_names: tuple[str, ...] = F.CAMERAS + F.REF_CAMERAS,
+    on_step=None,
+) -> EpisodeResult:
     """Record one Algorithm-2 episode (``recorder=None`` only runs it) and commit it; same seed → same episode."""
     weak_policy.reset()
 
@@ -191,8 +210,14 @@ def record_lhi_episode(env, operator, weak_policy, recorder, seed: int,
     return result
 
 
-def save_untrained_act(path: str | Path, image_size: int, camera_names: tuple[str, ...] = F.CAMERAS,
-                       stats: dict | None = None, seed: int = 0, chunk_size: int = 10) -> Path:
+def save_untrained_act(
+    path: str | Path,
+    image_size: int,
+    camera_names: tuple[str, ...] = F.CAMERAS,
+    stats: dict | None = None,
+    seed: int = 0,
+    chunk_size: int = 10,
+) -> Path:
     """Save a tiny, untrained LeRobot ACT checkpoint (config, weights, pre/post-processors) usable as a weak model.
 
     For tests, demos and benchmarks: with ``stats`` from a manual set (``LeRobotDatasetMetadata.stats``) its
@@ -206,17 +231,33 @@ def save_untrained_act(path: str | Path, image_size: int, camera_names: tuple[st
     from lerobot.policies.act.modeling_act import ACTPolicy
 
     torch.manual_seed(seed)
-    inputs = {F.IMAGE_PREFIX + c: PolicyFeature(type=FeatureType.VISUAL, shape=(3, image_size, image_size))
-              for c in camera_names}
+    inputs = {
+        F.IMAGE_PREFIX + c: PolicyFeature(type=FeatureType.VISUAL, shape=(3, image_size, image_size))
+        for c in camera_names
+    }
     inputs[F.STATE] = PolicyFeature(type=FeatureType.STATE, shape=(3,))
-    cfg = ACTConfig(input_features=inputs, output_features={F.ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(3,))},
-                    pretrained_backbone_weights=None, dim_model=32, n_heads=2, dim_feedforward=64,
-                    n_encoder_layers=1, n_decoder_layers=1, use_vae=False, chunk_size=chunk_size,
-                    n_action_steps=chunk_size, device="cpu", push_to_hub=False)
+    cfg = ACTConfig(
+        input_features=inputs,
+        output_features={F.ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(3,))},
+        pretrained_backbone_weights=None,
+        dim_model=32,
+        n_heads=2,
+        dim_feedforward=64,
+        n_encoder_layers=1,
+        n_decoder_layers=1,
+        use_vae=False,
+        chunk_size=chunk_size,
+        n_action_steps=chunk_size,
+        device="cpu",
+        push_to_hub=False,
+    )
     policy = ACTPolicy(cfg)
     if stats is not None:
-        stats = {k: {s: np.asarray(v) for s, v in st.items()} for k, st in stats.items()
-                 if k in inputs or k == F.ACTION}
+        stats = {
+            k: {s: np.asarray(v) for s, v in st.items()}
+            for k, st in stats.items()
+            if k in inputs or k == F.ACTION
+        }
     pre, post = make_pre_post_processors(cfg, dataset_stats=stats)
     path = Path(path)
     policy.save_pretrained(path)

@@ -40,23 +40,36 @@ def derive_seed(seed: int, stream: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([int(seed), int(stream)]))
 
 
-def make_frame(obs: dict, *, action, executed, policy_action, angles, c: bool, reward: float, done: bool,
-               success: bool, camera_names: tuple[str, ...]) -> dict:
+def make_frame(
+    obs: dict,
+    *,
+    action,
+    executed,
+    policy_action,
+    angles,
+    c: bool,
+    reward: float,
+    done: bool,
+    success: bool,
+    camera_names: tuple[str, ...],
+) -> dict:
     """One dataset frame in the contract's schema (``observation.recovery_steps`` is filled at episode end)."""
     frame = {F.IMAGE_PREFIX + cam: obs["pixels"][cam] for cam in camera_names}
-    frame.update({
-        F.STATE: np.asarray(obs["agent_pos"], dtype=np.float32).reshape(3),
-        F.ACTION: np.asarray(action, dtype=np.float32).reshape(3),
-        F.EXECUTED_ACTION: np.asarray(executed, dtype=np.float32).reshape(3),
-        F.POLICY_ACTION: np.asarray(policy_action, dtype=np.float32).reshape(3),
-        F.NOISE_ANGLES: np.asarray(angles, dtype=np.float32).reshape(2),
-        F.INTERVENTION_LABEL: np.array([1.0 if c else 0.0], dtype=np.float32),
-        F.RECOVERY_STEPS: np.zeros(1, dtype=np.float32),
-        F.INTERVENTION: np.array([bool(c)]),
-        F.REWARD: np.array([reward], dtype=np.float32),
-        F.DONE: np.array([bool(done)]),
-        F.SUCCESS: np.array([bool(success)]),
-    })
+    frame.update(
+        {
+            F.STATE: np.asarray(obs["agent_pos"], dtype=np.float32).reshape(3),
+            F.ACTION: np.asarray(action, dtype=np.float32).reshape(3),
+            F.EXECUTED_ACTION: np.asarray(executed, dtype=np.float32).reshape(3),
+            F.POLICY_ACTION: np.asarray(policy_action, dtype=np.float32).reshape(3),
+            F.NOISE_ANGLES: np.asarray(angles, dtype=np.float32).reshape(2),
+            F.INTERVENTION_LABEL: np.array([1.0 if c else 0.0], dtype=np.float32),
+            F.RECOVERY_STEPS: np.zeros(1, dtype=np.float32),
+            F.INTERVENTION: np.array([bool(c)]),
+            F.REWARD: np.array([reward], dtype=np.float32),
+            F.DONE: np.array([bool(done)]),
+            F.SUCCESS: np.array([bool(success)]),
+        }
+    )
     return frame
 
 
@@ -71,8 +84,9 @@ def track_patterns(result: EpisodeResult, info: dict) -> None:
     result.wire_bent |= bool(info.get("wire_bent", False) or info.get("ever_wire_bent", False))
 
 
-def record_episode(env, operator, recorder, seed: int, command, camera_names: tuple[str, ...],
-                   on_step=None) -> tuple[EpisodeResult, list[bool]]:
+def record_episode(
+    env, operator, recorder, seed: int, command, camera_names: tuple[str, ...], on_step=None
+) -> tuple[EpisodeResult, list[bool]]:
     """What Algorithms 1 and 2 share, on the project's one episode loop (:func:`~lerobot_lhi.operators.rollout.
     rollout`): the operator's command ``v_t`` (clipped to the action box) goes to ``command(obs, v_t, button)``,
     which decides what moves the robot and returns ``(executed, policy_action, angles, c_t)``; each step is stored
@@ -93,9 +107,20 @@ def record_episode(env, operator, recorder, seed: int, command, camera_names: tu
         success = bool(info.get("is_success", False)) and step.done
         track_patterns(result, info)
         if recorder is not None:
-            recorder.add_frame(make_frame(
-                step.obs, action=v, executed=step.action, policy_action=policy_action, angles=angles, c=c,
-                reward=1.0 if success else 0.0, done=step.done, success=success, camera_names=camera_names))
+            recorder.add_frame(
+                make_frame(
+                    step.obs,
+                    action=v,
+                    executed=step.action,
+                    policy_action=policy_action,
+                    angles=angles,
+                    c=c,
+                    reward=1.0 if success else 0.0,
+                    done=step.done,
+                    success=success,
+                    camera_names=camera_names,
+                )
+            )
         labels.append(c)
         result.frames += 1
         if on_step is not None:
@@ -105,8 +130,15 @@ def record_episode(env, operator, recorder, seed: int, command, camera_names: tu
     return result, labels
 
 
-def record_manual_episode(env, operator, noise: RotationNoise, recorder, seed: int,
-                          camera_names: tuple[str, ...] = F.CAMERAS + F.REF_CAMERAS, on_step=None) -> EpisodeResult:
+def record_manual_episode(
+    env,
+    operator,
+    noise: RotationNoise,
+    recorder,
+    seed: int,
+    camera_names: tuple[str, ...] = F.CAMERAS + F.REF_CAMERAS,
+    on_step=None,
+) -> EpisodeResult:
     """Record one Algorithm-1 episode into ``recorder`` (a :class:`~lerobot_lhi.recording.writer.DatasetRecorder`,
     or ``None`` to only run it) and commit it. Same ``seed`` → same episode (env, operator and noise are seeded
     from it)."""

@@ -108,18 +108,32 @@ class EnvOptions:
             one_of("--env.lighting", self.lighting, LIGHTING_CHOICES)
         unknown = sorted(set(self.kwargs) - set(ENV_KWARGS))
         if unknown:
-            raise UserError("--env.kwargs", unknown, "keys among " + ", ".join(ENV_KWARGS), "image_size, condition, "
-                            "lighting, reference_images and max_episode_steps have their own --env.* flags")
+            raise UserError(
+                "--env.kwargs",
+                unknown,
+                "keys among " + ", ".join(ENV_KWARGS),
+                "image_size, condition, "
+                "lighting, reference_images and max_episode_steps have their own --env.* flags",
+            )
         for key, kind in ENV_KWARGS.items():
-            if key in self.kwargs and not (isinstance(self.kwargs[key], kind) and
-                                           (kind is bool or not isinstance(self.kwargs[key], bool))):
+            if key in self.kwargs and not (
+                isinstance(self.kwargs[key], kind)
+                and (kind is bool or not isinstance(self.kwargs[key], bool))
+            ):
                 raise UserError(f"--env.kwargs {key}", self.kwargs[key], f"a {kind.__name__}")
         render_size = self.kwargs.get("render_size", DEFAULT_RENDER_SIZE)
         in_range("--env.kwargs render_size", render_size, 1, MAX_RENDER_SIZE, integer=True)
         bigger = "--env.kwargs='{\"render_size\": 256}'"
-        in_range("--env.image_size", self.image_size, 1, render_size, integer=True,
-                 fix=f"images are area-downsampled from render_size={render_size}: set {bigger} for larger ones"
-                 if self.image_size > render_size else None)
+        in_range(
+            "--env.image_size",
+            self.image_size,
+            1,
+            render_size,
+            integer=True,
+            fix=f"images are area-downsampled from render_size={render_size}: set {bigger} for larger ones"
+            if self.image_size > render_size
+            else None,
+        )
         if self.max_episode_steps is not None:
             in_range("--env.max_episode_steps", self.max_episode_steps, 1, integer=True)
 
@@ -184,7 +198,9 @@ class RecordConfig:
         from lerobot_lhi.recording.hub import check_repo_id
         from lerobot_lhi.recording.lhi import LHI_TRIGGERS
 
-        check_repo_id("--dataset.repo_id", self.dataset.repo_id)  # also the folder name under $HF_LEROBOT_HOME
+        check_repo_id(
+            "--dataset.repo_id", self.dataset.repo_id
+        )  # also the folder name under $HF_LEROBOT_HOME
 
         one_of("--mode", self.mode, ("manual", "lhi"))
         one_of("--operator", self.operator, ("oracle", "human"))
@@ -197,8 +213,12 @@ class RecordConfig:
         if self.dataset.storage == "video":
             problem = video_size_problem(self.env.image_size, self.dataset.vcodec)
             if problem:
-                raise UserError("--env.image_size", self.env.image_size, problem,
-                                "choose another size, or --dataset.storage=image (PNG frames, any size)")
+                raise UserError(
+                    "--env.image_size",
+                    self.env.image_size,
+                    problem,
+                    "choose another size, or --dataset.storage=image (PNG frames, any size)",
+                )
 
 
 def make_env(cfg: RecordConfig):
@@ -206,10 +226,17 @@ def make_env(cfg: RecordConfig):
 
     import lerobot_lhi.env  # noqa: F401  (registers the gym id)
 
-    kwargs = dict(image_size=cfg.env.image_size, condition=cfg.env.condition, lighting=cfg.env.lighting,
-                  reference_images=cfg.env.reference_images, **cfg.env.kwargs)
+    kwargs = dict(
+        image_size=cfg.env.image_size,
+        condition=cfg.env.condition,
+        lighting=cfg.env.lighting,
+        reference_images=cfg.env.reference_images,
+        **cfg.env.kwargs,
+    )
     if cfg.env.max_episode_steps:
-        kwargs["max_episode_steps"] = cfg.env.max_episode_steps  # gym.make's TimeLimit, the env's one time limit
+        kwargs["max_episode_steps"] = (
+            cfg.env.max_episode_steps
+        )  # gym.make's TimeLimit, the env's one time limit
     return gym.make(GYM_ID, disable_env_checker=True, **kwargs)
 
 
@@ -225,10 +252,18 @@ def make_operator(cfg: RecordConfig):
 
         require_display()
         if cfg.teleop is None:
-            raise RecordingError("--operator=human needs a teleoperator: --teleop.type=keyboard_ee (or gamepad, ...)")
-        return make_teleop_operator(cfg.teleop, speed_mm_s=cfg.teleop_speed, preview=cfg.preview,
-                                    realtime_hz=CONTROL_HZ if cfg.realtime else None, axes=cfg.teleop_axes,
-                                    lhi=cfg.mode == "lhi", preview_reference=cfg.preview_reference)
+            raise RecordingError(
+                "--operator=human needs a teleoperator: --teleop.type=keyboard_ee (or gamepad, ...)"
+            )
+        return make_teleop_operator(
+            cfg.teleop,
+            speed_mm_s=cfg.teleop_speed,
+            preview=cfg.preview,
+            realtime_hz=CONTROL_HZ if cfg.realtime else None,
+            axes=cfg.teleop_axes,
+            lhi=cfg.mode == "lhi",
+            preview_reference=cfg.preview_reference,
+        )
     if cfg.mode == "manual":
         from lerobot_lhi.operators.oracle import OracleOperator
 
@@ -250,7 +285,9 @@ def record(cfg: RecordConfig, command: str | None = None) -> Summary:
     root = dataset_root(cfg)
     resume = check_root(root, cfg.resume)  # fails fast; the recorder checks again under the root's lock
     if cfg.mode == "lhi" and not cfg.policy.path:
-        raise RecordingError("--mode=lhi needs the weak model: --policy.path=<LeRobot policy checkpoint folder>")
+        raise RecordingError(
+            "--mode=lhi needs the weak model: --policy.path=<LeRobot policy checkpoint folder>"
+        )
     if cfg.mode == "lhi":
         check_checkpoint(cfg.policy.path, error=RecordingError)
     if cfg.operator == "human":
@@ -309,14 +346,25 @@ def record(cfg: RecordConfig, command: str | None = None) -> Summary:
         if cfg.operator == "human":
             summary.pacing = operator.pacing_report()
 
-    return run_session(cfg, root, resume, feats, env_fps(env), "wire_insertion_sim",
-                       command or f"lerobot_lhi.recording.record.record({cfg.mode!r} mode)", loop, close)
+    return run_session(
+        cfg,
+        root,
+        resume,
+        feats,
+        env_fps(env),
+        "wire_insertion_sim",
+        command or f"lerobot_lhi.recording.record.record({cfg.mode!r} mode)",
+        loop,
+        close,
+    )
 
 
 def main(argv: list[str] | None = None) -> Summary:
     """``lerobot-lhi record``: parse ``argv`` (default: ``sys.argv[1:]``), record, print the summary."""
     os.environ.setdefault("MUJOCO_GL", "egl")
-    os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1: errors only (it prints a banner per encoded video otherwise)
+    os.environ.setdefault(
+        "SVT_LOG", "1"
+    )  # SVT-AV1: errors only (it prints a banner per encoded video otherwise)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     args = sys.argv[1:] if argv is None else list(argv)
     from lerobot.utils.import_utils import register_third_party_plugins

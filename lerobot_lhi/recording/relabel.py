@@ -75,24 +75,32 @@ class LabelSummary:
     policy_action_frames: int
 
     def text(self) -> str:
-        return (f"labelled {self.root}: {self.episodes} episodes, {self.frames} frames, {self.segments} intervention "
-                f"segments, {self.intervention_frames} recovery frames ({self.intervention_frames / max(1, self.frames):.1%}), "
-                f"policy action on {self.policy_action_frames} frames")
+        return (
+            f"labelled {self.root}: {self.episodes} episodes, {self.frames} frames, {self.segments} intervention "
+            f"segments, {self.intervention_frames} recovery frames ({self.intervention_frames / max(1, self.frames):.1%}), "
+            f"policy action on {self.policy_action_frames} frames"
+        )
 
 
 def _check_source(root: Path) -> dict:
     info_path = root / "meta" / "info.json"
     if not info_path.exists():
         raise LabelError(f"--root={root} is not a LeRobot dataset (no meta/info.json)")
-    info = read_json(info_path, f"--root={root}: meta/info.json", fix="restore it from a copy (nothing was changed)")
+    info = read_json(
+        info_path, f"--root={root}: meta/info.json", fix="restore it from a copy (nothing was changed)"
+    )
     feats = info.get("features") if isinstance(info, dict) else None
     if not isinstance(feats, dict):
         raise LabelError(f"--root={root}: meta/info.json is not a LeRobot info file (no 'features')")
     if F.INTERVENTION not in feats:
-        raise LabelError(f"--root={root} has no '{F.INTERVENTION}' column: record it with "
-                         "lerobot-rollout --strategy.type=dagger (LeRobot's DAgger writes it)")
+        raise LabelError(
+            f"--root={root} has no '{F.INTERVENTION}' column: record it with "
+            "lerobot-rollout --strategy.type=dagger (LeRobot's DAgger writes it)"
+        )
     if feats[F.INTERVENTION]["dtype"] != "bool":
-        raise LabelError(f"--root={root}: '{F.INTERVENTION}' is {feats[F.INTERVENTION]['dtype']}, expected bool")
+        raise LabelError(
+            f"--root={root}: '{F.INTERVENTION}' is {feats[F.INTERVENTION]['dtype']}, expected bool"
+        )
     if F.ACTION not in feats:
         raise LabelError(f"--root={root} has no '{F.ACTION}' column")
     done = [k for k in (F.INTERVENTION_LABEL, F.RECOVERY_STEPS) if k in feats]
@@ -108,8 +116,10 @@ def _frame_table(root: Path):
     files = sorted((root / "data").glob("*/*.parquet"))
     if not files:
         raise LabelError(f"--root={root}: no data parquet files")
-    df = pd.concat([pd.read_parquet(p, columns=["index", "episode_index", F.ACTION, F.INTERVENTION]) for p in files],
-                   ignore_index=True)
+    df = pd.concat(
+        [pd.read_parquet(p, columns=["index", "episode_index", F.ACTION, F.INTERVENTION]) for p in files],
+        ignore_index=True,
+    )
     if not np.all(np.diff(df["index"].to_numpy()) == 1):
         raise LabelError(f"--root={root}: frames are not stored in index order; cannot align the labels")
     return df
@@ -123,12 +133,20 @@ def label_columns(intervention, episode_index, action, source_features: dict) ->
     names = source_features[F.ACTION].get("names")
     vec = {"dtype": "float32", "shape": (action.shape[1],), "names": names}
     cols = {
-        F.INTERVENTION_LABEL: (c.astype(np.float32).reshape(-1, 1), {"dtype": "float32", "shape": (1,), "names": None}),
-        F.RECOVERY_STEPS: (recovery_steps_per_episode(c, ep).reshape(-1, 1),
-                           {"dtype": "float32", "shape": (1,), "names": None}),
+        F.INTERVENTION_LABEL: (
+            c.astype(np.float32).reshape(-1, 1),
+            {"dtype": "float32", "shape": (1,), "names": None},
+        ),
+        F.RECOVERY_STEPS: (
+            recovery_steps_per_episode(c, ep).reshape(-1, 1),
+            {"dtype": "float32", "shape": (1,), "names": None},
+        ),
         F.POLICY_ACTION: (np.where(c[:, None], 0.0, action).astype(np.float32), dict(vec)),
         F.EXECUTED_ACTION: (action.copy(), dict(vec)),
-        F.NOISE_ANGLES: (np.zeros((len(c), 2), np.float32), {"dtype": "float32", "shape": (2,), "names": ["alpha", "beta"]}),
+        F.NOISE_ANGLES: (
+            np.zeros((len(c), 2), np.float32),
+            {"dtype": "float32", "shape": (2,), "names": ["alpha", "beta"]},
+        ),
     }
     if F.DONE not in source_features:
         last = np.r_[ep[1:] != ep[:-1], True]
@@ -152,7 +170,9 @@ def _write_stats(root: Path, cols: dict, episode_index: np.ndarray) -> None:
         for key in cols:
             for stat in per_ep[int(df["episode_index"].iloc[0])][key]:
                 dtype = np.int64 if stat == "count" else np.float64  # one dtype per column, as LeRobot writes
-                df[f"stats/{key}/{stat}"] = [np.asarray(per_ep[int(e)][key][stat], dtype) for e in df["episode_index"]]
+                df[f"stats/{key}/{stat}"] = [
+                    np.asarray(per_ep[int(e)][key][stat], dtype) for e in df["episode_index"]
+                ]
         df.to_parquet(path, index=False)
     stats = load_stats(root) or {}
     stats.update(aggregate_stats(list(per_ep.values())))
@@ -169,27 +189,42 @@ def _build(src: Path, tmp: Path, repo_id: str) -> LabelSummary:
     cols = label_columns(df[F.INTERVENTION].to_numpy(), ep, np.stack(df[F.ACTION].to_numpy()), feats)
     source = LeRobotDataset(repo_id, root=src, video_backend="pyav")
     if source.meta.total_frames != len(df):
-        raise LabelError(f"--root={src}: info.json counts {source.meta.total_frames} frames, the data files hold {len(df)}")
+        raise LabelError(
+            f"--root={src}: info.json counts {source.meta.total_frames} frames, the data files hold {len(df)}"
+        )
     add_features(source, {k: (v, ft) for k, (v, ft) in cols.items()}, output_dir=tmp, repo_id=repo_id)
     _write_stats(tmp, cols, ep)
-    for p in (src / "meta").iterdir():  # our recording metadata, a card, ...: everything add_features does not write
+    for p in (
+        src / "meta"
+    ).iterdir():  # our recording metadata, a card, ...: everything add_features does not write
         if p.name not in _META_OWN and not (tmp / "meta" / p.name).exists():
             (shutil.copytree if p.is_dir() else shutil.copy2)(p, tmp / "meta" / p.name)
-    out = LeRobotDataset(repo_id, root=tmp, video_backend="pyav")  # the check: it loads, frame for frame, with the labels
+    out = LeRobotDataset(
+        repo_id, root=tmp, video_backend="pyav"
+    )  # the check: it loads, frame for frame, with the labels
     if out.meta.total_frames != len(df) or out.meta.total_episodes != source.meta.total_episodes:
-        raise LabelError(f"labelled copy has {out.meta.total_episodes} episodes / {out.meta.total_frames} frames, "
-                         f"the source {source.meta.total_episodes} / {len(df)}")
+        raise LabelError(
+            f"labelled copy has {out.meta.total_episodes} episodes / {out.meta.total_frames} frames, "
+            f"the source {source.meta.total_episodes} / {len(df)}"
+        )
     missing = [k for k in cols if k not in out.meta.features or k not in out.meta.stats]
     if missing:
         raise LabelError(f"labelled copy lacks {missing}")
     c = cols[F.INTERVENTION_LABEL][0].reshape(-1) > 0.5
     stored = np.asarray(out.hf_dataset[F.INTERVENTION_LABEL], dtype=np.float32).reshape(-1)
     if not np.array_equal(stored > 0.5, c):
-        raise LabelError("labelled copy: observation.intervention does not match the source's intervention column")
+        raise LabelError(
+            "labelled copy: observation.intervention does not match the source's intervention column"
+        )
     segments = sum(len(intervention_segments(c[ep == e])) for e in np.unique(ep))
-    return LabelSummary(root="", episodes=int(out.meta.total_episodes), frames=len(df),
-                        intervention_frames=int(c.sum()), segments=segments,
-                        policy_action_frames=int((~c).sum()))
+    return LabelSummary(
+        root="",
+        episodes=int(out.meta.total_episodes),
+        frames=len(df),
+        intervention_frames=int(c.sum()),
+        segments=segments,
+        policy_action_frames=int((~c).sum()),
+    )
 
 
 def label(cfg: LabelConfig) -> LabelSummary:
@@ -244,7 +279,9 @@ def main(argv: list[str] | None = None) -> LabelSummary:
     import datasets
 
     datasets.disable_progress_bars()
-    cfg = draccus.parse(LabelConfig, args=sys.argv[1:] if argv is None else list(argv), prog="lerobot-lhi label")
+    cfg = draccus.parse(
+        LabelConfig, args=sys.argv[1:] if argv is None else list(argv), prog="lerobot-lhi label"
+    )
     summary = label(cfg)
     print(summary.text())
     return summary

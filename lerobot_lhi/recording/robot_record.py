@@ -80,8 +80,14 @@ class _Tick:
 class TeleopCommand:
     """``OperatorCommand``s from a LeRobot teleoperator: its Cartesian command in mm/s and its intervention button."""
 
-    def __init__(self, teleop, speed_mm_s: float = 10.0, axes: str | None = None, intervention_key: str | None = None,
-                 v_max: float = V_MAX_MM_S):
+    def __init__(
+        self,
+        teleop,
+        speed_mm_s: float = 10.0,
+        axes: str | None = None,
+        intervention_key: str | None = None,
+        v_max: float = V_MAX_MM_S,
+    ):
         from lerobot_lhi.operators.teleop import TeleopOperator
 
         self.teleop = teleop
@@ -105,8 +111,10 @@ class TeleopCommand:
             v, button, self.events = cmd.velocity, cmd.intervention, self._delta.last_events
         if self.intervention_key is not None:
             if self.intervention_key not in action:
-                raise RecordingError(f"--robot_loop.intervention_key={self.intervention_key!r} is not in the "
-                                     f"teleoperator's action {sorted(action)}")
+                raise RecordingError(
+                    f"--robot_loop.intervention_key={self.intervention_key!r} is not in the "
+                    f"teleoperator's action {sorted(action)}"
+                )
             button = bool(action[self.intervention_key])
         return OperatorCommand(velocity=v, intervention=button)
 
@@ -125,22 +133,38 @@ def robot_cameras(robot) -> tuple[tuple[str, ...], tuple[int, ...]]:
         raise RecordingError(
             f"--robot.type={robot.name}: lerobot-lhi records Cartesian robots with a stereo pair: observation "
             f"{list(POS_KEYS)} + cameras 'left', 'right', action {list(VEL_KEYS)}; missing observation {missing}, "
-            f"action {acts} (it has {sorted(feats)} / {sorted(robot.action_features)})")
+            f"action {acts} (it has {sorted(feats)} / {sorted(robot.action_features)})"
+        )
     cams = F.camera_names(all(c in feats for c in F.REF_CAMERAS))
     shape = tuple(feats[F.CAMERAS[0]])
     if any(tuple(feats[c]) != shape for c in cams):
-        raise RecordingError(f"--robot.type={robot.name}: cameras {cams} differ in shape: {[feats[c] for c in cams]}")
+        raise RecordingError(
+            f"--robot.type={robot.name}: cameras {cams} differ in shape: {[feats[c] for c in cams]}"
+        )
     return cams, shape
 
 
 def env_observation(obs: dict, cams: tuple[str, ...]) -> dict:
     """A robot observation in the env's form (what ``make_frame`` and the weak policy read)."""
-    return {"pixels": {c: np.asarray(obs[c]) for c in cams},
-            "agent_pos": np.array([float(obs[k]) for k in POS_KEYS], dtype=np.float32)}
+    return {
+        "pixels": {c: np.asarray(obs[c]) for c in cams},
+        "agent_pos": np.array([float(obs[k]) for k in POS_KEYS], dtype=np.float32),
+    }
 
 
-def record_robot_episode(robot, operator: TeleopCommand, mode: str, noise, weak, recorder, seed: int,
-                         cams: tuple[str, ...], opts: RobotLoopOptions, fps: float, realtime: bool) -> EpisodeResult | None:
+def record_robot_episode(
+    robot,
+    operator: TeleopCommand,
+    mode: str,
+    noise,
+    weak,
+    recorder,
+    seed: int,
+    cams: tuple[str, ...],
+    opts: RobotLoopOptions,
+    fps: float,
+    realtime: bool,
+) -> EpisodeResult | None:
     """Record one episode on the robot (Algorithm 1 or 2) and commit it; ``None`` if the operator discarded it."""
     from lerobot.utils.robot_utils import precise_sleep
 
@@ -167,7 +191,9 @@ def record_robot_episode(robot, operator: TeleopCommand, mode: str, noise, weak,
             policy_action, angles = np.clip(weak(obs), -V_MAX_MM_S, V_MAX_MM_S), (0.0, 0.0)
             c = bool(cmd.intervention)
             v_exec = v if c else policy_action
-        sent = robot.send_action(dict(zip(VEL_KEYS, (float(x) for x in np.clip(v_exec, -V_MAX_MM_S, V_MAX_MM_S)))))
+        sent = robot.send_action(
+            dict(zip(VEL_KEYS, (float(x) for x in np.clip(v_exec, -V_MAX_MM_S, V_MAX_MM_S))))
+        )
         executed = np.array([float(sent.get(k, 0.0)) for k in VEL_KEYS], np.float32)
         if operator.event("RERECORD_EPISODE"):
             logger.info("episode discarded by the operator (re-record)")
@@ -176,13 +202,28 @@ def record_robot_episode(robot, operator: TeleopCommand, mode: str, noise, weak,
         track_patterns(result, getattr(robot, "info", None) or {})
         next_obs = env_observation(robot.get_observation(), cams)
         sim_done = bool(getattr(robot, "done", False))
-        done = (sim_done or t == max_steps - 1 or any(operator.event(e) for e in ("TERMINATE_EPISODE", "SUCCESS", "FAILURE"))
-                or (opts.p_end_mm is not None and float(next_obs["agent_pos"][0]) >= opts.p_end_mm))
+        done = (
+            sim_done
+            or t == max_steps - 1
+            or any(operator.event(e) for e in ("TERMINATE_EPISODE", "SUCCESS", "FAILURE"))
+            or (opts.p_end_mm is not None and float(next_obs["agent_pos"][0]) >= opts.p_end_mm)
+        )
         outcome = getattr(robot, "last_outcome", None) if sim_done else None
         success = bool(outcome["success"]) if outcome else operator.event("SUCCESS")
-        recorder.add_frame(make_frame(obs, action=v, executed=executed, policy_action=policy_action, angles=angles,
-                                      c=c, reward=1.0 if success and done else 0.0, done=done,
-                                      success=success and done, camera_names=cams))
+        recorder.add_frame(
+            make_frame(
+                obs,
+                action=v,
+                executed=executed,
+                policy_action=policy_action,
+                angles=angles,
+                c=c,
+                reward=1.0 if success and done else 0.0,
+                done=done,
+                success=success and done,
+                camera_names=cams,
+            )
+        )
         labels.append(c)
         result.frames += 1
         obs = next_obs
@@ -216,17 +257,23 @@ def record_on_robot(cfg, command: str | None = None):
     opts: RobotLoopOptions = cfg.robot_loop
     resume = check_root(root, cfg.resume)  # fails fast; the recorder checks again under the root's lock
     if cfg.teleop is None:
-        raise RecordingError("--robot.type needs a teleoperator: --teleop.type=... (e.g. lhi_sim_oracle, "
-                             "geomagic_touch, keyboard_ee)")
+        raise RecordingError(
+            "--robot.type needs a teleoperator: --teleop.type=... (e.g. lhi_sim_oracle, "
+            "geomagic_touch, keyboard_ee)"
+        )
     if cfg.mode == "lhi" and not cfg.policy.path:
-        raise RecordingError("--mode=lhi needs the weak model: --policy.path=<LeRobot policy checkpoint folder>")
+        raise RecordingError(
+            "--mode=lhi needs the weak model: --policy.path=<LeRobot policy checkpoint folder>"
+        )
     robot_cfg = cfg.robot
     if hasattr(robot_cfg, "auto_reset"):  # this loop owns the episode boundaries
         robot_cfg = dataclasses.replace(robot_cfg, auto_reset=False)
     robot = make_robot_from_config(robot_cfg)
     cams, shape = robot_cameras(robot)  # before connecting anything
     if shape[0] != shape[1]:
-        raise RecordingError(f"--robot.type={robot.name}: cameras are {shape[:2]}; the schema needs square images")
+        raise RecordingError(
+            f"--robot.type={robot.name}: cameras are {shape[:2]}; the schema needs square images"
+        )
     weak = None
     if cfg.mode == "lhi":
         from lerobot_lhi.recording.lhi import WeakPolicy
@@ -242,15 +289,20 @@ def record_on_robot(cfg, command: str | None = None):
     def loop(rec, summary) -> None:
         teleop.connect()
         if opts.intervention_key is not None and opts.intervention_key not in teleop.action_features:
-            raise RecordingError(f"--robot_loop.intervention_key={opts.intervention_key!r} is not in the "
-                                 f"teleoperator's action {sorted(teleop.action_features)}")
+            raise RecordingError(
+                f"--robot_loop.intervention_key={opts.intervention_key!r} is not in the "
+                f"teleoperator's action {sorted(teleop.action_features)}"
+            )
         axes = cfg.teleop_axes or ("-y,x,z" if cfg.teleop.type == "keyboard_ee" else "x,y,z")
-        operator = TeleopCommand(teleop, speed_mm_s=cfg.teleop_speed, axes=axes, intervention_key=opts.intervention_key)
+        operator = TeleopCommand(
+            teleop, speed_mm_s=cfg.teleop_speed, axes=axes, intervention_key=opts.intervention_key
+        )
         first = rec.num_episodes
         i = 0
         while summary.episodes < cfg.episodes:
-            r = record_robot_episode(robot, operator, cfg.mode, noise, weak, rec, cfg.seed + first + i, cams, opts,
-                                     fps, realtime)
+            r = record_robot_episode(
+                robot, operator, cfg.mode, noise, weak, rec, cfg.seed + first + i, cams, opts, fps, realtime
+            )
             i += 1
             if r is not None:
                 summary.add(r, episode_index=rec.num_episodes - 1)
@@ -261,5 +313,14 @@ def record_on_robot(cfg, command: str | None = None):
             teleop.disconnect()
 
     robot.connect()
-    return run_session(cfg, root, resume, feats, int(round(fps)), robot.name,
-                       command or f"lerobot_lhi.recording.robot_record({cfg.mode!r} mode)", loop, close)
+    return run_session(
+        cfg,
+        root,
+        resume,
+        feats,
+        int(round(fps)),
+        robot.name,
+        command or f"lerobot_lhi.recording.robot_record({cfg.mode!r} mode)",
+        loop,
+        close,
+    )

@@ -59,11 +59,22 @@ class Summary:
     per_episode: list = field(default_factory=list)
 
     def add(self, r, episode_index: int | None = None) -> None:
-        self.per_episode.append({"episode_index": episode_index, "seed": r.seed, "frames": r.frames,
-                                 "success": r.success, "failure": r.failure, "outside_hole": r.outside_hole,
-                                 "wire_bent": r.wire_bent, "interventions": r.interventions,
-                                 "intervention_frames": r.intervention_frames, "noisy": r.noisy,
-                                 "noise_events": r.noise_events, **r.extra})
+        self.per_episode.append(
+            {
+                "episode_index": episode_index,
+                "seed": r.seed,
+                "frames": r.frames,
+                "success": r.success,
+                "failure": r.failure,
+                "outside_hole": r.outside_hole,
+                "wire_bent": r.wire_bent,
+                "interventions": r.interventions,
+                "intervention_frames": r.intervention_frames,
+                "noisy": r.noisy,
+                "noise_events": r.noise_events,
+                **r.extra,
+            }
+        )
         self.episodes += 1
         self.frames += r.frames
         self.successes += int(r.success)
@@ -87,20 +98,35 @@ class Summary:
             f"episodes with pattern 1 (outside hole) {self.episodes_outside_hole}, pattern 2 (bent) {self.episodes_wire_bent}",
         ]
         if self.mode == "lhi":
-            lines.append(f"  interventions {self.interventions} segments, {self.intervention_frames} recovery frames "
-                         f"({self.intervention_frames / max(1, self.frames):.1%}), in {self.episodes_with_intervention} episodes")
+            lines.append(
+                f"  interventions {self.interventions} segments, {self.intervention_frames} recovery frames "
+                f"({self.intervention_frames / max(1, self.frames):.1%}), in {self.episodes_with_intervention} episodes"
+            )
         else:
-            lines.append(f"  noisy episodes {self.noisy_episodes}, triangular noise events {self.noise_events}")
+            lines.append(
+                f"  noisy episodes {self.noisy_episodes}, triangular noise events {self.noise_events}"
+            )
         if self.pacing:
             p = self.pacing
-            lines.append(f"  control loop {p['hz']:.0f} Hz: {p['late_frames']}/{p['frames']} frames late "
-                         f"(> {p['late_tolerance_ms']} ms past their tick, worst {p['worst_late_ms']} ms); "
-                         f"work per frame median {p['work_ms_median']} ms, max {p['work_ms_max']} ms")
+            lines.append(
+                f"  control loop {p['hz']:.0f} Hz: {p['late_frames']}/{p['frames']} frames late "
+                f"(> {p['late_tolerance_ms']} ms past their tick, worst {p['worst_late_ms']} ms); "
+                f"work per frame median {p['work_ms_median']} ms, max {p['work_ms_max']} ms"
+            )
         return "\n".join(lines)
 
 
-def run_session(cfg, root: Path, resume: bool, features: dict, fps: int, robot_type: str, command: str,
-                loop: Callable[[DatasetRecorder, Summary], None], close: Callable[[Summary], None]) -> Summary:
+def run_session(
+    cfg,
+    root: Path,
+    resume: bool,
+    features: dict,
+    fps: int,
+    robot_type: str,
+    command: str,
+    loop: Callable[[DatasetRecorder, Summary], None],
+    close: Callable[[Summary], None],
+) -> Summary:
     """Record into ``root`` with ``loop(recorder, summary)``; ``close(summary)`` runs after the recorder is
     finalised, on every exit. ``cfg`` is a :class:`~lerobot_lhi.recording.record.RecordConfig`. Returns the summary."""
     from lerobot_lhi.recording.hub import push_dataset, write_recording_meta
@@ -112,10 +138,19 @@ def run_session(cfg, root: Path, resume: bool, features: dict, fps: int, robot_t
     prev_term = None
     try:
         try:
-            rec = DatasetRecorder(cfg.dataset.repo_id, root, features, fps, use_videos=cfg.dataset.storage == "video",
-                                  resume=resume, streaming_encoding=cfg.dataset.streaming_encoding,
-                                  image_writer_threads=cfg.dataset.image_writer_threads, vcodec=cfg.dataset.vcodec,
-                                  robot_type=robot_type, fast_image_stats=cfg.dataset.fast_image_stats)
+            rec = DatasetRecorder(
+                cfg.dataset.repo_id,
+                root,
+                features,
+                fps,
+                use_videos=cfg.dataset.storage == "video",
+                resume=resume,
+                streaming_encoding=cfg.dataset.streaming_encoding,
+                image_writer_threads=cfg.dataset.image_writer_threads,
+                vcodec=cfg.dataset.vcodec,
+                robot_type=robot_type,
+                fast_image_stats=cfg.dataset.fast_image_stats,
+            )
             with disk_errors(root, lambda: rec.num_episodes):
                 write_recording_meta(root, command, cfg)
             t0, c0 = time.perf_counter(), time.process_time()
@@ -124,7 +159,9 @@ def run_session(cfg, root: Path, resume: bool, features: dict, fps: int, robot_t
                 loop(rec, summary)
             except KeyboardInterrupt:
                 summary.interrupted = True
-                logger.warning("interrupted: the episode in progress is discarded, the finished ones are kept")
+                logger.warning(
+                    "interrupted: the episode in progress is discarded, the finished ones are kept"
+                )
             finally:
                 if prev_term is not None:
                     signal.signal(signal.SIGTERM, prev_term)
@@ -148,6 +185,13 @@ def run_session(cfg, root: Path, resume: bool, features: dict, fps: int, robot_t
         Path(cfg.summary_path).parent.mkdir(parents=True, exist_ok=True)
         Path(cfg.summary_path).write_text(json.dumps(asdict(summary), indent=2))
     if cfg.dataset.push_to_hub and not summary.interrupted:
-        push_dataset(root, cfg.dataset.repo_id, mode=cfg.mode, private=cfg.dataset.private,
-                     tags=cfg.dataset.tags, license=cfg.dataset.license, record_config=cfg)
+        push_dataset(
+            root,
+            cfg.dataset.repo_id,
+            mode=cfg.mode,
+            private=cfg.dataset.private,
+            tags=cfg.dataset.tags,
+            license=cfg.dataset.license,
+            record_config=cfg,
+        )
     return summary

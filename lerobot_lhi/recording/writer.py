@@ -56,7 +56,10 @@ def _signals_held():
         yield
         return
     caught: list[int] = []
-    prev = {s: signal.signal(s, lambda signum, frame: caught.append(signum)) for s in (signal.SIGINT, signal.SIGTERM)}
+    prev = {
+        s: signal.signal(s, lambda signum, frame: caught.append(signum))
+        for s in (signal.SIGINT, signal.SIGTERM)
+    }
     try:
         yield
     finally:
@@ -81,9 +84,11 @@ class DiskError(RecordingError):
     def of(cls, e: OSError, root: Path, episodes: int) -> DiskError:
         where = e.filename or root
         cause = f"{errno.errorcode.get(e.errno, e.errno)}: {os.strerror(e.errno)}" if e.errno else str(e)
-        return cls(f"cannot write {where} ({cause})",
-                   fix=f"free space or make {root} writable, then run again with --resume=true: the dataset keeps "
-                       f"its {episodes} finished episodes as they were, the one in progress was dropped")
+        return cls(
+            f"cannot write {where} ({cause})",
+            fix=f"free space or make {root} writable, then run again with --resume=true: the dataset keeps "
+            f"its {episodes} finished episodes as they were, the one in progress was dropped",
+        )
 
 
 @contextlib.contextmanager
@@ -119,8 +124,10 @@ class RootLock:
             fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             self.release()
-            raise RootBusy(f"{what}={root} is in use by another recording (it holds the folder's lock)",
-                           fix=f"wait for it to end, or use another {what} (nothing was changed)") from None
+            raise RootBusy(
+                f"{what}={root} is in use by another recording (it holds the folder's lock)",
+                fix=f"wait for it to end, or use another {what} (nothing was changed)",
+            ) from None
 
     def release(self) -> None:
         if self.fd is not None:
@@ -146,7 +153,13 @@ def video_size_problem(size: int, vcodec: str | None) -> str | None:
 
 
 # what LeRobotDataset.create and our recorder write before the first episode is committed
-_CREATION_FILES = {"meta/info.json", "meta/stats.json", "meta/tasks.parquet", "meta/lhi_recording.json", JOURNAL}
+_CREATION_FILES = {
+    "meta/info.json",
+    "meta/stats.json",
+    "meta/tasks.parquet",
+    "meta/lhi_recording.json",
+    JOURNAL,
+}
 
 
 def check_root(root: Path, resume: bool) -> bool:
@@ -159,7 +172,9 @@ def check_root(root: Path, resume: bool) -> bool:
         raise RecordingError(f"--dataset.root={root} is a file", fix="choose a folder path (it is created)")
     if not root.exists():
         if resume:
-            raise RecordingError(f"--resume: {root} does not exist; nothing to resume (drop --resume to create it)")
+            raise RecordingError(
+                f"--resume: {root} does not exist; nothing to resume (drop --resume to create it)"
+            )
         return False
     if resume:
         return True
@@ -167,10 +182,13 @@ def check_root(root: Path, resume: bool) -> bool:
     if broken:
         raise RecordingError(
             f"--dataset.root={root} holds no recorded episode ({broken}): left by a recording killed before it "
-            "saved one, it does not load", fix=f"pass --resume=true to start it over, or remove it "
-            f"(rm -r {root}) and run again")
-    raise RecordingError(f"--dataset.root={root} already exists; pass --resume=true to append episodes to it, "
-                         "or choose a new --dataset.root (nothing was changed)")
+            "saved one, it does not load",
+            fix=f"pass --resume=true to start it over, or remove it (rm -r {root}) and run again",
+        )
+    raise RecordingError(
+        f"--dataset.root={root} already exists; pass --resume=true to append episodes to it, "
+        "or choose a new --dataset.root (nothing was changed)"
+    )
 
 
 def unfinished_creation(root: str | Path) -> str | None:
@@ -194,8 +212,11 @@ def unfinished_creation(root: str | Path) -> str | None:
     except FileNotFoundError:
         reason = "meta/info.json is missing"
     except (json.JSONDecodeError, UnicodeDecodeError, IsADirectoryError):
-        reason = "meta/info.json is empty" if info.is_file() and info.stat().st_size == 0 else \
-            "meta/info.json is cut short (not valid JSON)"
+        reason = (
+            "meta/info.json is empty"
+            if info.is_file() and info.stat().st_size == 0
+            else "meta/info.json is cut short (not valid JSON)"
+        )
     files = [f.relative_to(root).as_posix() for f in root.rglob("*") if f.is_file()]
     if not files:
         return "the folder is empty"
@@ -259,7 +280,9 @@ def repair(root: str | Path) -> dict:
         except json.JSONDecodeError:  # killed while writing the journal itself: nothing was saved yet
             j = None
         if j is not None and _counts(root / "meta/info.json", j["episode_index"] + 1):
-            logger.info("%s: the interrupted save of episode %d had committed; kept", root, j["episode_index"])
+            logger.info(
+                "%s: the interrupted save of episode %d had committed; kept", root, j["episode_index"]
+            )
         elif j is not None:
             keep = set(j["files"])
             for rel in _rel_files(root):
@@ -278,7 +301,9 @@ def repair(root: str | Path) -> dict:
     for p in root.rglob("*.tmp"):
         p.unlink()
     if rolled_back or removed:
-        logger.warning("repaired %s: rolled back an interrupted save=%s, removed %s", root, rolled_back, removed)
+        logger.warning(
+            "repaired %s: rolled back an interrupted save=%s, removed %s", root, rolled_back, removed
+        )
     return {"rolled_back": rolled_back, "removed": removed}
 
 
@@ -286,20 +311,28 @@ def check_resumable(root: Path, features: dict, fps: int) -> dict:
     """Check an existing dataset matches the schema we would write; returns its info.json. Touches nothing."""
     info_path = root / "meta" / "info.json"
     if not info_path.exists():
-        raise RecordingError(f"--resume: {root} is not a LeRobot dataset (no meta/info.json); nothing to resume")
-    info = read_json(info_path, f"--resume: meta/info.json of {root}",
-                     fix="the folder holds recorded data, so it is left as it is: restore that file from a copy, "
-                         "or record into a new --dataset.root")
+        raise RecordingError(
+            f"--resume: {root} is not a LeRobot dataset (no meta/info.json); nothing to resume"
+        )
+    info = read_json(
+        info_path,
+        f"--resume: meta/info.json of {root}",
+        fix="the folder holds recorded data, so it is left as it is: restore that file from a copy, "
+        "or record into a new --dataset.root",
+    )
     theirs, ours = schema_signature(info["features"]), schema_signature(features)
     if theirs != ours:
         diff = sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k))
         raise RecordingError(
             f"--resume: the dataset at {root} has a different schema than this recording would write; "
-            f"differing features: " + ", ".join(f"{k} (dataset {theirs.get(k)}, ours {ours.get(k)})" for k in diff)
+            f"differing features: "
+            + ", ".join(f"{k} (dataset {theirs.get(k)}, ours {ours.get(k)})" for k in diff)
             + ". Use the same --image_size/--reference_images as the original recording, or a new --dataset.root."
         )
     if int(info["fps"]) != int(fps):
-        raise RecordingError(f"--resume: the dataset at {root} was recorded at {info['fps']} fps, this env runs at {fps}")
+        raise RecordingError(
+            f"--resume: the dataset at {root} was recorded at {info['fps']} fps, this env runs at {fps}"
+        )
     return info
 
 
@@ -367,9 +400,17 @@ class DatasetRecorder:
 
         self.use_videos = use_videos
         self.ds = LeRobotDataset.create(
-            self.repo_id, fps=fps, features=features, root=self.root, robot_type=robot_type, use_videos=use_videos,
-            data_files_size_in_mb=_TINY_MB, video_files_size_in_mb=_TINY_MB, metadata_buffer_size=1,
-            video_backend="pyav", **enc_kw,
+            self.repo_id,
+            fps=fps,
+            features=features,
+            root=self.root,
+            robot_type=robot_type,
+            use_videos=use_videos,
+            data_files_size_in_mb=_TINY_MB,
+            video_files_size_in_mb=_TINY_MB,
+            metadata_buffer_size=1,
+            video_backend="pyav",
+            **enc_kw,
         )
         self.lock = RootLock(self.root)
 
@@ -378,7 +419,9 @@ class DatasetRecorder:
 
         with _creation_mutex(self.root):
             self.lock = RootLock(self.root)
-        self.repair_report = repair(self.root)  # before reading info.json: the journal may hold its last version
+        self.repair_report = repair(
+            self.root
+        )  # before reading info.json: the journal may hold its last version
         broken = unfinished_creation(self.root)
         if broken:
             logger.warning("--resume: %s holds no recorded episode (%s): starting it over", self.root, broken)
@@ -390,7 +433,9 @@ class DatasetRecorder:
         info = resume_info()
         self.use_videos = any(ft["dtype"] == "video" for ft in info["features"].values())
         if self.use_videos != create["use_videos"]:
-            logger.warning("--resume: keeping the dataset's own storage (%s)", "video" if self.use_videos else "image")
+            logger.warning(
+                "--resume: keeping the dataset's own storage (%s)", "video" if self.use_videos else "image"
+            )
         enc_kw = dict(create["enc_kw"])
         if not self.use_videos:
             enc_kw.pop("rgb_encoder", None)
@@ -406,7 +451,9 @@ class DatasetRecorder:
 
     def add_frame(self, frame: dict) -> None:
         try:
-            with disk_errors(self.root, lambda: self.num_episodes):  # image storage writes each frame's PNGs here
+            with disk_errors(
+                self.root, lambda: self.num_episodes
+            ):  # image storage writes each frame's PNGs here
                 self.ds.add_frame({**frame, "task": TASK})
         except DiskError:
             self._broken = True
@@ -437,7 +484,9 @@ class DatasetRecorder:
                     (self.root / JOURNAL).unlink()
             except DiskError:
                 self._broken = True
-                lerobot_compat.abandon_writer(self.ds)  # closes the cut file: deleting it then frees its space
+                lerobot_compat.abandon_writer(
+                    self.ds
+                )  # closes the cut file: deleting it then frees its space
                 with contextlib.suppress(OSError):
                     repair(self.root)
                 raise

@@ -35,7 +35,9 @@ def action_to_velocity(action: dict, tip_mm, control_hz: float) -> np.ndarray:
         target = np.array([float(action[k]) for k in POS_KEYS])
         v = (target - np.asarray(tip_mm, dtype=np.float64).reshape(3)) * float(control_hz)
     else:
-        raise ValueError(f"action needs {list(VEL_KEYS)} (mm/s) or {list(POS_KEYS)} (mm), got {sorted(action)}")
+        raise ValueError(
+            f"action needs {list(VEL_KEYS)} (mm/s) or {list(POS_KEYS)} (mm), got {sorted(action)}"
+        )
     if not np.all(np.isfinite(v)):
         raise ValueError(f"action is not finite: {action}")
     return v

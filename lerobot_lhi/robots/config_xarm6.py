@@ -45,6 +45,12 @@ class LHIXArm6Config(RobotConfig):
             raise ValueError(f"lhi_xarm6 workspace must be 3 mins below 3 maxes (mm), got {lo} / {hi}")
         if self.max_speed_mm_s <= 0 or self.control_hz <= 0 or self.watchdog_periods <= 0:
             raise ValueError("lhi_xarm6 max_speed_mm_s, control_hz and watchdog_periods must be > 0")
-        if self.home_mm is not None and (len(self.home_mm) != 3 or not all(
-                a + self.home_noise_mm <= h <= b - self.home_noise_mm for a, h, b in zip(lo, self.home_mm, hi))):
-            raise ValueError(f"lhi_xarm6 home_mm {self.home_mm} ± {self.home_noise_mm} mm must lie in the workspace")
+        if self.home_mm is not None and (
+            len(self.home_mm) != 3
+            or not all(
+                a + self.home_noise_mm <= h <= b - self.home_noise_mm for a, h, b in zip(lo, self.home_mm, hi)
+            )
+        ):
+            raise ValueError(
+                f"lhi_xarm6 home_mm {self.home_mm} ± {self.home_noise_mm} mm must lie in the workspace"
+            )

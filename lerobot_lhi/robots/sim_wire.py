@@ -40,11 +40,15 @@ def connected_sim_robot(robot_id: str | None = None) -> LHISimWire:
     """The connected ``lhi_sim_wire`` with this id (the only one when ``robot_id`` is None)."""
     if robot_id is not None:
         if robot_id not in _CONNECTED:
-            raise RuntimeError(f"no connected lhi_sim_wire robot with id {robot_id!r} (connected: {sorted(_CONNECTED)})")
+            raise RuntimeError(
+                f"no connected lhi_sim_wire robot with id {robot_id!r} (connected: {sorted(_CONNECTED)})"
+            )
         return _CONNECTED[robot_id]
     robots = list(_CONNECTED.values())
     if len(robots) != 1:
-        raise RuntimeError(f"{len(robots)} lhi_sim_wire robots are connected; name one with --teleop.robot_id")
+        raise RuntimeError(
+            f"{len(robots)} lhi_sim_wire robots are connected; name one with --teleop.robot_id"
+        )
     return robots[0]
 
 
@@ -124,11 +128,17 @@ class LHISimWire(NoCalibration, Robot):
         v = np.clip(v, self.env.action_space.low, self.env.action_space.high)
         self._obs, _, terminated, truncated, self.info = self.env.step(v)
         if terminated or truncated:
-            self.last_outcome = {"seed": self.seed, "success": bool(self.info["is_success"]),
-                                 "failure": self.info.get("failure"), "steps": self.env.unwrapped.world.n_steps}
+            self.last_outcome = {
+                "seed": self.seed,
+                "success": bool(self.info["is_success"]),
+                "failure": self.info.get("failure"),
+                "steps": self.env.unwrapped.world.n_steps,
+            }
             self.done = True
             if self.config.auto_reset:
-                logger.info("lhi_sim_wire episode %d ended (%s); starting the next", self.episode, self.last_outcome)
+                logger.info(
+                    "lhi_sim_wire episode %d ended (%s); starting the next", self.episode, self.last_outcome
+                )
                 self.new_episode()
         return dict(zip(VEL_KEYS, (float(x) for x in v)))
 

@@ -113,8 +113,10 @@ class LHIXArm6(NoCalibration, Robot):
             err = self.arm.get_err_warn_code() if self.arm is not None else None
             if stop:
                 self._stop()
-            raise XArmError(f"xArm {self.config.ip}: {what} returned code {code} (controller error/warning "
-                            f"{err}); the arm was stopped")
+            raise XArmError(
+                f"xArm {self.config.ip}: {what} returned code {code} (controller error/warning "
+                f"{err}); the arm was stopped"
+            )
         return value
 
     def connect(self, calibrate: bool = True) -> None:
@@ -123,8 +125,9 @@ class LHIXArm6(NoCalibration, Robot):
         try:
             from xarm.wrapper import XArmAPI
         except ImportError as e:
-            raise ImportError("lhi_xarm6 needs the xArm SDK: pip install 'lerobot_policy_lhi[xarm]' "
-                              "(xarm-python-sdk)") from e
+            raise ImportError(
+                "lhi_xarm6 needs the xArm SDK: pip install 'lerobot_policy_lhi[xarm]' (xarm-python-sdk)"
+            ) from e
         arm = XArmAPI(self.config.ip, is_radian=False)
         if not arm.connected:
             raise ConnectionError(f"xArm {self.config.ip}: no connection (controller on, same subnet?)")
@@ -132,8 +135,10 @@ class LHIXArm6(NoCalibration, Robot):
         try:
             if arm.error_code != 0:
                 if not self.config.clear_errors:
-                    raise XArmError(f"xArm {self.config.ip} is in error {arm.error_code}: clear it on the controller "
-                                    "(or pass --robot.clear_errors=true)")
+                    raise XArmError(
+                        f"xArm {self.config.ip} is in error {arm.error_code}: clear it on the controller "
+                        "(or pass --robot.clear_errors=true)"
+                    )
                 self._call("clean_error", arm.clean_error(), stop=False)
             self._call("motion_enable", arm.motion_enable(enable=True))
             self._velocity_mode()
@@ -164,8 +169,12 @@ class LHIXArm6(NoCalibration, Robot):
         self._call("set_mode(0)", self.arm.set_mode(MODE_POSITION))
         self._call("set_state(0)", self.arm.set_state(STATE_MOTION))
         roll, pitch, yaw = cfg.home_rpy_deg
-        self._call("set_position", self.arm.set_position(*target.tolist(), roll, pitch, yaw, speed=cfg.home_speed_mm_s,
-                                                         is_radian=False, wait=True))
+        self._call(
+            "set_position",
+            self.arm.set_position(
+                *target.tolist(), roll, pitch, yaw, speed=cfg.home_speed_mm_s, is_radian=False, wait=True
+            ),
+        )
         self._velocity_mode()
         self._tip = self._read_tip()
 
@@ -182,21 +191,32 @@ class LHIXArm6(NoCalibration, Robot):
         cfg = self.config
         period = 1.0 / cfg.control_hz
         v = action_to_velocity(action, self._tip, cfg.control_hz)
-        v, tripped = limit_velocity(v, self._tip, cfg.workspace_min_mm, cfg.workspace_max_mm, cfg.max_speed_mm_s,
-                                    period)
+        v, tripped = limit_velocity(
+            v, self._tip, cfg.workspace_min_mm, cfg.workspace_max_mm, cfg.max_speed_mm_s, period
+        )
         for name in tripped:
             if self.tripped[name] == 0:
                 logger.warning("%s: %s limit tripped (command limited; counted in robot.tripped)", self, name)
             self.tripped[name] += 1
-        self._call("vc_set_cartesian_velocity", self.arm.vc_set_cartesian_velocity(
-            [*v.tolist(), 0.0, 0.0, 0.0], is_radian=False, is_tool_coord=False, duration=period * cfg.watchdog_periods))
+        self._call(
+            "vc_set_cartesian_velocity",
+            self.arm.vc_set_cartesian_velocity(
+                [*v.tolist(), 0.0, 0.0, 0.0],
+                is_radian=False,
+                is_tool_coord=False,
+                duration=period * cfg.watchdog_periods,
+            ),
+        )
         return dict(zip(VEL_KEYS, (float(x) for x in v)))
 
     def _stop(self) -> None:
         """Zero velocity and the stop state, whatever the arm answers (used on errors and at disconnect)."""
-        for call in (lambda: self.arm.vc_set_cartesian_velocity([0.0] * 6, is_radian=False, is_tool_coord=False,
-                                                                duration=0),
-                     lambda: self.arm.set_state(STATE_STOP)):
+        for call in (
+            lambda: self.arm.vc_set_cartesian_velocity(
+                [0.0] * 6, is_radian=False, is_tool_coord=False, duration=0
+            ),
+            lambda: self.arm.set_state(STATE_STOP),
+        ):
             try:
                 call()
             except Exception as e:  # noqa: BLE001  (stopping must go on)

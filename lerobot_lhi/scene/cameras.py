@@ -36,7 +36,9 @@ class SensorModel:
     turned up is noisier), drawn from ``rng``: the same episode seed gives the same frames.
     """
 
-    def __init__(self, exposure: float, white_balance: np.ndarray, noise_std: float, rng: np.random.Generator):
+    def __init__(
+        self, exposure: float, white_balance: np.ndarray, noise_std: float, rng: np.random.Generator
+    ):
         self.gain = (float(exposure) * np.asarray(white_balance, np.float32)).astype(np.float32)
         self.noise_std = float(noise_std) * float(exposure)
         self.rng = rng
@@ -52,7 +54,6 @@ class SensorModel:
         they would have been had it been."""
         if self.noise_std > 0:
             self.rng.standard_normal(shape, dtype=np.float32)
-
 
 
 def _look_frame(forward: np.ndarray) -> np.ndarray:
@@ -98,7 +99,9 @@ class StereoCamera:
         if image_size > render_size:
             raise ValueError(f"image_size={image_size} must be <= render_size={render_size}")
         if 2 * render_size > model.vis.global_.offwidth or render_size > model.vis.global_.offheight:
-            raise ValueError(f"render_size={render_size} exceeds the MJCF's offscreen buffer (<global offwidth>)")
+            raise ValueError(
+                f"render_size={render_size} exceeds the MJCF's offscreen buffer (<global offwidth>)"
+            )
         self.image_size, self.render_size = image_size, render_size
         self._model = model
         self._gl = mujoco.GLContext(2 * render_size, render_size)
@@ -110,8 +113,10 @@ class StereoCamera:
         self._cam = mujoco.MjvCamera()
         self._cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
         self._pert = mujoco.MjvPerturb()
-        self._eyes = [(model.camera(n).id, mujoco.MjrRect(i * render_size, 0, render_size, render_size))
-                      for i, n in enumerate(("left", "right"))]
+        self._eyes = [
+            (model.camera(n).id, mujoco.MjrRect(i * render_size, 0, render_size, render_size))
+            for i, n in enumerate(("left", "right"))
+        ]
         self._full = mujoco.MjrRect(0, 0, 2 * render_size, render_size)
         self._buf = np.empty((render_size, 2 * render_size, 3), np.uint8)
         self.frame_shape = self._buf.shape  # one render of the pair, what the sensor captures at a time
@@ -125,15 +130,18 @@ class StereoCamera:
             return img
         return cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)
 
-    def render_pair(self, data: mujoco.MjData, wire: bool = True, size: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def render_pair(
+        self, data: mujoco.MjData, wire: bool = True, size: int | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(left, right) images; ``wire=False`` hides the wire (the paper's L^-1, R^-1 reference images)."""
         option = self._with_wire if wire else self._no_wire
         size = self.image_size if size is None else size
         self._gl.make_current()
         for cam_id, viewport in self._eyes:
             self._cam.fixedcamid = cam_id
-            mujoco.mjv_updateScene(self._model, data, option, self._pert, self._cam, mujoco.mjtCatBit.mjCAT_ALL,
-                                   self._scene)
+            mujoco.mjv_updateScene(
+                self._model, data, option, self._pert, self._cam, mujoco.mjtCatBit.mjCAT_ALL, self._scene
+            )
             mujoco.mjr_render(viewport, self._scene, self._con)
         mujoco.mjr_readPixels(self._buf, None, self._full, self._con)
         pair = self._buf[::-1]  # OpenGL rows run bottom-up

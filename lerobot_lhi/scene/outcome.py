@@ -24,10 +24,14 @@ CHAMBER_Y = (-4.5e-3, 1.4e-3)
 CHAMBER_Z = (-1.4e-3, 1.4e-3)
 WIRE_R = 0.4e-3
 
-INSERTED_DEPTH = 2.5e-3  # tip this far past the hole centre (2 mm behind the plate, inside the chamber) = inserted
+INSERTED_DEPTH = (
+    2.5e-3  # tip this far past the hole centre (2 mm behind the plate, inside the chamber) = inserted
+)
 BEND_DEG = 10.0  # free wire 0.2 deg, clean insertions <= 6 deg
 FACE_FORCE_N = 3.0  # wire-block normal force while the tip has not passed the plate (clean <= 0.1 N)
-PENETRATION_M = 0.4e-3  # a contact deeper than r + this = the wire centre is inside a solid: a physics artefact
+PENETRATION_M = (
+    0.4e-3  # a contact deeper than r + this = the wire centre is inside a solid: a physics artefact
+)
 MAX_VERTEX_SPEED = 2.0  # m/s; the gripper moves at <= 20 mm/s, so anything near this is an instability
 
 
@@ -53,7 +57,9 @@ def bend_angle_deg(verts: np.ndarray, first_free: int = 1) -> float:
     """Angle between the first free segment and the last one (pattern 2's shape cue)."""
     a = verts[first_free + 1] - verts[first_free]
     b = verts[-1] - verts[-2]
-    return float(np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b)), np.dot(a, b))))  # exact near 0, unlike acos
+    return float(
+        np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b)), np.dot(a, b)))
+    )  # exact near 0, unlike acos
 
 
 def _inside_outline(yz: np.ndarray) -> bool:
@@ -115,8 +121,14 @@ class OutcomeMonitor:
     def begin_step(self) -> None:
         self.outside_hole = self.wire_bent = False
 
-    def update(self, model: mujoco.MjModel, data: mujoco.MjData, verts: np.ndarray, tip_b: np.ndarray,
-               vert_speed: float) -> None:
+    def update(
+        self,
+        model: mujoco.MjModel,
+        data: mujoco.MjData,
+        verts: np.ndarray,
+        tip_b: np.ndarray,
+        vert_speed: float,
+    ) -> None:
         if not (np.all(np.isfinite(verts)) and vert_speed < MAX_VERTEX_SPEED):
             self.guard = Failure.UNSTABLE
             return

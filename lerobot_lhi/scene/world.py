@@ -59,7 +59,9 @@ GRASP_OFFSET_MM = 5.0
 WIRE_REACH_M = 0.0385  # gripper origin (wire vertex 0) -> tip of the straight wire, along +x
 P_HOME_M = np.array([-0.012 - WIRE_REACH_M, 0.0, 0.0])
 P_NOISE_MM = np.array([2.0, 3.0, 3.0])  # half-ranges of the uniform start noise
-P_END_M = 0.0065 - WIRE_REACH_M  # gripper x at which a straight, centred wire's tip is 6.5 mm past the nominal hole
+P_END_M = (
+    0.0065 - WIRE_REACH_M
+)  # gripper x at which a straight, centred wire's tip is 6.5 mm past the nominal hole
 # gripper box; z down to -9 mm keeps the fingers (2.8 mm below the gripper origin) above the bench at -12 mm
 WORKSPACE_M = (np.array([-0.09, -0.025, -0.009]), np.array([P_END_M + 0.002, 0.025, 0.025]))
 TIP_LOAD_N = 0.003  # the smallest lateral tip load (imperfection), also with no pre-bend
@@ -96,21 +98,45 @@ CONDITIONS: dict[str, Condition] = {
 # Cast shadows are off everywhere: on a software renderer a 1024 shadow map costs 6-10 ms per stereo step.
 LIGHTING: dict[str, dict] = {
     "curtain": dict(
-        key=((0.75, 0.75, 0.75), 0.15, (0.12, 0.12, 0.12)), fill=((0, 0, 0), 0.0, (0, 0, 0)),
-        spot=((0, 0, 0), 0.0, (0, 0, 0)), headlight=((0.08, 0.08, 0.08), (0.25, 0.25, 0.25)), jitter=0.0,
-        exposure=(1.0, 1.0), white_balance=0.0, noise=1.0),
+        key=((0.75, 0.75, 0.75), 0.15, (0.12, 0.12, 0.12)),
+        fill=((0, 0, 0), 0.0, (0, 0, 0)),
+        spot=((0, 0, 0), 0.0, (0, 0, 0)),
+        headlight=((0.08, 0.08, 0.08), (0.25, 0.25, 0.25)),
+        jitter=0.0,
+        exposure=(1.0, 1.0),
+        white_balance=0.0,
+        noise=1.0,
+    ),
     "sunny": dict(
-        key=((1.6, 1.45, 1.2), 1.0, (0.30, 0.28, 0.24)), fill=((0.30, 0.32, 0.36), 0.2, (0, 0, 0)),
-        spot=((0, 0, 0), 0.0, (0, 0, 0)), headlight=((0.10, 0.10, 0.10), (0.15, 0.15, 0.15)), jitter=0.15,
-        exposure=(1.1, 1.5), white_balance=0.05, noise=1.5),
+        key=((1.6, 1.45, 1.2), 1.0, (0.30, 0.28, 0.24)),
+        fill=((0.30, 0.32, 0.36), 0.2, (0, 0, 0)),
+        spot=((0, 0, 0), 0.0, (0, 0, 0)),
+        headlight=((0.10, 0.10, 0.10), (0.15, 0.15, 0.15)),
+        jitter=0.15,
+        exposure=(1.1, 1.5),
+        white_balance=0.05,
+        noise=1.5,
+    ),
     "cloudy": dict(
-        key=((0.32, 0.35, 0.40), 0.05, (0.30, 0.32, 0.36)), fill=((0.25, 0.27, 0.32), 0.0, (0, 0, 0)),
-        spot=((0, 0, 0), 0.0, (0, 0, 0)), headlight=((0.15, 0.16, 0.18), (0.2, 0.2, 0.22)), jitter=0.15,
-        exposure=(0.9, 1.2), white_balance=0.05, noise=2.0),
+        key=((0.32, 0.35, 0.40), 0.05, (0.30, 0.32, 0.36)),
+        fill=((0.25, 0.27, 0.32), 0.0, (0, 0, 0)),
+        spot=((0, 0, 0), 0.0, (0, 0, 0)),
+        headlight=((0.15, 0.16, 0.18), (0.2, 0.2, 0.22)),
+        jitter=0.15,
+        exposure=(0.9, 1.2),
+        white_balance=0.05,
+        noise=2.0,
+    ),
     "night": dict(
-        key=((0.04, 0.04, 0.06), 0.0, (0.02, 0.02, 0.03)), fill=((0, 0, 0), 0.0, (0, 0, 0)),
-        spot=((1.3, 1.0, 0.65), 0.4, (0, 0, 0)), headlight=((0.03, 0.03, 0.04), (0.06, 0.06, 0.07)), jitter=0.15,
-        exposure=(1.4, 1.9), white_balance=0.05, noise=3.5),
+        key=((0.04, 0.04, 0.06), 0.0, (0.02, 0.02, 0.03)),
+        fill=((0, 0, 0), 0.0, (0, 0, 0)),
+        spot=((1.3, 1.0, 0.65), 0.4, (0, 0, 0)),
+        headlight=((0.03, 0.03, 0.04), (0.06, 0.06, 0.07)),
+        jitter=0.15,
+        exposure=(1.4, 1.9),
+        white_balance=0.05,
+        noise=3.5,
+    ),
 }
 PRESETS = tuple(LIGHTING)
 ROOM_PRESETS = ROOM_LIGHTING  # what "mixed" draws from: §4.6's room has no curtains
@@ -155,8 +181,12 @@ class EpisodeParams:
     clutter: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (k, 3) x, y (m) and yaw (rad)
 
     @staticmethod
-    def sample(rng: np.random.Generator, lighting: str | None = None, start_noise: bool = True,
-               condition: str = "lab") -> EpisodeParams:
+    def sample(
+        rng: np.random.Generator,
+        lighting: str | None = None,
+        start_noise: bool = True,
+        condition: str = "lab",
+    ) -> EpisodeParams:
         """``lighting=None`` uses the condition's; ``start_noise=False`` starts at p_home exactly (Algorithm 3).
 
         The draws are the same whatever ``start_noise`` is, so a seed gives the same scene with and without it.
@@ -190,9 +220,26 @@ class EpisodeParams:
         if cond.clutter:
             materials = 1.0 + rng.uniform(-0.08, 0.08, size=(2, 3))
             clutter = _sample_clutter(rng, int(rng.integers(2, N_CLUTTER + 1)))
-        return EpisodeParams(theta, block, grasp, tilt, reach, start, preset, gain, tint,
-                             key_dir / np.linalg.norm(key_dir), load, exposure, wb, spec["noise"], noise_seed,
-                             condition, materials, clutter)
+        return EpisodeParams(
+            theta,
+            block,
+            grasp,
+            tilt,
+            reach,
+            start,
+            preset,
+            gain,
+            tint,
+            key_dir / np.linalg.norm(key_dir),
+            load,
+            exposure,
+            wb,
+            spec["noise"],
+            noise_seed,
+            condition,
+            materials,
+            clutter,
+        )
 
     def hole_position(self) -> np.ndarray:
         """Where the hole centre is (m, world): the pivot turn plus the placement offset."""
@@ -270,7 +317,9 @@ class WireWorld:
         self._lights = [m.light(n).id for n in ("key", "fill", "spot")]
         # vertex translation dofs (m/s); the rod's twist hinges (rad/s) spin fast legitimately when it snaps
         self._slide_dofs = np.flatnonzero(m.jnt_type[m.dof_jntid] == mujoco.mjtJoint.mjJNT_SLIDE)
-        self._wire_dofs = np.flatnonzero(np.isin(m.jnt_bodyid[m.dof_jntid], m.flex_vertbodyid[self._v0:self._v0 + self._nv]))
+        self._wire_dofs = np.flatnonzero(
+            np.isin(m.jnt_bodyid[m.dof_jntid], m.flex_vertbodyid[self._v0 : self._v0 + self._nv])
+        )
         self.monitor = outcome.OutcomeMonitor()
         self.params: EpisodeParams | None = None
         self.n_steps = 0
@@ -317,7 +366,9 @@ class WireWorld:
                 x, y, yaw = p.clutter[i]
                 m.geom_pos[g] = [x, y, self._clutter_z[i]]
                 q = np.zeros(4)
-                mujoco.mju_mulQuat(q, np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]), self._clutter_quat0[i])
+                mujoco.mju_mulQuat(
+                    q, np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]), self._clutter_quat0[i]
+                )
                 m.geom_quat[g] = q
             else:
                 m.geom_pos[g] = [0.0, 0.0, -0.05]  # parked under the table, out of every camera's view
@@ -357,7 +408,7 @@ class WireWorld:
 
     # --- state -----------------------------------------------------------------------------------------------
     def wire_vertices(self) -> np.ndarray:
-        return self.data.flexvert_xpos[self._v0:self._v0 + self._nv]
+        return self.data.flexvert_xpos[self._v0 : self._v0 + self._nv]
 
     def gripper_pos(self) -> np.ndarray:
         return self.data.mocap_pos[self._mocap].copy()

@@ -32,7 +32,9 @@ class ZedMiniCameraConfig(CameraConfig):
 
     def __post_init__(self) -> None:
         if self.resolution not in ZED_RESOLUTIONS:
-            raise ValueError(f"zed_mini resolution must be one of {sorted(ZED_RESOLUTIONS)}, got {self.resolution!r}")
+            raise ValueError(
+                f"zed_mini resolution must be one of {sorted(ZED_RESOLUTIONS)}, got {self.resolution!r}"
+            )
         if self.roi and len(self.roi) != 4:
             raise ValueError(f"zed_mini roi is [x, y, width, height], got {self.roi}")
         eye_w, eye_h = ZED_RESOLUTIONS[self.resolution]
@@ -40,5 +42,7 @@ class ZedMiniCameraConfig(CameraConfig):
         self.height = self.height or eye_h
         self.fps = self.fps or 30
         if (self.width, self.height) != (2 * eye_w, eye_h):
-            raise ValueError(f"zed_mini {self.resolution} streams {2 * eye_w}x{eye_h} side by side, "
-                             f"got width={self.width} height={self.height}")
+            raise ValueError(
+                f"zed_mini {self.resolution} streams {2 * eye_w}x{eye_h} side by side, "
+                f"got width={self.width} height={self.height}"
+            )

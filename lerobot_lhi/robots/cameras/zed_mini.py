@@ -32,8 +32,10 @@ def read_zed_calibration(path: str | Path, resolution: str = "HD") -> dict:
 
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"ZED calibration file {path} not found (download SN<serial>.conf for your "
-                                "camera's serial number from Stereolabs, or copy it from /usr/local/zed/settings/)")
+        raise FileNotFoundError(
+            f"ZED calibration file {path} not found (download SN<serial>.conf for your "
+            "camera's serial number from Stereolabs, or copy it from /usr/local/zed/settings/)"
+        )
     conf = configparser.ConfigParser()
     conf.optionxform = str  # keys are case-sensitive (CV_HD, RX_HD)
     conf.read(path)
@@ -44,11 +46,14 @@ def read_zed_calibration(path: str | Path, resolution: str = "HD") -> dict:
         if section not in conf:
             raise ValueError(f"{path}: no [{section}] section (resolution {resolution})")
         s = conf[section]
-        out[f"K_{eye}"] = np.array([[float(s["fx"]), 0.0, float(s["cx"])], [0.0, float(s["fy"]), float(s["cy"])],
-                                    [0.0, 0.0, 1.0]])
+        out[f"K_{eye}"] = np.array(
+            [[float(s["fx"]), 0.0, float(s["cx"])], [0.0, float(s["fy"]), float(s["cy"])], [0.0, 0.0, 1.0]]
+        )
         out[f"D_{eye}"] = np.array([float(s.get(k, 0.0)) for k in ("k1", "k2", "p1", "p2", "k3")])
     st = conf["STEREO"]
-    rvec = np.array([float(st.get(f"RX_{res}", 0.0)), float(st.get(f"CV_{res}", 0.0)), float(st.get(f"RZ_{res}", 0.0))])
+    rvec = np.array(
+        [float(st.get(f"RX_{res}", 0.0)), float(st.get(f"CV_{res}", 0.0)), float(st.get(f"RZ_{res}", 0.0))]
+    )
     out["R"], _ = cv2.Rodrigues(rvec)
     out["T"] = np.array([-float(st["Baseline"]), float(st.get("TY", 0.0)), float(st.get("TZ", 0.0))])
     return out
@@ -61,11 +66,21 @@ class StereoRectifier:
         import cv2
 
         w, h = calib["size"]
-        r1, r2, p1, p2, *_ = cv2.stereoRectify(calib["K_left"], calib["D_left"], calib["K_right"], calib["D_right"],
-                                               (w, h), calib["R"], calib["T"], flags=cv2.CALIB_ZERO_DISPARITY,
-                                               alpha=0)
-        self.maps = [cv2.initUndistortRectifyMap(calib[f"K_{e}"], calib[f"D_{e}"], r, p, (w, h), cv2.CV_32FC1)
-                     for e, r, p in (("left", r1, p1), ("right", r2, p2))]
+        r1, r2, p1, p2, *_ = cv2.stereoRectify(
+            calib["K_left"],
+            calib["D_left"],
+            calib["K_right"],
+            calib["D_right"],
+            (w, h),
+            calib["R"],
+            calib["T"],
+            flags=cv2.CALIB_ZERO_DISPARITY,
+            alpha=0,
+        )
+        self.maps = [
+            cv2.initUndistortRectifyMap(calib[f"K_{e}"], calib[f"D_{e}"], r, p, (w, h), cv2.CV_32FC1)
+            for e, r, p in (("left", r1, p1), ("right", r2, p2))
+        ]
         self.size = (w, h)
         x, y, rw, rh = roi or (0, 0, w, h)
         if x < 0 or y < 0 or x + rw > w or y + rh > h or rw <= 0 or rh <= 0:
@@ -82,7 +97,7 @@ class StereoRectifier:
         x, y, rw, rh = self.roi
         out = []
         for eye, (mx, my) in zip((sbs[:, :w], sbs[:, w:]), self.maps):
-            img = cv2.remap(eye, mx, my, cv2.INTER_LINEAR)[y:y + rh, x:x + rw]
+            img = cv2.remap(eye, mx, my, cv2.INTER_LINEAR)[y : y + rh, x : x + rw]
             if self.output_size:
                 img = cv2.resize(img, (self.output_size, self.output_size), interpolation=cv2.INTER_AREA)
             out.append(np.ascontiguousarray(img))
@@ -118,12 +133,17 @@ class ZedMiniCamera(Camera):
 
         if self.is_connected:
             raise RuntimeError(f"{self} is already connected")
-        self.rectifier = StereoRectifier(read_zed_calibration(self.config.calibration_file, self.config.resolution),
-                                         self.config.roi, self.config.output_size)
+        self.rectifier = StereoRectifier(
+            read_zed_calibration(self.config.calibration_file, self.config.resolution),
+            self.config.roi,
+            self.config.output_size,
+        )
         src = self.config.index_or_path
         cap = cv2.VideoCapture(str(src) if isinstance(src, Path) else src)
         if not cap.isOpened():
-            raise ConnectionError(f"ZED mini {src!r}: OpenCV cannot open it (check the USB 3 port and /dev/video*)")
+            raise ConnectionError(
+                f"ZED mini {src!r}: OpenCV cannot open it (check the USB 3 port and /dev/video*)"
+            )
         cap.set(cv2.CAP_PROP_FRAME_WIDTH, self.config.width)  # selects the UVC mode; ignored for a file
         cap.set(cv2.CAP_PROP_FRAME_HEIGHT, self.config.height)
         cap.set(cv2.CAP_PROP_FPS, self.config.fps)
@@ -138,7 +158,9 @@ class ZedMiniCamera(Camera):
             raise RuntimeError(f"{self} is not connected")
         ok, frame = self.capture.read()
         if not ok or frame is None:
-            raise RuntimeError(f"ZED mini {self.config.index_or_path!r}: no frame (unplugged, or the file ended)")
+            raise RuntimeError(
+                f"ZED mini {self.config.index_or_path!r}: no frame (unplugged, or the file ended)"
+            )
         return cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
 
     def read_pair(self) -> tuple[np.ndarray, np.ndarray]:

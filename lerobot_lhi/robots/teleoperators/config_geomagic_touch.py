@@ -33,7 +33,9 @@ class GeomagicTouchConfig(TeleoperatorConfig):
 
     def __post_init__(self) -> None:
         if self.intervention_button not in (1, 2) or self.success_button not in (None, 1, 2):
-            raise ValueError(f"geomagic_touch buttons are 1 or 2, got intervention_button={self.intervention_button}, "
-                             f"success_button={self.success_button}")
+            raise ValueError(
+                f"geomagic_touch buttons are 1 or 2, got intervention_button={self.intervention_button}, "
+                f"success_button={self.success_button}"
+            )
         if self.success_button == self.intervention_button:
             raise ValueError("geomagic_touch success_button and intervention_button must differ")

@@ -39,12 +39,15 @@ def load_openhaptics():
         from pyOpenHaptics.hd_device import HapticDevice
         from pyOpenHaptics.hdu_matrix import hduVector3Dd
     except ImportError as e:
-        raise OpenHapticsMissing("geomagic_touch needs pyopenhaptics: pip install 'lerobot_policy_lhi[touch]'") from e
+        raise OpenHapticsMissing(
+            "geomagic_touch needs pyopenhaptics: pip install 'lerobot_policy_lhi[touch]'"
+        ) from e
     except OSError as e:  # pyOpenHaptics loads libHD.so / HD.dll when imported
         raise OpenHapticsMissing(
             f"geomagic_touch: the OpenHaptics runtime is missing ({e}). Install 3D Systems' OpenHaptics (Linux: the "
             "openhaptics and Touch device driver packages, then make libHD.so findable, e.g. via LD_LIBRARY_PATH) "
-            "and check the stylus with Touch_Setup / Touch_Diagnostic") from e
+            "and check the stylus with Touch_Setup / Touch_Diagnostic"
+        ) from e
     return hd, hd_callback, HapticDevice, HD_CURRENT_VELOCITY, hduVector3Dd
 
 
@@ -88,8 +91,10 @@ class GeomagicTouch(NoCalibration, Teleoperator):
         device = HapticDevice(callback=servo, device_name=self.config.device_name, scheduler_type="async")
         if device.id is None:  # pyOpenHaptics prints and returns None when hdInitDevice fails
             device.close()
-            raise ConnectionError(f"geomagic_touch: OpenHaptics could not open {self.config.device_name!r} "
-                                  "(plugged in, configured in Touch_Setup?)")
+            raise ConnectionError(
+                f"geomagic_touch: OpenHaptics could not open {self.config.device_name!r} "
+                "(plugged in, configured in Touch_Setup?)"
+            )
         self.device = device
         deadline = time.monotonic() + 1.0
         while self._stamp == 0.0 and time.monotonic() < deadline:
@@ -131,8 +136,12 @@ class GeomagicTouch(NoCalibration, Teleoperator):
     def get_teleop_events(self) -> dict:
         _, buttons = self._state()
         success = self.config.success_button is not None and self.pressed(buttons, self.config.success_button)
-        return {TeleopEvents.IS_INTERVENTION: self.pressed(buttons), TeleopEvents.TERMINATE_EPISODE: False,
-                TeleopEvents.SUCCESS: success, TeleopEvents.RERECORD_EPISODE: False}
+        return {
+            TeleopEvents.IS_INTERVENTION: self.pressed(buttons),
+            TeleopEvents.TERMINATE_EPISODE: False,
+            TeleopEvents.SUCCESS: success,
+            TeleopEvents.RERECORD_EPISODE: False,
+        }
 
     def send_feedback(self, feedback: dict) -> None:
         pass

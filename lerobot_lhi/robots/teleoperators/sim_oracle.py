@@ -68,8 +68,12 @@ class LHISimOracle(NoCalibration, Teleoperator):
 
     def get_teleop_events(self) -> dict:
         """The button as LeRobot's event (the state of the latest ``get_action``)."""
-        return {TeleopEvents.IS_INTERVENTION: bool(self.oracle.pressed), TeleopEvents.TERMINATE_EPISODE: False,
-                TeleopEvents.SUCCESS: False, TeleopEvents.RERECORD_EPISODE: False}
+        return {
+            TeleopEvents.IS_INTERVENTION: bool(self.oracle.pressed),
+            TeleopEvents.TERMINATE_EPISODE: False,
+            TeleopEvents.SUCCESS: False,
+            TeleopEvents.RERECORD_EPISODE: False,
+        }
 
     def send_feedback(self, feedback: dict) -> None:
         pass
