@@ -47,7 +47,7 @@ def test_same_seed_same_observations(env):
         return out
 
     a, b, c = roll(5), roll(5), roll(6)
-    for oa, ob in zip(a, b):
+    for oa, ob in zip(a, b, strict=True):
         np.testing.assert_array_equal(oa["agent_pos"], ob["agent_pos"])
         for k in oa["pixels"]:
             np.testing.assert_array_equal(oa["pixels"][k], ob["pixels"][k])
@@ -63,7 +63,7 @@ def test_the_eyes_see_the_same_frames_with_or_without_the_no_wire_pair():
         obs, _ = e.reset(seed=3)
         frames[refs] = [obs["pixels"]] + [e.step(np.array([10.0, 1.0, -1.0]))[0]["pixels"] for _ in range(2)]
         e.close()
-    for a, b in zip(frames[True], frames[False]):
+    for a, b in zip(frames[True], frames[False], strict=True):
         assert set(a) - set(b) == {"left_ref", "right_ref"}
         for k in b:
             np.testing.assert_array_equal(a[k], b[k])

@@ -152,10 +152,10 @@ def test_keyboard_drives_the_sim_and_labels_interventions(x_display, tmp_path):
         )
     # one intervention segment per key press, in order, each driving the tip the way its key says
     edges = np.flatnonzero(np.diff(np.concatenate([[0], c, [0]])))
-    segments = list(zip(edges[::2], edges[1::2]))
+    segments = list(zip(edges[::2], edges[1::2], strict=True))
     assert len(segments) == len(PRESSES), (segments, out)
     assert summary["interventions"] == len(PRESSES)
-    for (start, end), (key, hold, v) in zip(segments, PRESSES):
+    for (start, end), (key, hold, v) in zip(segments, PRESSES, strict=True):
         n = end - start
         # at most the held time's ticks; fewer when a loaded machine makes the loop late (its speed is benchmarked)
         assert 2 <= n <= hold / DT + 4, (key, n)

@@ -81,7 +81,7 @@ def test_the_hg_set_holds_the_manual_set_and_exactly_the_intervention_frames(set
     } == PEER_KEYS
     got = [hg[i] for i in range(len(hg))]
     for mine, theirs in zip(
-        got[: manual.meta.total_frames], _rows(manual)
+        got[: manual.meta.total_frames], _rows(manual), strict=True
     ):  # the manual set, unchanged, first
         assert all(torch.equal(mine[k], theirs[k]) for k in PEER_KEYS)
     segment_frames = got[manual.meta.total_frames :]

@@ -34,7 +34,7 @@ def test_every_table_is_computed_from_the_eval_outputs(micro_run):
         assert run["successes"] == [bool(s) for s in info["per_task"][0]["metrics"]["successes"]]
         n = micro_run.p.val_episodes if run["validation"] else micro_run.p.eval_episodes
         assert len(run["failures"]) == len(run["successes"]) == n
-        for ok, failure in zip(run["successes"], run["failures"]):
+        for ok, failure in zip(run["successes"], run["failures"], strict=True):
             assert (failure is None) == ok
     t = results["tables"]
     assert t["table1"]["proposed"]["ours"]["n"] == micro_run.p.eval_episodes
@@ -59,7 +59,7 @@ def test_replicas_differ_in_their_training_seed_only(micro_run):
     out = micro_run.out
     cmd = lambda run: (out / "logs" / f"train_{run}.log").read_text().splitlines()[0].split()  # noqa: E731
     a, b = cmd("baseline"), cmd("baseline_seed1")
-    differ = [(x, y) for x, y in zip(a, b) if x != y]
+    differ = [(x, y) for x, y in zip(a, b, strict=True) if x != y]
     assert len(a) == len(b) and {x.split("=")[0] for x, _ in differ} == {
         "--output_dir",
         "--job_name",
@@ -68,7 +68,7 @@ def test_replicas_differ_in_their_training_seed_only(micro_run):
     assert f"--seed={micro_run.cfg.seed + 1}" in b
     ev = lambda key: (out / "logs" / f"eval_{key}.log").read_text().splitlines()[0].split()  # noqa: E731
     ea, eb = ev("baseline_curtain_None"), ev("baseline_curtain_None_seed1")
-    assert {x.split("=")[0] for x, y in zip(ea, eb) if x != y} == {
+    assert {x.split("=")[0] for x, y in zip(ea, eb, strict=True) if x != y} == {
         "--policy.path",
         "--env.outcome_log",
         "--output_dir",

@@ -204,7 +204,7 @@ class WireInsertionEnv(gym.Env):
             )
         if self.camera is not None and self.reference_images:
             left, right = self.camera.render_pair(self.world.data, wire=False)
-            self._refs = dict(zip(REF_CAMERAS, (left, right)))
+            self._refs = dict(zip(REF_CAMERAS, (left, right), strict=True))
         elif self.camera is not None:  # the same left/right frames with or without the no-wire pair
             self.camera.sensor.skip(self.camera.frame_shape)
         return self._obs(), self._info(failure=None, success=False)
@@ -255,7 +255,7 @@ class WireInsertionEnv(gym.Env):
             left, right = (self.camera.downsample(img) for img in self._full_pair)
         else:
             left = right = np.zeros((self.image_size, self.image_size, 3), np.uint8)
-        pixels = dict(zip(CAMERAS, (left, right)))
+        pixels = dict(zip(CAMERAS, (left, right), strict=True))
         if self.reference_images:
             # copies: gymnasium requires fresh arrays per observation (callers may keep or modify them)
             blank = np.zeros_like(left)
@@ -315,7 +315,7 @@ def _option(options: dict, key: str, n: int, lo, hi) -> np.ndarray:
     allowed = (
         ("a real number" if n == 1 else f"{n} real numbers")
         + " within "
-        + ", ".join(f"[{a:g}, {b:g}]" for a, b in zip(lo, hi))
+        + ", ".join(f"[{a:g}, {b:g}]" for a, b in zip(lo, hi, strict=True))
     )
     if arr is None or arr.shape != ((n,) if n > 1 else ()):
         raise UserError(f"reset option {key!r}", value, allowed)

@@ -66,7 +66,7 @@ def runs_of(mask: np.ndarray) -> list[tuple[int, int]]:
     """[start, end) of every run of True in a 1-d boolean array."""
     m = np.concatenate([[False], np.asarray(mask, bool), [False]])
     edges = np.flatnonzero(m[1:] != m[:-1])
-    return list(zip(edges[::2].tolist(), edges[1::2].tolist()))
+    return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
 
 
 def _jsonl(path: Path, what: str) -> list[dict]:
@@ -118,7 +118,7 @@ def load_episodes(eval_dir: Path) -> list[Episode]:
         for rec in _jsonl(eval_dir / "steps.jsonl", "step log"):
             steps.setdefault(rec["seed"], {})[rec["t"]] = rec
     episodes = []
-    for (_, recs), o in zip(sorted(by_ep.items()), outs):
+    for (_, recs), o in zip(sorted(by_ep.items()), outs, strict=True):
         recs = sorted(recs, key=lambda r: r["t"])
         p, fired, rec = (np.array([r[key][0] for r in recs]) for key in ("p", "triggered", "recovery"))
         episodes.append(
@@ -323,7 +323,7 @@ def plot_closed_loop(
     fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 1.9 * rows), squeeze=False, sharey=True)
     for ax in axes.flat[len(episodes) :]:
         ax.axis("off")
-    for ax, ep in zip(axes.flat, episodes):
+    for ax, ep in zip(axes.flat, episodes, strict=False):
         t = np.arange(len(ep.p))
         ax.plot(t, ep.p, lw=0.8, color="tab:blue")
         ax.axhline(threshold, color="red", lw=0.5, ls="--")

@@ -85,7 +85,10 @@ def build_intervention_set(
         image_writer_threads=2,
     )
     # row of each (episode, frame) in the source's filtered table
-    row = {(int(e), int(f)): i for i, (e, f) in enumerate(zip(cols["episode_index"], cols["frame_index"]))}
+    row = {
+        (int(e), int(f)): i
+        for i, (e, f) in enumerate(zip(cols["episode_index"], cols["frame_index"], strict=True))
+    }
     for seg in segments:
         for f in range(seg["start"], seg["stop"]):
             item = src[row[(seg["episode"], f)]]

@@ -64,6 +64,17 @@ class EvalResult:
     key: str = ""  # the evaluation's folder name
     replica: int = 0  # the training replica evaluated (every replica of a model runs the same seeds)
 
+    def __post_init__(self):
+        # one entry per episode; left out (a result built without its outcome log): none known, no pull-back
+        n = len(self.successes)
+        self.failures = list(self.failures) or [None] * n
+        self.pullbacks = list(self.pullbacks) or [0] * n
+        if len(self.failures) != n or len(self.pullbacks) != n:
+            raise ValueError(
+                f"{self.key or self.variant}: {n} successes but {len(self.failures)} failures and "
+                f"{len(self.pullbacks)} pull-back counts (one of each per episode)"
+            )
+
     @property
     def k(self) -> int:
         return int(sum(bool(s) for s in self.successes))
@@ -187,18 +198,24 @@ def breakdown(r: EvalResult, base: EvalResult | None = None) -> dict:
         if reason is not None:
             counts[reason] = counts.get(reason, 0) + 1
     fired = sum(1 for p in r.pullbacks if p > 0)
-    recovered = sum(1 for p, s in zip(r.pullbacks, r.successes) if p > 0 and s)
+    recovered = sum(1 for p, s in zip(r.pullbacks, r.successes, strict=True) if p > 0 and s)
     out = {"failures": counts, "recovery_fired": fired, "recovery_then_success": recovered}
     # a trigger loop: the episode ran out of time after 3 or more pull-backs
-    out["loops"] = sum(1 for p, f in zip(r.pullbacks, r.failures) if p >= 3 and f == Failure.TIMEOUT)
+    out["loops"] = sum(
+        1 for p, f in zip(r.pullbacks, r.failures, strict=True) if p >= 3 and f == Failure.TIMEOUT
+    )
     if base is not None and base.n == r.n:
-        out["false_triggers"] = sum(1 for p, b in zip(r.pullbacks, base.successes) if p > 0 and b)
+        out["false_triggers"] = sum(
+            1 for p, b in zip(r.pullbacks, base.successes, strict=True) if p > 0 and b
+        )
         out["saves"] = sum(
-            1 for p, b, s in zip(r.pullbacks, base.successes, r.successes) if p > 0 and not b and s
+            1
+            for p, b, s in zip(r.pullbacks, base.successes, r.successes, strict=True)
+            if p > 0 and not b and s
         )
         # paired on the seeds: episodes the sub-modules turned into a success, and into a failure
-        out["rescued"] = sum(1 for b, s in zip(base.successes, r.successes) if s and not b)
-        out["ruined"] = sum(1 for b, s in zip(base.successes, r.successes) if b and not s)
+        out["rescued"] = sum(1 for b, s in zip(base.successes, r.successes, strict=True) if s and not b)
+        out["ruined"] = sum(1 for b, s in zip(base.successes, r.successes, strict=True) if b and not s)
     return out
 
 
@@ -312,7 +329,7 @@ def _size_verdict(sizes: dict) -> str:
         "CNN² minus the baseline CNN: " + ", ".join(f"{s}²: {g:+.1f} points" for s, g in gaps.items()) + ". "
     )
     ordered = [gaps[s] for s in sorted(gaps)]
-    if all(b > a for a, b in zip(ordered, ordered[1:])):
+    if all(b > a for a, b in zip(ordered, ordered[1:], strict=False)):
         return (
             text + "The gap grows with the image size at every step, as 'parallax needs resolution' predicts."
         )
@@ -359,7 +376,7 @@ def build_tables(
                 else None
                 for r in runs
             ]
-            parts = [breakdown(r, b) for r, b in zip(runs, bases)]
+            parts = [breakdown(r, b) for r, b in zip(runs, bases, strict=True)]
             out.update(_sum_breakdowns(parts))
         return out
 
@@ -788,8 +805,8 @@ def plot_success(tables: dict, path: Path) -> Path:
     xs = range(len(bars))
     ours = [b[1]["pct"] if b[1]["n"] else 0 for b in bars]
     err = [
-        [max(0, o - b[1]["ci95"][0]) for o, b in zip(ours, bars)],
-        [max(0, b[1]["ci95"][1] - o) for o, b in zip(ours, bars)],
+        [max(0, o - b[1]["ci95"][0]) for o, b in zip(ours, bars, strict=True)],
+        [max(0, b[1]["ci95"][1] - o) for o, b in zip(ours, bars, strict=True)],
     ]
     ax.bar([x - 0.2 for x in xs], ours, width=0.4, yerr=err, capsize=2, label="ours (sim, 95 % Wilson CI)")
     ax.bar(
@@ -816,7 +833,10 @@ def plot_sizes(sizes: dict, path: Path) -> Path | None:
     for i, v in enumerate(SIZE_MODELS):
         pts = [sizes[s][v] for s in xs]
         ys = [p["pct"] for p in pts]
-        err = [[y - p["ci95"][0] for y, p in zip(ys, pts)], [p["ci95"][1] - y for y, p in zip(ys, pts)]]
+        err = [
+            [y - p["ci95"][0] for y, p in zip(ys, pts, strict=True)],
+            [p["ci95"][1] - y for y, p in zip(ys, pts, strict=True)],
+        ]
         ax.errorbar(
             [x + (i - 0.5) * 1.5 for x in xs], ys, yerr=err, marker="os"[i], capsize=3, label=NAMES[v]
         )

@@ -20,7 +20,7 @@ def intervention_segments(labels) -> list[tuple[int, int]]:
     """Half-open ``[start, end)`` index ranges of the maximal runs of truthy ``labels``."""
     c = np.asarray(labels).reshape(-1).astype(bool)
     edges = np.flatnonzero(np.diff(np.concatenate([[0], c.astype(np.int8), [0]])))
-    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2])]
+    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)]
 
 
 def recovery_steps(labels) -> np.ndarray:
@@ -40,6 +40,6 @@ def recovery_steps_per_episode(labels, episode_index) -> np.ndarray:
         raise ValueError(f"labels {c.shape} and episode_index {ep.shape} differ in length")
     out = np.zeros(c.shape[0], dtype=np.float32)
     bounds = np.flatnonzero(np.diff(ep)) + 1
-    for a, b in zip(np.r_[0, bounds], np.r_[bounds, len(ep)]):
+    for a, b in zip(np.r_[0, bounds], np.r_[bounds, len(ep)], strict=True):
         out[a:b] = recovery_steps(c[a:b])
     return out

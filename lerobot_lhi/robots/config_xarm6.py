@@ -41,14 +41,15 @@ class LHIXArm6Config(RobotConfig):
     def __post_init__(self) -> None:
         super().__post_init__()
         lo, hi = self.workspace_min_mm, self.workspace_max_mm
-        if len(lo) != 3 or len(hi) != 3 or any(a >= b for a, b in zip(lo, hi)):
+        if len(lo) != 3 or len(hi) != 3 or any(a >= b for a, b in zip(lo, hi, strict=True)):
             raise ValueError(f"lhi_xarm6 workspace must be 3 mins below 3 maxes (mm), got {lo} / {hi}")
         if self.max_speed_mm_s <= 0 or self.control_hz <= 0 or self.watchdog_periods <= 0:
             raise ValueError("lhi_xarm6 max_speed_mm_s, control_hz and watchdog_periods must be > 0")
         if self.home_mm is not None and (
             len(self.home_mm) != 3
             or not all(
-                a + self.home_noise_mm <= h <= b - self.home_noise_mm for a, h, b in zip(lo, self.home_mm, hi)
+                a + self.home_noise_mm <= h <= b - self.home_noise_mm
+                for a, h, b in zip(lo, self.home_mm, hi, strict=True)
             )
         ):
             raise ValueError(

@@ -116,7 +116,7 @@ class LHISimWire(NoCalibration, Robot):
     def get_observation(self) -> dict:
         self._require_connected()
         pos = self._obs["agent_pos"]
-        obs = {k: float(v) for k, v in zip(cartesian_state_features(), pos)}
+        obs = {k: float(v) for k, v in zip(cartesian_state_features(), pos, strict=True)}
         obs.update({c: self._obs["pixels"][c] for c in self.cameras_names})
         return obs
 
@@ -140,7 +140,7 @@ class LHISimWire(NoCalibration, Robot):
                     "lhi_sim_wire episode %d ended (%s); starting the next", self.episode, self.last_outcome
                 )
                 self.new_episode()
-        return dict(zip(VEL_KEYS, (float(x) for x in v)))
+        return dict(zip(VEL_KEYS, (float(x) for x in v), strict=True))
 
     def disconnect(self) -> None:
         if self.env is None:

@@ -181,9 +181,9 @@ class LHIXArm6(NoCalibration, Robot):
     def get_observation(self) -> dict:
         self._require_connected()
         self._tip = self._read_tip()
-        obs = dict(zip(POS_KEYS, (float(x) for x in self._tip)))
+        obs = dict(zip(POS_KEYS, (float(x) for x in self._tip), strict=True))
         if self.stereo is not None:
-            obs.update(zip(CAMERAS, self.stereo.read_pair()))
+            obs.update(zip(CAMERAS, self.stereo.read_pair(), strict=True))
         return obs
 
     def send_action(self, action: dict) -> dict:
@@ -207,7 +207,7 @@ class LHIXArm6(NoCalibration, Robot):
                 duration=period * cfg.watchdog_periods,
             ),
         )
-        return dict(zip(VEL_KEYS, (float(x) for x in v)))
+        return dict(zip(VEL_KEYS, (float(x) for x in v), strict=True))
 
     def _stop(self) -> None:
         """Zero velocity and the stop state, whatever the arm answers (used on errors and at disconnect)."""

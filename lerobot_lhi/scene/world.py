@@ -376,7 +376,7 @@ class WireWorld:
     def _apply_lighting(self, p: EpisodeParams) -> None:
         spec = LIGHTING[p.lighting]
         m = self.model
-        for i, (lid, name) in enumerate(zip(self._lights, ("key", "fill", "spot"))):
+        for i, (lid, name) in enumerate(zip(self._lights, ("key", "fill", "spot"), strict=True)):
             diffuse, specular, ambient = spec[name]
             g = p.light_gain[i]
             m.light_diffuse[lid] = np.clip(np.array(diffuse) * p.light_tint * g, 0, 2)

@@ -96,7 +96,7 @@ class StereoRectifier:
             raise ValueError(f"side-by-side frame is {sbs.shape[1]}x{sbs.shape[0]}, expected {2 * w}x{h}")
         x, y, rw, rh = self.roi
         out = []
-        for eye, (mx, my) in zip((sbs[:, :w], sbs[:, w:]), self.maps):
+        for eye, (mx, my) in zip((sbs[:, :w], sbs[:, w:]), self.maps, strict=True):
             img = cv2.remap(eye, mx, my, cv2.INTER_LINEAR)[y : y + rh, x : x + rw]
             if self.output_size:
                 img = cv2.resize(img, (self.output_size, self.output_size), interpolation=cv2.INTER_AREA)

@@ -131,7 +131,10 @@ class GeomagicTouch(NoCalibration, Teleoperator):
         if np.linalg.norm(v) < cfg.deadband_mm_s:
             v[:] = 0.0
         v = np.clip(v, -cfg.max_speed_mm_s, cfg.max_speed_mm_s)
-        return {**dict(zip(VEL_KEYS, (float(x) for x in v))), "button": float(self.pressed(buttons))}
+        return {
+            **dict(zip(VEL_KEYS, (float(x) for x in v), strict=True)),
+            "button": float(self.pressed(buttons)),
+        }
 
     def get_teleop_events(self) -> dict:
         _, buttons = self._state()

@@ -64,7 +64,7 @@ class LHISimOracle(NoCalibration, Teleoperator):
         self._watched()
         self._follow_episode()
         cmd = self.oracle.act(None, self.robot.scene_state())
-        return dict(zip(VEL_KEYS, (float(x) for x in cmd.velocity)))
+        return dict(zip(VEL_KEYS, (float(x) for x in cmd.velocity), strict=True))
 
     def get_teleop_events(self) -> dict:
         """The button as LeRobot's event (the state of the latest ``get_action``)."""
