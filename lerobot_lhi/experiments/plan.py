@@ -114,10 +114,9 @@ PRESETS: dict[str, Preset] = {
         train_seeds=2,
         replicated=("baseline",),
     ),
-    # the lab's Tables 1-3 at the paper's 128² per eye and its 36 evaluations per condition, 20-31 min on the 2-core
-    # CPU machines measured (by instance); what it trades for its time: few demonstrations, ~2.5 epochs per model,
-    # no room (Table 4), no parallax ablation and no LeRobot peers (they do not fit the budget rule in this time):
-    # standard, full
+    # the lab's Tables 1-3 at the paper's 128² per eye and its 36 evaluations per condition (`make reproduce`);
+    # what it trades for its time: few demonstrations, ~2.5 epochs per model, no room (Table 4), no parallax
+    # ablation and no LeRobot peers (standard, full). Measured times of every preset: the README's preset table.
     "quick": Preset(
         manual_episodes=120,
         lhi_episodes=40,
@@ -135,8 +134,7 @@ PRESETS: dict[str, Preset] = {
     ),
     # the fair comparison: quick's lab data and budget + the parallax ablation, LeRobot's ACT, Diffusion and ACT +
     # interventions (HG-DAgger), every model at quick's 9 600 samples and checkpoint rule, and success against image
-    # size (64², 96², 128²): ~2.1-2.3 h on a 2-core Xeon (replayed from its measured steps by
-    # benchmarks/estimate_preset.py)
+    # size (64², 96², 128²)
     "standard": Preset(
         manual_episodes=120,
         lhi_episodes=40,
@@ -151,8 +149,7 @@ PRESETS: dict[str, Preset] = {
         train_seeds=3,
         replicated=OURS,
     ),
-    # every table at quick's scale, in one command: standard + the room (Table 4): ~2.9 h on a 2-core Xeon (its
-    # steps as measured there, replayed by benchmarks/estimate_preset.py)
+    # every table at quick's scale, in one command: standard + the room (Table 4)
     "full": Preset(
         manual_episodes=120,
         lhi_episodes=40,
@@ -166,8 +163,7 @@ PRESETS: dict[str, Preset] = {
         train_seeds=3,
         replicated=OURS,
     ),
-    # full at 2x the demonstrations and 2.7x the budget: ~15 h on a 2-core CPU without native bf16 (estimated
-    # from measured step costs, not run: ACT 3.3 s per 16 samples at 128² in fp32 on one thread of two)
+    # full at 2x the demonstrations and 2.7x the budget
     "long": Preset(
         manual_episodes=240,
         lhi_episodes=80,

@@ -68,11 +68,10 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class ReproduceConfig:
-    # micro (the test suite's end-to-end run, ~7 min) | quick (128² per eye, no peers: 20-28 min on 2-core EPYCs, 30
-    # on a 2-core Xeon) | standard (the fair comparison: quick + the parallax ablation + LeRobot's ACT, Diffusion,
-    # ACT + interventions at the same budget + the size curve, ~2.1-2.4 h on 2 CPU cores) | full (standard + the
-    # room's Table 4: every table at quick's scale, ~2.9 h on 2 CPU cores) | long (full at 2x the data and 2.7x the
-    # budget, ~15 h) | paper (the paper's scale: 600 + 300 demonstrations, 50 epochs; for a GPU, --device=cuda)
+    # micro (the test suite's end-to-end run) | quick (128² per eye, no peers) | standard (the fair comparison:
+    # quick + the parallax ablation + LeRobot's ACT, Diffusion, ACT + interventions at the same budget + the size
+    # curve) | full (standard + the room's Table 4) | long (full at 2x the data and 2.7x the budget) | paper (the
+    # paper's scale: 600 + 300 demonstrations, 50 epochs; for a GPU, --device=cuda); times: the README's preset table
     preset: str = "quick"
     # where every dataset, checkpoint, log, evaluation and results.md go; rerunning with the same folder resumes
     output_dir: Path = Path("outputs/reproduce")
