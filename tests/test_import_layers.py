@@ -34,8 +34,8 @@ LAYERS = (
 )
 # the policy knows the dataset only by the contract's names: of ours it imports the base layer alone
 POLICY_MAY_IMPORT = ("base", "policy")
-# record.py and robot_record.py import each other (issue 28's one recording session removes it): delete the entry then
-KNOWN_CYCLES: list[set[str]] = []  # record <-> robot_record went with recording/session.py
+# import cycles tolerated for now, each a set of modules (none: keep it so)
+KNOWN_CYCLES: list[set[str]] = []
 
 
 def import_graph(root: Path) -> dict[str, set[str]]:
