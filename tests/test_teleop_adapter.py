@@ -79,7 +79,7 @@ def test_adapter_maps_delta_and_button(tmp_path):
     b = op.act(obs, None)
     assert b.intervention and b.velocity[0] < 0
     assert not op.act(obs, None).intervention
-    op.disconnect()
+    op.close()
 
 
 def test_adapter_rejects_non_cartesian_teleop():

@@ -19,7 +19,7 @@ import numpy as np
 
 from lerobot_lhi.contract import CAMERAS, CONTROL_HZ, GYM_ID, REF_CAMERAS
 from lerobot_lhi.errors import UserError, in_range, one_of, run_main
-from lerobot_lhi.operators.base import OperatorCommand
+from lerobot_lhi.operators.base import Operator, OperatorCommand
 from lerobot_lhi.operators.oracle import OracleOperator
 from lerobot_lhi.operators.rollout import rollout
 
@@ -94,7 +94,7 @@ def write_mp4(frames: list[np.ndarray], path: Path, fps: int) -> None:
         container.mux(stream.encode())
 
 
-class WatchedStandIn:
+class WatchedStandIn(Operator):
     """``--operator=lhi``: a weak stand-in policy drives (the oracle misjudging the tip by ~1 mm) while the oracle
     watches; while the watcher presses, its recovery command moves the robot, and after each release the stand-in
     re-aims (a fresh misjudgement), as a weak policy would try again."""
@@ -108,7 +108,7 @@ class WatchedStandIn:
         self.driver.reset(seed)
         self.watch.reset(seed)
 
-    def act(self, observation, state) -> OperatorCommand:
+    def act(self, observation, state=None) -> OperatorCommand:
         cmd = self.driver.act(observation, state)
         w = self.watch.act(observation, state)
         if self._was_pressed and not w.intervention:  # released: the weak policy tries again

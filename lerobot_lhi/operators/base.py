@@ -1,8 +1,14 @@
-"""What every operator (scripted oracle, a person through a LeRobot teleoperator) hands the recorder."""
+"""What every operator (scripted oracle, a person through a LeRobot teleoperator) is and hands the recorder."""
+
+from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from lerobot_lhi.scene.world import SceneState
 
 
 @dataclass(frozen=True)
@@ -15,3 +21,27 @@ class OperatorCommand:
 
     velocity: np.ndarray
     intervention: bool = False
+
+
+@runtime_checkable
+class Operator(Protocol):
+    """What drives a recording: ``reset(seed)`` at each episode's start, ``act`` once per control tick, ``close()``
+    once when the recording ends, however it ends (normally, on an error, on Ctrl-C / SIGTERM).
+
+    The project's operators subclass it for the defaults below; any object with these methods is one.
+    """
+
+    def reset(self, seed: int | None = None) -> None:
+        """Start an episode; ``seed`` draws whatever the operator randomises (a person ignores it)."""
+
+    def act(self, observation: dict | None, state: SceneState | None = None) -> OperatorCommand:
+        """The command for one tick. ``observation``: the env's (or robot's) observation; ``state``: the scene's
+        privileged state where there is one (the sim), which only a scripted operator may read."""
+        ...
+
+    def episode_info(self) -> dict:
+        """What the operator adds to the episode's summary (``--summary_path``), read after the episode."""
+        return {}
+
+    def close(self) -> None:
+        """Release what the operator holds (a teleoperator it connected, a preview window)."""

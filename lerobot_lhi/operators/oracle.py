@@ -25,7 +25,7 @@ from lerobot_lhi.contract import (
     CONTROL_HZ,
     V_MAX_MM_S as V_MAX,  # mm/s, the env's velocity limit
 )
-from lerobot_lhi.operators.base import OperatorCommand
+from lerobot_lhi.operators.base import Operator, OperatorCommand
 from lerobot_lhi.scene.outcome import PLATE_HALF_T, WIRE_R
 from lerobot_lhi.scene.world import WIRE_REACH_M, SceneState
 
@@ -33,7 +33,7 @@ FACE_X = -(PLATE_HALF_T + WIRE_R) * 1e3  # tip-centre x (block frame, mm) at whi
 
 
 @dataclass
-class OracleOperator:
+class OracleOperator(Operator):
     human_like: bool = False
     watch: bool = False
     blind: bool = False
@@ -80,7 +80,11 @@ class OracleOperator:
         )
 
     # --- the operator protocol -------------------------------------------------------------------------------
-    def act(self, observation: dict | None, state: SceneState) -> OperatorCommand:
+    def act(self, observation: dict | None, state: SceneState | None = None) -> OperatorCommand:
+        if state is None:
+            raise TypeError(
+                "OracleOperator.act needs the scene's privileged state (env.unwrapped.scene_state())"
+            )
         self._history.append(state)
         seen = self._history[max(0, len(self._history) - 1 - self._lag)]  # what a lagging human perceives
         v_ins = self._insertion(seen)

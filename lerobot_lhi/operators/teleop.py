@@ -1,4 +1,4 @@
-"""A person at the controls: any LeRobot ``Teleoperator`` as an Operator (``reset(seed)``, ``act(observation, state)``).
+"""A person at the controls: any LeRobot ``Teleoperator`` as an :class:`~lerobot_lhi.operators.base.Operator`.
 
 Works with every teleoperator whose ``get_action()`` gives a Cartesian delta (``delta_x``, ``delta_y``,
 ``delta_z``: LeRobot's ``keyboard_ee``, ``gamepad``, or a plugin) and, for LHI, whose ``get_teleop_events()``
@@ -24,7 +24,7 @@ import numpy as np
 
 from lerobot_lhi.contract import CAMERAS, CONTROL_HZ, REF_CAMERAS, V_MAX_MM_S
 from lerobot_lhi.errors import UserError
-from lerobot_lhi.operators.base import OperatorCommand
+from lerobot_lhi.operators.base import Operator, OperatorCommand
 
 DELTA_KEYS = ("delta_x", "delta_y", "delta_z")
 # --teleop.type -> (our pip extra, the package LeRobot needs for it)
@@ -293,8 +293,8 @@ class StereoPreview:
             cv2.destroyAllWindows()
 
 
-class TeleopOperator:
-    """Operator protocol around a LeRobot ``Teleoperator`` (``reset(seed)``, ``act(observation, state)``)."""
+class TeleopOperator(Operator):
+    """A LeRobot ``Teleoperator`` as an Operator: :meth:`connect` connects it, :meth:`close` disconnects it again."""
 
     def __init__(
         self,
@@ -331,7 +331,7 @@ class TeleopOperator:
         if not getattr(self.teleop, "is_connected", False):
             self.teleop.connect()
 
-    def disconnect(self) -> None:
+    def close(self) -> None:
         if getattr(self.teleop, "is_connected", False):
             self.teleop.disconnect()
         if self.preview is not None:
@@ -364,14 +364,15 @@ class TeleopOperator:
 
     def act(self, observation: dict, state=None) -> OperatorCommand:
         late = self.clock.wait() if self.clock is not None else False
-        velocity, intervention = self._read()
+        action = self.teleop.get_action()
+        cmd = self.command(action, self._events())
         if self.preview is not None:
-            self._update_cue(velocity, intervention)
+            self._update_cue(cmd.velocity, cmd.intervention)
             # behind the clock (a busy machine): skip this preview frame to catch up, never two in a row
             self._drew = not (late and self._drew)
             if self._drew:
                 self.preview.show(*self._view(observation), self._cue)
-        return OperatorCommand(velocity=velocity, intervention=intervention)
+        return cmd
 
     def _view(self, observation: dict) -> tuple[np.ndarray, np.ndarray | None]:
         """(live pair, no-wire pair) side by side: the env's render-size crops, else the observation's images."""
@@ -381,10 +382,24 @@ class TeleopOperator:
         refs = np.concatenate([px[c] for c in REF_CAMERAS], axis=1) if REF_CAMERAS[0] in px else None
         return np.concatenate([px[c] for c in CAMERAS], axis=1), refs
 
-    def _read(self) -> tuple[np.ndarray, bool]:
+    def _events(self) -> dict:
+        """The teleoperator's events for the action just read."""
+        # LeRobot's keyboard teleoperators forget every key in get_teleop_events() and count on the OS's key
+        # repeat to see a held key again; X delivers the repeats late (in a burst at the release), so a held arrow
+        # would move one tick only. Keep what was held: a key stays down until its release event.
+        held = getattr(self.teleop, "current_pressed", None)
+        held = dict(held) if isinstance(held, dict) else None
+        events = self.teleop.get_teleop_events() if hasattr(self.teleop, "get_teleop_events") else {}
+        if held is not None:
+            self.teleop.current_pressed.update(held)
+        return events
+
+    def command(self, action: dict, events: dict) -> OperatorCommand:
+        """An action already read from the teleoperator (its Cartesian delta) and its events as the tick's command:
+        the delta on the world axes, scaled to mm/s and clipped; the button is ``TeleopEvents.IS_INTERVENTION``.
+        Raises ValueError naming the keys the action has when it is no Cartesian delta."""
         from lerobot.teleoperators.utils import TeleopEvents
 
-        action = self.teleop.get_action()
         missing = [k for k in DELTA_KEYS if k not in action]
         if missing:
             raise ValueError(
@@ -394,17 +409,9 @@ class TeleopOperator:
         raw = [float(action[k]) for k in DELTA_KEYS]
         delta = np.clip(np.array([sign * raw[i] for i, sign in self.axes]), -1.0, 1.0)
         velocity = np.clip(self.speed * delta, -self.v_max, self.v_max).astype(np.float32)
-        # LeRobot's keyboard teleoperators forget every key in get_teleop_events() and count on the OS's key
-        # repeat to see a held key again; X delivers the repeats late (in a burst at the release), so a held arrow
-        # would move one tick only. Keep what was held: a key stays down until its release event.
-        held = getattr(self.teleop, "current_pressed", None)
-        held = dict(held) if isinstance(held, dict) else None
-        events = self.teleop.get_teleop_events() if hasattr(self.teleop, "get_teleop_events") else {}
-        if held is not None:
-            self.teleop.current_pressed.update(held)
         self.last_events = events
         intervention = bool(events.get(TeleopEvents.IS_INTERVENTION, events.get("is_intervention", False)))
-        return velocity, intervention
+        return OperatorCommand(velocity=velocity, intervention=intervention)
 
     def _update_cue(self, velocity: np.ndarray, pressed: bool) -> None:
         c = self._cue

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lerobot_lhi.operators.base import Operator, OperatorCommand
 from lerobot_lhi.recording import features as F
 from lerobot_lhi.recording.labels import intervention_segments, recovery_steps
 from lerobot_lhi.recording.manual import EpisodeResult, _clip, record_episode
@@ -152,13 +153,13 @@ LHI_TRIGGERS = ("failure", "imminent", "mixed")
 _FAILURE_ONLY = {"warn_distance": -1e9, "warn_bend_deg": 90.0, "warn_force": 1e9}
 
 
-class WatchOracle:
+class WatchOracle(Operator):
     """The scene's oracle in watch mode with a choice of *when* it presses the intervention button.
 
     ``failure``: when a failure pattern has happened (wire outside the hole, or bent on the face); ``imminent``:
     the oracle's own early warning (near the face and off the hole's line, or early bending / face force);
-    ``mixed``: one of the two per episode, drawn from the episode seed. Operator protocol; ``trigger_used`` tells
-    which one the current episode uses.
+    ``mixed``: one of the two per episode, drawn from the episode seed. ``trigger_used`` tells which one the
+    current episode uses (the episode's summary has it as ``trigger``).
     """
 
     def __init__(self, trigger: str = "failure", **oracle_kwargs):
@@ -179,8 +180,11 @@ class WatchOracle:
             self.trigger_used = "failure" if rng.random() < 0.5 else "imminent"
         self._ops[self.trigger_used].reset(seed)
 
-    def act(self, observation, state):
+    def act(self, observation, state=None) -> OperatorCommand:
         return self._ops[self.trigger_used].act(observation, state)
+
+    def episode_info(self) -> dict:
+        return {"trigger": self.trigger_used}
 
 
 def record_lhi_episode(
@@ -202,8 +206,6 @@ def record_lhi_episode(
     result, labels = record_episode(env, operator, recorder, seed, switched, camera_names, on_step)
     result.interventions = len(intervention_segments(labels))
     result.intervention_frames = int(sum(labels))
-    if hasattr(operator, "trigger_used"):
-        result.extra["trigger"] = operator.trigger_used
     if recorder is not None:
         recorder.set_episode_column(F.RECOVERY_STEPS, recovery_steps(labels).reshape(-1, 1))
         recorder.save_episode()

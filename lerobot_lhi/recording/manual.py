@@ -127,6 +127,7 @@ def record_episode(
             on_step()
     result.success = bool(info.get("is_success", False))
     result.failure = info.get("failure")
+    result.extra.update(operator.episode_info())
     return result, labels
 
 

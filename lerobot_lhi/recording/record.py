@@ -341,8 +341,7 @@ def record(cfg: RecordConfig, command: str | None = None) -> Summary:
 
     def close(summary: Summary) -> None:
         env.close()
-        if hasattr(operator, "disconnect"):
-            operator.disconnect()
+        operator.close()
         if cfg.operator == "human":
             summary.pacing = operator.pacing_report()
 

@@ -38,6 +38,7 @@ from lerobot_lhi.contract import (  # the bundled scene's limit; robots enforce 
     V_MAX_MM_S,
 )
 from lerobot_lhi.operators.base import OperatorCommand
+from lerobot_lhi.operators.teleop import TeleopOperator
 from lerobot_lhi.recording import features as F
 from lerobot_lhi.recording.labels import intervention_segments, recovery_steps
 from lerobot_lhi.recording.manual import EpisodeResult, derive_seed, make_frame, track_patterns
@@ -64,21 +65,9 @@ class RobotLoopOptions:
     realtime: bool | None = None
 
 
-class _Tick:
-    """The teleoperator as the sim's adapter sees it for one tick: the action already read, its live events."""
-
-    def __init__(self, teleop, action: dict):
-        self.teleop, self.action = teleop, action
-
-    def get_action(self) -> dict:
-        return self.action
-
-    def get_teleop_events(self) -> dict:
-        return self.teleop.get_teleop_events() if hasattr(self.teleop, "get_teleop_events") else {}
-
-
-class TeleopCommand:
-    """``OperatorCommand``s from a LeRobot teleoperator: its Cartesian command in mm/s and its intervention button."""
+class TeleopCommand(TeleopOperator):
+    """The robot path's operator: a LeRobot teleoperator's Cartesian command in mm/s (``{x,y,z}.vel``) or its
+    Cartesian delta (converted as :class:`TeleopOperator` does: axes, scaling), and its intervention button."""
 
     def __init__(
         self,
@@ -88,40 +77,36 @@ class TeleopCommand:
         intervention_key: str | None = None,
         v_max: float = V_MAX_MM_S,
     ):
-        from lerobot_lhi.operators.teleop import TeleopOperator
-
-        self.teleop = teleop
+        super().__init__(teleop, speed_mm_s=speed_mm_s, v_max=v_max, axes=axes or "x,y,z")
         self.intervention_key = intervention_key
-        self.v_max = float(v_max)
-        # LeRobot's Cartesian-delta teleoperators go through the sim's own adapter (axes, scaling, events)
-        self._delta = TeleopOperator(teleop, speed_mm_s=speed_mm_s, v_max=v_max, axes=axes or "x,y,z")
-        self.events: dict = {}
 
-    def __call__(self, observation: dict) -> OperatorCommand:
+    def act(self, observation: dict | None, state=None) -> OperatorCommand:
         from lerobot.teleoperators.utils import TeleopEvents
 
         action = self.teleop.get_action()
+        events = self.teleop.get_teleop_events() if hasattr(self.teleop, "get_teleop_events") else {}
         if all(k in action for k in VEL_KEYS):
             v = np.clip([float(action[k]) for k in VEL_KEYS], -self.v_max, self.v_max).astype(np.float32)
-            self.events = self.teleop.get_teleop_events() if hasattr(self.teleop, "get_teleop_events") else {}
-            button = bool(self.events.get(TeleopEvents.IS_INTERVENTION, False))
+            cmd = OperatorCommand(
+                velocity=v, intervention=bool(events.get(TeleopEvents.IS_INTERVENTION, False))
+            )
+            self.last_events = events
         else:  # delta_{x,y,z} (keyboard_ee, gamepad, ...); raises naming what is missing
-            self._delta.teleop = _Tick(self.teleop, action)
-            cmd = self._delta.act(observation)
-            v, button, self.events = cmd.velocity, cmd.intervention, self._delta.last_events
+            cmd = self.command(action, events)
         if self.intervention_key is not None:
             if self.intervention_key not in action:
                 raise RecordingError(
                     f"--robot_loop.intervention_key={self.intervention_key!r} is not in the "
                     f"teleoperator's action {sorted(action)}"
                 )
-            button = bool(action[self.intervention_key])
-        return OperatorCommand(velocity=v, intervention=button)
+            cmd = OperatorCommand(velocity=cmd.velocity, intervention=bool(action[self.intervention_key]))
+        return cmd
 
     def event(self, name: str) -> bool:
+        """Whether the latest tick's events hold ``TeleopEvents.<name>`` (e.g. ``"RERECORD_EPISODE"``)."""
         from lerobot.teleoperators.utils import TeleopEvents
 
-        return bool(self.events.get(getattr(TeleopEvents, name), False))
+        return bool(self.last_events.get(getattr(TeleopEvents, name), False))
 
 
 def robot_cameras(robot) -> tuple[tuple[str, ...], tuple[int, ...]]:
@@ -173,6 +158,7 @@ def record_robot_episode(
     elif opts.reset_time_s > 0:
         logger.info("reset the scene: the next episode starts in %.0f s", opts.reset_time_s)
         time.sleep(opts.reset_time_s)
+    operator.reset(seed)
     noise.reset(derive_seed(seed, 1))
     if weak is not None:
         weak.reset()
@@ -182,7 +168,7 @@ def record_robot_episode(
     obs = env_observation(robot.get_observation(), cams)
     for t in range(max_steps):
         tick = time.perf_counter()
-        cmd = operator(obs)
+        cmd = operator.act(obs)
         v = np.asarray(cmd.velocity, dtype=np.float32).reshape(3)
         if mode == "manual":  # Algorithm 1: ṽ_t = M_t v_t, the clean v_t is the label
             v_exec, angles = noise.apply(v)
@@ -237,6 +223,7 @@ def record_robot_episode(
     result.noise_events = noise.alpha.events + noise.beta.events
     result.interventions = len(intervention_segments(labels))
     result.intervention_frames = int(sum(labels))
+    result.extra.update(operator.episode_info())
     recorder.set_episode_column(F.RECOVERY_STEPS, recovery_steps(labels).reshape(-1, 1))
     recorder.save_episode()
     return result
@@ -284,19 +271,19 @@ def record_on_robot(cfg, command: str | None = None):
     datasets.disable_progress_bars()
     feats = F.dataset_features(shape[0], F.REF_CAMERAS[0] in cams, cfg.dataset.storage == "video")
     teleop = make_teleoperator_from_config(cfg.teleop)
+    axes = cfg.teleop_axes or ("-y,x,z" if cfg.teleop.type == "keyboard_ee" else "x,y,z")
+    operator = TeleopCommand(
+        teleop, speed_mm_s=cfg.teleop_speed, axes=axes, intervention_key=opts.intervention_key
+    )
     noise = RotationNoise(cfg.noise)
 
     def loop(rec, summary) -> None:
-        teleop.connect()
+        operator.connect()
         if opts.intervention_key is not None and opts.intervention_key not in teleop.action_features:
             raise RecordingError(
                 f"--robot_loop.intervention_key={opts.intervention_key!r} is not in the "
                 f"teleoperator's action {sorted(teleop.action_features)}"
             )
-        axes = cfg.teleop_axes or ("-y,x,z" if cfg.teleop.type == "keyboard_ee" else "x,y,z")
-        operator = TeleopCommand(
-            teleop, speed_mm_s=cfg.teleop_speed, axes=axes, intervention_key=opts.intervention_key
-        )
         first = rec.num_episodes
         i = 0
         while summary.episodes < cfg.episodes:
@@ -309,8 +296,7 @@ def record_on_robot(cfg, command: str | None = None):
 
     def close(summary) -> None:
         robot.disconnect()  # hardware robots stop their motion here
-        if teleop.is_connected:
-            teleop.disconnect()
+        operator.close()
 
     robot.connect()
     return run_session(
