@@ -75,7 +75,7 @@ def test_manual_labels_clean_and_executed_is_rotated(manual_set):
     noisy = np.abs(angles).sum(1) > 0
     assert noisy.any() and (~noisy).any()
     np.testing.assert_allclose(executed[~noisy], action[~noisy], atol=1e-5)  # no noise → executed = label
-    for a, e, (al, be) in zip(action[noisy], executed[noisy], angles[noisy]):
+    for a, e, (al, be) in zip(action[noisy], executed[noisy], angles[noisy], strict=True):
         np.testing.assert_allclose(e, np.clip(rotation_matrix(al, be) @ a, -20, 20), atol=1e-3)
     assert not df[F.INTERVENTION].any() and (df[F.INTERVENTION_LABEL] == 0).all()
     assert (df[F.RECOVERY_STEPS] == 0).all()

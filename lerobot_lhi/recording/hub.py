@@ -224,7 +224,6 @@ def push_dataset(
     license: str = "apache-2.0",
     branch: str | None = None,
     push_videos: bool = True,
-    record_config=None,
 ) -> None:
     """Publish ``root`` to the Hub as ``repo_id`` with LeRobot's ``push_to_hub`` and our card."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset

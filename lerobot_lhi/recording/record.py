@@ -351,7 +351,7 @@ def record(cfg: RecordConfig, command: str | None = None) -> Summary:
         resume,
         feats,
         env_fps(env),
-        "wire_insertion_sim",
+        F.ROBOT_TYPE,
         command or f"lerobot_lhi.recording.record.record({cfg.mode!r} mode)",
         loop,
         close,

@@ -178,7 +178,7 @@ def record_robot_episode(
             c = bool(cmd.intervention)
             v_exec = v if c else policy_action
         sent = robot.send_action(
-            dict(zip(VEL_KEYS, (float(x) for x in np.clip(v_exec, -V_MAX_MM_S, V_MAX_MM_S))))
+            dict(zip(VEL_KEYS, (float(x) for x in np.clip(v_exec, -V_MAX_MM_S, V_MAX_MM_S)), strict=True))
         )
         executed = np.array([float(sent.get(k, 0.0)) for k in VEL_KEYS], np.float32)
         if operator.event("RERECORD_EPISODE"):

@@ -192,6 +192,5 @@ def run_session(
             private=cfg.dataset.private,
             tags=cfg.dataset.tags,
             license=cfg.dataset.license,
-            record_config=cfg,
         )
     return summary
