@@ -15,6 +15,10 @@ After each kill it checks, on the dataset exactly as the kill left it:
 
 At the end each dataset gets one uninterrupted ``--resume=true --episodes=1`` and the same checks. Prints one line
 per kill and the totals; ``--json`` writes them too.
+
+Stop it early with Ctrl-C or SIGTERM (``kill <pid>``): the recording in flight gets a SIGTERM (a clean stop, which
+waits for a save in progress to commit), is checked like a kill, and the totals of the kills done are printed
+(``"stopped_early": true``); no recorder is left running.
 """
 
 from __future__ import annotations
@@ -52,7 +56,7 @@ def loads(root: Path, repo_id: str) -> str | None:
     try:
         ds = LeRobotDataset(repo_id, root=root, video_backend="pyav")
         if len(ds) != ds.meta.total_frames or len(ds.hf_dataset) != ds.meta.total_frames:
-            return f"{len(ds)} frames loaded, info.json counts {ds.meta.total_frames}"
+            return f"{len(ds)} frames indexed, {len(ds.hf_dataset)} parquet rows, info.json counts {ds.meta.total_frames}"
         if len(ds):
             ds[len(ds) - 1]
     except Exception as e:  # noqa: BLE001  (any failure is the finding)
@@ -72,6 +76,7 @@ def main() -> None:
     ap.add_argument("--json", default=None, help="write the figures here too")
     args = ap.parse_args()
 
+    from lerobot_lhi.interrupts import raise_on_sigterm
     from lerobot_lhi.recording.lhi import save_untrained_act
 
     out = Path(args.out or tempfile.mkdtemp(prefix="crash_campaign_"))
@@ -80,6 +85,7 @@ def main() -> None:
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
     best: dict[str, int] = {"manual": 0, "lhi": 0}  # the most episodes info.json ever counted, per dataset
     lost = unloadable = 0
+    kills = {"manual": 0, "lhi": 0}
     rows = []
 
     def command(mode: str, episodes: int) -> list[str]:
@@ -123,25 +129,47 @@ def main() -> None:
         return row
 
     t0 = time.time()
-    for i in range(args.kills):
-        mode = "lhi" if i % 2 else "manual"
-        delay = rng.uniform(args.min_delay_s, args.max_delay_s)
-        proc = subprocess.Popen(
-            command(mode, 10_000), cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
-        )
-        try:
-            proc.wait(delay)
-        except subprocess.TimeoutExpired:
-            os.kill(proc.pid, signal.SIGKILL)
+    stopped = False
+    raise_on_sigterm()  # a SIGTERM to the campaign stops it like Ctrl-C
+    proc = None
+    try:
+        for i in range(args.kills):
+            mode = "lhi" if i % 2 else "manual"
+            delay = rng.uniform(args.min_delay_s, args.max_delay_s)
+            # own session: a Ctrl-C in the campaign's terminal reaches the recorder only as the SIGTERM below
+            proc = subprocess.Popen(
+                command(mode, 10_000),
+                cwd=REPO,
+                env=env,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+                start_new_session=True,
+            )
+            try:
+                proc.wait(delay)
+            except subprocess.TimeoutExpired:
+                os.kill(proc.pid, signal.SIGKILL)
+                proc.wait()
+            proc = None
+            kills[mode] += 1
+            check(mode, f"kill {i + 1} @{delay:4.1f}s")
+        for mode in ("manual", "lhi"):
+            r = subprocess.run(command(mode, 1), cwd=REPO, env=env, capture_output=True, text=True)
+            row = check(mode, "final resume")
+            if r.returncode != 0 or row["episodes"] != best[mode]:
+                print(f"  final resume of {mode} exited {r.returncode}: {r.stderr.strip().splitlines()[-1:]}")
+    except KeyboardInterrupt:
+        stopped = True
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not cut the check short
+        if proc is not None:  # the recorder's own clean stop: a save in progress commits first
+            proc.terminate()
             proc.wait()
-        check(mode, f"kill {i + 1} @{delay:4.1f}s")
-    for mode in ("manual", "lhi"):
-        r = subprocess.run(command(mode, 1), cwd=REPO, env=env, capture_output=True, text=True)
-        row = check(mode, "final resume")
-        if r.returncode != 0 or row["episodes"] != best[mode]:
-            print(f"  final resume of {mode} exited {r.returncode}: {r.stderr.strip().splitlines()[-1:]}")
+            check(mode, "stopped (SIGTERM)")
     figures = {
-        "kills": args.kills,
+        "kills": sum(kills.values()),
+        "kills_per_mode": kills,
+        "stopped_early": stopped,
         "seed": args.seed,
         "finished_episodes_lost": lost,
         "unloadable_after_a_kill": unloadable,

@@ -321,41 +321,82 @@ def close_files_as_written(ds) -> None:
     meta._save_episode_metadata = save_meta_closed
 
 
-def _replace_with(write, obj, root, name: str) -> None:
-    """LeRobot's own ``write(obj, tmp)`` (same bytes), then ``fsync`` and an atomic rename onto ``root/meta/name``."""
-    import os
+def _fsync(path) -> None:
+    with open(path, "rb+") as f:
+        os.fsync(f.fileno())
+
+
+def _replace_with(write, obj, root, name: str, just_before=None) -> None:
+    """LeRobot's own ``write(obj, tmp)`` (same bytes), then ``fsync`` and an atomic rename onto ``root/meta/name``;
+    ``just_before()`` runs between the two (so that what it does and the rename are microseconds apart)."""
     import shutil
     from pathlib import Path
 
     tmp = Path(root) / "tmp_lhi_meta"  # repair() and finalize() remove tmp* folders a kill leaves
     write(obj, tmp)
-    with open(tmp / "meta" / name, "rb+") as f:
-        os.fsync(f.fileno())
+    _fsync(tmp / "meta" / name)
+    if just_before is not None:
+        just_before()
     os.replace(tmp / "meta" / name, Path(root) / "meta" / name)
     shutil.rmtree(tmp, ignore_errors=True)
+
+
+class _StagedParquet:
+    """``pyarrow.parquet`` whose ``ParquetWriter`` writes ``<path>.tmp`` instead of ``path``: LeRobot's reader
+    (``*/*.parquet``) does not see the file until :meth:`publish` renames it into place."""
+
+    def __init__(self, pq):
+        self._pq, self.staged = pq, []
+
+    def __getattr__(self, name):
+        return getattr(self._pq, name)
+
+    def ParquetWriter(self, where, *args, **kwargs):  # noqa: N802  (pyarrow's name)
+        final = os.fspath(where)
+        self.staged.append(final)
+        return self._pq.ParquetWriter(final + ".tmp", *args, **kwargs)
+
+    def publish(self) -> None:
+        for final in self.staged:
+            _fsync(final + ".tmp")
+        for final in self.staged:
+            os.replace(final + ".tmp", final)
+        self.staged.clear()
 
 
 @contextlib.contextmanager
 def atomic_metadata(committed_episodes: int):
     """While saving one episode: LeRobot's ``meta/info.json`` and ``meta/stats.json`` writes become atomic
-    renames, and the ``info.json`` that counts the new episode (more than ``committed_episodes``) is written only
-    after ``stats.json``.
+    renames, the ``info.json`` that counts the new episode (more than ``committed_episodes``) is written only
+    after ``stats.json``, and the episode's data and episode-metadata parquet files are written under a ``.tmp``
+    name and renamed into place just before that ``info.json``.
 
-    LeRobot rewrites both files in place (``open(path, "w")``: a kill inside leaves them empty or cut short) and
-    writes ``info.json`` before ``stats.json``. Here the rename of the counting ``info.json`` is the episode's
-    commit point: before it the dataset is the previous one (the recorder's journal rolls the rest back), after it
-    every file of the episode is complete. Patches the two modules' bindings for the block only.
+    LeRobot rewrites both json files in place (``open(path, "w")``: a kill inside leaves them empty or cut short),
+    writes ``info.json`` before ``stats.json``, and writes the episode's parquet files where its reader loads every
+    ``data/*/*.parquet`` (a kill before ``info.json`` counts the episode would leave its rows visible, uncounted).
+    Here the rename of the counting ``info.json`` is the episode's commit point: before it the dataset is the
+    previous one (the recorder's journal rolls the rest back), after it every file of the episode is complete; the
+    only moment a plain reader sees rows ``info.json`` does not count is between the parquet renames and that one.
+    The parquet files must be closed by then (:func:`close_files_as_written`). Patches the modules' bindings for
+    the block only.
     """
+    import pyarrow.parquet as pq
     from lerobot.datasets import dataset_metadata, dataset_writer
 
     info_fn = _require("atomic_metadata", dataset_metadata, "write_info", ("info", "local_dir"))
     stats_fn = _require("atomic_metadata", dataset_metadata, "write_stats", ("stats", "local_dir"))
-    if getattr(dataset_writer, "write_info", None) is not info_fn:
-        raise LeRobotChanged(
-            f"lerobot_compat.atomic_metadata: dataset_writer no longer binds dataset_metadata's "
-            f"write_info in lerobot {version('lerobot')} (checked on {', '.join(CHECKED_ON)})."
-        )
+    for module, name, value in (
+        (dataset_writer, "write_info", info_fn),
+        (dataset_writer, "pq", pq),
+        (dataset_metadata, "pq", pq),
+    ):
+        if getattr(module, name, None) is not value:
+            raise LeRobotChanged(
+                f"lerobot_compat.atomic_metadata: {module.__name__} no longer binds {name} as the patch expects "
+                f"in lerobot {version('lerobot')} (checked on {', '.join(CHECKED_ON)})."
+            )
     held: list = []  # the counting info, until stats.json is written
+    staged = _StagedParquet(pq)
 
     def write_info(info, local_dir):
         if info.total_episodes > committed_episodes:
@@ -370,16 +411,18 @@ def atomic_metadata(committed_episodes: int):
     def commit():
         if held:
             (info, local_dir), held[:] = held[0], []
-            _replace_with(info_fn, info, local_dir, "info.json")
+            _replace_with(info_fn, info, local_dir, "info.json", just_before=staged.publish)
 
     dataset_metadata.write_info = dataset_writer.write_info = write_info
     dataset_metadata.write_stats = write_stats
+    dataset_metadata.pq = dataset_writer.pq = staged
     try:
         yield
         commit()  # a LeRobot that wrote no stats after counting the episode
     finally:
         dataset_metadata.write_info = dataset_writer.write_info = info_fn
         dataset_metadata.write_stats = stats_fn
+        dataset_metadata.pq = dataset_writer.pq = pq
 
 
 def abandon_writer(ds) -> None:

@@ -128,7 +128,7 @@ def test_kill_inside_a_save_is_rolled_back(tmp_path):
         assert r.returncode == 9, r.stderr[-2000:]
         assert (root / JOURNAL).exists() and _episodes(root) == 2
         ds = _load(root)  # still loads as it is: every file on disk is complete, info.json counts 2 episodes
-        assert ds.meta.total_episodes == 2 and len(ds) == ds.meta.total_frames
+        assert ds.meta.total_episodes == 2 and len(ds) == ds.meta.total_frames == len(ds.hf_dataset)
         ds[len(ds) - 1]
         report = repair(root)  # what --resume does first: drops the half-saved episode's files
         assert report["rolled_back"] and report["removed"]
@@ -223,6 +223,61 @@ def test_a_signal_during_a_save_waits_for_the_commit(tmp_path, monkeypatch):
     assert rec.num_episodes == 1 and not (rec.root / JOURNAL).exists()
     rec.finalize()
     assert _load(rec.root).meta.total_episodes == 1
+
+
+SIGNAL_IN_SAVE = textwrap.dedent("""
+    import os, signal, sys
+    from lerobot_lhi.recording import writer as W
+    from lerobot_lhi.recording.record import DatasetOptions, EnvOptions, RecordConfig, record
+    root, storage, moment, sig = sys.argv[1:]
+    orig = W.DatasetRecorder.save_episode
+    def save(self):
+        if self.num_episodes == 2:  # inside episode 2's save, right after one of its parquet files is closed
+            owner, name, nth = {"data": (self.ds.writer, "close_writer", 2),  # (1st: LeRobot switching files)
+                                "episode_meta": (self.ds.meta, "_close_writer", 1)}[moment]
+            real, n = getattr(owner, name), [0]
+            def closed():
+                real()
+                n[0] += 1
+                if n[0] == nth:
+                    os._exit(9) if sig == "KILL" else signal.raise_signal(getattr(signal, "SIG" + sig))
+            setattr(owner, name, closed)
+        orig(self)
+    W.DatasetRecorder.save_episode = save
+    s = record(RecordConfig(mode="manual", episodes=4, progress=False, env=EnvOptions(image_size=32),
+                            dataset=DatasetOptions(repo_id="local/crash", root=root, storage=storage)))
+    print("interrupted" if s.interrupted else "not interrupted", s.dataset_episodes)
+""")
+
+
+@pytest.mark.parametrize(
+    "storage,moment",
+    [("image", "data"), ("video", "episode_meta"), pytest.param("video", "data", marks=pytest.mark.slow)],
+)
+@pytest.mark.parametrize("sig", ["KILL", "TERM", pytest.param("INT", marks=pytest.mark.slow)])
+def test_a_kill_or_signal_inside_a_save_leaves_no_uncounted_rows(tmp_path, storage, moment, sig):
+    """Plain LeRobot loads exactly the rows info.json counts after kill -9 / SIGTERM / Ctrl-C right after the
+    episode's data or episode-metadata parquet is written (LeRobot writes them before the metadata commit): a kill
+    leaves the episode out, a signal waits for its commit, and every finished episode is kept either way."""
+    root = tmp_path / "ds"
+    r = subprocess.run(
+        [sys.executable, "-c", SIGNAL_IN_SAVE, str(root), storage, moment, sig],
+        cwd=REPO,
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    killed = sig == "KILL"
+    assert r.returncode == (9 if killed else 0), r.stderr[-2000:]
+    assert killed or r.stdout.split() == ["interrupted", "3"]
+    assert (root / JOURNAL).exists() == killed
+    ds = _load(root)
+    assert ds.meta.total_episodes == (2 if killed else 3)
+    assert len(ds.hf_dataset) == ds.meta.total_frames == len(ds)
+    assert len(ds.meta.episodes) == ds.meta.total_episodes
+    assert sorted(np.unique(ds.hf_dataset["episode_index"])) == list(range(ds.meta.total_episodes))
+    ds[len(ds) - 1]
 
 
 KILL_AT = textwrap.dedent("""

@@ -7,13 +7,15 @@ hard kill normally leaves an unreadable dataset. Here every episode is *committe
    its own data parquet, episode-metadata parquet and per-camera video file (nothing is appended in place);
 2. each parquet file is closed (footer written) the moment LeRobot has written the episode into it, before the
    video flush (``lerobot_compat.close_files_as_written``), so at every instant the files on disk are complete;
-3. ``meta/stats.json`` and then ``meta/info.json`` are replaced by atomic renames
+3. the episode's data and episode-metadata parquet files are written as ``*.parquet.tmp`` (LeRobot's reader skips
+   them), ``meta/stats.json`` is replaced by an atomic rename, and then the parquet files and ``meta/info.json``
    (``lerobot_compat.atomic_metadata``); the rename of the ``info.json`` that counts the episode is its commit;
 4. a journal (``<root>/.lhi_pending.json``: the previous ``info.json``/``stats.json`` and the list of files) is
    written before the save and removed after the commit.
 
-After a kill -9 at any point, plain ``LeRobotDataset(repo_id, root=root)`` loads the committed episodes (a
-half-saved episode's complete files may linger, uncounted by ``info.json``); :func:`repair`, run by
+After a kill -9 at any point, plain ``LeRobotDataset(repo_id, root=root)`` loads the committed episodes, and
+nothing else but in the microseconds between the parquet renames and the ``info.json`` one (there its
+``hf_dataset`` would hold the half-committed episode's rows too); :func:`repair`, run by
 ``lerobot-lhi record --resume=true`` before it reads anything, rolls such a save back (restores info/stats,
 deletes the files it created) or, when ``info.json`` already counts the episode, keeps it; and it removes the
 in-progress episode's temporary frames.
@@ -56,11 +58,10 @@ def _signals_held():
         yield
         return
     caught: list[int] = []
-    prev = {
-        s: signal.signal(s, lambda signum, frame: caught.append(signum))
-        for s in (signal.SIGINT, signal.SIGTERM)
-    }
+    prev = {}
     try:
+        for s in (signal.SIGINT, signal.SIGTERM):  # one landing half-way here still gets its handler back
+            prev[s] = signal.signal(s, lambda signum, frame: caught.append(signum))
         yield
     finally:
         for s, handler in prev.items():
