@@ -16,9 +16,11 @@ patch                      touches                                              
                            ``LeRobotDatasetMetadata._save_episode_metadata`` /      parquet after a kill -9
                            ``._close_writer``
 ``atomic_metadata``        ``write_info`` / ``write_stats`` as                      crash safety: info.json is never
-                           ``dataset_metadata`` and ``dataset_writer`` bind them    seen empty or half written, and
-                                                                                    counts an episode only once its
-                                                                                    stats are on disk
+                           ``dataset_metadata`` and ``dataset_writer`` bind them,   seen empty or half written, and
+                           and their ``pq`` (``ParquetWriter``)                     counts an episode only once its
+                                                                                    stats are on disk; LeRobot's
+                                                                                    reader sees the episode's rows
+                                                                                    only then
 ``fast_png``               ``DatasetWriter._save_image``                            speed: image storage writes PNG
                                                                                     at zlib level 1 (LeRobot's own
                                                                                     level for video frames) instead
