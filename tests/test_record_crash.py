@@ -232,7 +232,11 @@ SIGNAL_IN_SAVE = textwrap.dedent("""
     root, storage, moment, sig = sys.argv[1:]
     orig = W.DatasetRecorder.save_episode
     def save(self):
-        if self.num_episodes == 2:  # inside episode 2's save, right after one of its parquet files is closed
+        if self.num_episodes == 2 and moment == "published":  # its parquet files renamed in, info.json not yet
+            from lerobot_lhi import lerobot_compat as C
+            publish = C._StagedParquet.publish
+            C._StagedParquet.publish = lambda staged: (publish(staged), os._exit(9))
+        elif self.num_episodes == 2:  # inside episode 2's save, right after one of its parquet files is closed
             owner, name, nth = {"data": (self.ds.writer, "close_writer", 2),  # (1st: LeRobot switching files)
                                 "episode_meta": (self.ds.meta, "_close_writer", 1)}[moment]
             real, n = getattr(owner, name), [0]
@@ -278,6 +282,26 @@ def test_a_kill_or_signal_inside_a_save_leaves_no_uncounted_rows(tmp_path, stora
     assert len(ds.meta.episodes) == ds.meta.total_episodes
     assert sorted(np.unique(ds.hf_dataset["episode_index"])) == list(range(ds.meta.total_episodes))
     ds[len(ds) - 1]
+
+
+def test_a_kill_between_the_parquet_renames_and_the_commit_is_what_resume_repairs(tmp_path):
+    """The one moment a plain reader sees rows info.json does not count (as the README says): between the renames of
+    the episode's parquet files into place and the info.json rename. --resume rolls it back."""
+    root = tmp_path / "ds"
+    r = subprocess.run(
+        [sys.executable, "-c", SIGNAL_IN_SAVE, str(root), "image", "published", "KILL"],
+        cwd=REPO,
+        env=_env(),
+        capture_output=True,
+        timeout=120,
+    )
+    assert r.returncode == 9, r.stderr[-2000:]
+    ds = _load(root)
+    assert ds.meta.total_episodes == 2 and len(ds) == ds.meta.total_frames < len(ds.hf_dataset)
+    s = record(_cfg(root, 1, resume=True))
+    assert s.dataset_episodes == 3
+    ds = _load(root)
+    assert len(ds.hf_dataset) == ds.meta.total_frames and ds.meta.total_episodes == 3
 
 
 KILL_AT = textwrap.dedent("""
