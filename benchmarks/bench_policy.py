@@ -221,7 +221,7 @@ def bench_latency(n: int, skip_diffusion_default: bool) -> dict:
         pol = LHIPolicy(cfg)
         if kw["stage"] == "recovery":  # make Algorithm 3 actually alternate (fire ~1 step in 4, k ~ 3)
             with torch.no_grad():
-                pol.step_predictor.net[-1].bias.fill_(0.5)
+                pol.model.step_predictor.net[-1].bias.fill_(0.5)
         refs = kw.get("use_reference_images", False)
         macs = macs_per_step(pol, make_pre(cfg)(env_obs(refs)))
         a, b = time_policy(pol, cfg, refs, n)

@@ -169,8 +169,12 @@ def test_stage2_freezes_extractor_and_insertion(extractor):
     torch.manual_seed(0)
     pol = LHIPolicy(make_config(stage="recovery", extractor=extractor, classifier="frame", pos_weight=2.0))
     pol.train()
-    frozen = {k: v.clone() for k, v in pol.state_dict().items() if k.startswith(("extractor", "insertion"))}
-    rec0 = pol.recovery.net[0].weight.clone()
+    frozen = {
+        k: v.clone()
+        for k, v in pol.state_dict().items()
+        if k.startswith(("model.extractor.", "model.insertion."))
+    }
+    rec0 = pol.model.recovery.net[0].weight.clone()
     opt = torch.optim.Adam(pol.get_optim_params(), lr=1e-2)
     for i in range(3):
         batch = obs(4, seed=i) | {
@@ -185,8 +189,8 @@ def test_stage2_freezes_extractor_and_insertion(extractor):
     for k, v in pol.state_dict().items():
         if k in frozen:
             assert torch.equal(v, frozen[k]), k  # includes BatchNorm running stats (kept in eval mode)
-    assert not torch.equal(pol.recovery.net[0].weight, rec0)
-    assert all(p.requires_grad is False for p in pol.extractor.parameters())
+    assert not torch.equal(pol.model.recovery.net[0].weight, rec0)
+    assert all(p.requires_grad is False for p in pol.model.extractor.parameters())
     assert {"bce", "rmse_rec", "rmse_k", "acc"} <= set(info)
 
 
@@ -220,12 +224,12 @@ def _logit(p):
 
 def test_algorithm3_frame_classifier_k_countdown_and_threshold():
     pol = LHIPolicy(make_config(stage="recovery", classifier="frame", recovery_threshold=0.7)).eval()
-    pol.insertion, pol.recovery = Const(0.5), Const(-0.5)  # -> +10 / -10 mm/s
+    pol.model.insertion, pol.model.recovery = Const(0.5), Const(-0.5)  # -> +10 / -10 mm/s
     probs = [0.1, 0.65, 0.9, 0.95, 0.99, 0.2, 0.8, 0.1]
     steps = [9.0, 9.0, 3.0, 7.0, 7.0, 7.0, 1.6, 9.0]
-    pol.frame_classifier = Scripted([_logit(p) for p in probs])
-    pol.step_predictor = Scripted([s / pol.config.recovery_steps_scale for s in steps])
-    pol.step_predictor.forward = lambda f, s=pol.step_predictor: Scripted.forward(s, f)[:, :1]
+    pol.model.frame_classifier = Scripted([_logit(p) for p in probs])
+    pol.model.step_predictor = Scripted([s / pol.config.recovery_steps_scale for s in steps])
+    pol.model.step_predictor.forward = lambda f, s=pol.model.step_predictor: Scripted.forward(s, f)[:, :1]
     pol.reset()
     acts = [pol.select_action(obs())[0, 0].item() for _ in probs]
     # t0 p=.1 insert; t1 .65<.7 insert; t2 fires, k=3 -> rec x3 (t2,t3,t4; p>th ignored while k>0);
@@ -243,10 +247,12 @@ def test_algorithm3_frame_classifier_k_countdown_and_threshold():
 def _scripted_frame_policy(probs, k=2.0, **kw):
     """A one-frame-classifier policy whose classifier returns ``probs`` in turn and whose step predictor says k."""
     pol = LHIPolicy(make_config(stage="recovery", classifier="frame", recovery_threshold=0.5, **kw)).eval()
-    pol.insertion, pol.recovery = Const(0.5), Const(-0.5)  # -> +10 / -10 mm/s
-    pol.frame_classifier = Scripted([_logit(p) for p in probs])
-    pol.step_predictor = Const(k / pol.config.recovery_steps_scale)
-    pol.step_predictor.forward = lambda f: torch.full((f.shape[0], 1), k / pol.config.recovery_steps_scale)
+    pol.model.insertion, pol.model.recovery = Const(0.5), Const(-0.5)  # -> +10 / -10 mm/s
+    pol.model.frame_classifier = Scripted([_logit(p) for p in probs])
+    pol.model.step_predictor = Const(k / pol.config.recovery_steps_scale)
+    pol.model.step_predictor.forward = lambda f: torch.full(
+        (f.shape[0], 1), k / pol.config.recovery_steps_scale
+    )
     pol.reset()
     return pol
 
@@ -291,7 +297,7 @@ def test_trigger_rule_bad_values_are_named(field, value):
 def test_algorithm3_lstm_reinitialised_during_recovery():
     cfg = make_config(stage="recovery", classifier="lstm", lstm_window=3, recovery_threshold=0.5)
     pol = LHIPolicy(cfg).eval()
-    pol.insertion, pol.recovery = Const(0.5), Const(-0.5)
+    pol.model.insertion, pol.model.recovery = Const(0.5), Const(-0.5)
     clf = Scripted([_logit(p) for p in [0.1, 0.1, 0.9, 0.1, 0.1, 0.1, 0.1]])
     seen = []
 
@@ -300,9 +306,9 @@ def test_algorithm3_lstm_reinitialised_during_recovery():
         return Scripted.forward(clf)[0]
 
     clf.forward = fake_lstm
-    pol.lstm_classifier = clf
-    pol.step_predictor = Const(2.0 / cfg.recovery_steps_scale)
-    pol.step_predictor.forward = lambda f: torch.full((f.shape[0], 1), 2.0 / cfg.recovery_steps_scale)
+    pol.model.lstm_classifier = clf
+    pol.model.step_predictor = Const(2.0 / cfg.recovery_steps_scale)
+    pol.model.step_predictor.forward = lambda f: torch.full((f.shape[0], 1), 2.0 / cfg.recovery_steps_scale)
     acts = [pol.select_action(obs(seed=t))[0, 0].item() for t in range(7)]
     assert acts == [10, 10, -10, -10, 10, 10, 10]
     n_valid = [int(v.sum()) for v in seen]
@@ -320,8 +326,8 @@ def test_recovery_probability_keeps_history_without_acting():
 
 def test_stage1_checkpoint_runs_without_submodules():
     pol = LHIPolicy(make_config(stage="insertion")).eval()
-    pol.frame_classifier = Scripted([10.0])
-    pol.lstm_classifier = Scripted([10.0])
+    pol.model.frame_classifier = Scripted([10.0])
+    pol.model.lstm_classifier = Scripted([10.0])
     a = pol.select_action(obs(2))
     assert a.shape == (2, 3) and pol.step_history[-1]["recovery"] == [False, False]
     assert torch.allclose(a, pol.predict_action_chunk(obs(2))[:, 0])
@@ -356,6 +362,54 @@ def test_save_from_pretrained_round_trip(tmp_path, variant):
         a2 = post2(pol2.select_action(pre2(dict(o))))
         assert torch.equal(a1, a2)
     assert [h["p"] for h in pol.step_history] == [h["p"] for h in pol2.step_history]
+
+
+def test_checkpoint_of_the_old_layout_loads(tmp_path):
+    """Checkpoints written before the network moved into LHIModel name its parameters without "model."."""
+    from safetensors.torch import load_file, save_file
+
+    torch.manual_seed(0)
+    pol = LHIPolicy(make_config(stage="recovery", classifier="lstm")).eval()
+    d = tmp_path / "old"
+    pol.save_pretrained(d)
+    weights = load_file(d / "model.safetensors")
+    assert weights and all(k.startswith("model.") for k in weights)
+    save_file({k.removeprefix("model."): v for k, v in weights.items()}, d / "model.safetensors")
+    pol2 = LHIPolicy.from_pretrained(d, strict=True)  # strict: every parameter found under its old name
+    assert all(torch.equal(v, pol2.state_dict()[k]) for k, v in pol.state_dict().items())
+    assert torch.equal(pol.select_action(obs(seed=1)), pol2.select_action(obs(seed=1)))
+
+
+def test_stage2_table_is_built_with_the_loaded_weights_when_the_policy_is_made(tmp_path, monkeypatch):
+    """make_policy's from_pretrained(..., dataset_meta=...) builds the feature table from the checkpoint's extractor,
+    before any forward; forward() then opens no dataset."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_lhi.policy import modeling_lhi
+
+    ds = make_dataset(tmp_path / "lhi", n_episodes=2, ep_len=6, lhi=True)
+    torch.manual_seed(0)
+    d = tmp_path / "s1"
+    LHIPolicy(make_config(stage="insertion")).save_pretrained(d)
+    torch.manual_seed(1)  # another initialisation: a table of it would not be the checkpoint's features
+    pol = LHIPolicy.from_pretrained(
+        d, config=make_config(stage="recovery", lstm_window=3), dataset_meta=ds.meta
+    )
+    assert pol._table is not None and pol._table.feats.shape[0] == len(ds)
+    item = LeRobotDataset("local/lhi_test", root=ds.root)[4]
+    batch = {k: v[None] for k, v in item.items() if torch.is_tensor(v)}
+    torch.testing.assert_close(pol._table.feats[4], pol.features(batch)[0])
+
+    def no_dataset(*args, **kwargs):
+        raise AssertionError("forward() opened the dataset")
+
+    monkeypatch.setattr(modeling_lhi, "open_dataset", no_dataset)
+    loss, _ = pol.train()(batch)
+    assert torch.isfinite(loss)
+    # a stage-2 policy made without the dataset has no table: forward says how to build one
+    bare = LHIPolicy(make_config(stage="recovery", lstm_window=3)).train()
+    with pytest.raises(RuntimeError, match="feature table, which is not built"):
+        bare(batch)
 
 
 # ---------------------------------------------------------------- missing features
@@ -408,7 +462,7 @@ def test_loss_terms_combine_exactly_over_batches(stage):
 def test_reference_images_reach_the_extractor(mode):
     policy = LHIPolicy(make_config(refs=True, reference_mode=mode))
     batch = obs(refs=True)
-    x_l, x_r = policy._eye_inputs(batch)
+    x_l, x_r = policy.model.eye_inputs(policy._images(batch))
     assert x_l.shape[1] == x_r.shape[1] == 6
     if mode == "difference":  # only the wire survives L - L^-1
         torch.testing.assert_close(x_l[:, 3:], batch[LEFT] - batch[LEFT_REF])

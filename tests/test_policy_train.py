@@ -124,9 +124,9 @@ def test_stage2_from_policy_path_then_resume(data, stage1, stage2):
     assert "observation.images.left, observation.images.right not decoded" in out
     ck = out_dir / "checkpoints" / "last" / "pretrained_model"
     a, b = load_file(stage1 / "model.safetensors"), load_file(ck / "model.safetensors")
-    frozen = [k for k in a if k.startswith(("extractor.", "insertion."))]
+    frozen = [k for k in a if k.startswith(("model.extractor.", "model.insertion."))]
     assert frozen and all(torch.equal(a[k], b[k]) for k in frozen)
-    assert any(not torch.equal(a[k], b[k]) for k in a if k.startswith("lstm_classifier."))
+    assert any(not torch.equal(a[k], b[k]) for k in a if k.startswith("model.lstm_classifier."))
     assert json.loads((ck / "config.json").read_text())["stage"] == "recovery"
     # --resume from the step-2 checkpoint: labels still reach forward() (processors loaded from JSON)
     out = train(

@@ -127,9 +127,10 @@ class LHIConfig(SavesSettings, PreTrainedConfig):
             ``observation.intervention``, capped at ``max_pos_weight``.
         max_pos_weight: the cap of the derived ``pos_weight`` (>= 1).
         stage2_feature_cache: stage 2 only. The extractor is frozen, so its features are computed once for every
-            frame of the training dataset (at the first forward) and the LSTM windows are gathered from that table
-            by the batch's ``index``: the data loader then reads single frames instead of T-frame windows (which are
-            data-bound at ~60-100 items/s, measured). False: LeRobot's ``observation_delta_indices`` windows.
+            frame of the training dataset (when the policy is made with it) and the LSTM windows are gathered from
+            that table by the batch's ``index``: the data loader then reads single frames instead of T-frame windows
+            (which are data-bound at ~60-100 items/s, measured). False: LeRobot's ``observation_delta_indices``
+            windows.
         cache_video_backend: the video decoder that builds the feature table: "pyav" or "torchcodec".
         cache_batch_size: frames per extractor batch while the feature table is built (>= 1).
         optimizer_lr: Adam's learning rate in stage 1 (docs/MODEL.md §4: measured, not the paper's).
@@ -323,6 +324,11 @@ class LHIConfig(SavesSettings, PreTrainedConfig):
         return (LEFT, RIGHT, LEFT_REF, RIGHT_REF) if self.use_reference_images else (LEFT, RIGHT)
 
     @property
+    def uses_feature_table(self) -> bool:
+        """Stage 2 reads its frozen features from the table the policy builds from the training dataset."""
+        return self.stage == "recovery" and self.stage2_feature_cache
+
+    @property
     def uses_delta_window(self) -> bool:
         return self.stage == "recovery" and self.classifier == "lstm" and not self.stage2_feature_cache
 
@@ -331,7 +337,7 @@ class LHIConfig(SavesSettings, PreTrainedConfig):
         """Cameras that training batches need not carry: stage 2 with the feature table reads every frame's
         feature by its ``index`` (the table encodes the frames itself), so decoding them per sample is wasted.
         ``lerobot_compat.unread_training_images`` (opt-in) drops them from lerobot-train's datasets."""
-        return self.image_keys if self.stage == "recovery" and self.stage2_feature_cache else ()
+        return self.image_keys if self.uses_feature_table else ()
 
     def get_optimizer_preset(self) -> AdamConfig:
         lr = self.optimizer_lr if self.stage == "insertion" else self.optimizer_lr_recovery

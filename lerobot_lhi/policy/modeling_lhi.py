@@ -15,25 +15,28 @@ recovery ends.
 The per-step classifier probability and k are exposed for Fig. 13-style plots: ``policy.last_info`` (the latest
 step, tensors of shape (B,)), ``policy.step_history`` (one dict of python lists per step since ``reset()``) and
 step hooks (``register_step_hook``; ``--policy.trace_path`` attaches :class:`~lerobot_lhi.policy.trace.StepTrace`).
-Stage 2 reads frozen features from a :class:`~lerobot_lhi.policy.feature_table.FeatureTable`.
+The network itself is :class:`LHIModel` (``policy.model``): the extractor and the heads, computing from tensors only.
+The policy around it holds what is not the network: the batch's keys and scales, the losses, the stage-2 feature
+table (a :class:`~lerobot_lhi.policy.feature_table.FeatureTable` of the frozen features, built from the training
+dataset when the policy is made, never inside ``forward``) and Algorithm 3's state.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import torch
 import torch.nn.functional as F  # noqa: N812
 from lerobot.policies.pretrained import PreTrainedPolicy
-from torch import Tensor
+from torch import Tensor, nn
 
 from lerobot_lhi.errors import UserError
 from lerobot_lhi.lerobot_compat import ChecksSafetensors
 
-from .configuration_lhi import ACTION, INTERVENTION, LEFT, RECOVERY_STEPS, LHIConfig
+from .configuration_lhi import ACTION, INTERVENTION, RECOVERY_STEPS, LHIConfig
 from .extractors import CNN2, BaselineCNN
 from .feature_table import FeatureTable, frame_batches, open_dataset
 from .heads import LSTMClassifier, MLPHead, window_valid_mask
@@ -61,28 +64,16 @@ def _fp32(x: Tensor):
     return torch.autocast(device_type=x.device.type, enabled=False)
 
 
-class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
-    """Feature extractor (CNN or CNN²) + insertion module + sub-modules (recovery, classifier, step predictor)."""
+class LHIModel(nn.Module):
+    """The paper's network (docs/MODEL.md §2-3): feature extractor (CNN or CNN²) + insertion module + sub-modules
+    (recovery module, the two recovery classifiers, step predictor). Tensors in, tensors out, in the network's units
+    (images as :class:`LHIPolicy` prepares them, velocities / v_max, k / k_scale); no I/O, no state between calls."""
 
-    config_class = LHIConfig
-    name = "lhi"
-
-    def __init__(
-        self,
-        config: LHIConfig,
-        dataset_stats: dict[str, dict[str, Tensor]] | None = None,
-        dataset_meta: Any | None = None,
-        **kwargs,
-    ):
-        super().__init__(config)
-        config.validate_features(dataset_meta.features if dataset_meta is not None else None)
+    def __init__(self, config: LHIConfig, image_shape: tuple[int, int, int]):
+        super().__init__()
         self.config = config
-        self._dataset_meta = dataset_meta
-
-        shape = self._image_shape()
-        self._input_shape = tuple(int(d) for d in shape)  # (C, H, W) of every camera, checked at each call
-        in_ch = shape[0] * (2 if config.use_reference_images else 1)
-        size = tuple(shape[1:])
+        in_ch = image_shape[0] * (2 if config.use_reference_images else 1)
+        size = tuple(image_shape[1:])
         try:  # the extractors size their heads with a dummy forward: too small an image fails inside torch
             if config.extractor == "cnn2":
                 self.extractor = CNN2(
@@ -126,6 +117,81 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
         self.lstm_classifier = LSTMClassifier(d, config.lstm_hidden_dim)
         self.step_predictor = MLPHead(d, config.step_hidden_dim, 1, out_act="softplus")
 
+    def eye_inputs(self, images: Sequence[Tensor]) -> tuple[Tensor, Tensor]:
+        """The left and right pathways' inputs (B, C', H, W) from ``images`` in ``config.image_keys`` order (the
+        stereo pair, then its no-wire references), each (B, C, H, W)."""
+        cfg = self.config
+        # stereo=False (the parallax ablation): both pathways see the left eye, so there is no disparity to use
+        x_l, x_r, *refs = images
+        if not cfg.stereo:
+            x_r = x_l
+        if refs:
+            ref_l = refs[0]
+            ref_r = refs[1] if cfg.stereo else ref_l
+            if cfg.reference_mode == "difference":
+                ref_l, ref_r = x_l - ref_l, x_r - ref_r
+            x_l = torch.cat([x_l, ref_l], 1)
+            x_r = torch.cat([x_r, ref_r], 1)
+        return x_l, x_r
+
+    def features(self, images: Sequence[Tensor]) -> Tensor:
+        """f_t (B, feature_dim)."""
+        return self.extractor(*self.eye_inputs(images))
+
+    def recovery_logit(self, seq: Tensor, valid: Tensor) -> Tensor:
+        """The configured classifier's logit (B,) of P(recovery) from the features of the last frames ``seq`` (B, T, D)
+        (oldest first; which of them the LSTM may see: ``valid`` (B, T)); the one-frame classifier reads the last."""
+        if self.config.classifier == "lstm":
+            return self.lstm_classifier(seq, valid)
+        return self.frame_classifier(seq[:, -1])[:, 0]
+
+    def forward(self, images: Sequence[Tensor]) -> dict[str, Tensor]:
+        """Every head on the current frame: the feature, ``o_ins`` / ``o_rec`` (B, 3), the one-frame classifier's
+        logit and ``o_step`` (B,), in the network's units."""
+        f = self.features(images)
+        return {
+            "feature": f,
+            "o_ins": self.insertion(f),
+            "o_rec": self.recovery(f),
+            "frame_logit": self.frame_classifier(f)[:, 0],
+            "o_step": self.step_predictor(f)[:, 0],
+        }
+
+
+# checkpoints written before the network moved into LHIModel name its parameters without the "model." prefix
+_OLD_TOP_LEVEL = (
+    "extractor",
+    "insertion",
+    "recovery",
+    "frame_classifier",
+    "lstm_classifier",
+    "step_predictor",
+)
+
+
+class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
+    """:class:`LHIModel` as a LeRobot policy: the batch's keys and scales, the two stages' losses, the stage-2 feature
+    table and Algorithm 3's state (k, the trigger counters, the LSTM's frame history)."""
+
+    config_class = LHIConfig
+    name = "lhi"
+
+    def __init__(
+        self,
+        config: LHIConfig,
+        dataset_stats: dict[str, dict[str, Tensor]] | None = None,
+        dataset_meta: Any | None = None,
+        **kwargs,
+    ):
+        super().__init__(config)
+        config.validate_features(dataset_meta.features if dataset_meta is not None else None)
+        self.config = config
+        self._dataset_meta = dataset_meta
+
+        shape = self._image_shape()
+        self._input_shape = tuple(int(d) for d in shape)  # (C, H, W) of every camera, checked at each call
+        self.model = LHIModel(config, self._input_shape)
+
         self.pos_weight = self._resolve_pos_weight(dataset_stats)
         self._table: FeatureTable | None = None
         self._cache_checked = False
@@ -135,6 +201,27 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
         if config.stage == "recovery":
             self._freeze_stage1()
         self.reset()
+        if dataset_meta is not None and config.uses_feature_table:
+            self.build_feature_cache()
+
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path, *, dataset_meta: Any | None = None, **kwargs):
+        """LeRobot's loading, then what the training dataset (``dataset_meta``, from ``make_policy``) adds: its
+        feature checks and stage 2's feature table, which encodes every frame with the loaded extractor and so is
+        built once the weights are in, not by ``__init__``."""
+        policy = super().from_pretrained(pretrained_name_or_path, **kwargs)
+        if dataset_meta is not None:
+            policy.config.validate_features(dataset_meta.features)
+            policy._dataset_meta = dataset_meta
+            if policy.config.uses_feature_table:
+                policy.build_feature_cache()
+        return policy
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        for key in [k for k in state_dict if k.startswith(prefix)]:
+            if key[len(prefix) :].split(".", 1)[0] in _OLD_TOP_LEVEL:
+                state_dict[prefix + "model." + key[len(prefix) :]] = state_dict.pop(key)
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     # ------------------------------------------------------------------ setup helpers
     def _image_shape(self) -> tuple[int, int, int]:
@@ -158,7 +245,7 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
         return float(min(max((1 - p) / p, 1.0), self.config.max_pos_weight))
 
     def _freeze_stage1(self) -> None:
-        for mod in (self.extractor, self.insertion):
+        for mod in (self.model.extractor, self.model.insertion):
             for prm in mod.parameters():
                 prm.requires_grad_(False)
             mod.eval()
@@ -166,15 +253,15 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
     def train(self, mode: bool = True):
         super().train(mode)
         if self.config.stage == "recovery":  # frozen modules stay in eval mode (BatchNorm statistics)
-            self.extractor.eval()
-            self.insertion.eval()
+            self.model.extractor.eval()
+            self.model.insertion.eval()
         return self
 
     def get_optim_params(self):
         return (
             [p for p in self.parameters() if p.requires_grad]
             if self.config.stage == "recovery"
-            else [*self.extractor.parameters(), *self.insertion.parameters()]
+            else [*self.model.extractor.parameters(), *self.model.insertion.parameters()]
         )
 
     def reset(self) -> None:
@@ -188,9 +275,9 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
         self.step_history: list[dict[str, list]] = []
 
     # ------------------------------------------------------------------ features
-    def _eye_inputs(self, batch: dict[str, Tensor], t: int | None = None) -> tuple[Tensor, Tensor]:
-        """Left/right inputs (B', C, H, W) in the model's scale. Windowed (B,T,C,H,W) images are flattened to B*T
-        (t=None) or indexed at window position t."""
+    def _images(self, batch: dict[str, Tensor], t: int | None = None) -> list[Tensor]:
+        """The cameras of ``config.image_keys`` as the network takes them: float, ``x - image_offset`` with x in
+        [0, 1], (B', C, H, W). Windowed (B,T,C,H,W) images are flattened to B*T (t=None) or indexed at position t."""
 
         def get(key: str) -> Tensor:
             if key not in batch:
@@ -211,21 +298,20 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
                 x = x[:, t] if t is not None else x.flatten(0, 1)
             return x - self.config.image_offset
 
-        # stereo=False (the parallax ablation): both pathways see the left eye, so there is no disparity to use
-        left, right, *refs = self.config.image_keys
-        x_l = get(left)
-        x_r = get(right) if self.config.stereo else x_l
-        if refs:
-            ref_l = get(refs[0])
-            ref_r = get(refs[1]) if self.config.stereo else ref_l
-            if self.config.reference_mode == "difference":
-                ref_l, ref_r = x_l - ref_l, x_r - ref_r
-            x_l = torch.cat([x_l, ref_l], 1)
-            x_r = torch.cat([x_r, ref_r], 1)
-        return x_l, x_r
+        keys = self.config.image_keys
+        if (
+            not self.config.stereo
+        ):  # the parallax ablation: the left eye's images stand in for the right's, unread
+            keys = tuple(keys[i - i % 2] for i in range(len(keys)))
+        images = {key: get(key) for key in dict.fromkeys(keys)}
+        return [images[key] for key in keys]
 
     def features(self, batch: dict[str, Tensor], t: int | None = None) -> Tensor:
-        return self.extractor(*self._eye_inputs(batch, t))
+        return self.model.features(self._images(batch, t))
+
+    def _fp32(self, batch: dict[str, Tensor]):
+        """:func:`_fp32` on the device of the batch's first camera."""
+        return _fp32(batch[self.config.image_keys[0]])
 
     def register_step_hook(self, hook: Callable[[int, dict[str, list]], None]) -> None:
         """Call ``hook(t, info)`` after every ``select_action`` step: t counts steps since ``reset()``, info is
@@ -235,14 +321,20 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
     # ------------------------------------------------------------------ stage-2 feature table
     @torch.no_grad()
     def build_feature_cache(self, dataset=None, batches=None) -> None:
-        """Fill the stage-2 feature table with the frozen extractor's feature of every frame.
+        """Fill the stage-2 feature table with the frozen extractor's feature of every frame (the policy does it
+        itself when it is made with the training dataset's ``dataset_meta``, as lerobot-train makes it).
 
         ``batches``: an iterable of single-frame batches (with ``index``, ``episode_index``, the labels and the
-        cameras); else the frames of ``dataset``; else of the training dataset (``dataset_meta``, from lerobot-train)."""
+        cameras); else the frames of ``dataset``; else of the training dataset (``dataset_meta``)."""
         cfg = self.config
-        # data-parallel training: each process encodes its share of the frames and they swap rows (a collective,
-        # run by every process's first training forward); batches given by the caller are encoded here in full
-        shared = self.training and batches is None and world()[1] > 1
+        if batches is None and dataset is None and self._dataset_meta is None:
+            raise ValueError(
+                "LHI policy: build_feature_cache needs batches, a dataset, or the policy's dataset_meta"
+            )
+        # data-parallel training: each process encodes its share of the dataset's frames and they swap rows (a
+        # collective: every process builds its table at the same point); batches given by the caller are encoded
+        # here in full
+        shared = batches is None and world()[1] > 1
         if batches is None:
             dataset = (
                 dataset if dataset is not None else open_dataset(self._dataset_meta, cfg.cache_video_backend)
@@ -254,16 +346,20 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
                 cfg.cache_batch_size,
                 shard=world() if shared else (0, 1),
             )
-        was_training = self.extractor.training
-        self.extractor.eval()
+        extractor = self.model.extractor
+        was_training = extractor.training
+        extractor.eval()
         dev = next(self.parameters()).device
 
         def encode(b: dict[str, Tensor]) -> Tensor:
             with torch.autocast(device_type=dev.type, enabled=False):
                 return self.features({k: b[k].to(dev) for k in cfg.image_keys})
 
-        self._table = FeatureTable.build(encode, batches, INTERVENTION, gather=shared).to(dev)
-        self.extractor.train(was_training)
+        # a video dataset's frames come through a DataLoader, which draws a seed from the global generator: the
+        # table leaves the training run's random stream as it found it
+        with torch.random.fork_rng(devices=[]):
+            self._table = FeatureTable.build(encode, batches, INTERVENTION, gather=shared).to(dev)
+        extractor.train(was_training)
         self._cache_checked = False
 
     # ------------------------------------------------------------------ training
@@ -346,7 +442,7 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
         return a.float() / self.config.v_max
 
     def _terms_insertion(self, batch):
-        v = self.insertion(self.features(batch)).float()
+        v = self.model.insertion(self.features(batch)).float()
         target = self._action_target(batch)
         if INTERVENTION in batch:
             mask = (self._last(batch[INTERVENTION]) < 0.5).float()
@@ -370,22 +466,28 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
         )  # no cameras: lerobot-train left them out for the table
         # stage 2 reads features from the frozen-extractor cache whenever it can (every classifier variant): no
         # extractor forward per step, and T-frame LSTM windows gathered by index instead of loaded by the dataset
-        use_cache = (
+        if (
             cfg.stage2_feature_cache
             and not windowed
-            and "index" in batch
-            and (self._table is not None or self._dataset_meta is not None)
-        )
+            and self._table is None
+            and (cfg.classifier == "lstm" or left not in batch)
+        ):
+            raise RuntimeError(
+                "LHI stage 2 reads its features from the feature table, which is not built: make the policy with "
+                "the training dataset's dataset_meta (as lerobot-train does), call policy.build_feature_cache(...) "
+                "first, or set stage2_feature_cache=false (observation_delta_indices windows)."
+            )
+        use_cache = cfg.stage2_feature_cache and not windowed and "index" in batch and self._table is not None
         if cfg.classifier == "lstm" and not windowed and not use_cache:
             raise RuntimeError(
-                "LHI stage 2 with the LSTM classifier needs T-frame windows: train through "
-                "lerobot-train (feature cache), call policy.build_feature_cache(...) first, or set "
-                "stage2_feature_cache=false (observation_delta_indices windows)."
+                "LHI stage 2 with the LSTM classifier needs T-frame windows: the batch has no 'index' to look "
+                "them up in the feature table, or set stage2_feature_cache=false (observation_delta_indices "
+                "windows)."
             )
-        if use_cache and self._table is None:
-            self.build_feature_cache()
         with torch.no_grad():
             if use_cache:
+                if self._table.feats.device != batch["index"].device:  # the table follows the batches' device
+                    self._table = self._table.to(batch["index"].device)
                 seq, valid = self._table.window(batch["index"], cfg.lstm_window)
                 f = seq[:, -1]
                 if not self._cache_checked and left in batch:  # the cache must describe this very dataset
@@ -411,12 +513,10 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
             else:
                 f = self.features(batch)
                 seq, valid = f.unsqueeze(1), torch.ones(f.shape[0], 1, dtype=torch.bool, device=f.device)
-            v_ins = self.insertion(f)
-        logit = (
-            self.lstm_classifier(seq, valid) if cfg.classifier == "lstm" else self.frame_classifier(f)[:, 0]
-        )
-        v_rec = self.recovery(f)
-        k_hat = self.step_predictor(f)[:, 0]
+            v_ins = self.model.insertion(f)
+        logit = self.model.recovery_logit(seq, valid)
+        v_rec = self.model.recovery(f)
+        k_hat = self.model.step_predictor(f)[:, 0]
         target = self._action_target(batch)
         pos = (y > 0.5).float()
         pw = torch.tensor(self.pos_weight, device=logit.device)
@@ -437,20 +537,20 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
     def heads(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
         """All four outputs for the current frame, without touching the loop state (one-frame classifier only;
         the LSTM probability needs the history kept by select_action)."""
-        with _fp32(batch[LEFT]):
-            f = self.features(batch)
+        with self._fp32(batch):
+            out = self.model(self._images(batch))
             return {
-                "feature": f,
-                "o_ins": self.insertion(f),
-                "o_rec": self.recovery(f),
-                "p_frame": torch.sigmoid(self.frame_classifier(f)[:, 0]),
-                "o_step": self.step_predictor(f)[:, 0] * self.config.recovery_steps_scale,
+                "feature": out["feature"],
+                "o_ins": out["o_ins"],
+                "o_rec": out["o_rec"],
+                "p_frame": torch.sigmoid(out["frame_logit"]),
+                "o_step": out["o_step"] * self.config.recovery_steps_scale,
             }
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """Stateless: the insertion module's action as a chunk of length 1, (B, 1, 3), in mm/s."""
-        with _fp32(batch[LEFT]):
+        with self._fp32(batch):
             return (self.heads(batch)["o_ins"] * self.config.v_max).clamp(
                 -self.config.v_max, self.config.v_max
             )[:, None]
@@ -458,12 +558,12 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
     def _classifier_prob(self, f: Tensor) -> Tensor:
         cfg = self.config
         if cfg.classifier == "frame":
-            return torch.sigmoid(self.frame_classifier(f)[:, 0])
+            return torch.sigmoid(self.model.recovery_logit(f[:, None], None))
         self._hist = torch.roll(self._hist, -1, 1)
         self._hist[:, -1] = f
         self._hist_valid = torch.roll(self._hist_valid, -1, 1)
         self._hist_valid[:, -1] = True
-        p = torch.sigmoid(self.lstm_classifier(self._hist, self._hist_valid))
+        p = torch.sigmoid(self.model.recovery_logit(self._hist, self._hist_valid))
         if cfg.lstm_require_full_window:
             p = torch.where(self._hist_valid.all(1), p, torch.zeros_like(p))
         return p
@@ -482,7 +582,7 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
         """The recovery classifier's p_t (B,) for this frame, pushing it into the classifier history but taking no
         action and never re-initialising the LSTM (for scoring the classifier on recorded frames in order, Table 2 /
         Fig. 13). Call ``reset()`` at each episode start."""
-        with _fp32(batch[LEFT]):
+        with self._fp32(batch):
             f = self.features(batch)
             self._ensure_state(f)
             return self._classifier_prob(f)
@@ -490,7 +590,7 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """Algorithm 3 (one control step): returns the action (B, 3) in mm/s."""
-        with _fp32(batch[LEFT]):
+        with self._fp32(batch):
             return self._select_action(batch)
 
     def _select_action(self, batch: dict[str, Tensor]) -> Tensor:
@@ -498,10 +598,10 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
         f = self.features(batch)
         b = f.shape[0]
         self._ensure_state(f)
-        o = self.insertion(f)  # o^t <- o^t_ins
+        o = self.model.insertion(f)  # o^t <- o^t_ins
         if cfg.submodules_enabled:
             p = self._classifier_prob(f)
-            o_step = self.step_predictor(f)[:, 0] * cfg.recovery_steps_scale
+            o_step = self.model.step_predictor(f)[:, 0] * cfg.recovery_steps_scale
             self._run = torch.where(p > cfg.recovery_threshold, self._run + 1, 0)
             # if o_label > c_th and k = 0 (with the defaults: run >= 1 iff p > c_th, and no cool-down)
             trigger = (self._run >= cfg.trigger_min_frames) & (self._k == 0) & (self._cool == 0)
@@ -510,7 +610,7 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
             k_at_decision = self._k.clone()
             rec = self._k > 0  # if k > 0
             self._hist_valid[rec] = False  # Initialize LSTM (zero state, empty window)
-            o = torch.where(rec.unsqueeze(-1), self.recovery(f), o)  # o^t <- o^t_rec
+            o = torch.where(rec.unsqueeze(-1), self.model.recovery(f), o)  # o^t <- o^t_rec
             self._k = self._k - rec.long()  # k <- k - 1
             self._run = torch.where(rec, 0, self._run)  # a run of frames above c_th starts after the recovery
             ended = rec & (self._k == 0)
