@@ -25,7 +25,8 @@ MAX_EPISODE_STEPS = 200  # 10 s at CONTROL_HZ: the registered TimeLimit, a trunc
 
 # --- cameras: the stereo pair, and the no-wire reference pair (paper §4.6)
 CAMERAS = ("left", "right")
-REF_CAMERAS = ("left_ref", "right_ref")
+REF_SUFFIX = "_ref"  # a camera's no-wire reference is the camera's name + REF_SUFFIX
+REF_CAMERAS = tuple(c + REF_SUFFIX for c in CAMERAS)
 
 # --- dataset / policy keys (LeRobot's names where LeRobot has one)
 IMAGE_PREFIX = "observation.images."

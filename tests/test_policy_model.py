@@ -438,6 +438,30 @@ def test_missing_features_are_named(tmp_path):
     assert LEFT_REF not in cfg.input_features and "observation.intervention" not in cfg.input_features
 
 
+def test_image_keys_come_from_the_input_features():
+    img = PolicyFeature(type=FeatureType.VISUAL, shape=(3, 64, 64))
+    a, b = "observation.images.cam_a", "observation.images.cam_b"
+    cams = {a: img, b: img, a + "_ref": img, b + "_ref": img}
+    out = {"action": PolicyFeature(type=FeatureType.ACTION, shape=(3,))}
+    cfg = LHIConfig(input_features=dict(cams), output_features=out, device="cpu", use_reference_images=True)
+    assert cfg.image_keys == (a, b, a + "_ref", b + "_ref")  # the pair in feature order, then its references
+    pol = LHIPolicy(cfg).eval()
+    g = torch.Generator().manual_seed(0)
+    assert pol.select_action({k: torch.rand(1, 3, 64, 64, generator=g) for k in cams}).shape == (1, 3)
+    cfg = LHIConfig(input_features=dict(cams), output_features=out, device="cpu")
+    LHIPolicy(cfg)
+    assert cfg.image_keys == (a, b) and set(cfg.input_features) == {a, b}  # unused references are no inputs
+    # the recorder's pair wins over another camera; without features, the recorder's names
+    cfg = LHIConfig(
+        input_features={"observation.images.wrist": img, LEFT: img, RIGHT: img}, output_features=out
+    )
+    assert cfg.image_keys == (LEFT, RIGHT)
+    assert LHIConfig(use_reference_images=True).image_keys == (LEFT, RIGHT, LEFT_REF, RIGHT_REF)
+    three = {a: img, b: img, "observation.images.cam_c": img}
+    with pytest.raises(ValueError, match="one stereo pair.*they have 3: observation.images.cam_a"):
+        LHIPolicy(LHIConfig(input_features=three, output_features=out, device="cpu"))
+
+
 @pytest.mark.parametrize("stage", ["insertion", "recovery"])
 def test_loss_terms_combine_exactly_over_batches(stage):
     """validate scores a split by concatenating per-sample terms: equal to one forward over all frames."""

@@ -34,13 +34,14 @@ from lerobot_lhi.contract import (
     LABEL_KEYS,
     RECOVERY_STEPS,
     REF_CAMERAS,
+    REF_SUFFIX,
     V_MAX_MM_S,
 )
 from lerobot_lhi.errors import UserError, in_range, one_of
 from lerobot_lhi.lerobot_compat import SavesSettings, fast_cpu_bf16  # noqa: F401  (fast_cpu_bf16: re-exported)
 from lerobot_lhi.policy.schedule import CosineToZeroSchedulerConfig
 
-# the policy's image inputs, in the order the extractor stacks them
+# the recorder's cameras: the policy's image inputs where the features name no others
 LEFT, RIGHT = (IMAGE_PREFIX + c for c in CAMERAS)
 LEFT_REF, RIGHT_REF = (IMAGE_PREFIX + c for c in REF_CAMERAS)
 
@@ -52,6 +53,13 @@ REFERENCE_MODES = ("difference", "image")
 CNN2_MERGES = ("concat", "add")
 CNN_POOLS = ("flatten", "gap")
 VIDEO_BACKENDS = ("pyav", "torchcodec")
+
+
+def stereo_cameras(cameras: tuple[str, ...]) -> tuple[str, ...]:
+    """The eyes among ``cameras`` (image feature keys, in feature order): every camera that is not another one's
+    no-wire reference (``<camera>_ref``); the recorder's left and right where they are there, whatever else is."""
+    eyes = tuple(k for k in cameras if not (k.endswith(REF_SUFFIX) and k.removesuffix(REF_SUFFIX) in cameras))
+    return (LEFT, RIGHT) if LEFT in eyes and RIGHT in eyes else eyes
 
 
 def _real(value) -> bool:
@@ -319,9 +327,13 @@ class LHIConfig(SavesSettings, PreTrainedConfig):
 
     @property
     def image_keys(self) -> tuple[str, ...]:
-        """The cameras the model reads, in the order the extractor stacks them: the stereo pair, then its no-wire
-        references with ``use_reference_images``. ``validate_features`` holds ``image_features`` to them."""
-        return (LEFT, RIGHT, LEFT_REF, RIGHT_REF) if self.use_reference_images else (LEFT, RIGHT)
+        """The cameras the model reads, in the order the extractor stacks them, from ``image_features`` (the input
+        features LeRobot sets from the dataset or the env): the stereo pair (:func:`stereo_cameras`, the left eye
+        first), then with ``use_reference_images`` their no-wire references (``<camera>_ref``). Before the features
+        are set (lerobot-train asks while it builds its datasets), the recorder's cameras. ``validate_features``
+        checks them."""
+        pair = stereo_cameras(tuple(self.image_features) or (LEFT, RIGHT))[:2]
+        return pair + tuple(k + REF_SUFFIX for k in pair) if self.use_reference_images else pair
 
     @property
     def uses_feature_table(self) -> bool:
@@ -360,17 +372,26 @@ class LHIConfig(SavesSettings, PreTrainedConfig):
         Label columns and unused reference cameras are removed from ``input_features`` (they are not inputs).
         """
         feats = self.input_features or {}
-        for key in self.image_keys:
+        eyes = stereo_cameras(tuple(self.image_features))
+        if self.image_features and len(eyes) != 2:
+            raise ValueError(
+                f"LHI policy: the input features must have one stereo pair, two cameras besides their no-wire "
+                f"references (<camera>{REF_SUFFIX}); they have {len(eyes)}: {', '.join(eyes) or 'none'}."
+            )
+        keys = self.image_keys
+        for key in keys:
             present = key in dataset_features if dataset_features is not None else key in feats
             if not present:
                 hint = (
-                    " (use_reference_images=True needs the no-wire reference images)" if "ref" in key else ""
+                    " (use_reference_images=True needs the no-wire reference images)"
+                    if key in keys[2:]
+                    else ""
                 )
                 raise ValueError(
                     f"LHI policy: required feature '{key}' is missing from the "
                     f"{'dataset' if dataset_features is not None else 'input features'}{hint}."
                 )
-        shapes = {key: tuple(feats[key].shape) for key in self.image_keys if key in feats}
+        shapes = {key: tuple(feats[key].shape) for key in keys if key in feats}
         if len(set(shapes.values())) > 1:
             raise ValueError(f"LHI policy: every camera must have the same (C, H, W) shape, got {shapes}.")
         if self.stage == "recovery" and dataset_features is not None:
@@ -386,8 +407,8 @@ class LHIConfig(SavesSettings, PreTrainedConfig):
             for key in LABEL_KEYS:
                 self.input_features.pop(key, None)
             if not self.use_reference_images:
-                for key in (LEFT_REF, RIGHT_REF):
-                    self.input_features.pop(key, None)
+                for key in keys:
+                    self.input_features.pop(key + REF_SUFFIX, None)
 
     @property
     def observation_delta_indices(self) -> list[int] | None:
