@@ -495,6 +495,21 @@ def test_reference_images_reach_the_extractor(mode):
     assert not torch.allclose(policy.features(batch), policy.features(other))
 
 
+@pytest.mark.parametrize("refs", [False, True])
+def test_stereo_false_feeds_the_left_eye_to_both_pathways(refs):
+    torch.manual_seed(0)
+    model = LHIPolicy(make_config(refs=refs, stereo=False)).model
+    g = torch.Generator().manual_seed(0)
+    left, right, left_ref, right_ref = (torch.rand(2, 3, 64, 64, generator=g) for _ in range(4))
+    images = [left, right, left_ref, right_ref] if refs else [left, right]
+    x_l, x_r = model.eye_inputs(images)
+    assert torch.equal(x_l, x_r)  # no disparity: the right eye and its reference are never read
+    other = [left, torch.rand(2, 3, 64, 64, generator=g)] + (
+        [left_ref, torch.zeros_like(right_ref)] if refs else []
+    )
+    assert torch.equal(model.features(images), model.features(other))
+
+
 def test_unknown_reference_mode_is_named():
     with pytest.raises(ValueError, match="'sum'"):
         make_config(refs=True, reference_mode="sum")

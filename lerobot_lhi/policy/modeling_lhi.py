@@ -158,17 +158,6 @@ class LHIModel(nn.Module):
         }
 
 
-# checkpoints written before the network moved into LHIModel name its parameters without the "model." prefix
-_OLD_TOP_LEVEL = (
-    "extractor",
-    "insertion",
-    "recovery",
-    "frame_classifier",
-    "lstm_classifier",
-    "step_predictor",
-)
-
-
 class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
     """:class:`LHIModel` as a LeRobot policy: the batch's keys and scales, the two stages' losses, the stage-2 feature
     table and Algorithm 3's state (k, the trigger counters, the LSTM's frame history)."""
@@ -218,8 +207,11 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
         return policy
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # checkpoints written before the network moved into LHIModel name its parts without "model.": renamed here,
+        # before torch hands each child its keys
+        parts = {name for name, _ in self.model.named_children()}
         for key in [k for k in state_dict if k.startswith(prefix)]:
-            if key[len(prefix) :].split(".", 1)[0] in _OLD_TOP_LEVEL:
+            if key[len(prefix) :].split(".", 1)[0] in parts:
                 state_dict[prefix + "model." + key[len(prefix) :]] = state_dict.pop(key)
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
@@ -298,13 +290,7 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
                 x = x[:, t] if t is not None else x.flatten(0, 1)
             return x - self.config.image_offset
 
-        keys = self.config.image_keys
-        if (
-            not self.config.stereo
-        ):  # the parallax ablation: the left eye's images stand in for the right's, unread
-            keys = tuple(keys[i - i % 2] for i in range(len(keys)))
-        images = {key: get(key) for key in dict.fromkeys(keys)}
-        return [images[key] for key in keys]
+        return [get(key) for key in self.config.image_keys]
 
     def features(self, batch: dict[str, Tensor], t: int | None = None) -> Tensor:
         return self.model.features(self._images(batch, t))
