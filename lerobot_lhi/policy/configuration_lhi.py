@@ -34,13 +34,14 @@ from lerobot_lhi.contract import (
     LABEL_KEYS,
     RECOVERY_STEPS,
     REF_CAMERAS,
+    REF_SUFFIX,
     V_MAX_MM_S,
 )
 from lerobot_lhi.errors import UserError, in_range, one_of
 from lerobot_lhi.lerobot_compat import SavesSettings, fast_cpu_bf16  # noqa: F401  (fast_cpu_bf16: re-exported)
 from lerobot_lhi.policy.schedule import CosineToZeroSchedulerConfig
 
-# the policy's image inputs, in the order the extractor stacks them
+# the recorder's cameras: the policy's image inputs where the features name no others
 LEFT, RIGHT = (IMAGE_PREFIX + c for c in CAMERAS)
 LEFT_REF, RIGHT_REF = (IMAGE_PREFIX + c for c in REF_CAMERAS)
 
@@ -52,6 +53,13 @@ REFERENCE_MODES = ("difference", "image")
 CNN2_MERGES = ("concat", "add")
 CNN_POOLS = ("flatten", "gap")
 VIDEO_BACKENDS = ("pyav", "torchcodec")
+
+
+def stereo_cameras(cameras: tuple[str, ...]) -> tuple[str, ...]:
+    """The eyes among ``cameras`` (image feature keys, in feature order): every camera that is not another one's
+    no-wire reference (``<camera>_ref``); the recorder's left and right where they are there, whatever else is."""
+    eyes = tuple(k for k in cameras if not (k.endswith(REF_SUFFIX) and k.removesuffix(REF_SUFFIX) in cameras))
+    return (LEFT, RIGHT) if LEFT in eyes and RIGHT in eyes else eyes
 
 
 def _real(value) -> bool:
@@ -127,9 +135,10 @@ class LHIConfig(SavesSettings, PreTrainedConfig):
             ``observation.intervention``, capped at ``max_pos_weight``.
         max_pos_weight: the cap of the derived ``pos_weight`` (>= 1).
         stage2_feature_cache: stage 2 only. The extractor is frozen, so its features are computed once for every
-            frame of the training dataset (at the first forward) and the LSTM windows are gathered from that table
-            by the batch's ``index``: the data loader then reads single frames instead of T-frame windows (which are
-            data-bound at ~60-100 items/s, measured). False: LeRobot's ``observation_delta_indices`` windows.
+            frame of the training dataset (when the policy is made with it) and the LSTM windows are gathered from
+            that table by the batch's ``index``: the data loader then reads single frames instead of T-frame windows
+            (which are data-bound at ~60-100 items/s, measured). False: LeRobot's ``observation_delta_indices``
+            windows.
         cache_video_backend: the video decoder that builds the feature table: "pyav" or "torchcodec".
         cache_batch_size: frames per extractor batch while the feature table is built (>= 1).
         optimizer_lr: Adam's learning rate in stage 1 (docs/MODEL.md §4: measured, not the paper's).
@@ -318,9 +327,18 @@ class LHIConfig(SavesSettings, PreTrainedConfig):
 
     @property
     def image_keys(self) -> tuple[str, ...]:
-        """The cameras the model reads, in the order the extractor stacks them: the stereo pair, then its no-wire
-        references with ``use_reference_images``. ``validate_features`` holds ``image_features`` to them."""
-        return (LEFT, RIGHT, LEFT_REF, RIGHT_REF) if self.use_reference_images else (LEFT, RIGHT)
+        """The cameras the model reads, in the order the extractor stacks them, from ``image_features`` (the input
+        features LeRobot sets from the dataset or the env): the stereo pair (:func:`stereo_cameras`, the left eye
+        first), then with ``use_reference_images`` their no-wire references (``<camera>_ref``). Before the features
+        are set (lerobot-train asks while it builds its datasets), the recorder's cameras. ``validate_features``
+        checks them."""
+        pair = stereo_cameras(tuple(self.image_features) or (LEFT, RIGHT))[:2]
+        return pair + tuple(k + REF_SUFFIX for k in pair) if self.use_reference_images else pair
+
+    @property
+    def uses_feature_table(self) -> bool:
+        """Stage 2 reads its frozen features from the table the policy builds from the training dataset."""
+        return self.stage == "recovery" and self.stage2_feature_cache
 
     @property
     def uses_delta_window(self) -> bool:
@@ -331,7 +349,7 @@ class LHIConfig(SavesSettings, PreTrainedConfig):
         """Cameras that training batches need not carry: stage 2 with the feature table reads every frame's
         feature by its ``index`` (the table encodes the frames itself), so decoding them per sample is wasted.
         ``lerobot_compat.unread_training_images`` (opt-in) drops them from lerobot-train's datasets."""
-        return self.image_keys if self.stage == "recovery" and self.stage2_feature_cache else ()
+        return self.image_keys if self.uses_feature_table else ()
 
     def get_optimizer_preset(self) -> AdamConfig:
         lr = self.optimizer_lr if self.stage == "insertion" else self.optimizer_lr_recovery
@@ -354,17 +372,26 @@ class LHIConfig(SavesSettings, PreTrainedConfig):
         Label columns and unused reference cameras are removed from ``input_features`` (they are not inputs).
         """
         feats = self.input_features or {}
-        for key in self.image_keys:
+        eyes = stereo_cameras(tuple(self.image_features))
+        if self.image_features and len(eyes) != 2:
+            raise ValueError(
+                f"LHI policy: the input features must have one stereo pair, two cameras besides their no-wire "
+                f"references (<camera>{REF_SUFFIX}); they have {len(eyes)}: {', '.join(eyes) or 'none'}."
+            )
+        keys = self.image_keys
+        for key in keys:
             present = key in dataset_features if dataset_features is not None else key in feats
             if not present:
                 hint = (
-                    " (use_reference_images=True needs the no-wire reference images)" if "ref" in key else ""
+                    " (use_reference_images=True needs the no-wire reference images)"
+                    if key in keys[2:]
+                    else ""
                 )
                 raise ValueError(
                     f"LHI policy: required feature '{key}' is missing from the "
                     f"{'dataset' if dataset_features is not None else 'input features'}{hint}."
                 )
-        shapes = {key: tuple(feats[key].shape) for key in self.image_keys if key in feats}
+        shapes = {key: tuple(feats[key].shape) for key in keys if key in feats}
         if len(set(shapes.values())) > 1:
             raise ValueError(f"LHI policy: every camera must have the same (C, H, W) shape, got {shapes}.")
         if self.stage == "recovery" and dataset_features is not None:
@@ -380,8 +407,8 @@ class LHIConfig(SavesSettings, PreTrainedConfig):
             for key in LABEL_KEYS:
                 self.input_features.pop(key, None)
             if not self.use_reference_images:
-                for key in (LEFT_REF, RIGHT_REF):
-                    self.input_features.pop(key, None)
+                for key in keys:
+                    self.input_features.pop(key + REF_SUFFIX, None)
 
     @property
     def observation_delta_indices(self) -> list[int] | None:
