@@ -112,7 +112,9 @@ def test_two_process_step_equals_one_process_on_the_whole_batch(tmp_path, monkey
         assert r_grads.keys() == grads.keys()
         for name, g in grads.items():
             assert torch.allclose(r_grads[name], g, atol=1e-6, rtol=1e-4), name
-        assert all(torch.equal(a, b) for a, b in zip(r_table, table))  # two shares gathered = built in full
+        assert all(
+            torch.equal(a, b) for a, b in zip(r_table, table, strict=True)
+        )  # two shares gathered = built in full
 
 
 # ---------------------------------------------------------------- the real accelerate launcher
@@ -190,7 +192,7 @@ def test_accelerate_launch_two_processes_trains_both_stages_like_one(tmp_path):
     for stage in (0, 1):
         one, two = _losses(runs[1][stage]), _losses(runs[2][stage])
         assert len(one) == len(two) == 4
-        assert max(abs(a - b) for a, b in zip(one, two)) <= 2e-3, (stage, one, two)
+        assert max(abs(a - b) for a, b in zip(one, two, strict=True)) <= 2e-3, (stage, one, two)
         run1, run2 = runs[1][2 + stage], runs[2][2 + stage]
         assert _files(run2) == _files(run1)  # rank 1 wrote nothing of its own
         w1, w2 = (

@@ -92,6 +92,7 @@ class FeatureTable:
                     _current(b[label_key]).float(),
                     encode(b).float(),
                 ),
+                strict=True,
             ):
                 col.append(x.cpu())
         rows = [torch.cat(col) if col else None for col in rows]  # None: this process had no frame

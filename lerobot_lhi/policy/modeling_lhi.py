@@ -49,7 +49,7 @@ logger = logging.getLogger(__name__)
 def _totals(total: Callable[[Tensor], Tensor] | None, **parts: Tensor) -> dict[str, Tensor]:
     """Each part summed over its rows, then through ``total`` (one all-reduce for all of them) when given."""
     v = torch.stack([p.float().sum() for p in parts.values()])
-    return dict(zip(parts, (total(v) if total is not None else v).unbind()))
+    return dict(zip(parts, (total(v) if total is not None else v).unbind(), strict=True))
 
 
 def _rmse(se: Tensor, n: Tensor) -> Tensor:
