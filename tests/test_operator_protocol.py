@@ -159,3 +159,38 @@ def test_the_robot_operator_converts_a_delta_as_the_env_operator_does(tmp_path):
 
     with pytest.raises(ValueError, match=r"teleoperator Joints gives \['shoulder.pos'\]; a Cartesian delta"):
         TeleopCommand(Joints()).act({})
+
+
+def test_a_teleoperator_is_never_left_connected_when_set_up_fails(tmp_path, monkeypatch):
+    """The env fails to build: the person's teleoperator is not connected (it used to be connected first, and
+    nothing disconnected it)."""
+    import lerobot.teleoperators as lt
+
+    from lerobot_lhi.operators import teleop as T
+    from lerobot_lhi.recording import record as R
+
+    teleops = []
+    monkeypatch.setattr(T, "has_display", lambda: True)
+    monkeypatch.setattr(
+        lt, "make_teleoperator_from_config", lambda c: teleops.append(ScriptedTeleop(c)) or teleops[-1]
+    )
+
+    def broken_env(cfg):
+        raise RuntimeError("the env failed")
+
+    monkeypatch.setattr(R, "make_env", broken_env)
+    cfg = R.RecordConfig(
+        mode="manual",
+        operator="human",
+        preview=False,
+        realtime=False,
+        episodes=1,
+        progress=False,
+        teleop=ScriptedTeleopConfig(calibration_dir=tmp_path / "calib"),
+        env=R.EnvOptions(image_size=32, reference_images=False, max_episode_steps=STEPS),
+        dataset=R.DatasetOptions(repo_id="local/x", root=str(tmp_path / "ds"), storage="image"),
+    )
+    with pytest.raises(RuntimeError, match="the env failed"):
+        R.record(cfg)
+    assert all(not t.is_connected for t in teleops)
+    assert not (tmp_path / "ds").exists()

@@ -300,15 +300,20 @@ def record(cfg: RecordConfig, command: str | None = None) -> Summary:
         from lerobot_lhi.recording.lhi import WeakPolicy
 
         weak = WeakPolicy(cfg.policy.path, cfg.env.image_size, cams, device=cfg.policy.device)
-    operator = make_operator(cfg)
+    feats = F.dataset_features(cfg.env.image_size, cfg.env.reference_images, cfg.dataset.storage == "video")
+    noise = RotationNoise(cfg.noise)
     env = make_env(cfg)
+    # the operator last: a teleoperator connects when it is made, and from here on the session closes it
+    try:
+        operator = make_operator(cfg)
+    except BaseException:
+        env.close()
+        raise
     if cfg.operator == "human":
         operator.attach_env(env)  # the preview shows the render-size crops
     import datasets
 
     datasets.disable_progress_bars()
-    feats = F.dataset_features(cfg.env.image_size, cfg.env.reference_images, cfg.dataset.storage == "video")
-    noise = RotationNoise(cfg.noise)
 
     def loop(rec: DatasetRecorder, summary: Summary) -> None:
         first = rec.num_episodes
