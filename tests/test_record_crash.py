@@ -55,20 +55,25 @@ def _cfg(root, episodes, resume=False):
     )
 
 
-def test_kill_9_during_recording_keeps_finished_episodes_then_resume(tmp_path):
-    root = tmp_path / "ds"
-    cmd = [
+def _record_cmd(root, *flags: str) -> list[str]:
+    """``lerobot-lhi record`` of small manual episodes into ``root``, as a subprocess's command line."""
+    return [
         sys.executable,
         "-m",
         "lerobot_lhi.cli",
         "record",
         "--mode=manual",
-        "--episodes=200",
         "--dataset.repo_id=local/crash",
         f"--dataset.root={root}",
         "--env.image_size=32",
         "--progress=false",
+        *flags,
     ]
+
+
+def test_kill_9_during_recording_keeps_finished_episodes_then_resume(tmp_path):
+    root = tmp_path / "ds"
+    cmd = _record_cmd(root, "--episodes=200")
     proc = subprocess.Popen(cmd, cwd=REPO, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.time() + 90
@@ -146,18 +151,7 @@ def test_kill_inside_a_save_is_rolled_back(tmp_path):
 def test_sigint_and_sigterm_stop_cleanly(tmp_path, sig):
     """Ctrl-C / kill: the episode in progress is dropped, the finished ones are finalised, exit code 0."""
     root = tmp_path / sig.name
-    cmd = [
-        sys.executable,
-        "-m",
-        "lerobot_lhi.cli",
-        "record",
-        "--mode=manual",
-        "--episodes=200",
-        "--dataset.repo_id=local/crash",
-        f"--dataset.root={root}",
-        "--env.image_size=32",
-        "--progress=false",
-    ]
+    cmd = _record_cmd(root, "--episodes=200")
     proc = subprocess.Popen(
         cmd, cwd=REPO, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True
     )
@@ -381,18 +375,7 @@ def test_two_processes_on_one_root(tmp_path):
     """A --resume=true on a root another recorder writes to stops with one line and touches nothing; after that
     recorder is killed -9, its lock is gone with it."""
     root = tmp_path / "ds"
-    cmd = [
-        sys.executable,
-        "-m",
-        "lerobot_lhi.cli",
-        "record",
-        "--mode=manual",
-        "--dataset.repo_id=local/crash",
-        f"--dataset.root={root}",
-        "--env.image_size=32",
-        "--progress=false",
-        "--dataset.storage=image",
-    ]
+    cmd = _record_cmd(root, "--dataset.storage=image")
     first = subprocess.Popen(
         [*cmd, "--episodes=200"], cwd=REPO, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
     )
