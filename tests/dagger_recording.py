@@ -132,9 +132,8 @@ def record_dagger_cli(
         "--return_to_initial_position=false",
     ]
     master, slave = pty.openpty()
-    env = {
-        k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")
-    }  # the terminal backend
+    # the terminal backend
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     with open(log_path, "w") as log:
         proc = subprocess.Popen(cmd, stdin=slave, stdout=log, stderr=subprocess.STDOUT, env=env)
     os.close(slave)
@@ -146,12 +145,8 @@ def record_dagger_cli(
                     "lerobot-rollout did not start recording:\n" + log_path.read_text()[-3000:]
                 )
             time.sleep(0.1)
-        for key, wait in (
-            (b" ", 1.0),
-            (b"\t", 0.1),
-            (b"\t", 1.0),
-            (b" ", 0.1),
-        ):  # pause, correct, stop, resume
+        # pause, correct, stop, resume
+        for key, wait in ((b" ", 1.0), (b"\t", 0.1), (b"\t", 1.0), (b" ", 0.1)):
             time.sleep(wait)
             os.write(master, key)
         proc.wait(timeout=timeout_s)

@@ -58,9 +58,8 @@ def test_unstable_guard_is_a_contract_failure():
     from lerobot_lhi.scene.outcome import OutcomeMonitor
 
     monitor = OutcomeMonitor()
-    monitor.update(
-        None, None, np.full((4, 3), np.nan), np.zeros(3), 0.0
-    )  # non-finite vertices: before any contact
+    # non-finite vertices: before any contact
+    monitor.update(None, None, np.full((4, 3), np.nan), np.zeros(3), 0.0)
     assert type(monitor.guard) is Failure and monitor.guard == Failure.UNSTABLE
 
 

@@ -51,9 +51,8 @@ def write_eval(folder, episodes):
                 json.dumps({"seed": seed, "success": success, "failure": failure, "pullbacks": pullbacks})
                 + "\n"
             )
-        oc.write(
-            json.dumps({"seed": None, "success": False}) + "\n"
-        )  # an unseeded autoreset episode: ignored
+        # an unseeded autoreset episode: ignored
+        oc.write(json.dumps({"seed": None, "success": False}) + "\n")
     return folder
 
 

@@ -86,9 +86,8 @@ def test_velocity_is_clipped():
     e = WireInsertionEnv(render_images=False)
     obs, _ = e.reset(seed=0)
     obs2 = e.step(np.array([1000.0, 0.0, 0.0]))[0]
-    assert obs2["agent_pos"][0] - obs["agent_pos"][0] == pytest.approx(
-        V_MAX_MM_S / 20, abs=1e-3
-    )  # mm per step
+    # mm per step
+    assert obs2["agent_pos"][0] - obs["agent_pos"][0] == pytest.approx(V_MAX_MM_S / 20, abs=1e-3)
 
 
 def test_episode_ends_at_p_end_and_timeout():
@@ -108,9 +107,8 @@ def test_episode_ends_at_p_end_and_timeout():
     )
     term = trunc = False
     while not (term or trunc):
-        assert (
-            obs["agent_pos"][0] < P_END_M * 1e3 + 1e-3
-        )  # the loop condition of Algorithms 1-3 (float32 obs)
+        # the loop condition of Algorithms 1-3 (float32 obs)
+        assert obs["agent_pos"][0] < P_END_M * 1e3 + 1e-3
         obs, reward, term, trunc, info = e.step(np.array([20.0, 0, 0]))
     assert term and obs["agent_pos"][0] >= P_END_M * 1e3
     assert info["is_success"] and info["failure"] is None and reward == 1.0  # straight into the centred hole

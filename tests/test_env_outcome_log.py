@@ -9,6 +9,7 @@ from lerobot_lhi.env.lerobot_env import WireInsertionEnvConfig
 from lerobot_lhi.operators.oracle import OracleOperator
 from lerobot_lhi.operators.rollout import run_episode
 
+# what the reproduction's report reads, in the order it has always been written
 KEYS = [
     "seed",
     "success",
@@ -19,7 +20,7 @@ KEYS = [
     "condition",
     "ever_outside_hole",
     "ever_wire_bent",
-]  # what the reproduction's report reads, in the order it has always been written
+]
 
 
 def _env(log, **kw):

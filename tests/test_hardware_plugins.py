@@ -69,9 +69,8 @@ def test_xarm_speed_limit_and_workspace(fake_sdks):
     )
     robot.connect()
     arm = xw.instances[0]
-    sent = robot.send_action(
-        {"x.vel": -30.0, "y.vel": 40.0, "z.vel": 0.0}
-    )  # 50 mm/s -> scaled to 20, direction kept
+    # 50 mm/s -> scaled to 20, direction kept
+    sent = robot.send_action({"x.vel": -30.0, "y.vel": 40.0, "z.vel": 0.0})
     assert np.allclose([sent["x.vel"], sent["y.vel"]], [-12.0, 16.0]) and robot.tripped["speed"] == 1
     # tip at x = 300 mm, wall at 300.4: +x for one 50 ms period would cross it -> zeroed, -x and y still pass
     sent = robot.send_action({"x.vel": 10.0, "y.vel": 5.0, "z.vel": 0.0})
@@ -249,9 +248,8 @@ def test_touch_velocity_button_and_servo_thread(fake_sdks, monkeypatch):
         monkeypatch.setattr(hd, "script", lambda t: ([1.0, 1.0, 0.5], 2))  # tremor only, rear button
         time.sleep(0.02)
         a = touch.get_action()
-        assert (
-            a["x.vel"] == a["y.vel"] == a["z.vel"] == 0.0 and a["button"] == 0.0
-        )  # deadband; button 2 not mapped
+        # deadband; button 2 not mapped
+        assert a["x.vel"] == a["y.vel"] == a["z.vel"] == 0.0 and a["button"] == 0.0
         assert touch.get_teleop_events()[TeleopEvents.SUCCESS] is False
         touch.config.success_button = 2
         assert touch.get_teleop_events()[TeleopEvents.SUCCESS] is True

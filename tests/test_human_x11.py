@@ -100,9 +100,8 @@ def test_keyboard_drives_the_sim_and_labels_interventions(x_display, tmp_path):
         text=True,
     )
     try:
-        window = _xdotool(x_display, "search", "--sync", "--name", WINDOW).split()[
-            0
-        ]  # opens at the episode start
+        # opens at the episode start
+        window = _xdotool(x_display, "search", "--sync", "--name", WINDOW).split()[0]
         time.sleep(0.3)
         for key, hold, _ in PRESSES:
             _xdotool(x_display, "keydown", key)
@@ -143,9 +142,8 @@ def test_keyboard_drives_the_sim_and_labels_interventions(x_display, tmp_path):
         and 0 <= pace["late_frames"] <= pace["frames"]
     )
     assert f"control loop 20 Hz: {pace['late_frames']}/{pace['frames']} frames late" in out
-    if (
-        pace["worst_late_ms"] >= 1000 * shortest
-    ):  # e.g. beside the other pytest-xdist worker on a slow instance
+    # e.g. beside the other pytest-xdist worker on a slow instance
+    if pace["worst_late_ms"] >= 1000 * shortest:
         pytest.skip(
             f"the loop stalled for {pace['worst_late_ms']} ms, longer than the shortest key press "
             f"({shortest} s), which the teleoperator's key state then never shows; run this module alone"
@@ -176,9 +174,8 @@ def test_keyboard_drives_the_sim_and_labels_interventions(x_display, tmp_path):
     assert (blocks.max(axis=(1, 3)) == blocks.min(axis=(1, 3))).all()
     px = blocks[:, 0, :, 0]  # the render-size image back
     assert px.std() > 5
-    assert (px[0::2] != px[1::2]).any(
-        axis=(1, 2)
-    ).mean() > 0.5  # neighbouring rows differ: not a 64 px upscale
+    # neighbouring rows differ: not a 64 px upscale
+    assert (px[0::2] != px[1::2]).any(axis=(1, 2)).mean() > 0.5
     from PIL import Image
 
     Image.fromarray(view.astype(np.uint8)).save(tmp_path / "operator_preview.png")

@@ -20,18 +20,8 @@ PEER_KEYS = {"observation.images.left", "observation.images.right", "observation
 
 def test_segments_are_maximal_runs_within_one_episode():
     labels = [0, 1, 1, 0, 1, 1, 1, 0, 0, 1]
-    episode = [
-        0,
-        0,
-        0,
-        0,
-        0,
-        1,
-        1,
-        1,
-        2,
-        2,
-    ]  # the run at frames 4-6 crosses an episode boundary: two segments
+    # the run at frames 4-6 crosses an episode boundary: two segments
+    episode = [0, 0, 0, 0, 0, 1, 1, 1, 2, 2]
     frame = [0, 1, 2, 3, 4, 0, 1, 2, 0, 1]
     assert intervention_segments(np.array(labels, float)[:, None], np.array(episode), np.array(frame)) == [
         {"episode": 0, "start": 1, "stop": 3},
@@ -80,18 +70,15 @@ def test_the_hg_set_holds_the_manual_set_and_exactly_the_intervention_frames(set
         if k not in ("timestamp", "frame_index", "episode_index", "index", "task_index")
     } == PEER_KEYS
     got = [hg[i] for i in range(len(hg))]
-    for mine, theirs in zip(
-        got[: manual.meta.total_frames], _rows(manual), strict=True
-    ):  # the manual set, unchanged, first
+    # the manual set, unchanged, first
+    for mine, theirs in zip(got[: manual.meta.total_frames], _rows(manual), strict=True):
         assert all(torch.equal(mine[k], theirs[k]) for k in PEER_KEYS)
     segment_frames = got[manual.meta.total_frames :]
-    for mine, theirs in zip(
-        segment_frames, wanted, strict=True
-    ):  # the same frames, pixel for pixel, in order
+    # the same frames, pixel for pixel, in order
+    for mine, theirs in zip(segment_frames, wanted, strict=True):
         assert all(torch.equal(mine[k], theirs[k]) for k in PEER_KEYS)
-    assert all(
-        r["action"][0].item() < 0 for r in segment_frames
-    )  # the fixture's pull-back: operator frames only
+    # the fixture's pull-back: operator frames only
+    assert all(r["action"][0].item() < 0 for r in segment_frames)
     assert [int(r["episode_index"]) - 3 for r in segment_frames] == [
         i for i, s in enumerate(info["segments"]) for _ in range(s["stop"] - s["start"])
     ]

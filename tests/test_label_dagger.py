@@ -285,9 +285,10 @@ def test_label_cli_quiet_one_line_errors_and_no_copy_after_a_kill(tmp_path):
         timeout=300,
     )
     assert r.returncode == 0, r.stderr[-3000:]
+    # the summary alone: no torchcodec tracebacks, no progress bars
     assert (
         r.stdout.strip().startswith("labelled ") and len((r.stdout + r.stderr).strip().splitlines()) == 1
-    ), r.stdout + r.stderr  # the summary alone: no torchcodec tracebacks, no progress bars
+    ), r.stdout + r.stderr
     assert subprocess.run([*cli, "--help"], capture_output=True, text=True, env=env).stdout.startswith(
         "usage: lerobot-lhi label"
     )

@@ -16,9 +16,8 @@ def test_edge_cases():
     assert recovery_steps([]).shape == (0,)
     np.testing.assert_array_equal(recovery_steps([0, 0, 0]), [0, 0, 0])
     np.testing.assert_array_equal(recovery_steps([1, 1, 1, 1]), [4, 3, 2, 1])
-    np.testing.assert_array_equal(
-        recovery_steps(np.array([[True], [False], [True]])), [1, 0, 1]
-    )  # (T,1) bools
+    # (T,1) bools
+    np.testing.assert_array_equal(recovery_steps(np.array([[True], [False], [True]])), [1, 0, 1])
 
 
 def test_random_sequences_properties():

@@ -91,11 +91,12 @@ def test_fast_image_stats_subsamples_mid_sized_frames_only_inside():
     from lerobot.datasets import compute_stats
 
     frame = np.zeros((3, 128, 128), np.uint8)
+    # LeRobot keeps < 150 px whole
     assert compute_stats.auto_downsample_height_width(frame).shape == (
         3,
         128,
         128,
-    )  # LeRobot keeps < 150 px whole
+    )
     with C.fast_image_stats(), C.fast_image_stats():  # re-entrant: two recorders in one process
         assert compute_stats.auto_downsample_height_width(frame).shape == (3, 64, 64)
         assert compute_stats.auto_downsample_height_width(frame[:, :64, :64]).shape == (3, 64, 64)
@@ -291,17 +292,17 @@ def test_delta_queries_read_only_their_column_and_return_lerobots_samples(tmp_pa
     root = _two_camera_set(tmp_path)
     theirs, their_decodes = _chunked(root, C.LEROBOTS_QUERY["fn"])
     ours, our_decodes = _chunked(root, C._query_by_column)
+    # LeRobot: both cameras of every chunk row too
     assert (their_decodes, our_decodes) == (
         9 * 2 * (1 + 3),
         9 * 2,
-    )  # LeRobot: both cameras of every chunk row too
+    )
     for a, b in zip(theirs, ours, strict=True):
         assert a.keys() == b.keys()
         for k in a:
             assert torch.equal(a[k], b[k]) if isinstance(a[k], torch.Tensor) else a[k] == b[k], k
-    assert torch.equal(
-        ours[4]["action_is_pad"], torch.tensor([False, True, True])
-    )  # an episode's end is padded
+    # an episode's end is padded
+    assert torch.equal(ours[4]["action_is_pad"], torch.tensor([False, True, True]))
 
 
 def test_the_delta_query_patch_guards_itself(monkeypatch):

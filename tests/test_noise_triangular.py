@@ -28,9 +28,8 @@ def test_events_are_symmetric_triangles_with_bounded_length():
     nz = angles != 0
     # split into non-zero runs; each run is one event (a triangle of L-1 non-zero samples, ends at 0)
     edges = np.flatnonzero(np.diff(np.r_[0, nz.astype(int), 0]))
-    runs = [
-        (a, b) for a, b in zip(edges[::2], edges[1::2], strict=True) if b < len(angles)
-    ]  # drop a run cut by the end
+    # drop a run cut by the end
+    runs = [(a, b) for a, b in zip(edges[::2], edges[1::2], strict=True) if b < len(angles)]
     assert len(runs) > 50
     for a, b in runs:
         seg = angles[a:b]

@@ -61,9 +61,8 @@ def _batch(root: Path) -> dict:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     ds = LeRobotDataset("local/lhi_test", root=root)
-    items = [
-        ds[i] for i in (4, 6, 7, 15, 0, 2, 11, 16)
-    ]  # both episodes; recovery frames (c = 1) in one half only
+    # both episodes; recovery frames (c = 1) in one half only
+    items = [ds[i] for i in (4, 6, 7, 15, 0, 2, 11, 16)]
     return {k: torch.stack([it[k] for it in items]) for k in items[0] if torch.is_tensor(items[0][k])}
 
 
@@ -112,9 +111,8 @@ def test_two_process_step_equals_one_process_on_the_whole_batch(tmp_path, monkey
         assert r_grads.keys() == grads.keys()
         for name, g in grads.items():
             assert torch.allclose(r_grads[name], g, atol=1e-6, rtol=1e-4), name
-        assert all(
-            torch.equal(a, b) for a, b in zip(r_table, table, strict=True)
-        )  # two shares gathered = built in full
+        # two shares gathered = built in full
+        assert all(torch.equal(a, b) for a, b in zip(r_table, table, strict=True))
 
 
 # ---------------------------------------------------------------- the real accelerate launcher

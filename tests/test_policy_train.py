@@ -34,6 +34,7 @@ COMMON = [
 
 def _env(tmp: Path) -> dict:
     env = dict(os.environ)
+    # as lerobot-lhi reproduce runs lerobot-train
     env |= {
         "HF_HOME": str(tmp / "hf"),
         "HF_LEROBOT_HOME": str(tmp / "hf_lerobot"),
@@ -42,7 +43,7 @@ def _env(tmp: Path) -> dict:
         "MUJOCO_GL": "egl",
         "WANDB_MODE": "disabled",
         READING_PATCHES_ENV: "1",
-    }  # as lerobot-lhi reproduce runs lerobot-train
+    }
     return env
 
 

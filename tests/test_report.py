@@ -168,9 +168,8 @@ def test_validation_curves_from_the_runs_files(tmp_path):
     _write_run(train, "proposed", 32, [(100, 0.2), (200, 0.1), (300, 0.12)], chosen=1)
     _write_run(train, "act", 16, [(200, 0.9), (400, 0.5), (600, 0.45)], chosen=2, stage=None)
     _write_run(train, "room_proposed", 32, [(100, 0.3), (200, 0.2)], chosen=1)
-    _write_run(
-        train, "proposed+sub", 32, [(100, 1.0), (200, 0.8)], chosen=1, stage="recovery"
-    )  # stage 2: not drawn
+    # stage 2: not drawn
+    _write_run(train, "proposed+sub", 32, [(100, 1.0), (200, 0.8)], chosen=1, stage="recovery")
     (train / "weak").mkdir()  # no selected.json: never scored, not drawn
     curves = validation_curves(train)
     assert set(curves) == {"act", "proposed", "room_proposed"}

@@ -99,10 +99,11 @@ def test_every_model_is_selected_by_validation_loss(micro_run):
         assert curves[run]["val_loss"] == [s["val_loss"] for s in selected["scores"]]
         assert micro_run.checkpoint(run) == Path(selected["checkpoint"])  # what lerobot-eval was given
         assert (micro_run.out / "eval" / f"{run}_curtain_None" / "eval_info.json").exists()
+    # the peers trained and were evaluated on the two eyes + the gripper position
     for run in (
         "act",
         "act+hg",
-    ):  # the peers trained and were evaluated on the two eyes + the gripper position
+    ):
         config = json.loads((micro_run.checkpoint(run) / "config.json").read_text())
         assert set(config["input_features"]) == {
             "observation.images.left",
@@ -138,9 +139,8 @@ def test_a_finished_pipeline_is_not_redone(micro_run):
     before = stamps()
     Pipeline(micro_run.cfg).run()
     assert stamps() == before  # nothing retrained, re-evaluated or re-measured (latency.json untouched)
-    assert (micro_run.out / "results.md").stat().st_mtime_ns > max(
-        before.values()
-    )  # only the report is rebuilt
+    # only the report is rebuilt
+    assert (micro_run.out / "results.md").stat().st_mtime_ns > max(before.values())
 
 
 def test_every_evaluated_model_has_its_budget_and_inference_cost(micro_run):

@@ -155,9 +155,10 @@ def test_every_model_follows_one_learning_rate_schedule(steps):
         _lr_curve(diffusion.get_scheduler_preset(), steps),
     ):
         assert curve == pytest.approx(reference, abs=1e-9)
+    # unpinned, a run built for a stop decays there
     assert _lr_curve(LHIConfig(lr_schedule="cosine").get_scheduler_preset(), steps, steps // 3)[
         steps // 3 :
-    ] != pytest.approx(reference[steps // 3 :], abs=1e-3)  # unpinned, a run built for a stop decays there
+    ] != pytest.approx(reference[steps // 3 :], abs=1e-3)
 
 
 @pytest.mark.parametrize("peer", ["act", "diffusion"])
@@ -258,9 +259,8 @@ def test_one_budget_and_one_checkpoint_rule_for_every_manual_set_model(tmp_path,
     pipe = Pipeline(ReproduceConfig(preset=preset, output_dir=tmp_path))
     cmds, selected = {}, {}
 
-    def fake_run(
-        step, cmd
-    ):  # record the command; leave the checkpoint a real run would leave at its last step
+    # record the command; leave the checkpoint a real run would leave at its last step
+    def fake_run(step, cmd):
         cmds[step] = cmd
         f = _flags(cmd)
         if "output_dir" in f:
@@ -269,9 +269,8 @@ def test_one_budget_and_one_checkpoint_rule_for_every_manual_set_model(tmp_path,
             )
 
     monkeypatch.setattr(pipe, "_run", fake_run)
-    monkeypatch.setattr(
-        pipe, "_epoch_steps", lambda dataset, episodes: 1
-    )  # the weak model: CNN²'s step 1, kept
+    # the weak model: CNN²'s step 1, kept
+    monkeypatch.setattr(pipe, "_epoch_steps", lambda dataset, episodes: 1)
     monkeypatch.setattr(
         validate,
         "select_best",
@@ -304,9 +303,8 @@ def test_one_budget_and_one_checkpoint_rule_for_every_manual_set_model(tmp_path,
         warmup = max(1, round(steps * WARMUP_FRACTION))
         if run.startswith("diffusion"):  # its own preset's cosine (diffusers'), our warm-up
             assert int(f["policy.scheduler_warmup_steps"]) == warmup, run
-        elif run.startswith(
-            "act"
-        ):  # its preset has no schedule: LeRobot's cosine with warm-up, given explicitly
+        # its preset has no schedule: LeRobot's cosine with warm-up, given explicitly
+        elif run.startswith("act"):
             assert f["use_policy_training_preset"] == "false" and f["optimizer.type"] == "adamw", run
             assert f["scheduler.type"] == "cosine_annealing_with_warmup", run
             assert int(f["scheduler.num_warmup_steps"]) == warmup, run
@@ -317,9 +315,8 @@ def test_one_budget_and_one_checkpoint_rule_for_every_manual_set_model(tmp_path,
         train = json.loads(f["dataset.episodes"])
         assert selected[run] and not set(selected[run]) & set(train), run  # selected on held-out episodes
     assert len(n_checkpoints) == 1
-    for cond in (
-        p.conditions
-    ):  # the CNN² run stops after its first epoch, resumes to the same budget, leaves the weak model
+    # the CNN² run stops after its first epoch, resumes to the same budget, leaves the weak model
+    for cond in p.conditions:
         run = "proposed" if cond == "lab" else "room_proposed"
         resume = _flags(cmds[f"train_{run}"])
         assert resume["resume"] == "true" and resume["config_path"].startswith(
@@ -412,9 +409,8 @@ def test_a_resumed_run_interrupted_resumes_from_the_kept_checkpoint_again(tmp_pa
     assert resume["resume"] == "true" and resume["config_path"] == str(
         ckpts / "000005" / "pretrained_model" / "train_config.json"
     )
-    assert (
-        not (ckpts / "000006").exists() and not (ckpts / "000005").exists()
-    )  # the later one went before resuming
+    # the later one went before resuming
+    assert not (ckpts / "000006").exists() and not (ckpts / "000005").exists()
     assert (tmp_path / "train" / "k_weak" / "checkpoints" / "000005" / "pretrained_model").is_dir()
     assert pipe.checkpoint("k_weak").resolve().parent.name == "000005"
 
@@ -435,9 +431,8 @@ def test_an_interrupted_run_resumes_from_its_last_complete_checkpoint(tmp_path, 
     assert resume["config_path"] == str(ckpts / "000006" / "pretrained_model" / "train_config.json")
     assert not (ckpts / "000012").exists() and (ckpts / "000006").is_dir()
     cmds.clear()
-    (tmp_path / "train" / "j" / "checkpoints" / "000006" / "pretrained_model").mkdir(
-        parents=True
-    )  # no state yet
+    # no state yet
+    (tmp_path / "train" / "j" / "checkpoints" / "000006" / "pretrained_model").mkdir(parents=True)
     pipe.train("j", "manual_lab", [0], 18, ["--policy.type=lhi"])
     fresh = _flags(cmds[0][1])
     assert "resume" not in fresh and fresh["output_dir"] == str(tmp_path / "train" / "j")

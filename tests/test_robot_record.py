@@ -114,9 +114,8 @@ def test_lhi_on_the_sim_robot_is_the_env_recording(tmp_path, weak):
     _assert_same(tmp_path / "env", tmp_path / "robot")
     f = _frames(tmp_path / "robot")
     c = f[F.INTERVENTION_LABEL].reshape(-1) > 0.5
-    np.testing.assert_array_equal(
-        f[F.EXECUTED_ACTION][c], f[F.ACTION][c]
-    )  # the operator drives while pressed
+    # the operator drives while pressed
+    np.testing.assert_array_equal(f[F.EXECUTED_ACTION][c], f[F.ACTION][c])
     np.testing.assert_array_equal(f[F.EXECUTED_ACTION][~c], f[F.POLICY_ACTION][~c])
     assert f[F.RECOVERY_STEPS].max() >= 1
 
@@ -184,9 +183,8 @@ def test_sim_robot_under_lerobot_factories():
         assert seeds == [3, 4] and robot.seed == 5
         assert max(abs(v) for v in sent.values()) <= 20.0
         x0 = robot.get_observation()["x.pos"]
-        robot.send_action(
-            {"x.pos": x0 + 0.5, "y.pos": obs["y.pos"], "z.pos": obs["z.pos"]}
-        )  # a position target
+        # a position target
+        robot.send_action({"x.pos": x0 + 0.5, "y.pos": obs["y.pos"], "z.pos": obs["z.pos"]})
         assert robot.get_observation()["x.pos"] == pytest.approx(x0 + 0.5, abs=0.1)
         with pytest.raises(ValueError, match="x.vel"):
             robot.send_action({"joint_1.pos": 0.0})

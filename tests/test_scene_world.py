@@ -174,9 +174,8 @@ def test_lighting_presets_change_what_the_camera_sees():
     n = {k: v[2] for k, v in stats.items()}
     assert b["night"] < b["curtain"] < b["cloudy"] < b["sunny"]
     assert c["sunny"] > 1.3 * max(c["curtain"], c["cloudy"])  # sunlight glints on the copper
-    assert (
-        n["night"] > 2 * max(n["curtain"], n["cloudy"], n["sunny"]) > 0
-    )  # the night gain amplifies sensor noise
+    # the night gain amplifies sensor noise
+    assert n["night"] > 2 * max(n["curtain"], n["cloudy"], n["sunny"]) > 0
 
 
 def test_dropping_a_camera_does_not_blank_another():

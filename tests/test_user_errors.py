@@ -294,9 +294,8 @@ def test_kill_before_the_first_episode_is_named_and_resume_starts_over(moment, r
     )
     assert proc.returncode == -signal.SIGKILL, proc.stderr
     if moment == "creation":
-        assert (
-            root / "meta" / "info.json"
-        ).stat().st_size == 0  # the state a real kill at that instant leaves
+        # the state a real kill at that instant leaves
+        assert (root / "meta" / "info.json").stat().st_size == 0
     before = _snapshot(root)
     with pytest.raises(SystemExit) as exc:
         cli.main(["record", "--progress=false", f"--dataset.root={root}", "--env.image_size=32"])

@@ -409,9 +409,8 @@ def main(argv: list[str] | None = None) -> dict:
         episodes = load_episodes(Path(eval_dir))
         stage1 = {o["seed"]: bool(o["success"]) for o in outcomes(Path(stage1_dir))} if stage1_dir else None
         if args.passive and stage1 is None:
-            stage1 = {
-                ep.seed: ep.success for ep in episodes
-            }  # a passive run's episodes are the stage-1 model's
+            # a passive run's episodes are the stage-1 model's
+            stage1 = {ep.seed: ep.success for ep in episodes}
         d = diagnose(episodes, stage1, args.threshold, starts)
         sweep = passive_sweep(episodes) if args.passive else None
         result[name] = {**d, "sweep": sweep} if sweep else d

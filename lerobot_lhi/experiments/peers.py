@@ -15,12 +15,8 @@ from lerobot_lhi.shipped import shipped_dir
 
 LEROBOT_DEFAULT_STEPS = 100_000  # lerobot-train's default --steps
 PEERS = ("act", "diffusion")
-TRAINING_KEYS = (
-    "use_policy_training_preset",
-    "optimizer",
-    "scheduler",
-    "policy",
-)  # what a peer's JSON gives a run
+# what a peer's JSON gives a run
+TRAINING_KEYS = ("use_policy_training_preset", "optimizer", "scheduler", "policy")
 
 
 def peer_policy_args(peer: str, image_size: int, steps: int = LEROBOT_DEFAULT_STEPS) -> list[str]:
@@ -38,9 +34,8 @@ def peer_policy_args(peer: str, image_size: int, steps: int = LEROBOT_DEFAULT_ST
     if peer not in PEERS:
         raise ValueError(f"unknown peer policy {peer!r}: expected one of {PEERS}")
     saved = json.loads((shipped_dir("policies") / f"peer_{peer}.json").read_text())
-    cfg = {
-        k: v for k, v in saved.items() if k in TRAINING_KEYS
-    }  # the pipeline sets the data, budget and seed
+    # the pipeline sets the data, budget and seed
+    cfg = {k: v for k, v in saved.items() if k in TRAINING_KEYS}
     warmup = warmup_steps(steps)
     if peer == "act":
         cfg["scheduler"]["num_warmup_steps"] = warmup

@@ -78,9 +78,8 @@ class Preset:
 
     @property
     def peer_steps(self) -> int:
-        return -(
-            -self.stage1_steps * self.batch_size // self.peer_batch_size
-        )  # same samples seen, rounded up
+        # same samples seen, rounded up
+        return -(-self.stage1_steps * self.batch_size // self.peer_batch_size)
 
 
 # the tables' models of ours (not LeRobot's peers, not the size curve's points): what the larger presets replicate

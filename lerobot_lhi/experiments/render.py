@@ -218,14 +218,11 @@ def open_viewer(cfg: RenderConfig) -> None:
     operator = make_operator(cfg.operator)
     # the viewer draws: no offscreen cameras
     env = _make_env(condition=cfg.condition, lighting=cfg.lighting, render_images=False)
-    model, data = (
-        env.unwrapped.world.model,
-        env.unwrapped.world.data,
-    )  # one model for every episode (reset re-poses)
+    # one model for every episode (reset re-poses)
+    model, data = env.unwrapped.world.model, env.unwrapped.world.data
     seed = cfg.seed
-    with mujoco.viewer.launch_passive(
-        model, data, show_right_ui=False
-    ) as viewer:  # (joints, controls: none here)
+    # (joints, controls: none here)
+    with mujoco.viewer.launch_passive(model, data, show_right_ui=False) as viewer:
         with viewer.lock():
             frame_viewer_camera(viewer.cam, model, cfg.viewer_camera)
         while viewer.is_running():

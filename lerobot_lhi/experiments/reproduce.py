@@ -248,20 +248,17 @@ class Pipeline:
             ):
                 shutil.rmtree(later)  # an interrupted resume: LeRobot's resume starts from `kept` again
             self._run(f"train_{run}", self._resume_cmd(kept, steps))
-            if at % self._save_freq(
-                steps
-            ):  # not one of the unbroken run's checkpoints: only the kept copy stays
+            # not one of the unbroken run's checkpoints: only the kept copy stays
+            if at % self._save_freq(steps):
                 shutil.rmtree(kept)
         elif not self._finished(out, steps):  # a finished run whose scoring failed is only scored again
-            if last := self._last_checkpoint(
-                out
-            ):  # an interrupted run: LeRobot's resume goes on from its last save
+            # an interrupted run: LeRobot's resume goes on from its last save
+            if last := self._last_checkpoint(out):
                 self._run(f"train_{run}", self._resume_cmd(last, steps))
             else:
                 if out.exists():
-                    shutil.rmtree(
-                        out
-                    )  # killed before its first save: lerobot-train refuses an existing output_dir
+                    # killed before its first save: lerobot-train refuses an existing output_dir
+                    shutil.rmtree(out)
                 self._run(
                     f"train_{run}",
                     self._train_cmd(run, dataset, episodes, steps, steps, policy, batch_size, replica),
@@ -269,9 +266,8 @@ class Pipeline:
         if val_episodes:
             from lerobot_lhi.policy.validate import select_best
 
-            with (
-                self._scoring
-            ):  # one at a time: scoring seeds torch's global generator (Diffusion's noise draws)
+            # one at a time: scoring seeds torch's global generator (Diffusion's noise draws)
+            with self._scoring:
                 select_best(
                     out, self.dataset(dataset), f"local/lhi_{dataset}", val_episodes, device=self.cfg.device
                 )
@@ -457,9 +453,8 @@ class Pipeline:
                         ),
                         (f"record_lhi_{cond}", f"train_{base}"),
                     )
-        for (
-            peer
-        ) in p.peers:  # the budget rule: the same samples seen as stage 1, and the same checkpoint rule
+        # the budget rule: the same samples seen as stage 1, and the same checkpoint rule
+        for peer in p.peers:
             for r in self.replicas(peer):
                 add(
                     f"train_{replica_name(peer, r)}",

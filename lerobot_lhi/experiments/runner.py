@@ -122,9 +122,8 @@ class Runner:
             except KeyboardInterrupt:
                 self.stop()  # before the pool's exit waits for the running steps
                 wait(running, timeout=5)  # the stopped commands' steps end at once
-                if busy := [
-                    n for f, n in running.items() if not f.done()
-                ]:  # a step that runs in this process
+                # a step that runs in this process
+                if busy := [n for f, n in running.items() if not f.done()]:
                     log.warning(
                         "stopping: waiting for %s to finish (it runs inside this process)", " + ".join(busy)
                     )

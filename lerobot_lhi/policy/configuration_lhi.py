@@ -269,11 +269,8 @@ class LHIConfig(SavesSettings, PreTrainedConfig):
             raise UserError(
                 flag("recovery_threshold"), self.recovery_threshold, "a probability strictly between 0 and 1"
             )
-        for name in (
-            "v_max",
-            "recovery_steps_scale",
-            "pos_weight",
-        ):  # they divide or weigh: zero is no answer
+        # they divide or weigh: zero is no answer
+        for name in ("v_max", "recovery_steps_scale", "pos_weight"):
             value = getattr(self, name)
             if not (value is None and name == "pos_weight" or _real(value) and value > 0):
                 raise UserError(

@@ -53,9 +53,8 @@ def frame_batches(
         yield from torch.utils.data.DataLoader(part, batch_size=batch_size, shuffle=False, num_workers=0)
         return
     table = dataset.select_columns([*image_keys, "index", "episode_index", label_key])
-    table.set_transform(
-        hf_transform_to_torch
-    )  # what LeRobotDataset applies to its own rows: PIL -> CHW [0, 1]
+    # what LeRobotDataset applies to its own rows: PIL -> CHW [0, 1]
+    table.set_transform(hf_transform_to_torch)
     for start in range(lo, hi, batch_size):
         b = table[start : min(start + batch_size, hi)]
         yield {k: torch.stack(list(v)) if isinstance(v, list) else torch.as_tensor(v) for k, v in b.items()}
@@ -115,9 +114,8 @@ class FeatureTable:
         """The ``length`` frames ending at each ``index`` (B,): features (B, T, D) and which of them the LSTM may
         see (B, T): same episode, present, and not across the end of an earlier intervention segment."""
         n = self.episode.shape[0]
-        idx = index.long().view(-1, 1) + torch.arange(1 - length, 1, device=index.device).view(
-            1, -1
-        )  # (B, T)
+        # (B, T)
+        idx = index.long().view(-1, 1) + torch.arange(1 - length, 1, device=index.device).view(1, -1)
         inb = (idx >= 0) & (idx < n)
         idc = idx.clamp(0, n - 1)
         not_pad = inb & (self.episode[idc] == self.episode[idc[:, -1:]])

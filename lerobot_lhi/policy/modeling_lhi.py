@@ -447,9 +447,8 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
         y = self._last(batch[INTERVENTION])
         k = self._last(batch[RECOVERY_STEPS])
         left = cfg.image_keys[0]
-        windowed = (
-            left in batch and batch[left].ndim == 5
-        )  # no cameras: lerobot-train left them out for the table
+        # no cameras: lerobot-train left them out for the table
+        windowed = left in batch and batch[left].ndim == 5
         # stage 2 reads features from the frozen-extractor cache whenever it can (every classifier variant): no
         # extractor forward per step, and T-frame LSTM windows gathered by index instead of loaded by the dataset
         if (

@@ -198,9 +198,8 @@ class RecordConfig:
         from lerobot_lhi.recording.hub import check_repo_id
         from lerobot_lhi.recording.lhi import LHI_TRIGGERS
 
-        check_repo_id(
-            "--dataset.repo_id", self.dataset.repo_id
-        )  # also the folder name under $HF_LEROBOT_HOME
+        # also the folder name under $HF_LEROBOT_HOME
+        check_repo_id("--dataset.repo_id", self.dataset.repo_id)
 
         one_of("--mode", self.mode, ("manual", "lhi"))
         one_of("--operator", self.operator, ("oracle", "human"))
@@ -234,9 +233,8 @@ def make_env(cfg: RecordConfig):
         **cfg.env.kwargs,
     )
     if cfg.env.max_episode_steps:
-        kwargs["max_episode_steps"] = (
-            cfg.env.max_episode_steps
-        )  # gym.make's TimeLimit, the env's one time limit
+        # gym.make's TimeLimit, the env's one time limit
+        kwargs["max_episode_steps"] = cfg.env.max_episode_steps
     return gym.make(GYM_ID, disable_env_checker=True, **kwargs)
 
 
@@ -366,9 +364,8 @@ def record(cfg: RecordConfig, command: str | None = None) -> Summary:
 def main(argv: list[str] | None = None) -> Summary:
     """``lerobot-lhi record``: parse ``argv`` (default: ``sys.argv[1:]``), record, print the summary."""
     os.environ.setdefault("MUJOCO_GL", "egl")
-    os.environ.setdefault(
-        "SVT_LOG", "1"
-    )  # SVT-AV1: errors only (it prints a banner per encoded video otherwise)
+    # SVT-AV1: errors only (it prints a banner per encoded video otherwise)
+    os.environ.setdefault("SVT_LOG", "1")
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     args = sys.argv[1:] if argv is None else list(argv)
     from lerobot.utils.import_utils import register_third_party_plugins

@@ -194,14 +194,12 @@ def _build(src: Path, tmp: Path, repo_id: str) -> LabelSummary:
         )
     add_features(source, {k: (v, ft) for k, (v, ft) in cols.items()}, output_dir=tmp, repo_id=repo_id)
     _write_stats(tmp, cols, ep)
-    for p in (
-        src / "meta"
-    ).iterdir():  # our recording metadata, a card, ...: everything add_features does not write
+    # our recording metadata, a card, ...: everything add_features does not write
+    for p in (src / "meta").iterdir():
         if p.name not in _META_OWN and not (tmp / "meta" / p.name).exists():
             (shutil.copytree if p.is_dir() else shutil.copy2)(p, tmp / "meta" / p.name)
-    out = LeRobotDataset(
-        repo_id, root=tmp, video_backend="pyav"
-    )  # the check: it loads, frame for frame, with the labels
+    # the check: it loads, frame for frame, with the labels
+    out = LeRobotDataset(repo_id, root=tmp, video_backend="pyav")
     if out.meta.total_frames != len(df) or out.meta.total_episodes != source.meta.total_episodes:
         raise LabelError(
             f"labelled copy has {out.meta.total_episodes} episodes / {out.meta.total_frames} frames, "

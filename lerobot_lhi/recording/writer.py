@@ -420,9 +420,8 @@ class DatasetRecorder:
 
         with _creation_mutex(self.root):
             self.lock = RootLock(self.root)
-        self.repair_report = repair(
-            self.root
-        )  # before reading info.json: the journal may hold its last version
+        # before reading info.json: the journal may hold its last version
+        self.repair_report = repair(self.root)
         broken = unfinished_creation(self.root)
         if broken:
             logger.warning("--resume: %s holds no recorded episode (%s): starting it over", self.root, broken)
@@ -452,9 +451,8 @@ class DatasetRecorder:
 
     def add_frame(self, frame: dict) -> None:
         try:
-            with disk_errors(
-                self.root, lambda: self.num_episodes
-            ):  # image storage writes each frame's PNGs here
+            # image storage writes each frame's PNGs here
+            with disk_errors(self.root, lambda: self.num_episodes):
                 self.ds.add_frame({**frame, "task": TASK})
         except DiskError:
             self._broken = True
@@ -485,9 +483,8 @@ class DatasetRecorder:
                     (self.root / JOURNAL).unlink()
             except DiskError:
                 self._broken = True
-                lerobot_compat.abandon_writer(
-                    self.ds
-                )  # closes the cut file: deleting it then frees its space
+                # closes the cut file: deleting it then frees its space
+                lerobot_compat.abandon_writer(self.ds)
                 with contextlib.suppress(OSError):
                     repair(self.root)
                 raise

@@ -57,9 +57,8 @@ def bend_angle_deg(verts: np.ndarray, first_free: int = 1) -> float:
     """Angle between the first free segment and the last one (pattern 2's shape cue)."""
     a = verts[first_free + 1] - verts[first_free]
     b = verts[-1] - verts[-2]
-    return float(
-        np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b)), np.dot(a, b)))
-    )  # exact near 0, unlike acos
+    # exact near 0, unlike acos
+    return float(np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b)), np.dot(a, b))))
 
 
 def _inside_outline(yz: np.ndarray) -> bool:

@@ -59,9 +59,8 @@ GRASP_OFFSET_MM = 5.0
 WIRE_REACH_M = 0.0385  # gripper origin (wire vertex 0) -> tip of the straight wire, along +x
 P_HOME_M = np.array([-0.012 - WIRE_REACH_M, 0.0, 0.0])
 P_NOISE_MM = np.array([2.0, 3.0, 3.0])  # half-ranges of the uniform start noise
-P_END_M = (
-    0.0065 - WIRE_REACH_M
-)  # gripper x at which a straight, centred wire's tip is 6.5 mm past the nominal hole
+# gripper x at which a straight, centred wire's tip is 6.5 mm past the nominal hole
+P_END_M = 0.0065 - WIRE_REACH_M
 # gripper box; z down to -9 mm keeps the fingers (2.8 mm below the gripper origin) above the bench at -12 mm
 WORKSPACE_M = (np.array([-0.09, -0.025, -0.009]), np.array([P_END_M + 0.002, 0.025, 0.025]))
 TIP_LOAD_N = 0.003  # the smallest lateral tip load (imperfection), also with no pre-bend
