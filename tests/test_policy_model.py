@@ -513,3 +513,35 @@ def test_stereo_false_feeds_the_left_eye_to_both_pathways(refs):
 def test_unknown_reference_mode_is_named():
     with pytest.raises(ValueError, match="'sum'"):
         make_config(refs=True, reference_mode="sum")
+
+
+# ---------------------------------------------------------------- one normalisation and dropout rule for both
+@pytest.mark.parametrize("extractor", ["cnn", "cnn2"])
+def test_batchnorm_and_dropout_apply_to_both_extractors_alike(extractor):
+    def norms(cfg):
+        net = LHIPolicy(cfg).model.extractor
+        return sum(isinstance(m, torch.nn.BatchNorm2d) for m in net.modules()), net
+
+    n_on, _ = norms(make_config(extractor=extractor))  # the default: BatchNorm in both networks
+    n_off, net = norms(make_config(extractor=extractor, batchnorm=False))
+    assert n_on >= 6 and n_off == 0
+    x = obs()
+    with (
+        torch.no_grad()
+    ):  # dropout 0 draws nothing from the generator: the same output and the same next draw
+        torch.manual_seed(0)
+        net.train()(x[LEFT], x[RIGHT])
+        after_none = torch.rand(1)
+        drop = LHIPolicy(make_config(extractor=extractor, batchnorm=False, dropout=0.5)).model.extractor
+        drop.load_state_dict(net.state_dict())  # dropout has no weights: the same state dict
+        assert torch.equal(drop.eval()(x[LEFT], x[RIGHT]), net.eval()(x[LEFT], x[RIGHT]))
+        torch.manual_seed(0)
+        out_a = drop.train()(x[LEFT], x[RIGHT])
+        assert not torch.equal(torch.rand(1), after_none)  # it drew its masks
+        assert not torch.equal(out_a, net.train()(x[LEFT], x[RIGHT]))
+
+
+@pytest.mark.parametrize("value", [-0.1, 1.0, float("nan")])
+def test_a_bad_dropout_is_named(value):
+    with pytest.raises(ValueError, match="--policy.dropout"):
+        make_config(dropout=value)

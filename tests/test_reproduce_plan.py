@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from lerobot_lhi.experiments.peers import peer_policy_args
-from lerobot_lhi.experiments.plan import PRESETS, STAGE2, TABLE4, WARMUP_FRACTION
+from lerobot_lhi.experiments.plan import PRESETS, STAGE2, STUDY, TABLE4, WARMUP_FRACTION, replica_name
 from lerobot_lhi.experiments.reproduce import Pipeline, ReproduceConfig
 
 
@@ -316,7 +316,7 @@ def test_one_budget_and_one_checkpoint_rule_for_every_manual_set_model(tmp_path,
         assert selected[run] and not set(selected[run]) & set(train), run  # selected on held-out episodes
     assert len(n_checkpoints) == 1
     # the CNN² run stops after its first epoch, resumes to the same budget, leaves the weak model
-    for cond in p.conditions:
+    for cond in p.conditions if p.submodules else ():
         run = "proposed" if cond == "lab" else "room_proposed"
         resume = _flags(cmds[f"train_{run}"])
         assert resume["resume"] == "true" and resume["config_path"].startswith(
@@ -340,7 +340,7 @@ def test_every_evaluation_runs_one_env_per_batch(tmp_path, preset, monkeypatch):
     monkeypatch.setattr(pipe, "_run", lambda step, cmd: cmds.__setitem__(step, cmd))
     steps = dict(pipe.steps())
     fixed = [ev for ev in pipe.evaluations() if ev.threshold != "selected"]
-    assert any(ev.validation for ev in fixed) and any(not ev.validation for ev in fixed)
+    assert any(ev.validation for ev in fixed) == p.submodules and any(not ev.validation for ev in fixed)
     for ev in fixed:
         steps[f"eval_{ev.key}"]()
         f = _flags(cmds[f"eval_{ev.key}"])
@@ -439,7 +439,7 @@ def test_an_interrupted_run_resumes_from_its_last_complete_checkpoint(tmp_path, 
     assert not (tmp_path / "train" / "j").exists()  # lerobot-train (faked here) would make it anew
 
 
-@pytest.mark.parametrize("preset", list(PRESETS))
+@pytest.mark.parametrize("preset", [p for p in PRESETS if PRESETS[p].submodules])
 def test_steps_that_read_nothing_of_each_other_may_run_at_once(tmp_path, preset):
     """The stage-1 runs, the LHI recording beside the rest of the CNN² run, the stage-2 runs and the evaluations of
     different models: none waits for another; a stage-2 run and its own stage-1 run never run at once."""
@@ -638,3 +638,64 @@ def test_the_pipelines_commands_opt_in_to_the_reading_patches(tmp_path):
         [sys.executable, "-c", f"import os; print('patches', os.environ.get({READING_PATCHES_ENV!r}))"],
     )
     assert "patches 1" in (tmp_path / "logs" / "probe.log").read_text()
+
+
+def test_the_budget_preset_trains_the_study_beside_table1_and_no_lhi_set(tmp_path, monkeypatch):
+    """``--preset=budget``: Table 1's two models and every study model, 3 replicas each on quick's manual set, each
+    replica evaluated on Table 1's seeds right after it is trained; its own settings and budget in its command, the
+    schedule's horizon at its own last step; no LHI set, weak model or sub-modules."""
+    import lerobot_lhi.policy.validate as validate
+
+    pipe = Pipeline(ReproduceConfig(preset="budget", output_dir=tmp_path))
+    steps = pipe.steps()
+    names = [n for n, _ in steps]
+    assert not [n for n in names if "lhi" in n or "weak" in n or "+sub" in n or n == "classifier"]
+    for v in ({"name": "baseline"}, {"name": "proposed"}, *({"name": v.name} for v in STUDY)):
+        for r in range(3):
+            run = replica_name(v["name"], r)
+            i = names.index(f"train_{run}")
+            assert names[i + 1] == f"eval_{run.replace(v['name'], v['name'] + '_curtain_None', 1)}"
+    evals = {(e.variant, e.replica) for e in pipe.evaluations()}
+    assert {(v.name, r) for v in STUDY for r in range(3)} <= evals
+    cmds = {}
+
+    def fake_run(step, cmd):
+        cmds[step] = cmd
+        f = _flags(cmd)
+        (Path(f["output_dir"]) / "checkpoints" / f"{int(f['steps']):06d}" / "pretrained_model").mkdir(
+            parents=True
+        )
+
+    monkeypatch.setattr(pipe, "_run", fake_run)
+    monkeypatch.setattr(validate, "select_best", lambda *a, **kw: None)
+    wanted = {
+        "train_baseline",
+        "train_proposed-nobn",
+        "train_baseline@4800",
+        "train_proposed@28800_seed2",
+        "train_proposed-authors",
+        "train_baseline-mono",
+    }
+    for name, fn in steps:
+        if name in wanted:
+            fn()
+    flags = {k.removeprefix("train_"): _flags(c) for k, c in cmds.items()}
+    for run, steps_, extra in (
+        ("baseline", 300, {}),
+        ("proposed-nobn", 300, {"policy.batchnorm": "false", "policy.extractor": "cnn2"}),
+        ("baseline@4800", 150, {"policy.extractor": "cnn"}),
+        ("proposed@28800_seed2", 900, {"seed": "2"}),
+        ("proposed-authors", 300, {"policy.cnn2_diff_every_layer": "false", "policy.dropout": "0.5"}),
+        ("baseline-mono", 300, {"policy.stereo": "false", "policy.extractor": "cnn"}),
+    ):
+        f = flags[run]
+        assert int(f["steps"]) == steps_ and int(f["policy.lr_decay_steps"]) == steps_, run
+        assert int(f["save_freq"]) == steps_ // 6, run
+        assert {k: f[k] for k in extra} == extra, run
+        assert "policy.batchnorm" not in f or run.endswith("nobn"), (
+            run
+        )  # Table 1's setting is the config's default
+    independent = lambda a, b: a not in _reads(pipe, b) and b not in _reads(pipe, a)  # noqa: E731
+    assert independent("train_baseline", "train_proposed-nobn") and independent(
+        "train_baseline@4800", "eval_proposed_curtain_None"
+    )

@@ -75,12 +75,28 @@ class Preset:
     # so the same episodes, rendered at the same render size and area-averaged to each), the baseline CNN and CNN²
     # trained on each under the same budget and checkpoint rule and evaluated on the same seeds as at image_size
     sizes: tuple[int, ...] = ()
+    # the LHI set and everything trained on it (the weak model, the sub-modules, Tables 2-3, the HG-DAgger peers)
+    submodules: bool = True
+    # Table 1 under the choices the paper does not make: the names of the ``STUDY`` models to train (each on the lab's
+    # manual set, evaluated on Table 1's seeds, replicated like Table 1's models where ``replicated`` names them)
+    study: tuple[str, ...] = ()
 
     @property
     def peer_steps(self) -> int:
         # same samples seen, rounded up
         return -(-self.stage1_steps * self.batch_size // self.peer_batch_size)
 
+
+STUDY_NAMES = (
+    "baseline-nobn",
+    "proposed-nobn",
+    "baseline@4800",
+    "proposed@4800",
+    "proposed-authors",
+    "baseline-mono",
+    "baseline@28800",
+    "proposed@28800",
+)
 
 # the tables' models of ours (not LeRobot's peers, not the size curve's points): what the larger presets replicate
 OURS = (
@@ -175,6 +191,25 @@ PRESETS: dict[str, Preset] = {
         train_seeds=3,
         replicated=OURS,
     ),
+    # Table 1's verdict under the choices the paper does not make, at quick's data: BatchNorm in both networks or
+    # in neither, CNN² as its authors' code builds it, the baseline fed one eye, and three budgets (4 800, 9 600,
+    # 28 800 samples); every model 3 replicas, the same schedule rule and checkpoint rule
+    "budget": Preset(
+        manual_episodes=120,
+        lhi_episodes=40,
+        image_size=128,
+        stage1_steps=300,
+        stage2_steps=300,
+        eval_episodes=36,
+        val_episodes=12,
+        peers=(),
+        ablation=False,
+        conditions=("lab",),
+        submodules=False,
+        study=STUDY_NAMES,
+        train_seeds=3,
+        replicated=("baseline", "proposed", *STUDY_NAMES),
+    ),
     # the paper's scale (§4.2-4.6: 600 manual + 300 LHI insertions, 36 trials per condition, 50 epochs), for a GPU
     "paper": Preset(
         manual_episodes=600,
@@ -207,6 +242,8 @@ class Variant:
     condition: str = "lab"
     stereo: bool = True
     image_size: int | None = None  # None: the preset's; else a point of the size curve (``Preset.sizes``)
+    args: tuple[str, ...] = ()  # further --policy flags (the study's settings)
+    samples: int | None = None  # samples seen in stage 1; None: the preset's ``stage1_steps * batch_size``
 
     @property
     def run(self) -> str:
@@ -224,7 +261,11 @@ class Variant:
             args.append("--policy.stereo=false")
         if self.classifier:
             args += [f"--policy.classifier={self.classifier}", f"--policy.lstm_window={self.lstm_window}"]
-        return args
+        return [*args, *self.args]
+
+    def steps(self, preset: Preset) -> int:
+        """Stage-1 optimizer steps: the preset's, or ``samples`` at the preset's batch size."""
+        return preset.stage1_steps if self.samples is None else -(-self.samples // preset.batch_size)
 
 
 STAGE1 = (
@@ -251,6 +292,25 @@ STAGE2 = (
 WEAK = {c: Variant("weak", "cnn2", condition=c) for c in CONDITIONS}
 WEAK_FROM = {v.condition: v for v in STAGE1 if v.name == "proposed"}  # the CNN² run whose first epoch it is
 SIZE_CURVE = STAGE1[:2]  # the baseline CNN and CNN² in the lab: does parallax need resolution?
+
+
+NO_BN = ("--policy.batchnorm=false",)
+# Table 1's models (BatchNorm in both, at the preset's budget) against the choices the paper does not make, in the
+# order the budget preset trains them: BatchNorm in neither network, two other budgets, CNN² as its authors' code
+# builds it (the parallax difference at the input only, dropout 0.5 before the dense layer), the baseline fed one eye
+STUDY = (
+    Variant("baseline-nobn", "cnn", args=NO_BN),
+    Variant("proposed-nobn", "cnn2", args=NO_BN),
+    Variant("baseline@4800", "cnn", samples=4800),
+    Variant("proposed@4800", "cnn2", samples=4800),
+    Variant(
+        "proposed-authors", "cnn2", args=("--policy.cnn2_diff_every_layer=false", "--policy.dropout=0.5")
+    ),
+    Variant("baseline-mono", "cnn", stereo=False),
+    Variant("baseline@28800", "cnn", samples=28800),
+    Variant("proposed@28800", "cnn2", samples=28800),
+)
+assert tuple(v.name for v in STUDY) == STUDY_NAMES
 
 
 def reads_references(condition: str) -> bool:

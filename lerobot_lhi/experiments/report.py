@@ -779,12 +779,13 @@ def _breakdown_rows(tables: dict):
 
 
 def write_results(
-    tables: dict, results: list[EvalResult], out_dir: Path, header: str = ""
+    tables: dict, results: list[EvalResult], out_dir: Path, header: str = "", extra: list[str] = ()
 ) -> tuple[Path, Path]:
+    """results.md (the tables, then ``extra``: further sections' lines) and results.json."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     md = out_dir / "results.md"
-    md.write_text(render_markdown(tables, header))
+    md.write_text(render_markdown(tables, header) + "".join(f"{line}\n" for line in extra))
     js = out_dir / "results.json"
     js.write_text(json.dumps({"tables": tables, "runs": [asdict(r) for r in results]}, indent=2))
     return md, js

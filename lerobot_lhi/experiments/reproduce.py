@@ -33,7 +33,7 @@ import draccus
 from tqdm import tqdm
 
 from lerobot_lhi.errors import UserError, check_device, in_range, one_of, run_main
-from lerobot_lhi.experiments import report
+from lerobot_lhi.experiments import report, study
 from lerobot_lhi.experiments.intervention_set import build_hg_set
 from lerobot_lhi.experiments.peers import PEERS, peer_policy_args
 from lerobot_lhi.experiments.plan import (
@@ -47,6 +47,7 @@ from lerobot_lhi.experiments.plan import (
     SIZE_CURVE,
     STAGE1,
     STAGE2,
+    STUDY,
     TABLE4,
     VAL_SEED,
     WEAK,
@@ -103,7 +104,7 @@ class ReproduceConfig:
             in_range("--train_seeds", self.train_seeds, 1, 100, integer=True)
         if self.replicated is not None:
             names = (
-                {v.name for v in (*STAGE1, ABLATION, *STAGE2)}
+                {v.name for v in (*STAGE1, ABLATION, *STAGE2, *STUDY)}
                 | set(PEERS)
                 | {f"{p}{HG_SUFFIX}" for p in PEERS}
             )
@@ -374,6 +375,9 @@ class Pipeline:
     def stage1_variants(self) -> tuple[Variant, ...]:
         return STAGE1 + ((ABLATION,) if self.p.ablation else ())
 
+    def study_variants(self) -> tuple[Variant, ...]:
+        return tuple(v for v in STUDY if v.name in self.p.study)
+
     def steps(self) -> list[tuple[str, Callable]]:
         """The plan, in priority order; ``self.needs`` gets each step's inputs."""
         p = self.p
@@ -385,7 +389,7 @@ class Pipeline:
                 "--policy.type=lhi",
                 "--policy.stage=insertion",
                 *v.policy_args(),
-                *lhi_schedule(p.stage1_steps),
+                *lhi_schedule(v.steps(p)),
             ]
 
         steps: list[tuple[str, Callable]] = []
@@ -405,27 +409,29 @@ class Pipeline:
             # CNN² run goes on (see `train`)
             weak, cnn2 = WEAK[cond], WEAK_FROM[cond]
             branch = (weak.run, lambda c=cond: self._epoch_steps(f"manual_{c}", m_train))
-            add(
-                f"train_{weak.run}",
-                lambda v=cnn2, c=cond, b=branch: self.train_branch(
-                    v.run, f"manual_{c}", m_train, p.stage1_steps, stage1(v), b
-                ),
-                (manual,),
-            )
+            if p.submodules:
+                add(
+                    f"train_{weak.run}",
+                    lambda v=cnn2, c=cond, b=branch: self.train_branch(
+                        v.run, f"manual_{c}", m_train, p.stage1_steps, stage1(v), b
+                    ),
+                    (manual,),
+                )
             # replica 0 of every model first (its tables are whole early), then the other replicas
             for r in range(p.train_seeds):
                 for v in (
                     v for v in self.stage1_variants() if v.condition == cond and r in self.replicas(v.name)
                 ):
-                    b, run = (branch if v == cnn2 and r == 0 else None), replica_name(v.run, r)
+                    b = branch if v == cnn2 and r == 0 and p.submodules else None
+                    run = replica_name(v.run, r)
                     add(
                         f"train_{run}",
                         lambda v=v, c=cond, b=b, r=r, run=run: self.train(
-                            run, f"manual_{c}", m_train, p.stage1_steps, stage1(v), m_val, branch=b, replica=r
+                            run, f"manual_{c}", m_train, v.steps(p), stage1(v), m_val, branch=b, replica=r
                         ),
                         (f"train_{weak.run}",) if b else (manual,),
                     )
-                if r == 0:
+                if r == 0 and p.submodules:
                     add(
                         f"record_lhi_{cond}",
                         lambda w=weak, c=cond, s=seed: self.record(
@@ -433,7 +439,9 @@ class Pipeline:
                         ),
                         (f"train_{weak.run}",),
                     )
-                for v in (v for v in STAGE2 if v.condition == cond and r in self.replicas(v.name)):
+                for v in (
+                    v for v in STAGE2 if p.submodules and v.condition == cond and r in self.replicas(v.name)
+                ):
                     run, base = replica_name(v.run, r), self.base_run(v, r)
                     add(
                         f"train_{run}",
@@ -453,6 +461,20 @@ class Pipeline:
                         ),
                         (f"record_lhi_{cond}", f"train_{base}"),
                     )
+        # the study (``Preset.study``): a model's replicas one after another, each evaluated as soon as it is trained,
+        # so that a run stopped on the way has whole cells
+        for v in self.study_variants():
+            for r in self.replicas(v.name):
+                run = replica_name(v.run, r)
+                add(
+                    f"train_{run}",
+                    lambda v=v, r=r, run=run: self.train(
+                        run, "manual_lab", m_train, v.steps(p), stage1(v), m_val, replica=r
+                    ),
+                    ("record_manual_lab",),
+                )
+                ev = Evaluation(v.name, run, "lab", "curtain", replica=r)
+                add(f"eval_{ev.key}", lambda ev=ev: self.evaluate(ev), (f"train_{run}",))
         # the budget rule: the same samples seen as stage 1, and the same checkpoint rule
         for peer in p.peers:
             for r in self.replicas(peer):
@@ -509,18 +531,26 @@ class Pipeline:
                     lambda v=v, d=data: self.train(v.run, d, m_train, p.stage1_steps, stage1(v), m_val),
                     (f"record_{data}",),
                 )
-        add(
-            "classifier",
-            lambda: self.classifier_accuracy(l_test),
-            ("record_lhi_lab", "train_baseline+sub", "train_proposed+sub"),
-        )
-        for ev in self.evaluations():
+        if p.submodules:
+            add(
+                "classifier",
+                lambda: self.classifier_accuracy(l_test),
+                ("record_lhi_lab", "train_baseline+sub", "train_proposed+sub"),
+            )
+        for ev in (ev for ev in self.evaluations() if f"eval_{ev.key}" not in self.needs):
             sweep = (
                 tuple(f"eval_{e.key}" for e in self.sweep(ev.variant, ev.replica))
                 if ev.threshold == "selected"
                 else ()
             )
             add(f"eval_{ev.key}", lambda ev=ev: self.evaluate(ev), (f"train_{ev.run}", *sweep))
+        # an evaluation that reads one training run alone runs as soon as that run is trained (the runner starts the
+        # earliest ready step), so that a run stopped on the way has whole cells, not trained models without scores
+        for name, fn in [st for st in steps if st[0].startswith("eval_")]:
+            (train,) = self.needs[name] if len(self.needs[name]) == 1 else (None,)
+            if train is not None and train.startswith("train_"):
+                steps.remove((name, fn))
+                steps.insert(next(i for i, st in enumerate(steps) if st[0] == train) + 1, (name, fn))
         # both read everything before them and run again every time (latency: only models not measured yet)
         steps += [("latency", self.measure_latency), ("report", self.report)]
         return steps
@@ -535,7 +565,9 @@ class Pipeline:
 
     def hg_peers(self) -> tuple[str, ...]:
         """The HG-DAgger peers' run and table names (``act+hg``): ``hg_peers`` that this preset trains at all."""
-        return tuple(f"{peer}{HG_SUFFIX}" for peer in self.p.hg_peers if peer in self.p.peers)
+        return tuple(
+            f"{peer}{HG_SUFFIX}" for peer in self.p.hg_peers if peer in self.p.peers and self.p.submodules
+        )
 
     def hg_train_args(
         self, m_train: list[int], m_val: list[int], l_train: list[int], l_val: list[int], peer: str
@@ -582,7 +614,9 @@ class Pipeline:
         runs = [Evaluation(v, v, "lab", "curtain") for v in ("baseline", "proposed")]
         if p.ablation:
             runs.append(Evaluation(ABLATION.name, ABLATION.run, "lab", "curtain"))
-        for v in ("baseline+sub", "proposed+sub"):  # Table 3: the threshold is chosen on validation seeds
+        runs += [Evaluation(v.name, v.run, "lab", "curtain") for v in self.study_variants()]
+        # Table 3: the threshold is chosen on validation seeds
+        for v in ("baseline+sub", "proposed+sub") if p.submodules else ():
             runs += [Evaluation(v, v, "lab", "curtain", t, validation=True) for t in p.thresholds]
             runs.append(Evaluation(v, v, "lab", "curtain", "selected"))
         if "room" in p.conditions:
@@ -813,7 +847,14 @@ class Pipeline:
             f"{EVAL_SEED + self.p.eval_episodes - 1} are never used for recording or for any choice. "
             f"{self._replica_note()}\n"
         )
-        report.write_results(tables, results, self.out, header)
+        extra = []
+        if self.p.study:
+            tables["study"] = study.study_tables(
+                results, tables["curves"], self.p.stage1_steps * self.p.batch_size
+            )
+            extra = study.study_markdown(tables["study"])
+            study.plot_budget(tables["study"], self.out / "budget.png")
+        report.write_results(tables, results, self.out, header, extra)
         report.plot_success(tables, self.out / "success.png")
         report.plot_curves(tables["curves"], self.out / "curves.png")
         report.plot_sizes(tables["sizes"], self.out / "size.png")

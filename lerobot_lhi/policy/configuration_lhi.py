@@ -107,6 +107,11 @@ class LHIConfig(SavesSettings, PreTrainedConfig):
         normalization_mapping: LeRobot's normaliser, IDENTITY for every feature: pixels enter in [0, 1] and
             actions are divided by ``v_max`` inside the model (see the module docstring).
         feature_dim: width of the feature f_t the extractor gives every head (>= 1).
+        batchnorm: [OURS] BatchNorm after every convolution of the extractor, the baseline's and CNN²'s alike (the
+            paper names no normalisation for either; the CNN² authors' code has none): one setting for both networks,
+            chosen on validation loss (docs/MODEL.md §2.3).
+        dropout: [OURS] dropout probability on the extractor's dense-layer input, in [0, 1), both networks alike
+            (the CNN² authors' code uses 0.5 there); 0 = none.
         cnn2_channels: CNN² block widths, one per block (positive integers).
         cnn2_kernel: CNN² convolution size (>= 1).
         cnn2_strides: CNN² CM-pooling strides, one per block (as many as ``cnn2_channels``).
@@ -115,7 +120,6 @@ class LHIConfig(SavesSettings, PreTrainedConfig):
         cnn2_diff_every_layer: CNN²'s parallax difference before every block (the paper) or only at the input
             (the official code).
         cnn2_merge: how CNN²'s pathways merge: "concat" (the official code) or "add" (the paper's figure).
-        cnn2_batchnorm: BatchNorm after CNN²'s convolutions.
         cnn_channels: baseline CNN widths, one per layer (positive integers).
         cnn_kernels: baseline CNN kernel sizes, one per layer (as many as ``cnn_channels``).
         cnn_strides: baseline CNN strides, one per layer (as many as ``cnn_channels``).
@@ -183,6 +187,8 @@ class LHIConfig(SavesSettings, PreTrainedConfig):
 
     # --- architecture (docs/MODEL.md §2-3)
     feature_dim: int = 256
+    batchnorm: bool = True
+    dropout: float = 0.0
     cnn2_channels: tuple[int, ...] = (12, 24, 40)
     cnn2_kernel: int = 5
     cnn2_strides: tuple[int, ...] = (2, 2, 1)
@@ -190,7 +196,6 @@ class LHIConfig(SavesSettings, PreTrainedConfig):
     cnn2_scales: tuple[int, ...] = (1, 3, 5)
     cnn2_diff_every_layer: bool = True
     cnn2_merge: str = "concat"
-    cnn2_batchnorm: bool = False
     cnn_channels: tuple[int, ...] = (32, 32, 64, 64, 128, 128)
     cnn_kernels: tuple[int, ...] = (5, 3, 3, 3, 3, 3)
     cnn_strides: tuple[int, ...] = (2, 1, 2, 1, 2, 1)
@@ -279,6 +284,8 @@ class LHIConfig(SavesSettings, PreTrainedConfig):
         for name in ("recovery_loss_weight", "classifier_loss_weight", "step_loss_weight"):
             in_range(flag(name), getattr(self, name), 0.0)
         in_range(flag("image_offset"), self.image_offset)
+        if not (_real(self.dropout) and 0 <= self.dropout < 1):
+            raise UserError(flag("dropout"), self.dropout, "a probability in [0, 1)")
         in_range(flag("max_pos_weight"), self.max_pos_weight, 1.0)
         for name in (
             "cnn2_channels",

@@ -77,6 +77,12 @@ def cm_pool(x: Tensor, scales: Sequence[int] = (1, 3, 5), stride: int = 1) -> Te
     return torch.cat(outs, dim=1)
 
 
+def _dropped(x: Tensor, p: float, training: bool) -> Tensor:
+    """Dropout on the last feature map, i.e. on the dense layer's input (CNN²'s authors use 0.5 there). Skipped
+    at p = 0, so that a run without it draws nothing from the generator and stays bit-identical."""
+    return F.dropout(x, p, training) if p > 0 else x
+
+
 def _conv(
     cin: int, cout: int, k: int, stride: int = 1, padding: int | str = 0, bn: bool = False
 ) -> nn.Sequential:
@@ -129,7 +135,9 @@ class CNN2(nn.Module):
 
     3 DFP blocks (default 12/24/40 filters, k=5, CM strides 2/2/1, diff at every layer), merge by channel
     concatenation, a merged conv head (conv3 valid 128 -> 1x1 64 -> 1x1 16 = 6 conv layers in total),
-    flatten and FC -> ReLU -> ``feature_dim``.
+    flatten and FC -> ReLU -> ``feature_dim``. ``batchnorm`` (BatchNorm after every conv) and ``dropout`` (on the
+    dense layer's input) mean the same in both extractors, so that both networks get one setting; both are off by
+    default, as published (``LHIConfig`` holds the setting the policy uses).
     """
 
     def __init__(
@@ -144,11 +152,13 @@ class CNN2(nn.Module):
         diff_every_layer: bool = True,
         merge: str = "concat",
         batchnorm: bool = False,
+        dropout: float = 0.0,
         feature_dim: int = 256,
         channels_last: bool = True,
     ):
         super().__init__()
         self.channels_last = channels_last
+        self.dropout = dropout
         if merge not in ("concat", "add"):
             raise ValueError(f"merge must be 'concat' or 'add', got {merge!r}")
         self.merge = merge
@@ -202,14 +212,14 @@ class CNN2(nn.Module):
         if self.channels_last:  # NHWC: ~1.3x faster convs and ~5x faster max-pooling on a CPU (same values)
             x_l = x_l.contiguous(memory_format=torch.channels_last)
             x_r = x_r.contiguous(memory_format=torch.channels_last)
-        return self.fc(self._trunk(x_l, x_r))
+        return self.fc(_dropped(self._trunk(x_l, x_r), self.dropout, self.training))
 
 
 class BaselineCNN(nn.Module):
     """The baseline: a standard 6-layer CNN on ``concat(x_L, x_R)`` ([OURS] widths, docs/MODEL.md §2.2).
 
-    c32 k5 s2 -> c32 k3 -> c64 k3 s2 -> c64 k3 -> c128 k3 s2 -> c128 k3 (BN + ReLU each), then flatten (or global
-    average pool) -> FC -> ReLU -> ``feature_dim``.
+    c32 k5 s2 -> c32 k3 -> c64 k3 s2 -> c64 k3 -> c128 k3 s2 -> c128 k3 (BN with ``batchnorm``, ReLU each), then
+    flatten (or global average pool) -> (dropout) -> FC -> ReLU -> ``feature_dim``.
     """
 
     def __init__(
@@ -219,13 +229,15 @@ class BaselineCNN(nn.Module):
         channels: Sequence[int] = (32, 32, 64, 64, 128, 128),
         kernels: Sequence[int] = (5, 3, 3, 3, 3, 3),
         strides: Sequence[int] = (2, 1, 2, 1, 2, 1),
-        batchnorm: bool = True,
+        batchnorm: bool = False,
+        dropout: float = 0.0,
         pool: str = "flatten",
         feature_dim: int = 256,
         channels_last: bool = True,
     ):
         super().__init__()
         self.channels_last = channels_last
+        self.dropout = dropout
         if pool not in ("flatten", "gap"):
             raise ValueError(f"pool must be 'flatten' or 'gap', got {pool!r}")
         layers, cin = [], 2 * in_channels
@@ -245,4 +257,4 @@ class BaselineCNN(nn.Module):
         x = torch.cat([x_l, x_r], 1)
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
-        return self.fc(self.convs(x))
+        return self.fc(_dropped(self.convs(x), self.dropout, self.training))

@@ -75,32 +75,32 @@ class LHIModel(nn.Module):
         in_ch = image_shape[0] * (2 if config.use_reference_images else 1)
         size = tuple(image_shape[1:])
         try:  # the extractors size their heads with a dummy forward: too small an image fails inside torch
+            common = dict(
+                in_channels=in_ch,
+                image_size=size,
+                batchnorm=config.batchnorm,
+                dropout=config.dropout,
+                feature_dim=config.feature_dim,
+                channels_last=config.channels_last,
+            )
             if config.extractor == "cnn2":
                 self.extractor = CNN2(
-                    in_ch,
-                    size,
-                    config.cnn2_channels,
-                    config.cnn2_kernel,
-                    config.cnn2_strides,
-                    config.cnn2_head_channels,
-                    config.cnn2_scales,
-                    config.cnn2_diff_every_layer,
-                    config.cnn2_merge,
-                    config.cnn2_batchnorm,
-                    config.feature_dim,
-                    config.channels_last,
+                    channels=config.cnn2_channels,
+                    kernel=config.cnn2_kernel,
+                    strides=config.cnn2_strides,
+                    head_channels=config.cnn2_head_channels,
+                    scales=config.cnn2_scales,
+                    diff_every_layer=config.cnn2_diff_every_layer,
+                    merge=config.cnn2_merge,
+                    **common,
                 )
             else:
                 self.extractor = BaselineCNN(
-                    in_ch,
-                    size,
-                    config.cnn_channels,
-                    config.cnn_kernels,
-                    config.cnn_strides,
-                    True,
-                    config.cnn_pool,
-                    config.feature_dim,
-                    config.channels_last,
+                    channels=config.cnn_channels,
+                    kernels=config.cnn_kernels,
+                    strides=config.cnn_strides,
+                    pool=config.cnn_pool,
+                    **common,
                 )
         except (RuntimeError, ValueError) as e:
             raise UserError(
