@@ -291,3 +291,17 @@ def test_sub_modules_against_their_own_stage1_replica_paired_on_the_seeds():
     assert r["false_triggers"] == 3 and r["saves"] == 7
     md = render_markdown(t)
     assert "## Sub-modules against their own stage-1 model" in md and "| 20/24 | 17/24 | 7 | 4 |" in md
+
+
+def test_the_paired_table_counts_only_the_stage1_replica_it_compares():
+    """One sub-module replica (trained from stage-1 replica 0) against a stage-1 model with three replicas: the
+    stage-1 column counts replica 0's 36 pairs (34/36), the rescued / ruined columns' pairs, not all 108."""
+    base = _replicas("baseline", [34, 36, 35])
+    sub = EvalResult("baseline+sub", "curtain", [True] * 36, 0.7, pullbacks=[0] * 34 + [1, 1], replica=0)
+    t = build_tables(base + [sub])
+    assert t["table1"]["baseline"]["ours"]["k"] == 105  # Table 1 still pools every replica
+    r = t["table3"]["baseline+sub"]["ours"]
+    assert (r["rescued"], r["ruined"]) == (2, 0)
+    md = render_markdown(t)
+    assert "| Baseline + sub-modules | curtain | 36/36 | 34/36 | 2 | 0 |" in md
+    assert "105/108 | 2 | 0 |" not in md

@@ -378,6 +378,8 @@ def build_tables(
             ]
             parts = [breakdown(r, b) for r, b in zip(runs, bases, strict=True)]
             out.update(_sum_breakdowns(parts))
+            if "rescued" in out:  # every run paired: the stage-1 runs those pairs compare against, counted
+                out["stage1_paired"] = {"k": sum(b.k for b in bases), "n": sum(b.n for b in bases)}
         return out
 
     t1 = {v: {"ours": row(v, "curtain"), "paper": rate(*PAPER["table1"].get(v, (0, 0)))} for v in TABLE1}
@@ -606,7 +608,8 @@ def render_markdown(tables: dict, header: str = "") -> str:
 SUBMODULES_CAPTION = (
     "Each model with sub-modules against its own stage-1 model (each replica against the stage-1 "
     "replica it was trained from), episode by episode on the same seeds: *rescued*, the stage-1 "
-    "model failed and the sub-modules inserted; *ruined*, the reverse. McNemar's exact test on those "
+    "model failed and the sub-modules inserted; *ruined*, the reverse; *stage 1 alone* counts the same "
+    "pairs (only the stage-1 replicas compared). McNemar's exact test on those "
     "discordant pairs, counted over every replica × seed pair; a *loop* is an episode that ran out of "
     "time after 3 or more pull-backs."
 )
@@ -614,15 +617,9 @@ SUBMODULES_CAPTION = (
 
 def submodules_markdown(tables: dict) -> list[str]:
     """results.md's paired comparison of every model with sub-modules against its stage-1 model."""
-    rows = [
-        (v, "curtain", r["ours"], tables["table1"].get(BASE_OF[v], {}).get("ours"))
-        for v, r in tables["table3"].items()
-    ]
+    rows = [(v, "curtain", r["ours"]) for v, r in tables["table3"].items()]
     rows += [
-        (v, light, r["ours"], tables["table4"][BASE_OF[v]][light]["ours"])
-        for v, by in tables["table4"].items()
-        if v in BASE_OF
-        for light, r in by.items()
+        (v, light, r["ours"]) for v, by in tables["table4"].items() if v in BASE_OF for light, r in by.items()
     ]
     rows = [row for row in rows if row[2]["n"] and "rescued" in row[2]]
     if not rows:
@@ -636,7 +633,9 @@ def submodules_markdown(tables: dict) -> list[str]:
         "false triggers | saves |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for v, light, r, base in rows:
+    for v, light, r in rows:
+        # the stage-1 runs these pairs compare (not the stage-1 cell, which pools every replica)
+        base = r.get("stage1_paired")
         alone = f"{base['k']}/{base['n']}" if base and base["n"] else "–"
         L.append(
             f"| {NAMES[v]} | {light} | {r['k']}/{r['n']} | {alone} | "
