@@ -293,6 +293,91 @@ def test_sub_modules_against_their_own_stage1_replica_paired_on_the_seeds():
     assert "## Sub-modules against their own stage-1 model" in md and "| 20/24 | 17/24 | 7 | 4 |" in md
 
 
+def _drawn_success(monkeypatch, tmp_path, tables):
+    """plot_success's figure, caught as it is saved: {tick label: what is drawn there}, and the legend's texts."""
+    import matplotlib.container as mcontainer
+
+    from lerobot_lhi.experiments import report
+
+    figs = []
+    save = report._save
+    monkeypatch.setattr(report, "_save", lambda plt, fig, path: (figs.append(fig), save(plt, fig, path))[1])
+    assert plot_success(tables, tmp_path / "success.png").stat().st_size > 1000
+    (ax,) = figs[0].axes
+    ticks = dict(zip(ax.get_xticks(), (t.get_text() for t in ax.get_xticklabels()), strict=True))
+
+    def label_at(x):
+        tick = min(ticks, key=lambda t: abs(t - x))
+        assert abs(tick - x) < 0.5, f"a mark at x={x} beside no tick"
+        return ticks[tick]
+
+    drawn = {label: {"ours": [], "paper": [], "ci": [], "dots": []} for label in ticks.values()}
+    for c in ax.containers:
+        if isinstance(c, mcontainer.BarContainer):
+            side = "paper" if "paper" in str(c.get_label()) else "ours"
+            for p in c.patches:
+                drawn[label_at(p.get_x() + p.get_width() / 2)][side].append(p.get_height())
+        elif isinstance(c, mcontainer.ErrorbarContainer):
+            for segment in c.lines[2][0].get_segments():
+                (x, lo), (_, hi) = segment
+                drawn[label_at(x)]["ci"].append((min(lo, hi), max(lo, hi), str(c.get_label())))
+    caps = {
+        id(cap) for c in ax.containers if isinstance(c, mcontainer.ErrorbarContainer) for cap in c.lines[1]
+    }
+    for line in ax.lines:
+        if id(line) not in caps and line.get_marker() not in (None, "None", "", " "):
+            for x, y in zip(line.get_xdata(), line.get_ydata(), strict=True):
+                drawn[label_at(x)]["dots"].append(y)
+    legend = [t.get_text() for t in ax.get_legend().get_texts()] if ax.get_legend() else []
+    return drawn, legend
+
+
+def test_success_plot_draws_only_measured_cells_each_with_the_tables_interval(monkeypatch, tmp_path):
+    """The baseline CNN three times (bootstrap interval), CNN² once (Wilson), one Table 4 cell and one peer: four of
+    ours, the paper's beside the three it has; no bar for the unmeasured ablation, Table 3 or the other Table 4
+    cells, and each error bar is the interval the table prints for that cell."""
+    res = _replicas("baseline", [20, 30, 25]) + _replicas("proposed", [30])
+    res += [_run("proposed", "sunny", 7, 10), _run("act", "curtain", 3, 10)]
+    t = build_tables(res, peers=("act",))
+    drawn, legend = _drawn_success(monkeypatch, tmp_path, t)
+    cells = {
+        "T1 baseline": t["table1"]["baseline"],
+        "T1 proposed": t["table1"]["proposed"],
+        "T4 proposed sunny": t["table4"]["proposed"]["sunny"],
+    }
+    assert set(drawn) == {*cells, "act curtain"}
+    peer = t["peers"]["act"]["curtain"]
+    assert (
+        drawn["act curtain"]["ours"] == pytest.approx([peer["pct"]]) and drawn["act curtain"]["paper"] == []
+    )
+    for label, c in cells.items():
+        assert drawn[label]["ours"] == pytest.approx([c["ours"]["pct"]])
+        assert drawn[label]["paper"] == pytest.approx([c["paper"]["pct"]])
+    # the replicated cell: the hierarchical bootstrap's interval, wider than the pooled episodes' Wilson interval
+    boot = t["table1"]["baseline"]["ours"]
+    lo_w, hi_w = (100 * x for x in wilson_interval(75, 108))
+    assert boot["ci95"][0] < lo_w and boot["ci95"][1] > hi_w
+    ((lo, hi, kind),) = drawn["T1 baseline"]["ci"]
+    assert (lo, hi) == pytest.approx(boot["ci95"]) and "bootstrap" in kind
+    assert sorted(drawn["T1 baseline"]["dots"]) == pytest.approx(sorted(boot["replicas"]))
+    for label, c in [
+        *((k, v["ours"]) for k, v in cells.items() if k != "T1 baseline"),
+        ("act curtain", peer),
+    ]:
+        ((lo, hi, kind),) = drawn[label]["ci"]
+        assert (lo, hi) == pytest.approx(
+            [100 * x for x in wilson_interval(c["k"], c["n"])]
+        ) and "Wilson" in kind
+        assert drawn[label]["dots"] == []
+    assert any("bootstrap" in s for s in legend) and any("Wilson" in s for s in legend)
+    assert not any("Wilson" in s and "bootstrap" not in s and "ours" in s for s in legend)
+
+
+def test_success_plot_with_nothing_measured_draws_no_bar(monkeypatch, tmp_path):
+    drawn, _ = _drawn_success(monkeypatch, tmp_path, build_tables([]))
+    assert drawn == {}
+
+
 def test_the_paired_table_counts_only_the_stage1_replica_it_compares():
     """One sub-module replica (trained from stage-1 replica 0) against a stage-1 model with three replicas: the
     stage-1 column counts replica 0's 36 pairs (34/36), the rescued / ruined columns' pairs, not all 108."""

@@ -146,11 +146,13 @@ def pooled_rate(runs: list[EvalResult]) -> dict:
     runs = [r for r in runs if r.n]
     out = rate(sum(r.k for r in runs), sum(r.n for r in runs))
     out["runs"] = [[bool(s) for s in r.successes] for r in runs]
+    out["ci_method"] = "wilson"  # which interval ``ci95`` is: the plots say so
     if len(runs) > 1:
         out["replicas"] = [100.0 * r.k / r.n for r in runs]
         if len({r.n for r in runs}) == 1:
             lo, hi = (100.0 * q for q in _quantiles(_bootstrap([out["runs"]])[0]))
             out["ci95"] = [lo, hi]
+            out["ci_method"] = "bootstrap"
     return out
 
 
@@ -790,36 +792,82 @@ def write_results(
     return md, js
 
 
+CI_LEGEND = {
+    "bootstrap": "95 % CI: hierarchical bootstrap over training replicas and seeds",
+    "wilson": "95 % CI: Wilson",
+}
+
+
+def _legend_rank(label: str) -> int:
+    return next(i for i, word in enumerate(("ours", "paper", "bootstrap", "Wilson", "")) if word in label)
+
+
 def plot_success(tables: dict, path: Path) -> Path:
-    """A bar chart of every success rate in the tables, ours beside the paper's, with Wilson error bars."""
+    """A bar chart of every measured success rate in the tables (a cell with no episodes gets no bar), ours beside
+    the paper's; each error bar is the interval the table prints for that cell (``ci_method``: the hierarchical
+    bootstrap for a replicated cell, Wilson otherwise), each training replica of a cell a dot."""
     plt = _pyplot()
-    bars = [(f"T1 {v}", r["ours"], r["paper"]) for v, r in tables["table1"].items()]
-    bars += [(f"T3 {v}", r["ours"], r["paper"]) for v, r in tables["table3"].items()]
-    bars += [
+    cells = [(f"T1 {v}", r["ours"], r["paper"]) for v, r in tables["table1"].items()]
+    cells += [(f"T3 {v}", r["ours"], r["paper"]) for v, r in tables["table3"].items()]
+    cells += [
         (f"T4 {v} {light}", r["ours"], r["paper"])
         for v, by in tables["table4"].items()
         for light, r in by.items()
     ]
-    bars += [(f"{p} {light}", r, None) for p, by in tables["peers"].items() for light, r in by.items()]
-    fig, ax = plt.subplots(figsize=(max(8, 0.55 * len(bars)), 4.5))
-    xs = range(len(bars))
-    ours = [b[1]["pct"] if b[1]["n"] else 0 for b in bars]
-    err = [
-        [max(0, o - b[1]["ci95"][0]) for o, b in zip(ours, bars, strict=True)],
-        [max(0, b[1]["ci95"][1] - o) for o, b in zip(ours, bars, strict=True)],
-    ]
-    ax.bar([x - 0.2 for x in xs], ours, width=0.4, yerr=err, capsize=2, label="ours (sim, 95 % Wilson CI)")
-    ax.bar(
-        [x + 0.2 for x in xs],
-        [b[2]["pct"] if b[2] else 0 for b in bars],
-        width=0.4,
-        label="paper (real robot)",
-        alpha=0.6,
+    cells += [(f"{p} {light}", r, None) for p, by in tables["peers"].items() for light, r in by.items()]
+    cells = [(label, o, p if p and p["n"] else None) for label, o, p in cells if o["n"]]
+    fig, ax = plt.subplots(figsize=(max(8, 0.55 * len(cells)), 4.5))
+    # ours left of the paper's where the paper has the cell, else centred on its tick
+    x_ours = [x - 0.2 if p else x for x, (_, _, p) in enumerate(cells)]
+    if cells:
+        ax.bar(x_ours, [o["pct"] for _, o, _ in cells], width=0.4, label="ours (sim)")
+    paper = [(x + 0.2, p["pct"]) for x, (_, _, p) in enumerate(cells) if p]
+    if paper:
+        ax.bar(*zip(*paper, strict=True), width=0.4, label="paper (real robot)", alpha=0.6)
+    for method, style in (("bootstrap", {"ecolor": "black"}), ("wilson", {"ecolor": "tab:red"})):
+        # a cell built without ``ci_method`` (by rate()) carries the Wilson interval
+        marks = [
+            (x, o)
+            for x, (_, o, _) in zip(x_ours, cells, strict=True)
+            if o.get("ci_method", "wilson") == method
+        ]
+        if not marks:
+            continue
+        label = CI_LEGEND[method]
+        if method == "wilson" and all(len(o.get("replicas", ())) <= 1 for _, o in marks):
+            label += " (one training run)"
+        ax.errorbar(
+            [x for x, _ in marks],
+            [o["pct"] for _, o in marks],
+            yerr=[
+                [max(0.0, o["pct"] - o["ci95"][0]) for _, o in marks],
+                [max(0.0, o["ci95"][1] - o["pct"]) for _, o in marks],
+            ],
+            fmt="none",
+            capsize=2,
+            label=label,
+            **style,
+        )
+    dots = [(x, y) for x, (_, o, _) in zip(x_ours, cells, strict=True) for y in o.get("replicas", ())]
+    if dots:
+        ax.plot(*zip(*dots, strict=True), "o", ms=3, color="black", mfc="white", label="one training replica")
+    ax.set_xticks(
+        list(range(len(cells))), [label for label, _, _ in cells], rotation=60, ha="right", fontsize=7
     )
-    ax.set_xticks(list(xs), [b[0] for b in bars], rotation=60, ha="right", fontsize=7)
     ax.set_ylabel("success %")
     ax.set_ylim(0, 105)
-    ax.legend(fontsize=8)
+    if cells:  # above the axes, where it covers no bar: the bars, the intervals, the replicas
+        entries = sorted(zip(*ax.get_legend_handles_labels(), strict=True), key=lambda e: _legend_rank(e[1]))
+        ax.legend(
+            *zip(*entries, strict=True),
+            fontsize=7,
+            loc="lower center",
+            bbox_to_anchor=(0.5, 1.0),
+            ncol=2,
+            frameon=False,
+        )
+    else:
+        ax.text(0.5, 0.5, "nothing measured", ha="center", va="center", transform=ax.transAxes)
     return _save(plt, fig, path)
 
 
