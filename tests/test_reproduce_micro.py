@@ -48,6 +48,12 @@ def test_every_table_is_computed_from_the_eval_outputs(micro_run):
     md = (out / "results.md").read_text()
     for title in ("Table 1", "Table 2", "Table 3", "Table 4", "LeRobot peers", "Failure breakdown"):
         assert title in md
+    # the study's section (micro trains one of its models): its cell and the comparison with Table 1's model
+    assert t["study"]["cells"]["baseline-nobn"]["n"] == micro_run.p.eval_episodes
+    assert (
+        "Table 1 under the choices the paper does not make" in md
+        and "BatchNorm, baseline: with − without" in md
+    )
     for fig in ("fig13.png", "success.png", "curves.png"):
         assert (out / fig).stat().st_size > 1000
     assert list((out / "videos").glob("*.mp4"))

@@ -128,6 +128,7 @@ PRESETS: dict[str, Preset] = {
         eval_episode_length=40,
         train_seeds=2,
         replicated=("baseline",),
+        study=("baseline-nobn",),
     ),
     # the lab's Tables 1-3 at the paper's 128² per eye and its 36 evaluations per condition (`make reproduce`);
     # what it trades for its time: few demonstrations, ~2.5 epochs per model, no room (Table 4), no parallax

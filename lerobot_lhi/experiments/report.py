@@ -872,7 +872,8 @@ def plot_success(tables: dict, path: Path) -> Path:
 
 
 def plot_sizes(sizes: dict, path: Path) -> Path | None:
-    """Success against per-eye image size for the baseline CNN and CNN², with Wilson intervals; None without data."""
+    """Success against per-eye image size for the baseline CNN and CNN², each point with the interval its table
+    prints (Wilson, or the bootstrap over replicas for a replicated point); None without data."""
     if not sizes:
         return None
     plt = _pyplot()
@@ -890,7 +891,12 @@ def plot_sizes(sizes: dict, path: Path) -> Path | None:
         )
     ax.set_xticks(xs, [f"{s}²" for s in xs])
     ax.set_xlabel("per-eye image size")
-    ax.set_ylabel("success % (95 % Wilson CI)")
+    methods = {sizes[s][v].get("ci_method", "wilson") for s in xs for v in SIZE_MODELS}
+    ax.set_ylabel(
+        "success % (95 % CI: "
+        + " / ".join(sorted(m.replace("bootstrap", "bootstrap over replicas") for m in methods))
+        + ")"
+    )
     ax.set_ylim(0, 105)
     ax.legend(fontsize=8)
     return _save(plt, fig, path)
