@@ -45,6 +45,10 @@ SUCCESS = "next.success"
 # "mixed" draws from and Table 4 reports
 CONDITION_NAMES = ("lab", "room")
 ROOM_LIGHTING = ("sunny", "cloudy", "night")
+# the perturbation factors of the robustness suite and their levels: 0 = nominal, 1 = an ordinary day in a real lab,
+# 3 = a deliberate stress; their ranges live in scene/perturbations.py
+PERTURBATIONS = ("camera_pose", "lighting", "distractors", "appearance", "image_corruption")
+PERTURBATION_LEVELS = (0, 1, 2, 3)
 
 # per-frame label / bookkeeping columns, named observation.* so they survive lerobot-train's preprocessor; a policy
 # must not treat them as inputs

@@ -87,6 +87,41 @@ def configure_stereo_rig(model: mujoco.MjModel, target: np.ndarray | None = None
         model.cam_intrinsic[cam.id] = [focal, focal, focal * p_cam[0] / depth, focal * p_cam[1] / depth]
 
 
+def in_view(points: np.ndarray, target: np.ndarray | None = None) -> np.ndarray:
+    """Where world ``points`` (n, 3) fall in both eyes' crops at the nominal rig: (n, 2 eyes, 2) in units of the
+    crop's half-width from its centre (+x right, +y up; within [-1, 1] is in the image). Geometry only, no model."""
+    target = RIG_TARGET if target is None else np.asarray(target, float)
+    d = RIG_DIRECTION / np.linalg.norm(RIG_DIRECTION)
+    centre = target + RIG_DISTANCE_M * d
+    rot = _look_frame(-d)
+    out = []
+    for side in (-1.0, 1.0):
+        pos = centre + side * 0.5 * BASELINE_M * rot[:, 0]
+        t = rot.T @ (target - pos)
+        p = (np.atleast_2d(points) - pos) @ rot  # camera coordinates (z < 0 in front)
+        scale = 2.0 * RIG_DISTANCE_M / ROI_M
+        out.append(scale * (p[:, :2] / -p[:, 2:3] - t[:2] / -t[2]))
+    return np.stack(out, axis=1)
+
+
+def move_rig(model: mujoco.MjModel, nominal: np.ndarray, shift_m, turn: np.ndarray) -> None:
+    """Move the stereo rig as one rigid body: ``nominal`` is (2, 7), each eye's pos and quat as
+    ``configure_stereo_rig`` left them; ``shift_m`` (3,) and the rotation matrix ``turn`` are in the rig's frame
+    (x along the baseline, y up, z back along the optical axis), about the rig's centre. The intrinsics (the crop)
+    stay: a knocked camera keeps its crop on the sensor."""
+    rot0 = np.zeros(9)
+    mujoco.mju_quat2Mat(rot0, nominal[0, 3:])
+    rot0 = rot0.reshape(3, 3)
+    centre = nominal[:, :3].mean(axis=0)
+    rot = rot0 @ turn
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, rot.flatten())
+    for i, name in enumerate(("left", "right")):
+        cam = model.camera(name)
+        cam.pos[:] = centre + rot0 @ np.asarray(shift_m, float) + rot @ (rot0.T @ (nominal[i, :3] - centre))
+        cam.quat[:] = quat
+
+
 class StereoCamera:
     """Renders the stereo pair (and the no-wire pair) as HWC uint8 at ``image_size``.
 
@@ -108,6 +143,8 @@ class StereoCamera:
         self._gl.make_current()
         self._con = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
         self.sensor: SensorModel | None = None
+        # the image_corruption factor (a perturbations.FrameCorruption), or None: the frames as captured
+        self.corruption = None
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._con)
         self._scene = mujoco.MjvScene(model, maxgeom=1000)
         self._cam = mujoco.MjvCamera()
@@ -145,10 +182,20 @@ class StereoCamera:
             mujoco.mjr_render(viewport, self._scene, self._con)
         mujoco.mjr_readPixels(self._buf, None, self._full, self._con)
         pair = self._buf[::-1]  # OpenGL rows run bottom-up
+        r = self.render_size
+        if self.corruption is not None:
+            pair = self.corruption.blur(pair, r)
         if self.sensor is not None:
             pair = self.sensor.capture(pair)
-        r = self.render_size
+        if self.corruption is not None:
+            pair = self.corruption.degrade(pair)
         return self.downsample(pair[:, :r].copy(), size), self.downsample(pair[:, r:].copy(), size)
+
+    def upload_textures(self, texture_ids) -> None:
+        """Send textures whose ``model.tex_data`` changed (the appearance factor) to this camera's GL context."""
+        self._gl.make_current()
+        for tex in texture_ids:
+            mujoco.mjr_uploadTexture(self._model, self._con, int(tex))
 
     def close(self) -> None:
         # bind OUR context before freeing: GL object ids are per context, so freeing while another camera's context

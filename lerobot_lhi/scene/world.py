@@ -34,6 +34,10 @@ Start, light and camera
 - per-episode camera exposure and white balance, and per-frame sensor noise (``scene.cameras.SensorModel``);
 - room only: material tints of bench and block, and up to six low clutter parts on the bench off the approach.
 
+Perturbation factors (``scene/perturbations.py`` is their spec, with every range): camera rig pose, lighting,
+distractors, appearance and image corruption at levels 0 (nominal) .. 3, each drawn from its own generator (never
+the one above), so a seed's draws here are the same under every factor and level.
+
 p_end: the episode ends when the gripper's x reaches P_END_M, where a straight, centred wire's tip is 6.5 mm past
 the nominal hole; at every hole depth and reach above the tip is then 3.2-8.5 mm past the hole, inside the chamber.
 """
@@ -47,8 +51,8 @@ import mujoco
 import numpy as np
 
 from lerobot_lhi.contract import ROOM_LIGHTING
-from lerobot_lhi.scene import outcome
-from lerobot_lhi.scene.cameras import configure_stereo_rig
+from lerobot_lhi.scene import outcome, perturbations
+from lerobot_lhi.scene.cameras import configure_stereo_rig, move_rig
 
 ASSET = Path(__file__).parent / "assets" / "wire_insertion.xml"
 
@@ -178,6 +182,8 @@ class EpisodeParams:
     condition: str = "lab"
     material_tint: np.ndarray = field(default_factory=lambda: np.ones((2, 3)))  # bench, block rgb factors
     clutter: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (k, 3) x, y (m) and yaw (rad)
+    # a perturbation factor's draw (scene/perturbations.py), from its own generator: None is the nominal scene
+    perturbation: perturbations.Perturbation | None = None
 
     @staticmethod
     def sample(
@@ -308,6 +314,19 @@ class WireWorld:
         self._clutter_z = -0.012 + np.array([_resting_height(m, g) for g in self._clutter])
         self._materials = [m.material(n).id for n in ("bench", "plastic")]
         self._mat_rgba0 = m.mat_rgba[self._materials].copy()
+        self._distractors = [m.geom(f"distractor{i}").id for i in range(max(perturbations.DISTRACTOR_COUNT))]
+        self._distractor_pos0 = m.geom_pos[self._distractors].copy()
+        self._distractor_quat0 = m.geom_quat[self._distractors].copy()
+        self._distractor_z = -0.012 + np.array([_resting_height(m, g) for g in self._distractors])
+        self._rig0 = np.array(
+            [np.concatenate([m.camera(n).pos, m.camera(n).quat]) for n in ("left", "right")]
+        )
+        self._textures = [m.texture(n).id for n in ("bench", "plastic")]
+        self._tex_data0 = [self._texture(t).copy() for t in self._textures]
+        self._texrepeat0 = m.mat_texrepeat[self._materials].copy()
+        self._retextured = False
+        # textures whose data changed at the last reset: a renderer must upload them (StereoCamera.upload_textures)
+        self.changed_textures: list[int] = []
         self._mocap = m.body("gripper").mocapid[0]
         flex = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_FLEX, "wire")
         self._v0 = int(m.flex_vertadr[flex])
@@ -332,8 +351,9 @@ class WireWorld:
         m.body_pos[self._wire_root] = self._wire_root_pos0 + [params.reach, *params.grasp_offset]
         m.body_quat[self._wire_root] = _quat_yz(params.tilt)
         d.mocap_pos[self._mocap] = params.start
-        self._apply_lighting(params)
+        self._apply_lighting(perturbations.relight(params))
         self._apply_bench(params)
+        self._apply_perturbation(params.perturbation)
         d.xfrc_applied[self._tip_body, :3] = params.tip_load
         self._settle()
         self.params = params
@@ -371,6 +391,48 @@ class WireWorld:
                 m.geom_quat[g] = q
             else:
                 m.geom_pos[g] = [0.0, 0.0, -0.05]  # parked under the table, out of every camera's view
+
+    def _texture(self, tex: int) -> np.ndarray:
+        """A texture's pixels, a (h, w, 3) view into ``model.tex_data``."""
+        m = self.model
+        h, w, c = int(m.tex_height[tex]), int(m.tex_width[tex]), int(m.tex_nchannel[tex])
+        return m.tex_data[m.tex_adr[tex] : m.tex_adr[tex] + h * w * c].reshape(h, w, c)
+
+    def _apply_perturbation(self, p: perturbations.Perturbation | None) -> None:
+        """The rig's pose, the distractors and the textures: nominal unless ``p`` moves them (lighting is applied
+        with the lights, image corruption by the camera). Nominal values are restored from copies, bit for bit."""
+        m = self.model
+        factor = p.factor if p is not None and p.active else None
+        v = p.values if factor else {}
+        if factor == "camera_pose":
+            move_rig(m, self._rig0, np.asarray(v["shift_mm"]) * 1e-3, perturbations.rotation(v["turn_deg"]))
+        else:
+            for i, name in enumerate(("left", "right")):
+                m.camera(name).pos[:], m.camera(name).quat[:] = self._rig0[i, :3], self._rig0[i, 3:]
+        m.geom_pos[self._distractors] = self._distractor_pos0
+        m.geom_quat[self._distractors] = self._distractor_quat0
+        for i, (x, y, yaw) in enumerate(v.get("parts_mm_deg", ()) if factor == "distractors" else ()):
+            g = self._distractors[i]
+            m.geom_pos[g] = [x * 1e-3, y * 1e-3, self._distractor_z[i]]
+            a = np.radians(yaw)
+            q = np.zeros(4)
+            mujoco.mju_mulQuat(
+                q, np.array([np.cos(a / 2), 0.0, 0.0, np.sin(a / 2)]), self._distractor_quat0[i]
+            )
+            m.geom_quat[g] = q
+        self.changed_textures = []
+        m.mat_texrepeat[self._materials] = self._texrepeat0
+        if factor == "appearance":
+            rgb = (v["bench_rgb"], v["block_rgb"])
+            contrast = (v["bench_contrast"], 1.0)
+            for tex, tex0, c, k in zip(self._textures, self._tex_data0, rgb, contrast, strict=True):
+                self._texture(tex)[:] = perturbations.retexture(tex0, c, k)
+            m.mat_texrepeat[self._materials[0]] = self._texrepeat0[0] * v["bench_grain"]
+            self._retextured, self.changed_textures = True, list(self._textures)
+        elif self._retextured:
+            for tex, tex0 in zip(self._textures, self._tex_data0, strict=True):
+                self._texture(tex)[:] = tex0
+            self._retextured, self.changed_textures = False, list(self._textures)
 
     def _apply_lighting(self, p: EpisodeParams) -> None:
         spec = LIGHTING[p.lighting]

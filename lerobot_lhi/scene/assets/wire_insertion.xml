@@ -3,7 +3,8 @@
   SI units. World origin = hole centre on the face plate's mid-plane; +x = insertion direction; z up.
   Randomised at reset by lerobot_lhi/scene/world.py without recompiling: block yaw about its pivot and placement
   (body_quat / body_pos of "block"), the wire's grasp offset, reach and tilt (body_pos / body_quat of "wire_root"),
-  its pre-bend and imperfection (a static tip load), gripper start (mocap_pos), lights, material tints, clutter.
+  its pre-bend and imperfection (a static tip load), gripper start (mocap_pos), lights, material tints, clutter;
+  and, when a perturbation factor asks (scene/perturbations.py), the rig's pose, textures and distractors.
   The stereo rig's pose and intrinsics are set by scene/cameras.py from the geometry (see there).
 -->
 <mujoco model="wire_insertion">
@@ -103,6 +104,16 @@
     <geom name="clutter3" class="visual" type="capsule" material="copper" pos="0 0 -0.05" size="0.0004 0.006" euler="1.5708 0 0.7"/>
     <geom name="clutter4" class="visual" type="box" material="part_dark" pos="0 0 -0.05" size="0.002 0.002 0.0008"/>
     <geom name="clutter5" class="visual" type="cylinder" material="steel" pos="0 0 -0.05" size="0.0015 0.0004"/>
+
+    <!-- Distractors (scene/perturbations.py, factor "distractors"): low parts a lab bench collects, visual only,
+         placed by world.py when the factor asks for them and parked under the table otherwise; in the order the
+         levels add them: an IC, a nut, a resistor, a terminal-block offcut, two offcuts of the copper wire. -->
+    <geom name="distractor0" class="visual" type="box" material="part_dark" pos="0 0 -0.05" size="0.0025 0.0015 0.0006"/>
+    <geom name="distractor1" class="visual" type="cylinder" material="steel" pos="0 0 -0.05" size="0.0016 0.0006"/>
+    <geom name="distractor2" class="visual" type="cylinder" material="part_beige" pos="0 0 -0.05" size="0.0008 0.0028" euler="0 1.5708 0"/>
+    <geom name="distractor3" class="visual" type="box" material="plastic" pos="0 0 -0.05" size="0.003 0.002 0.0012"/>
+    <geom name="distractor4" class="visual" type="capsule" material="copper" pos="0 0 -0.05" size="0.0004 0.006" euler="1.5708 0 0"/>
+    <geom name="distractor5" class="visual" type="capsule" material="copper" pos="0 0 -0.05" size="0.0004 0.004" euler="0 1.5708 0"/>
 
     <!-- Gripper = robot tip (the xArm6 TCP): a mocap body moved by the integrated velocity command. -->
     <body name="gripper" mocap="true" pos="-0.0505 0 0">
