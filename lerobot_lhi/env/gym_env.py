@@ -11,6 +11,7 @@ from gymnasium import spaces
 
 from lerobot_lhi.contract import CAMERAS, CONTROL_HZ, MAX_EPISODE_STEPS, REF_CAMERAS, TASK, V_MAX_MM_S  # noqa: F401
 from lerobot_lhi.errors import UserError, in_range, one_of
+from lerobot_lhi.scene import perturbations
 from lerobot_lhi.scene.cameras import SensorModel, StereoCamera
 from lerobot_lhi.scene.world import (
     CONDITION_CHOICES,
@@ -44,7 +45,10 @@ class WireInsertionEnv(gym.Env):
     the paper's: the tip passes outside the hole, or the wire bends on the plate. ``condition`` picks the set-up:
     ``"lab"`` (§4.3-4.5: blackout curtains, one fixed light, the wire attached by hand) or ``"room"`` (§4.6: sunny /
     cloudy / night light, the wire picked automatically: larger tilt, pre-bend and reach, clutter on the bench).
-    ``lerobot_lhi/scene/world.py`` lists every range.
+    ``lerobot_lhi/scene/world.py`` lists every range. ``perturbation`` moves one named factor away from the nominal
+    scene at ``perturbation_level`` 1 .. 3 (the camera rig, the light, parts on the bench, the bench's and block's
+    appearance, or the frames' quality; ``lerobot_lhi/scene/perturbations.py`` lists every range), drawn from a
+    generator of its own so that the rest of the episode is the nominal one of the same seed.
 
     ## Action Space
     The robot tip's linear velocity in the world frame (+x = insertion direction, z up), ``Box(-20, 20, (3,),
@@ -95,7 +99,8 @@ class WireInsertionEnv(gym.Env):
     ## Info
     ``is_success``, ``failure`` (a ``Failure`` or None), ``outside_hole`` / ``wire_bent`` (now),
     ``ever_outside_hole`` / ``ever_wire_bent`` (this episode), ``pullbacks`` (runs of steps with an x-velocity
-    below -2 mm/s, each counted once) and ``lighting`` (the episode's preset).
+    below -2 mm/s, each counted once) and ``lighting`` (the episode's preset). With a ``perturbation``, ``reset``'s
+    info also has ``perturbation``: ``{"factor", "level", ...}`` and the values drawn for the episode (mm, deg).
 
     ## Arguments
     ```python
@@ -114,9 +119,13 @@ class WireInsertionEnv(gym.Env):
     | `start_noise`      | **bool**      | `True`        | start at p_home + p_noise (Algorithms 1-2) (2)            |
     | `render_images`    | **bool**      | `True`        | False: no rendering, zero pixels (physics-only runs)      |
     | `render_mode`      | **str**, None | `"rgb_array"` | `render()`: the side-by-side stereo frame, `render_size`  |
+    | `perturbation`     | **str**, None | `None`        | `camera_pose`, `lighting`, `distractors`, `appearance`, `image_corruption` (3) |
+    | `perturbation_level` | **int**, None | `None`      | 0 (nominal) .. 3; None with a factor: 1                   |
 
     (1) ``mixed`` draws one of the room's per episode; None takes the condition's (lab: curtain, room: mixed).
     (2) False: at p_home exactly, as Algorithm 3's autonomous runs; the random draws are the same either way.
+    (3) One factor per env, at one level. Level 0 is the nominal scene bit for bit; a level without a factor, an
+    unknown factor or a level outside 0 .. 3 raises a ``UserError`` naming the argument.
     ``timeout_steps`` is accepted and ignored (a ``DeprecationWarning``): the ``TimeLimit`` is the one limit.
 
     ## Reset options
@@ -145,6 +154,8 @@ class WireInsertionEnv(gym.Env):
         start_noise: bool = True,
         condition: str = "lab",
         timeout_steps: int | None = None,
+        perturbation: str | None = None,
+        perturbation_level: int | None = None,
     ):
         if timeout_steps is not None:  # lerobot_lhi/recording still passes it beside max_episode_steps
             warnings.warn(
@@ -165,6 +176,9 @@ class WireInsertionEnv(gym.Env):
             integer=True,
             fix="images are area-downsampled from render_size" if image_size > render_size else None,
         )
+        self.perturbation_level = perturbations.check(perturbation, perturbation_level)
+        self.perturbation = perturbation
+        self._factor_rng = perturbations.factor_rng(None, perturbation) if perturbation else None
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r}: only 'rgb_array' is supported")
         self.image_size, self.render_size = image_size, render_size
@@ -193,21 +207,35 @@ class WireInsertionEnv(gym.Env):
         self._pullbacks, self._retreating = 0, False
         params = EpisodeParams.sample(self.np_random, lighting, self.start_noise, self.condition)
         params = dataclasses.replace(params, **pinned)
+        if self.perturbation is not None:
+            # the factor's own stream: reseeded by (seed, factor) on a seeded reset, continued otherwise, as np_random
+            if seed is not None:
+                self._factor_rng = perturbations.factor_rng(seed, self.perturbation)
+            draw = perturbations.sample(self.perturbation, self.perturbation_level, self._factor_rng, params)
+            params = dataclasses.replace(params, perturbation=draw)
         self.world.reset(params)
         self._refs = {}
         if self.camera is not None:
+            if self.world.changed_textures:
+                self.camera.upload_textures(self.world.changed_textures)
             self.camera.sensor = SensorModel(
                 params.exposure,
                 params.white_balance,
                 params.noise_std,
                 np.random.default_rng(params.noise_seed),
             )
+            self.camera.corruption = perturbations.FrameCorruption.of(params.perturbation)
         if self.camera is not None and self.reference_images:
             left, right = self.camera.render_pair(self.world.data, wire=False)
             self._refs = dict(zip(REF_CAMERAS, (left, right), strict=True))
         elif self.camera is not None:  # the same left/right frames with or without the no-wire pair
             self.camera.sensor.skip(self.camera.frame_shape)
-        return self._obs(), self._info(failure=None, success=False)
+            if self.camera.corruption is not None:
+                self.camera.corruption.skip(self.camera.frame_shape)
+        info = self._info(failure=None, success=False)
+        if params.perturbation is not None:
+            info["perturbation"] = params.perturbation.summary()
+        return self._obs(), info
 
     def step(self, action):
         v = validate_action(action)

@@ -40,6 +40,10 @@ class WireInsertionEnvConfig(EnvConfig):
     # start at p_home + p_noise (Algorithms 1-2); false: at p_home exactly, as in Algorithm 3's autonomous runs
     start_noise: bool = True
     render_mode: str = "rgb_array"
+    # one perturbation factor (camera_pose | lighting | distractors | appearance | image_corruption; empty: none) at
+    # perturbation_level 0 (nominal) .. 3 (1 when a factor is named alone): lerobot_lhi/scene/perturbations.py
+    perturbation: str | None = None
+    perturbation_level: int | None = None
     # append one JSON line per finished episode (seed, success, failure reason, pull-backs, steps) to this file
     outcome_log: str | None = None
     # append one JSON line per state (reset and every step: action, gripper, wire tip in the block frame) to this file
@@ -48,6 +52,7 @@ class WireInsertionEnvConfig(EnvConfig):
     features_map: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self):
+        from lerobot_lhi.scene import perturbations
         from lerobot_lhi.scene.world import CONDITION_CHOICES, LIGHTING_CHOICES
 
         # checked here, where lerobot-eval parses its flags, not at the env's construction inside its vector env
@@ -66,6 +71,10 @@ class WireInsertionEnvConfig(EnvConfig):
             else None,
         )
         in_range("--env.episode_length", self.episode_length, 1, integer=True)
+        self.perturbation = self.perturbation or None
+        self.perturbation_level = perturbations.check(
+            self.perturbation, self.perturbation_level, "--env.perturbation", "--env.perturbation_level"
+        )
         cams = CAMERAS + (REF_CAMERAS if self.reference_images else ())
         img = PolicyFeature(type=FeatureType.VISUAL, shape=(self.image_size, self.image_size, 3))
         self.features = {
@@ -94,6 +103,8 @@ class WireInsertionEnvConfig(EnvConfig):
             "reference_images": self.reference_images,
             "start_noise": self.start_noise,
             "render_mode": self.render_mode,
+            "perturbation": self.perturbation,
+            "perturbation_level": self.perturbation_level,
         }
 
     def make_env(self):

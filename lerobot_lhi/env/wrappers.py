@@ -17,7 +17,8 @@ class EpisodeOutcome(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     - A truncation the env did not explain (the ``TimeLimit`` ran out) gets ``info["failure"] = "timeout"``.
     - With ``log_path``, every finished episode appends one JSON line to that file: ``{"seed", "success",
-      "failure", "pullbacks", "steps", "lighting", "condition", "ever_outside_hole", "ever_wire_bent"}``.
+      "failure", "pullbacks", "steps", "lighting", "condition", "ever_outside_hole", "ever_wire_bent"}``, and with a
+      perturbation ``"perturbation"``: its factor, level and the values drawn for the episode.
 
     ``gym.make("lerobot_lhi/WireInsertion-v0")`` applies it, without a log, right after the ``TimeLimit``;
     :func:`outcome_wrapper_spec` makes one that logs (``--env.outcome_log`` of lerobot-eval).
@@ -51,6 +52,9 @@ class EpisodeOutcome(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 "ever_outside_hole": bool(info["ever_outside_hole"]),
                 "ever_wire_bent": bool(info["ever_wire_bent"]),
             }
+            params = getattr(getattr(self.unwrapped, "world", None), "params", None)
+            if getattr(params, "perturbation", None) is not None:
+                record["perturbation"] = params.perturbation.summary()
             with open(self.log_path, "a") as f:
                 f.write(json.dumps(record) + "\n")
         return obs, reward, terminated, truncated, info
