@@ -18,7 +18,10 @@ nothing else but in the microseconds between the parquet renames and the ``info.
 ``hf_dataset`` would hold the half-committed episode's rows too); :func:`repair`, run by
 ``lerobot-lhi record --resume=true`` before it reads anything, rolls such a save back (restores info/stats,
 deletes the files it created) or, when ``info.json`` already counts the episode, keeps it; and it removes the
-in-progress episode's temporary frames.
+in-progress episode's temporary frames. What ``--resume`` may remove is named, never globbed: LeRobot's files of
+the rolled-back save (``_SAVED``, only those the journal did not list) and the recorder's temporaries
+(``_TEMPORARY``); before any of that, :func:`resume_target` decides, reading only, that the folder is a dataset,
+or a recording that saved nothing and holds nothing else, and refuses any other folder as it is.
 
 A recorder holds an exclusive ``flock`` on its root folder for its whole life (the kernel drops it when the process
 ends, kill -9 included), so a second recorder on the same root stops with :class:`RootBusy` before touching it.
@@ -33,7 +36,7 @@ import fcntl
 import json
 import logging
 import os
-import shutil
+import re
 import signal
 import threading
 from pathlib import Path
@@ -153,21 +156,109 @@ def video_size_problem(size: int, vcodec: str | None) -> str | None:
     return None
 
 
+# What a recording writes, by name. Nothing outside these names is ever removed by the recorder: a folder a user
+# points --dataset.root at may hold anything (images/, tmp_old/, notes.tmp, ...), and only these are ours.
+_CAM = r"observation\.images\.[\w.-]+"  # a camera key (LeRobot's image / video feature names)
+_CHUNK_FILE = r"chunk-\d{3,}/file-\d{3,}"  # LeRobot's CHUNK_FILE_PATTERN
 # what LeRobotDataset.create and our recorder write before the first episode is committed
-_CREATION_FILES = {
-    "meta/info.json",
-    "meta/stats.json",
-    "meta/tasks.parquet",
-    "meta/lhi_recording.json",
-    JOURNAL,
-}
+_CREATION = re.compile(r"meta/info\.json|meta/stats\.json|meta/tasks\.parquet|meta/lhi_recording\.json")
+# what one episode's save adds (LeRobot's DEFAULT_DATA_PATH / DEFAULT_EPISODES_PATH / DEFAULT_VIDEO_PATH): a rolled
+# back save removes those of them the journal did not list
+_SAVED = re.compile(
+    rf"data/{_CHUNK_FILE}\.parquet|meta/episodes/{_CHUNK_FILE}\.parquet|videos/{_CAM}/{_CHUNK_FILE}\.mp4"
+    r"|meta/tasks\.parquet"
+)
+# temporaries, removed after a kill: the journal and its staged copy, our staged metadata (hub.write_recording_meta,
+# lerobot_compat.atomic_metadata's tmp_lhi_meta/ and *.parquet.tmp), LeRobot's frames of the episode in progress
+# (DEFAULT_IMAGE_PATH) and its video encoders' tempfile.mkdtemp(dir=root) folders ("tmp" + 8 of [a-z0-9_])
+_ENCODER_DIR = r"tmp[a-z0-9_]{8}"
+_TEMPORARY = re.compile(
+    rf"{re.escape(JOURNAL)}(\.tmp)?|meta/lhi_recording\.json\.tmp|tmp_lhi_meta/meta/(info|stats)\.json"
+    rf"|(data|meta/episodes)/{_CHUNK_FILE}\.parquet\.tmp"
+    rf"|images/{_CAM}/episode-\d{{6,}}/frame-\d{{6,}}\.(png|tiff)"
+    rf"|{_ENCODER_DIR}/{_CAM}_(streaming|\d{{3,}})\.mp4"
+)
+# the folders those live in; a temporary one is removed once it is empty
+_TEMPORARY_DIRS = re.compile(
+    rf"images|images/{_CAM}|images/{_CAM}/episode-\d{{6,}}|{_ENCODER_DIR}|tmp_lhi_meta|tmp_lhi_meta/meta"
+)
+_DIRS = re.compile(
+    rf"meta|meta/episodes|meta/episodes/chunk-\d{{3,}}|data|data/chunk-\d{{3,}}|videos|videos/{_CAM}"
+    rf"|videos/{_CAM}/chunk-\d{{3,}}|{_TEMPORARY_DIRS.pattern}"
+)
+
+
+def _entries(root: Path) -> tuple[list[str], list[str]]:
+    """The relative paths of the files and of the folders under ``root`` (symlinks count as files)."""
+    files, dirs = [], []
+    for dirpath, dirnames, filenames in os.walk(root):
+        rel = Path(dirpath).relative_to(root)
+        for d in list(dirnames):
+            if (Path(dirpath) / d).is_symlink():
+                dirnames.remove(d)
+                filenames.append(d)
+        dirs += [(rel / d).as_posix() for d in dirnames]
+        files += [(rel / f).as_posix() for f in filenames]
+    return sorted(files), sorted(dirs)
+
+
+def _not_ours(root: Path) -> list[str]:
+    """What under ``root`` a recording that saved no episode cannot have written (files and folders)."""
+    files, dirs = _entries(root)
+    known = lambda f: _CREATION.fullmatch(f) or _TEMPORARY.fullmatch(f)  # noqa: E731
+    return [f for f in files if not known(f)] + [d + "/" for d in dirs if not _DIRS.fullmatch(d)]
+
+
+def _is_info(info) -> bool:
+    """A parsed LeRobot ``info.json``."""
+    return isinstance(info, dict) and isinstance(info.get("features"), dict) and "total_episodes" in info
+
+
+def _lerobot_info(text: str | None) -> bool:
+    with contextlib.suppress(ValueError, TypeError):
+        return _is_info(json.loads(text))
+    return False
+
+
+def _is_dataset_info(path: Path) -> bool:
+    with contextlib.suppress(OSError, UnicodeDecodeError):
+        return _lerobot_info(path.read_text())
+    return False
+
+
+def _is_dataset(root: Path) -> bool:
+    """A LeRobot dataset: ``meta/info.json`` is a LeRobot info file, or our journal holds the one it replaces."""
+    if _is_dataset_info(root / "meta" / "info.json"):
+        return True
+    with contextlib.suppress(OSError, UnicodeDecodeError, ValueError, TypeError, AttributeError):
+        return _lerobot_info(json.loads((root / JOURNAL).read_text()).get("info"))
+    return False
+
+
+def resume_target(root: Path) -> str | None:
+    """What ``--resume=true`` would do with the existing folder ``root``, decided before anything is touched:
+    None (a LeRobot dataset: repair and append), or why it holds no recorded episode (a recording killed before it
+    saved one: start it over, which loses nothing). Anything else is refused with a :class:`RecordingError`
+    naming what the recorder did not write; nothing is changed."""
+    broken = unfinished_creation(root)
+    if broken is None and not _is_dataset(root):
+        foreign = _not_ours(root) or ["meta/info.json"]
+        raise RecordingError(
+            f"--resume: {root} is not a LeRobot dataset"
+            + ("" if (root / "meta" / "info.json").exists() else " (no meta/info.json)")
+            + f" and holds files no recording wrote ({', '.join(foreign[:3])}{', ...' if len(foreign) > 3 else ''})",
+            fix="nothing was changed: point --dataset.root at a dataset to append to, or at a new folder "
+            "(it is created) without --resume",
+        )
+    return broken
 
 
 def check_root(root: Path, resume: bool) -> bool:
     """Refuse a --dataset.root that cannot be used; returns whether to append to it (False: create it). Reads only.
 
     A folder left by a recording killed before it saved its first episode (see :func:`unfinished_creation`) is
-    named as such; ``--resume`` starts it over (the recorder does, under the root's lock).
+    named as such; ``--resume`` starts it over (the recorder does, under the root's lock). With ``--resume`` a folder
+    that is not a dataset is refused here (:func:`resume_target`).
     """
     if root.exists() and not root.is_dir():
         raise RecordingError(f"--dataset.root={root} is a file", fix="choose a folder path (it is created)")
@@ -178,6 +269,7 @@ def check_root(root: Path, resume: bool) -> bool:
             )
         return False
     if resume:
+        resume_target(root)
         return True
     broken = unfinished_creation(root)
     if broken:
@@ -198,18 +290,18 @@ def unfinished_creation(root: str | Path) -> str | None:
     LeRobot writes ``meta/info.json`` in place, so a kill at that instant leaves it empty (or cut short); such a
     folder loads nowhere and blocks a new recording; a kill during the first episode leaves a dataset of 0
     episodes. Either is recognised only when the folder holds nothing but what a creation writes and the unsaved
-    episode's temporary frames (no data, video or episode files), so starting it over loses nothing.
+    episode's temporaries, each by its name (no data, video or episode files, nothing of anyone else's), so
+    starting it over loses nothing.
     """
     root = Path(root)
     info = root / "meta" / "info.json"
     try:
         parsed = json.loads(info.read_text())
-        if not isinstance(parsed, dict) or "features" not in parsed:
-            reason = "meta/info.json is not a LeRobot info file"
-        elif parsed.get("total_episodes") == 0:
-            reason = "meta/info.json counts 0 episodes"
-        else:
+        if not _is_info(parsed):
+            return None  # someone else's JSON: not ours to start over
+        if parsed.get("total_episodes") != 0:
             return None
+        reason = "meta/info.json counts 0 episodes"
     except FileNotFoundError:
         reason = "meta/info.json is missing"
     except (json.JSONDecodeError, UnicodeDecodeError, IsADirectoryError):
@@ -218,13 +310,41 @@ def unfinished_creation(root: str | Path) -> str | None:
             if info.is_file() and info.stat().st_size == 0
             else "meta/info.json is cut short (not valid JSON)"
         )
-    files = [f.relative_to(root).as_posix() for f in root.rglob("*") if f.is_file()]
+    files, _ = _entries(root)
+    if _not_ours(root):
+        return None
     if not files:
         return "the folder is empty"
-    temporary = lambda f: f.endswith(".tmp") or f.split("/")[0] == "images" or f.startswith("tmp")  # noqa: E731
-    if any(f not in _CREATION_FILES and not temporary(f) for f in files):
-        return None
     return reason
+
+
+def _remove_temporaries(root: Path, journal: bool = True) -> list[str]:
+    """Remove what a killed recording left by name (:data:`_TEMPORARY`; the journal too unless ``journal`` is
+    False), then the temporary folders that are left empty. Returns what was removed (relative paths)."""
+    files, dirs = _entries(root)
+    removed = []
+    for f in files:
+        if _TEMPORARY.fullmatch(f) and (journal or f != JOURNAL):
+            (root / f).unlink(missing_ok=True)
+            removed.append(f)
+    for d in sorted(dirs, key=lambda d: -d.count("/")):  # the deepest first
+        if _TEMPORARY_DIRS.fullmatch(d):
+            with contextlib.suppress(OSError):  # not empty: something else lives there, left as it is
+                (root / d).rmdir()
+    return removed
+
+
+def _start_over(root: Path) -> None:
+    """Remove what a recording that saved no episode wrote (:func:`unfinished_creation` said it is nothing else),
+    by name, then the folder itself, so that LeRobot can create it again."""
+    files, dirs = _entries(root)
+    for f in files:
+        if _CREATION.fullmatch(f) or _TEMPORARY.fullmatch(f):
+            (root / f).unlink()
+    for d in sorted(dirs, key=lambda d: -d.count("/")):
+        if _DIRS.fullmatch(d):
+            (root / d).rmdir()
+    root.rmdir()  # fails (and the recording stops) if anything else appeared meanwhile
 
 
 def _rel_files(root: Path) -> list[str]:
@@ -287,20 +407,21 @@ def repair(root: str | Path) -> dict:
         elif j is not None:
             keep = set(j["files"])
             for rel in _rel_files(root):
-                if rel in ("meta/info.json", "meta/stats.json"):
-                    continue
-                if rel not in keep:
+                # only what LeRobot's save writes, by its names: anything else in the folder is not ours
+                if _SAVED.fullmatch(rel) and rel not in keep:
                     (root / rel).unlink()
                     removed.append(rel)
             _restore(root / "meta/info.json", j["info"])
             _restore(root / "meta/stats.json", j["stats"])
             rolled_back = True
         journal.unlink()
-    for p in list(root.glob("images")) + [p for p in root.glob("tmp*") if p.is_dir()]:
-        shutil.rmtree(p, ignore_errors=True)
-        removed.append(p.name + "/")
-    for p in root.rglob("*.tmp"):
-        p.unlink()
+    frames: dict[str, int] = {}  # the unsaved episode's frames, one entry per folder
+    for rel in _remove_temporaries(root):
+        if rel.startswith("images/"):
+            frames[rel.rsplit("/", 1)[0] + "/"] = frames.get(rel.rsplit("/", 1)[0] + "/", 0) + 1
+        elif rel != JOURNAL:
+            removed.append(rel)
+    removed += [f"{d} ({n} frames)" for d, n in frames.items()]
     if rolled_back or removed:
         logger.warning(
             "repaired %s: rolled back an interrupted save=%s, removed %s", root, rolled_back, removed
@@ -420,13 +541,17 @@ class DatasetRecorder:
 
         with _creation_mutex(self.root):
             self.lock = RootLock(self.root)
-        # before reading info.json: the journal may hold its last version
+        # decided before anything is touched: a folder that is not a dataset is refused as it is, and so is a
+        # dataset of another schema
+        if resume_target(self.root) is None and _is_dataset_info(self.root / "meta" / "info.json"):
+            resume_info()
+        # the journal may hold the last version of info.json
         self.repair_report = repair(self.root)
         broken = unfinished_creation(self.root)
         if broken:
             logger.warning("--resume: %s holds no recorded episode (%s): starting it over", self.root, broken)
             with _creation_mutex(self.root):
-                shutil.rmtree(self.root)
+                _start_over(self.root)
                 self.lock.release()
                 self._create(**create)
             return
@@ -505,9 +630,8 @@ class DatasetRecorder:
         finally:
             self._finalized = True
             self._patches.close()
-            if not (self.root / JOURNAL).exists():  # leave the in-progress episode's temp folders to repair()
-                for p in [self.root / "images", *self.root.glob("tmp*")]:
-                    if p.is_dir():
-                        shutil.rmtree(p, ignore_errors=True)
+            if not (self.root / JOURNAL).exists():  # leave the in-progress episode's temporaries to repair()
+                with contextlib.suppress(OSError):
+                    _remove_temporaries(self.root)
             if self.lock is not None:
                 self.lock.release()

@@ -1,0 +1,153 @@
+"""No harm to what a user already has: ``--resume=true`` decides whether a folder is a dataset before it touches
+anything, and its repairs remove only what a recording wrote, by the names it writes them under."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from lerobot_lhi.cli import main as cli_main
+from lerobot_lhi.recording.record import DatasetOptions, EnvOptions, RecordConfig, record
+from lerobot_lhi.recording.writer import JOURNAL, RecordingError, repair
+
+# what a user may keep in a folder: names that look like a recorder's temporaries, but are not its
+USER_FILES = {
+    "images/cat.png": b"\x89PNG not a frame",
+    "tmp_old/x.txt": b"old",
+    "report.tmp": b"a report",
+    "docs/notes.tmp": b"notes",
+    "README.txt": b"read me",
+}
+
+
+def _snapshot(root: Path) -> dict[str, bytes]:
+    return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def _fill(root: Path, files: dict[str, bytes]) -> None:
+    for rel, data in files.items():
+        (root / rel).parent.mkdir(parents=True, exist_ok=True)
+        (root / rel).write_bytes(data)
+
+
+def _cfg(root, episodes=1, resume=False, storage="image"):
+    return RecordConfig(
+        mode="manual",
+        episodes=episodes,
+        progress=False,
+        resume=resume,
+        env=EnvOptions(image_size=32, max_episode_steps=8),
+        dataset=DatasetOptions(repo_id="local/noharm", root=str(root), storage=storage),
+    )
+
+
+@pytest.mark.parametrize(
+    "files",
+    [
+        USER_FILES,
+        # only names a recorder's temporaries could have: the old repair wiped the folder and created a dataset
+        {k: v for k, v in USER_FILES.items() if k != "README.txt"},
+    ],
+    ids=["with_readme", "only_lookalikes"],
+)
+def test_resume_on_a_folder_that_is_not_a_dataset_changes_nothing(tmp_path, capsys, files):
+    root = tmp_path / "folder"
+    _fill(root, files)
+    before = _snapshot(root)
+    with pytest.raises(SystemExit) as e:
+        cli_main(
+            [
+                "record",
+                "--mode=manual",
+                "--episodes=1",
+                "--progress=false",
+                "--env.image_size=32",
+                "--env.max_episode_steps=8",
+                f"--dataset.root={root}",
+                "--resume=true",
+            ]
+        )
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if line.startswith("lerobot-lhi record: error: ")]
+    assert (
+        len(lines) == 1
+        and "is not a LeRobot dataset" in lines[0]
+        and "nothing was changed" in lines[0].lower()
+    ), err
+    assert "repaired" not in err
+    assert _snapshot(root) == before
+    assert sorted(str(p.relative_to(root)) for p in root.rglob("*")) == sorted(
+        {*before, *(str(Path(f).parent) for f in before if "/" in f)}
+    )
+
+
+def test_resume_of_a_dataset_keeps_a_users_files_and_removes_only_the_recorders(tmp_path):
+    root = tmp_path / "ds"
+    assert record(_cfg(root)).dataset_episodes == 1
+    _fill(root, USER_FILES)
+    # what a recording killed in its next episode leaves, by the names it writes them under
+    ours = {
+        "images/observation.images.left/episode-000001/frame-000000.png": b"x",
+        "images/observation.images.left/episode-000001/frame-000001.png": b"x",
+        "tmpab12_xyz/observation.images.right_streaming.mp4": b"x",
+        "data/chunk-000/file-001.parquet.tmp": b"x",
+        "meta/episodes/chunk-000/file-001.parquet.tmp": b"x",
+        "tmp_lhi_meta/meta/stats.json": b"{}",
+        ".lhi_pending.json.tmp": b"{",
+    }
+    _fill(root, ours)
+    s = record(_cfg(root, resume=True))
+    assert s.dataset_episodes == 2
+    after = _snapshot(root)
+    assert {k: after.get(k) for k in USER_FILES} == USER_FILES  # every file of the user's, byte for byte
+    assert not any(k in after for k in ours)
+    assert (
+        not (root / "images" / "observation.images.left").exists() and (root / "images" / "cat.png").exists()
+    )
+    assert not (root / "tmpab12_xyz").exists() and not (root / "tmp_lhi_meta").exists()
+
+
+def test_a_rolled_back_save_removes_only_the_files_that_save_wrote(tmp_path):
+    root = tmp_path / "ds"
+    assert record(_cfg(root)).dataset_episodes == 1
+    info = (root / "meta" / "info.json").read_text()
+    stats = (root / "meta" / "stats.json").read_text()
+    files = sorted(p.relative_to(root).as_posix() for p in root.rglob("*") if p.is_file())
+    journal = {"episode_index": 1, "info": info, "stats": stats, "files": files}
+    (root / JOURNAL).write_text(json.dumps(journal))
+    # after the journal: the killed save's file (LeRobot's name), and a user's files added later
+    _fill(root, {"data/chunk-000/file-001.parquet": b"half", "notes/later.txt": b"mine", "late.tmp": b"mine"})
+    report = repair(root)
+    assert report["rolled_back"] and report["removed"] == ["data/chunk-000/file-001.parquet"]
+    assert (root / "notes/later.txt").read_bytes() == b"mine" and (root / "late.tmp").read_bytes() == b"mine"
+    assert not (root / JOURNAL).exists()
+    assert repair(root) == {"rolled_back": False, "removed": []}
+
+
+def test_resume_refuses_a_dataset_of_another_schema_before_repairing_it(tmp_path):
+    root = tmp_path / "ds"
+    assert record(_cfg(root)).dataset_episodes == 1
+    (root / "images/observation.images.left/episode-000001").mkdir(parents=True)
+    (root / "images/observation.images.left/episode-000001/frame-000000.png").write_bytes(b"x")
+    before = _snapshot(root)
+    cfg = _cfg(root, resume=True)
+    cfg.env.image_size = 48
+    with pytest.raises(RecordingError, match="different schema"):
+        record(cfg)
+    assert _snapshot(root) == before
+
+
+def test_an_unfinished_creation_is_started_over_by_name(tmp_path):
+    """A recording killed before it saved an episode: only its own files, so --resume starts it over."""
+    root = tmp_path / "ds"
+    _fill(
+        root,
+        {
+            "meta/info.json": b"",
+            "images/observation.images.left/episode-000000/frame-000000.png": b"x",
+            "tmpqwerty12/observation.images.left_streaming.mp4": b"x",
+        },
+    )
+    assert record(_cfg(root, resume=True)).dataset_episodes == 1
+    assert not (root / "images").exists() and not (root / "tmpqwerty12").exists()
