@@ -149,7 +149,8 @@ def test_kill_inside_a_save_is_rolled_back(tmp_path):
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, pytest.param(signal.SIGINT, marks=pytest.mark.slow)])
 def test_sigint_and_sigterm_stop_cleanly(tmp_path, sig):
-    """Ctrl-C / kill: the episode in progress is dropped, the finished ones are finalised, exit code 0."""
+    """Ctrl-C / kill: the episode in progress is dropped, the finished ones are finalised, exit code 130 / 143
+    (128 + the signal, as a shell reports it: whoever runs the command never takes it for a finished recording)."""
     root = tmp_path / sig.name
     cmd = _record_cmd(root, "--episodes=200")
     proc = subprocess.Popen(
@@ -160,7 +161,7 @@ def test_sigint_and_sigterm_stop_cleanly(tmp_path, sig):
         time.sleep(0.05)
     proc.send_signal(sig)
     out, _ = proc.communicate(timeout=60)
-    assert proc.returncode == 0, out
+    assert proc.returncode == 128 + sig, out
     assert "[interrupted]" in out
     assert not (root / JOURNAL).exists() and not list(root.glob("tmp*")) and not (root / "images").exists()
     ds = _load(root)

@@ -325,7 +325,7 @@ def test_lerobots_own_record_teleoperate_and_replay_on_the_sim_robot(tmp_path):
 
 
 def test_sigterm_stops_the_robot_path_like_the_env_path(tmp_path):
-    """One session for both paths: a kill ends a robot recording as Ctrl-C does (exit 0, the finished episodes
+    """One session for both paths: a kill ends a robot recording as Ctrl-C does (exit 143, the finished episodes
     finalised, the one in progress dropped), and a run that saved nothing leaves no folder behind."""
     import signal
     import time
@@ -364,7 +364,7 @@ def test_sigterm_stops_the_robot_path_like_the_env_path(tmp_path):
         time.sleep(0.05)
     proc.send_signal(signal.SIGTERM)
     out, _ = proc.communicate(timeout=120)
-    assert proc.returncode == 0 and "[interrupted]" in out, out
+    assert proc.returncode == 143 and "[interrupted]" in out, out
     ds = LeRobotDataset("local/x", root=root)
     assert ds.meta.total_episodes >= 1 and len(ds) == ds.meta.total_frames
     assert not (root / "images").exists()

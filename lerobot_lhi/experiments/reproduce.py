@@ -141,6 +141,8 @@ class Pipeline:
         # its lerobot-train runs, ours and the peers', read our image datasets as fast as each other (opt-in patches)
         self.runner = Runner(cfg.parallel_runs, env={READING_PATCHES_ENV: "1"})
         self._scoring = threading.Lock()
+        # record step -> (its dataset, the episodes it records)
+        self._recorded: dict[str, tuple[Path, int]] = {}
 
     # ---------------------------------------------------------------- plumbing
     def _done(self, step: str) -> Path:
@@ -214,7 +216,19 @@ class Pipeline:
             cmd += [f"--policy.path={policy_path}", f"--policy.device={self.cfg.device}"]
         if self.dataset(name).exists():  # a killed earlier try: record it again from scratch
             shutil.rmtree(self.dataset(name))
+        self._recorded[f"record_{name}"] = (self.dataset(name), episodes)
         self._run(f"record_{name}", cmd)
+
+    def _unfinished_output(self, step: str) -> str | None:
+        """What is missing of a finished step's output (a recording: every episode asked for), else None."""
+        if step not in self._recorded:
+            return None
+        root, episodes = self._recorded[step]
+        try:
+            saved = json.loads((root / "meta" / "info.json").read_text())["total_episodes"]
+        except (OSError, ValueError, KeyError, TypeError):
+            return f"no readable {root / 'meta' / 'info.json'}"
+        return None if saved == episodes else f"{root} holds {saved} of its {episodes} episodes"
 
     def train(
         self,
@@ -857,11 +871,13 @@ class Pipeline:
                 shutil.copy(src, dest / f"{ev.variant}_{ev.lighting}_{i}.mp4")
 
     def _step(self, name: str, fn: Callable) -> Callable[[], None]:
-        """``fn`` timed, leaving the step's done marker when it returns."""
+        """``fn`` timed, leaving the step's done marker when it returns and its output checks out."""
 
         def step() -> None:
             t0 = time.time()
             fn()
+            if problem := self._unfinished_output(name):
+                raise RuntimeError(f"step {name!r} ended without its output ({problem}); not marked done")
             self._done(name).write_text(json.dumps({"seconds": round(time.time() - t0, 1)}))
 
         return step

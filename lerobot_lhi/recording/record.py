@@ -374,6 +374,8 @@ def main(argv: list[str] | None = None) -> Summary:
     cfg = draccus.parse(RecordConfig, args=args, prog="lerobot-lhi record")
     summary = record(cfg, command=" ".join(["lerobot-lhi record", *args]))
     print(summary.text())
+    if summary.interrupted:  # 130 / 143: not a finished recording, for whoever runs this command
+        sys.exit(summary.exit_code)
     return summary
 
 

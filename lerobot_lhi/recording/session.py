@@ -17,7 +17,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from lerobot_lhi.interrupts import raise_on_sigterm
+from lerobot_lhi.interrupts import exit_code, raise_on_sigterm
 from lerobot_lhi.recording.writer import DatasetRecorder, DiskError, RecordingError, disk_errors
 
 logger = logging.getLogger(__name__)
@@ -52,6 +52,8 @@ class Summary:
     cpu_s: float = 0.0  # process CPU time over the same span (all threads)
     frames_per_s: float = 0.0
     interrupted: bool = False
+    # the exit status an interrupted run ends with (130: Ctrl-C, 143: SIGTERM), None when it was not
+    exit_code: int | None = None
     # human operator at wall-clock speed: the control loop's rate, late frames, work per frame (ControlClock)
     pacing: dict | None = None
     # one dict per recorded episode: dataset episode index, seed, frames, success, failure, patterns seen,
@@ -157,8 +159,9 @@ def run_session(
             prev_term = raise_on_sigterm()  # a kill stops like Ctrl-C: the episode in progress is dropped
             try:
                 loop(rec, summary)
-            except KeyboardInterrupt:
+            except KeyboardInterrupt as stop:
                 summary.interrupted = True
+                summary.exit_code = exit_code(stop)
                 logger.warning(
                     "interrupted: the episode in progress is discarded, the finished ones are kept"
                 )
