@@ -235,6 +235,12 @@ def _is_dataset(root: Path) -> bool:
     return False
 
 
+_DAMAGED_INFO = (
+    "the folder holds recorded data, so it is left as it is: restore that file from a copy, "
+    "or record into a new --dataset.root"
+)
+
+
 def resume_target(root: Path) -> str | None:
     """What ``--resume=true`` would do with the existing folder ``root``, decided before anything is touched:
     None (a LeRobot dataset: repair and append), or why it holds no recorded episode (a recording killed before it
@@ -242,6 +248,11 @@ def resume_target(root: Path) -> str | None:
     naming what the recorder did not write; nothing is changed."""
     broken = unfinished_creation(root)
     if broken is None and not _is_dataset(root):
+        info = root / "meta" / "info.json"
+        # recorded data beside a damaged info.json: the file is named, the folder left as it is
+        if info.exists() and any(_SAVED.fullmatch(f) for f in _entries(root)[0]):
+            read_json(info, f"--resume: meta/info.json of {root}", fix=_DAMAGED_INFO)
+            raise RecordingError(f"--resume: {info} is not a LeRobot info file", fix=_DAMAGED_INFO)
         foreign = _not_ours(root) or ["meta/info.json"]
         raise RecordingError(
             f"--resume: {root} is not a LeRobot dataset"
@@ -439,8 +450,7 @@ def check_resumable(root: Path, features: dict, fps: int) -> dict:
     info = read_json(
         info_path,
         f"--resume: meta/info.json of {root}",
-        fix="the folder holds recorded data, so it is left as it is: restore that file from a copy, "
-        "or record into a new --dataset.root",
+        fix=_DAMAGED_INFO,
     )
     theirs, ours = schema_signature(info["features"]), schema_signature(features)
     if theirs != ours:
