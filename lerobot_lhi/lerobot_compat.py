@@ -60,6 +60,7 @@ import contextlib
 import copy
 import inspect
 import os
+import re
 from importlib.metadata import version
 
 import numpy as np
@@ -425,6 +426,31 @@ def atomic_metadata(committed_episodes: int):
         dataset_metadata.write_info = dataset_writer.write_info = info_fn
         dataset_metadata.write_stats = stats_fn
         dataset_metadata.pq = dataset_writer.pq = pq
+
+
+# LeRobot's StreamingVideoEncoder passes an encoder thread's exception on as text only:
+# "Encoder thread for <key> failed: <str(exc)>" (finish_episode) or "... crashed: ..." (add_frame)
+_ENCODER_FAILED = re.compile(
+    r"Encoder thread for (?P<key>\S+) (?:failed|crashed): \[Errno (?P<errno>\d+)\] (?P<text>.*)"
+)
+
+
+def encoder_os_error(exc: BaseException, ds) -> OSError | None:
+    """The ``OSError`` behind a failure of ``ds``'s streaming video encoder (a full disk: ``RuntimeError: Encoder
+    thread for observation.images.left failed: [Errno 28] No space left on device``), else None.
+
+    The encoder thread hands only ``str(exc)`` to the recording thread, so the errno is read back from that text;
+    the file is the one the thread was writing (the encoder's temporary video of that camera), as LeRobot keeps
+    it, else the path the text names."""
+    m = _ENCODER_FAILED.match(str(exc)) if isinstance(exc, RuntimeError) else None
+    if m is None:
+        return None
+    text, named = m["text"], None
+    if (q := re.match(r"(?P<text>.*?): '(?P<file>[^']+)'$", text)) is not None:
+        text, named = q["text"], q["file"]
+    encoder = getattr(getattr(ds, "writer", None), "_streaming_encoder", None)
+    path = getattr(encoder, "_video_paths", {}).get(m["key"]) or named
+    return OSError(int(m["errno"]), text or os.strerror(int(m["errno"])), None if path is None else str(path))
 
 
 def abandon_writer(ds) -> None:

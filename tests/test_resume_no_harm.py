@@ -151,3 +151,66 @@ def test_an_unfinished_creation_is_started_over_by_name(tmp_path):
     )
     assert record(_cfg(root, resume=True)).dataset_episodes == 1
     assert not (root / "images").exists() and not (root / "tmpqwerty12").exists()
+
+
+@pytest.fixture
+def tiny_disk(tmp_path):
+    """A 3 MiB tmpfs (needs root and a kernel that lets this process mount one)."""
+    import subprocess
+
+    mnt = tmp_path / "disk"
+    mnt.mkdir()
+    r = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(mnt)], capture_output=True, text=True
+    )
+    if r.returncode:
+        pytest.skip(f"cannot mount a tmpfs here ({r.stderr.strip() or r.returncode})")
+    try:
+        yield mnt
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], check=False)
+
+
+def test_a_full_disk_under_the_streaming_encoder_is_one_line_naming_the_file(tiny_disk, capsys, monkeypatch):
+    """The default storage (streaming video): the disk fills up as the first episode starts, so the encoder
+    threads' writes fail. That ends in the one line of the other storages (exit 2), naming the video file; on a new
+    root the fix is to run the same command again (the folder that saved nothing is removed: --resume would find
+    nothing), and that works."""
+    import os
+
+    from lerobot_lhi.recording import writer as W
+
+    root = tiny_disk / "ds"
+    argv = [
+        "record",
+        "--mode=manual",
+        "--episodes=1",
+        "--progress=false",
+        "--env.image_size=32",
+        "--env.max_episode_steps=12",
+        f"--dataset.root={root}",
+    ]
+    filler, real = tiny_disk / "filler", W.DatasetRecorder.add_frame
+
+    def fill_then_add(self, frame):
+        if not filler.exists():  # the recorder's set-up is written; its videos will not fit
+            st = os.statvfs(tiny_disk)
+            filler.write_bytes(b"x" * (st.f_bavail * st.f_frsize - 4096))
+        return real(self, frame)
+
+    monkeypatch.setattr(W.DatasetRecorder, "add_frame", fill_then_add)
+    with pytest.raises(SystemExit) as e:
+        cli_main(argv)
+    err = capsys.readouterr().err
+    assert e.value.code == 2, err
+    line = [x for x in err.splitlines() if x.startswith("lerobot-lhi record: error: ")]
+    assert len(line) == 1 and "Traceback" not in err, err
+    assert f"cannot write {root}/" in line[0] and ".mp4 (ENOSPC" in line[0], line[0]
+    assert "run the same command again" in line[0] and "--resume" not in line[0], line[0]
+    assert not root.exists()  # it saved nothing: removed again
+    filler.unlink()
+    monkeypatch.setattr(W.DatasetRecorder, "add_frame", real)
+    cli_main(argv)
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    assert LeRobotDataset("local/wire_insertion", root=root, video_backend="pyav").meta.total_episodes == 1

@@ -88,20 +88,36 @@ class DiskError(RecordingError):
     def of(cls, e: OSError, root: Path, episodes: int) -> DiskError:
         where = e.filename or root
         cause = f"{errno.errorcode.get(e.errno, e.errno)}: {os.strerror(e.errno)}" if e.errno else str(e)
-        return cls(
-            f"cannot write {where} ({cause})",
-            fix=f"free space or make {root} writable, then run again with --resume=true: the dataset keeps "
-            f"its {episodes} finished episodes as they were, the one in progress was dropped",
-        )
+        if e.errno in (errno.ENOSPC, errno.EDQUOT):
+            first = f"free space on the disk that holds {root}"
+        elif e.errno == errno.EROFS:
+            first = f"make the disk of {root} writable (it is mounted read-only), or choose another --dataset.root"
+        else:
+            first = f"free space or make {root} writable"
+        if episodes:
+            then = (
+                f"then run again with --resume=true: the dataset keeps its {episodes} finished episodes as they "
+                "were, the one in progress was dropped"
+            )
+        else:  # a new root that saved nothing is removed again (run_session), so --resume would find nothing
+            then = "then run the same command again: no episode was saved"
+        return cls(f"cannot write {where} ({cause})", fix=f"{first}, {then}")
 
 
 @contextlib.contextmanager
-def disk_errors(root: Path, episodes):
-    """An ``OSError`` of the block as a :class:`DiskError` (``episodes()``: how many the dataset keeps)."""
+def disk_errors(root: Path, episodes, ds=None):
+    """An ``OSError`` of the block as a :class:`DiskError` (``episodes()``: how many the dataset keeps); with
+    ``ds`` (the LeRobotDataset written), so is a failure of its streaming video encoder's thread (a full disk,
+    reported by LeRobot as a ``RuntimeError``)."""
     try:
         yield
     except OSError as e:
         raise DiskError.of(e, root, episodes()) from e
+    except RuntimeError as e:
+        cause = lerobot_compat.encoder_os_error(e, ds) if ds is not None else None
+        if cause is None:
+            raise
+        raise DiskError.of(cause, root, episodes()) from e
 
 
 @contextlib.contextmanager
@@ -587,7 +603,7 @@ class DatasetRecorder:
     def add_frame(self, frame: dict) -> None:
         try:
             # image storage writes each frame's PNGs here
-            with disk_errors(self.root, lambda: self.num_episodes):
+            with disk_errors(self.root, lambda: self.num_episodes, self.ds):
                 self.ds.add_frame({**frame, "task": TASK})
         except DiskError:
             self._broken = True
@@ -611,7 +627,7 @@ class DatasetRecorder:
                 "files": _rel_files(self.root),
             }
             try:
-                with disk_errors(self.root, lambda: committed):
+                with disk_errors(self.root, lambda: committed, self.ds):
                     _atomic_write(self.root / JOURNAL, json.dumps(journal))
                     with lerobot_compat.batched_embed_images(), lerobot_compat.atomic_metadata(committed):
                         self.ds.save_episode()  # each parquet is closed (footer written) as soon as it is written
