@@ -214,3 +214,56 @@ def test_a_full_disk_under_the_streaming_encoder_is_one_line_naming_the_file(tin
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     assert LeRobotDataset("local/wire_insertion", root=root, video_backend="pyav").meta.total_episodes == 1
+
+
+def _first_episode_root(root: Path) -> None:
+    """What a live recorder in its first episode has on disk: a 0-episode info.json, its run's metadata, frames."""
+    from lerobot_lhi.recording import features as F
+
+    info = {"codebase_version": "v3.0", "fps": 20, "total_episodes": 0, "features": F.dataset_features(32)}
+    _fill(
+        root,
+        {
+            "meta/info.json": json.dumps(info).encode(),
+            "meta/lhi_recording.json": b"[]",
+            "images/observation.images.left/episode-000000/frame-000000.png": b"x",
+        },
+    )
+
+
+@pytest.mark.parametrize("resume", [False, True])
+def test_a_live_recorder_in_its_first_episode_is_never_called_dead(tmp_path, resume):
+    """The root's lock is consulted before the "left by a killed recording ... rm -r" advice."""
+    from lerobot_lhi.recording.writer import RootBusy, RootLock, check_root
+
+    root = tmp_path / "ds"
+    _first_episode_root(root)
+    before = _snapshot(root)
+    live = RootLock(
+        root
+    )  # the live recorder's lock (another open file: flock conflicts within a process too)
+    try:
+        with pytest.raises(RootBusy) as e:
+            check_root(root, resume)
+        assert "in use by another recording" in str(e.value) and "rm -r" not in str(e.value)
+        with pytest.raises(RootBusy):
+            record(_cfg(root, resume=resume))
+        assert _snapshot(root) == before
+    finally:
+        live.release()
+    # once it is gone, its leftovers are named as such
+    with pytest.raises(RecordingError, match="holds no recorded episode.*rm -r"):
+        check_root(root, False)
+
+
+def test_a_dangling_symlink_root_is_named_as_such(tmp_path, capsys):
+    root = tmp_path / "link"
+    root.symlink_to(tmp_path / "gone")
+    with pytest.raises(SystemExit) as e:
+        cli_main(["record", "--progress=false", "--env.image_size=32", f"--dataset.root={root}"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    line = [x for x in err.splitlines() if x.startswith("lerobot-lhi record: error: ")]
+    assert len(line) == 1 and "symlink" in line[0] and str(tmp_path / "gone") in line[0], err
+    assert "EEXIST" not in err and "free space" not in err.lower()
+    assert root.is_symlink() and not (tmp_path / "gone").exists()

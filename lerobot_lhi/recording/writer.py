@@ -144,10 +144,32 @@ class RootLock:
             fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             self.release()
-            raise RootBusy(
-                f"{what}={root} is in use by another recording (it holds the folder's lock)",
-                fix=f"wait for it to end, or use another {what} (nothing was changed)",
-            ) from None
+            raise self.busy(root, what) from None
+
+    @staticmethod
+    def busy(root: Path, what: str = "--dataset.root") -> RootBusy:
+        return RootBusy(
+            f"{what}={root} is in use by another recording (it holds the folder's lock)",
+            fix=f"wait for it to end, or use another {what} (nothing was changed)",
+        )
+
+    @staticmethod
+    def held(root: Path, under_mutex: bool = False) -> bool:
+        """Whether a live process holds ``root``'s lock. Probed without keeping it, under the creation mutex (where
+        recorders take it; ``under_mutex``: the caller holds it already), so that the probe never makes a recorder
+        taking it at that moment fail."""
+        with contextlib.nullcontext() if under_mutex else _creation_mutex(root):
+            try:
+                fd = os.open(root, os.O_RDONLY | os.O_DIRECTORY)
+            except OSError:
+                return False
+            try:
+                fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except BlockingIOError:
+                return True
+            finally:
+                os.close(fd)  # and the probe's shared lock with it
+            return False
 
     def release(self) -> None:
         if self.fd is not None:
@@ -280,13 +302,20 @@ def resume_target(root: Path) -> str | None:
     return broken
 
 
-def check_root(root: Path, resume: bool) -> bool:
+def check_root(root: Path, resume: bool, under_mutex: bool = False) -> bool:
     """Refuse a --dataset.root that cannot be used; returns whether to append to it (False: create it). Reads only.
 
     A folder left by a recording killed before it saved its first episode (see :func:`unfinished_creation`) is
-    named as such; ``--resume`` starts it over (the recorder does, under the root's lock). With ``--resume`` a folder
-    that is not a dataset is refused here (:func:`resume_target`).
+    named as such, unless a live recorder holds its lock; ``--resume`` starts it over (the recorder does, under the
+    root's lock). With ``--resume`` a folder that is not a dataset is refused here (:func:`resume_target`).
+    ``under_mutex``: the caller holds the creation mutex of ``root``'s parent.
     """
+    if root.is_symlink() and not root.exists():
+        raise RecordingError(
+            f"--dataset.root={root} is a symlink to {os.readlink(root)}, which does not exist",
+            fix="create the folder it points to, or remove the link, or choose another --dataset.root "
+            "(nothing was changed)",
+        )
     if root.exists() and not root.is_dir():
         raise RecordingError(f"--dataset.root={root} is a file", fix="choose a folder path (it is created)")
     if not root.exists():
@@ -295,6 +324,9 @@ def check_root(root: Path, resume: bool) -> bool:
                 f"--resume: {root} does not exist; nothing to resume (drop --resume to create it)"
             )
         return False
+    # a live recorder, maybe in its first episode, is never taken for a killed one
+    if RootLock.held(root, under_mutex):
+        raise RootLock.busy(root)
     if resume:
         resume_target(root)
         return True
@@ -524,7 +556,8 @@ class DatasetRecorder:
                     self._open(resume_info=lambda: check_resumable(self.root, features, fps), create=create)
                 else:
                     with _creation_mutex(self.root):
-                        check_root(self.root, False)  # again, now that no other recorder can create it
+                        # again, now that no other recorder can create it
+                        check_root(self.root, False, under_mutex=True)
                         self._create(**create)
         except BaseException:
             if self.lock is not None:
