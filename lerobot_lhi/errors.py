@@ -167,7 +167,62 @@ def check_checkpoint(
             f"{what}: {weights} is unreadable ({e}); the file is truncated or not a safetensors file",
             fix="copy it again or use another checkpoint",
         ) from None
+    check_policy_config(path / "config.json", cfg, what, error)
     return cfg
+
+
+def check_policy_config(
+    config_json: str | Path, cfg: dict, what: str = "--policy.path", error: type[UserError] = UserError
+) -> None:
+    """A checkpoint's ``config.json`` (parsed: ``cfg``) as LeRobot will load it: its ``type`` is an installed policy,
+    it has every field of that policy's own config (LeRobot fills a missing one with its default, silently: a
+    checkpoint without ``extractor`` became another architecture than its weights), and its values pass the
+    config's checks. Each problem is named as the file's, with its path, never as a flag the user did not pass.
+    Loads no weights and builds no model."""
+    import dataclasses
+
+    from lerobot.configs.policies import PreTrainedConfig
+
+    register_policy_types()
+    config_json = Path(config_json)
+    fix = "the checkpoint's config.json was edited or comes from another policy: restore it from the run that saved it"
+    kind = cfg["type"]
+    try:
+        cls = PreTrainedConfig.get_choice_class(kind)
+    except Exception:  # noqa: BLE001  (draccus' registry: a KeyError or its own error, by version)
+        raise error(
+            f"{what}: {config_json} names the policy type {kind!r}, which is not installed here",
+            f"one of {', '.join(sorted(PreTrainedConfig.get_known_choices()))}",
+            fix="install the plugin that trained it, or use another checkpoint",
+        ) from None
+    base = {f.name for f in dataclasses.fields(PreTrainedConfig)}
+    own = [f.name for f in dataclasses.fields(cls) if f.init and f.name not in base]
+    missing = [name for name in own if name not in cfg]
+    if missing:
+        raise error(
+            f"{what}: {config_json} is a {kind!r} config without {', '.join(missing)} (lerobot-train writes every "
+            "field; a missing one would be its default, which may not be what the weights were trained as)",
+            fix=fix,
+        )
+    try:
+        PreTrainedConfig.from_pretrained(str(config_json.parent))
+    except Exception as e:  # noqa: BLE001  (what LeRobot's loader raises is a checkpoint problem here)
+        cause = user_error(e)
+        if cause is None and not isinstance(e, (ValueError, TypeError)):
+            raise
+        text = str(cause if cause is not None else e)
+        # a config's own check names its field as a flag (--policy.extractor): here it is the file's field
+        text = text.replace("--policy.", "")
+        raise error(f"{what}: {config_json} holds an invalid {kind!r} config: {text}", fix=fix) from None
+
+
+def register_policy_types() -> None:
+    """Make every policy type loadable by name in this process, as LeRobot's scripts do: LeRobot's own (act,
+    diffusion, ...) register when its policies package is imported, plugins' through its plugin discovery."""
+    import lerobot.policies  # noqa: F401
+    from lerobot.utils.import_utils import register_third_party_plugins
+
+    register_third_party_plugins()
 
 
 def check_dataset(root: str | Path, what: str) -> dict:

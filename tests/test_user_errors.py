@@ -2,6 +2,7 @@
 nothing on disk changed (no dataset folder created, nothing pre-existing touched, no MUJOCO_LOG.TXT)."""
 
 import hashlib
+import json
 import os
 import re
 import shutil
@@ -57,6 +58,17 @@ def files(tmp_path_factory):
     weights.write_bytes(weights.read_bytes()[: weights.stat().st_size // 2])
     shutil.copytree(base / "ckpt", base / "garbage_config")
     (base / "garbage_config" / "config.json").write_text("garbage")
+    # a checkpoint's config.json edited by hand: a field gone, a value no LHI config has, a type nobody installed
+    config = json.loads((base / "ckpt" / "config.json").read_text())
+    for name, edit in (
+        ("no_extractor", lambda c: c.pop("extractor")),
+        ("bad_value", lambda c: c.update(extractor="resnet9000")),
+        ("unknown_type", lambda c: c.update(type="nosuch")),
+    ):
+        shutil.copytree(base / "ckpt", base / name)
+        edited = dict(config)
+        edit(edited)
+        (base / name / "config.json").write_text(json.dumps(edited))
     return base
 
 
@@ -94,6 +106,27 @@ CASES = [
     ("record --mode=lhi --policy.path={in}/garbage_config", "garbage_config/config.json) is not valid JSON"),
     ("record --mode=lhi --policy.path={in}/truncated", "truncated/model.safetensors is unreadable"),
     ("record --mode=lhi --policy.path={in}/ckpt --policy.device=gpu", "--policy.device: got 'gpu'"),
+    # a checkpoint's own config.json is named, not a --policy.* flag nobody passed
+    (
+        "record --mode=lhi --policy.path={in}/no_extractor",
+        "no_extractor/config.json is a 'lhi' config without extractor",
+    ),
+    (
+        "record --mode=lhi --policy.path={in}/bad_value",
+        "bad_value/config.json holds an invalid 'lhi' config: extractor:",
+    ),
+    (
+        "record --mode=lhi --policy.path={in}/unknown_type",
+        "unknown_type/config.json names the policy type 'nosuch'",
+    ),
+    (
+        "validate --run_dir={in}/no_extractor --dataset_root={in}/ds",
+        "config.json is a 'lhi' config without extractor",
+    ),
+    (
+        "validate --run_dir={in}/bad_value --dataset_root={in}/ds",
+        "config.json holds an invalid 'lhi' config: extractor:",
+    ),
     ("record --dataset.root={in}/ds", "already exists; pass --resume=true"),
     (
         "record --resume=true --dataset.root={in}/garbage_info",
@@ -176,6 +209,7 @@ def test_bad_input_is_one_named_error_and_changes_nothing(
     assert exc.value.code == 2, err
     assert message in err, err
     assert err.startswith(f"lerobot-lhi {argv[0]}: error: ") and "Traceback" not in err
+    assert "--policy." not in err or "--policy." in line  # no flag the user did not pass
     assert _snapshot(files) == before
     assert sorted(os.listdir(tmp_path)) == []
 

@@ -111,7 +111,18 @@ class WeakPolicy:
         cfg.device = device
         check_policy_inputs(cfg.input_features, cfg.output_features, image_size, camera_names, path)
         env_cfg = _scene_env_config(image_size, camera_names)
-        self.policy = make_policy(cfg, env_cfg=env_cfg)
+        try:
+            self.policy = make_policy(cfg, env_cfg=env_cfg)
+        # a download it cannot make (URLError is an OSError: an ACT config.json beside other weights fetches its
+        # backbone), weights of another shape than config.json says (load_state_dict's RuntimeError)
+        except (OSError, RuntimeError) as e:
+            first = (str(e).strip().splitlines() or [type(e).__name__])[0][:300]
+            raise RecordingError(
+                f"--policy.path={path}: the {cfg.type!r} policy its config.json describes cannot be built from "
+                f"this checkpoint ({type(e).__name__}: {first})",
+                fix="config.json and model.safetensors must come from the same lerobot-train run: copy the "
+                "checkpoint folder again, or use another",
+            ) from None
         self.policy.eval()
         self.preprocessor, self.postprocessor = make_pre_post_processors(
             policy_cfg=cfg,
