@@ -12,7 +12,7 @@ The cases (one process: the commands run in-process through ``lerobot_lhi.cli.ma
 - ``sigterm_exit_code`` / ``sigint_exit_code``: a recording stopped by the signal exits 143 / 130;
 - ``reproduce_done_marker``: a recording step that saved fewer episodes than asked gets no ``done/`` marker;
 - ``streaming_enospc``: the disk (a 3 MiB tmpfs; skipped where none can be mounted) fills up as the first episode
-  starts under the default storage (streaming video): one line naming the video file, no ``--resume`` advice on a
+  is saved under the default storage (streaming video): one line naming the video file, no ``--resume`` advice on a
   new root, and the same command then works;
 - ``live_recorder_first_episode``: a second recorder beside a live one still in its first episode is told the root
   is in use, never to ``rm -r`` it;
@@ -191,20 +191,25 @@ def streaming_enospc(tmp: Path) -> str | None:
         return f"skipped: cannot mount a tmpfs ({r.stderr.strip()})"
     from lerobot_lhi.recording import writer as W
 
-    real, filler, root = W.DatasetRecorder.add_frame, mnt / "filler", mnt / "ds"
+    real, filler, root = W.DatasetRecorder.save_episode, mnt / "filler", mnt / "ds"
 
-    def fill_then_add(self, frame):
-        if not filler.exists():
+    def fill_then_save(self):  # the disk fills up once the journal is written: the encoders' last writes fail
+        lerobots = self.ds.save_episode
+
+        def fill_then_finish():
             st = os.statvfs(mnt)
             filler.write_bytes(b"x" * (st.f_bavail * st.f_frsize - 4096))
-        return real(self, frame)
+            return lerobots()
+
+        self.ds.save_episode = fill_then_finish
+        return real(self)
 
     argv = ("record", "--mode=manual", "--episodes=1", "--progress=false", "--env.image_size=32",
             "--env.max_episode_steps=12", f"--dataset.root={root}")  # fmt: skip
     try:
-        W.DatasetRecorder.add_frame = fill_then_add
+        W.DatasetRecorder.save_episode = fill_then_save
         code, err = cli(*argv)
-        W.DatasetRecorder.add_frame = real
+        W.DatasetRecorder.save_episode = real
         line = error_line(err)
         if code != 2 or line is None:
             return f"exit {code}, not one error line: {err[-400:]!r}"
@@ -218,7 +223,7 @@ def streaming_enospc(tmp: Path) -> str | None:
             else f"the fix did not work (exit {code}): {err[-300:]!r}"
         )
     finally:
-        W.DatasetRecorder.add_frame = real
+        W.DatasetRecorder.save_episode = real
         subprocess.run(["umount", "-l", str(mnt)], check=False)
 
 

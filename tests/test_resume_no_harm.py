@@ -172,8 +172,8 @@ def tiny_disk(tmp_path):
 
 
 def test_a_full_disk_under_the_streaming_encoder_is_one_line_naming_the_file(tiny_disk, capsys, monkeypatch):
-    """The default storage (streaming video): the disk fills up as the first episode starts, so the encoder
-    threads' writes fail. That ends in the one line of the other storages (exit 2), naming the video file; on a new
+    """The default storage (streaming video): the disk fills up as the first episode is saved, so the encoder
+    threads' last writes fail. That ends in the one line of the other storages (exit 2), naming the video file; on a new
     root the fix is to run the same command again (the folder that saved nothing is removed: --resume would find
     nothing), and that works."""
     import os
@@ -190,15 +190,20 @@ def test_a_full_disk_under_the_streaming_encoder_is_one_line_naming_the_file(tin
         "--env.max_episode_steps=12",
         f"--dataset.root={root}",
     ]
-    filler, real = tiny_disk / "filler", W.DatasetRecorder.add_frame
+    filler, real = tiny_disk / "filler", W.DatasetRecorder.save_episode
 
-    def fill_then_add(self, frame):
-        if not filler.exists():  # the recorder's set-up is written; its videos will not fit
+    def fill_then_save(self):
+        lerobots = self.ds.save_episode
+
+        def fill_then_finish():  # the journal is written; the encoders' last writes (and moov) will not fit
             st = os.statvfs(tiny_disk)
             filler.write_bytes(b"x" * (st.f_bavail * st.f_frsize - 4096))
-        return real(self, frame)
+            return lerobots()
 
-    monkeypatch.setattr(W.DatasetRecorder, "add_frame", fill_then_add)
+        self.ds.save_episode = fill_then_finish
+        return real(self)
+
+    monkeypatch.setattr(W.DatasetRecorder, "save_episode", fill_then_save)
     with pytest.raises(SystemExit) as e:
         cli_main(argv)
     err = capsys.readouterr().err
@@ -209,7 +214,7 @@ def test_a_full_disk_under_the_streaming_encoder_is_one_line_naming_the_file(tin
     assert "run the same command again" in line[0] and "--resume" not in line[0], line[0]
     assert not root.exists()  # it saved nothing: removed again
     filler.unlink()
-    monkeypatch.setattr(W.DatasetRecorder, "add_frame", real)
+    monkeypatch.setattr(W.DatasetRecorder, "save_episode", real)
     cli_main(argv)
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 

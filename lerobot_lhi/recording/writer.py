@@ -419,10 +419,15 @@ def _rel_files(root: Path) -> list[str]:
 
 def _atomic_write(path: Path, text: str) -> None:
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
+    try:
+        with open(tmp, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+    except OSError as e:  # a failed write (a full disk) names no file: name it
+        if e.filename is None and e.errno:
+            raise OSError(e.errno, e.strerror, str(tmp)) from e
+        raise
     os.replace(tmp, path)
 
 
