@@ -210,7 +210,9 @@ def test_a_full_disk_under_the_streaming_encoder_is_one_line_naming_the_file(tin
     assert e.value.code == 2, err
     line = [x for x in err.splitlines() if x.startswith("lerobot-lhi record: error: ")]
     assert len(line) == 1 and "Traceback" not in err, err
-    assert f"cannot write {root}/" in line[0] and ".mp4 (ENOSPC" in line[0], line[0]
+    # measured: with the disk full once the journal is written, the first write to fail is the data parquet's
+    # (pyarrow's error names no file, so the root is named); the encoder's own error is test_an_encoder_disk_error
+    assert f"cannot write {root}" in line[0] and "(ENOSPC" in line[0], line[0]
     assert "run the same command again" in line[0] and "--resume" not in line[0], line[0]
     assert not root.exists()  # it saved nothing: removed again
     filler.unlink()
@@ -272,3 +274,32 @@ def test_a_dangling_symlink_root_is_named_as_such(tmp_path, capsys):
     assert len(line) == 1 and "symlink" in line[0] and str(tmp_path / "gone") in line[0], err
     assert "EEXIST" not in err and "free space" not in err.lower()
     assert root.is_symlink() and not (tmp_path / "gone").exists()
+
+
+def test_an_encoder_disk_error_is_a_disk_error_naming_its_video_file(tmp_path):
+    """LeRobot's streaming encoder passes its thread's OSError on as text (RuntimeError): disk_errors reads the
+    errno back and names the video file the thread was writing."""
+    from types import SimpleNamespace
+
+    from lerobot_lhi.recording.writer import DiskError, disk_errors
+
+    video = tmp_path / "ds" / "tmpab12cd34" / "observation.images.left_streaming.mp4"
+    ds = SimpleNamespace(writer=SimpleNamespace(_streaming_encoder=SimpleNamespace(_video_paths={})))
+    for failed in ("failed", "crashed"):
+        text = f"Encoder thread for observation.images.left {failed}: [Errno 28] No space left on device: '{video}'"
+        with pytest.raises(DiskError) as e, disk_errors(tmp_path / "ds", lambda: 0, ds):
+            raise RuntimeError(text)
+        msg = str(e.value)
+        assert f"cannot write {video} (ENOSPC" in msg and "run the same command again" in msg, msg
+        assert "--resume" not in msg
+    with (
+        pytest.raises(DiskError, match="keeps its 3 finished episodes"),
+        disk_errors(tmp_path, lambda: 3, ds),
+    ):
+        raise RuntimeError(
+            "Encoder thread for observation.images.left failed: [Errno 28] No space left on device"
+        )
+    with pytest.raises(RuntimeError, match="not alive"), disk_errors(tmp_path, lambda: 0, ds):
+        raise RuntimeError(
+            "Encoder thread for observation.images.left is not alive"
+        )  # no errno: not ours to name
