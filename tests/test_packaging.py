@@ -20,6 +20,7 @@ REPO = Path(__file__).resolve().parents[1]
 BUILD_INPUTS = (
     "pyproject.toml",
     "README.md",
+    "LICENSE",
     "lerobot_lhi",
     "lerobot_policy_lhi",
     "datasets_cards",
@@ -74,6 +75,18 @@ def test_wheel_holds_every_package_and_the_card_templates(wheel):
     for folder in ("policies", "envs"):  # the configs a non-editable install passes to --config_path
         configs = {p.name for p in (REPO / folder).glob("*.json")}
         assert configs and {f"lerobot_lhi/{folder}/{c}" for c in configs} <= names, folder
+
+
+def test_wheel_carries_the_licence(wheel):
+    """Apache-2.0 as LeRobot: the metadata names it and the full text travels in the wheel."""
+    with zipfile.ZipFile(wheel) as z:
+        info = next(n.rsplit("/", 1)[0] for n in z.namelist() if n.endswith(".dist-info/METADATA"))
+        meta = z.read(f"{info}/METADATA").decode().splitlines()
+        text = z.read(f"{info}/licenses/LICENSE").decode()
+    assert "License: Apache-2.0" in meta
+    assert "Classifier: License :: OSI Approved :: Apache Software License" in meta
+    assert text == (REPO / "LICENSE").read_text()
+    assert text.split()[:5] == ["Apache", "License", "Version", "2.0,", "January"]
 
 
 def test_package_data_lists_only_files_that_exist():
