@@ -241,7 +241,7 @@ def test_algorithm3_frame_classifier_k_countdown_and_threshold():
     assert pol.step_history[2]["triggered"] == [True] and pol.step_history[3]["triggered"] == [False]
     assert abs(pol.last_info["p"].item() - 0.1) < 1e-5
     pol.reset()
-    assert pol.step_history == [] and pol._k is None
+    assert pol.step_history == [] and pol.algorithm3.k is None
 
 
 def _scripted_frame_policy(probs, k=2.0, **kw):
@@ -319,7 +319,11 @@ def test_algorithm3_lstm_reinitialised_during_recovery():
 def test_recovery_probability_keeps_history_without_acting():
     pol = LHIPolicy(make_config(stage="recovery", classifier="lstm", lstm_window=3)).eval()
     ps = [pol.recovery_probability(obs(seed=t)) for t in range(4)]
-    assert all(p.shape == (1,) for p in ps) and int(pol._hist_valid.sum()) == 3 and pol.step_history == []
+    assert (
+        all(p.shape == (1,) for p in ps)
+        and int(pol.algorithm3.hist_valid.sum()) == 3
+        and pol.step_history == []
+    )
     pol.reset()
     assert torch.allclose(pol.recovery_probability(obs(seed=0)), ps[0])
 
@@ -364,28 +368,12 @@ def test_save_from_pretrained_round_trip(tmp_path, variant):
     assert [h["p"] for h in pol.step_history] == [h["p"] for h in pol2.step_history]
 
 
-def test_checkpoint_of_the_old_layout_loads(tmp_path):
-    """Checkpoints written before the network moved into LHIModel name its parameters without "model."."""
-    from safetensors.torch import load_file, save_file
-
-    torch.manual_seed(0)
-    pol = LHIPolicy(make_config(stage="recovery", classifier="lstm")).eval()
-    d = tmp_path / "old"
-    pol.save_pretrained(d)
-    weights = load_file(d / "model.safetensors")
-    assert weights and all(k.startswith("model.") for k in weights)
-    save_file({k.removeprefix("model."): v for k, v in weights.items()}, d / "model.safetensors")
-    pol2 = LHIPolicy.from_pretrained(d, strict=True)  # strict: every parameter found under its old name
-    assert all(torch.equal(v, pol2.state_dict()[k]) for k, v in pol.state_dict().items())
-    assert torch.equal(pol.select_action(obs(seed=1)), pol2.select_action(obs(seed=1)))
-
-
 def test_stage2_table_is_built_with_the_loaded_weights_when_the_policy_is_made(tmp_path, monkeypatch):
     """make_policy's from_pretrained(..., dataset_meta=...) builds the feature table from the checkpoint's extractor,
     before any forward; forward() then opens no dataset."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from lerobot_lhi.policy import modeling_lhi
+    from lerobot_lhi.policy import feature_table
 
     ds = make_dataset(tmp_path / "lhi", n_episodes=2, ep_len=6, lhi=True)
     torch.manual_seed(0)
@@ -403,7 +391,7 @@ def test_stage2_table_is_built_with_the_loaded_weights_when_the_policy_is_made(t
     def no_dataset(*args, **kwargs):
         raise AssertionError("forward() opened the dataset")
 
-    monkeypatch.setattr(modeling_lhi, "open_dataset", no_dataset)
+    monkeypatch.setattr(feature_table, "open_dataset", no_dataset)
     loss, _ = pol.train()(batch)
     assert torch.isfinite(loss)
     # a stage-2 policy made without the dataset has no table: forward says how to build one

@@ -7,6 +7,9 @@ single frames instead of decoding T-frame windows).
     table = FeatureTable.build(encode, frame_batches(dataset, image_keys, label_key, batch_size), label_key)
     seq, valid = table.window(batch["index"], length=T)      # (B, T, D), (B, T)
 
+The policy makes its table through one named step, :func:`build_feature_table` (the training dataset opened here,
+not in the policy), and checks the table's first rows against its live extractor (:func:`check_table`).
+
 Under data-parallel training every process needs the whole table (its batches index any frame); each encodes
 one contiguous share of the frames (``frame_batches(..., shard=(rank, n))``) and ``build(..., gather=True)``
 assembles the processes' rows, so the table costs 1/n of the frames per process instead of all of them.
@@ -20,8 +23,9 @@ from collections.abc import Callable, Iterable, Iterator
 import torch
 from torch import Tensor
 
+from .configuration_lhi import INTERVENTION
 from .heads import window_valid_mask
-from .parallel import gather_over_ranks
+from .parallel import gather_over_ranks, world
 
 logger = logging.getLogger(__name__)
 
@@ -120,3 +124,57 @@ class FeatureTable:
         idc = idx.clamp(0, n - 1)
         not_pad = inb & (self.episode[idc] == self.episode[idc[:, -1:]])
         return self.feats[idc], window_valid_mask(not_pad, self.label[idc])
+
+
+def build_feature_table(
+    encode: Callable[[dict], Tensor], config, dataset_meta=None, dataset=None, batches=None
+) -> FeatureTable:
+    """The named step that makes stage 2's table: ``encode`` (the frozen extractor, batch -> (B, D)) over
+    ``batches`` (single-frame batches with ``index``, ``episode_index``, the labels and ``config.image_keys``),
+    else over the frames of ``dataset``, else of the training dataset that ``dataset_meta`` describes (opened here,
+    without image transforms).
+
+    Under data-parallel training each process encodes its share of a dataset's frames and they swap rows (a
+    collective: every process builds its table at the same point); ``batches`` given by the caller are encoded in
+    full by each."""
+    if batches is None and dataset is None and dataset_meta is None:
+        raise ValueError(
+            "LHI policy: build_feature_cache needs batches, a dataset, or the policy's dataset_meta"
+        )
+    shared = batches is None and world()[1] > 1
+    if batches is None:
+        dataset = dataset if dataset is not None else open_dataset(dataset_meta, config.cache_video_backend)
+        batches = frame_batches(
+            dataset,
+            config.image_keys,
+            INTERVENTION,
+            config.cache_batch_size,
+            shard=world() if shared else (0, 1),
+        )
+    # a video dataset's frames come through a DataLoader, which draws a seed from the global generator: the
+    # table leaves the training run's random stream as it found it
+    with torch.random.fork_rng(devices=[]):
+        return FeatureTable.build(encode, batches, INTERVENTION, gather=shared)
+
+
+def check_table(live: Tensor, table_feats: Tensor) -> None:
+    """The table must describe the very dataset being trained on: its rows of the first batch against the live
+    extractor's features of that batch's images."""
+    if not torch.allclose(live, table_feats, atol=1e-4, rtol=1e-3):
+        raise RuntimeError(
+            "LHI feature cache does not match the batch images (different dataset, "
+            "or image transforms on?): set --policy.stage2_feature_cache=false"
+        )
+
+
+def image_window_mask(batch: dict, camera: str, label_key: str, b: int, t: int) -> Tensor:
+    """Which frames of a batch's T-frame image windows (B, T) the LSTM may see (the table's rule, from the
+    dataset's padding and intervention labels)."""
+    pad = batch.get(camera + "_is_pad")
+    not_pad = (
+        ~pad.bool() if pad is not None else torch.ones(b, t, dtype=torch.bool, device=batch[camera].device)
+    )
+    lab = batch[label_key]
+    return window_valid_mask(
+        not_pad, lab.reshape(b, t, -1)[..., 0] if lab.ndim >= 2 and lab.shape[1] == t else None
+    )
