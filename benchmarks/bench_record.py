@@ -14,6 +14,7 @@ import argparse
 import os
 import shutil
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -22,6 +23,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("SVT_LOG", "1")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the tests' weak model (act_fixtures)
 
 
 def main() -> None:
@@ -52,10 +54,12 @@ def main() -> None:
 
     datasets.disable_progress_bars()
 
+    from act_fixtures import save_untrained_act
+
     from lerobot_lhi.operators.noise import RotationNoise
     from lerobot_lhi.operators.oracle import OracleOperator
     from lerobot_lhi.recording import features as F
-    from lerobot_lhi.recording.lhi import WatchOracle, WeakPolicy, record_lhi_episode, save_untrained_act
+    from lerobot_lhi.recording.lhi import WatchOracle, WeakPolicy, record_lhi_episode
     from lerobot_lhi.recording.manual import record_manual_episode
     from lerobot_lhi.recording.record import (
         DatasetOptions,

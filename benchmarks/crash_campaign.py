@@ -39,6 +39,7 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "tests"))  # the tests' weak model (act_fixtures)
 
 
 def counted(root: Path) -> int | None:
@@ -76,8 +77,9 @@ def main() -> None:
     ap.add_argument("--json", default=None, help="write the figures here too")
     args = ap.parse_args()
 
+    from act_fixtures import save_untrained_act
+
     from lerobot_lhi.interrupts import raise_on_sigterm
-    from lerobot_lhi.recording.lhi import save_untrained_act
 
     out = Path(args.out or tempfile.mkdtemp(prefix="crash_campaign_"))
     weak = save_untrained_act(out / "weak", args.image_size, ("left", "right"))

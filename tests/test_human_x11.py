@@ -70,9 +70,8 @@ def test_keyboard_drives_the_sim_and_labels_interventions(x_display, tmp_path):
         pytest.skip("LeRobot's keyboard teleoperator needs pynput: pip install -e '.[keyboard]'")
     if importlib.util.find_spec("tkinter") is None:
         pytest.skip("the operator preview needs Tk (Debian: apt-get install python3-tk)")
+    from act_fixtures import save_untrained_act
     from PIL import ImageGrab
-
-    from lerobot_lhi.recording.lhi import save_untrained_act
 
     weak = save_untrained_act(tmp_path / "weak", 64)
     root, summary_path = tmp_path / "ds", tmp_path / "summary.json"

@@ -46,7 +46,7 @@ def _col(ds, key) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def weak(tmp_path_factory):
-    from lerobot_lhi.recording.lhi import save_untrained_act
+    from act_fixtures import save_untrained_act
 
     return save_untrained_act(tmp_path_factory.mktemp("weak") / "act", 64, ("left", "right"))
 

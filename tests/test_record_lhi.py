@@ -27,9 +27,8 @@ def _columns(root):
 @pytest.fixture(scope="module")
 def weak_act(tmp_path_factory):
     """A tiny manual set (for normalisation stats) and an untrained ACT saved with its processors."""
+    from act_fixtures import save_untrained_act
     from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
-
-    from lerobot_lhi.recording.lhi import save_untrained_act
 
     base = tmp_path_factory.mktemp("lhi")
     record(
@@ -104,7 +103,7 @@ def test_lhi_weak_policy_makes_both_failure_patterns(lhi_set):
 
 
 def test_weak_policy_with_wrong_inputs_is_refused(weak_act, tmp_path):
-    from lerobot_lhi.recording.lhi import save_untrained_act
+    from act_fixtures import save_untrained_act
 
     bad = save_untrained_act(tmp_path / "act48", 48)
     root = tmp_path / "never"

@@ -38,7 +38,7 @@ def _assert_same(a: Path, b: Path) -> None:
 
 @pytest.fixture(scope="module")
 def weak(tmp_path_factory):
-    from lerobot_lhi.recording.lhi import save_untrained_act
+    from act_fixtures import save_untrained_act
 
     # stats of a straight push: the untrained model drives roughly +x, unaimed, so the oracle has failures to catch
     stats = {

@@ -202,9 +202,8 @@ def test_record_manual_and_lhi_with_scripted_teleop(tmp_path, monkeypatch):
     act = np.stack(df[F.ACTION].to_numpy())
     np.testing.assert_allclose(act[0], [10.0, -1.0, 0.0], atol=1e-5)  # teleop_speed 10 mm/s x delta
     # LHI: the teleop's button decides c_t; the weak policy drives otherwise
+    from act_fixtures import save_untrained_act
     from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
-
-    from lerobot_lhi.recording.lhi import save_untrained_act
 
     act_dir = save_untrained_act(
         tmp_path / "act", 32, stats=LeRobotDatasetMetadata("local/t", root=root).stats
