@@ -4,7 +4,7 @@ the seeds, and the training schedule every model shares. Pure data: nothing here
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from lerobot_lhi.contract import CONDITION_NAMES, ROOM_LIGHTING
 
@@ -192,25 +192,6 @@ PRESETS: dict[str, Preset] = {
         train_seeds=3,
         replicated=OURS,
     ),
-    # Table 1's verdict under the choices the paper does not make, at quick's data: BatchNorm in both networks or
-    # in neither, CNN² as its authors' code builds it, the baseline fed one eye, and three budgets (4 800, 9 600,
-    # 28 800 samples); every model 3 replicas, the same schedule rule and checkpoint rule
-    "budget": Preset(
-        manual_episodes=120,
-        lhi_episodes=40,
-        image_size=128,
-        stage1_steps=300,
-        stage2_steps=300,
-        eval_episodes=36,
-        val_episodes=12,
-        peers=(),
-        ablation=False,
-        conditions=("lab",),
-        submodules=False,
-        study=STUDY_NAMES,
-        train_seeds=3,
-        replicated=("baseline", "proposed", *STUDY_NAMES),
-    ),
     # the paper's scale (§4.2-4.6: 600 manual + 300 LHI insertions, 36 trials per condition, 50 epochs), for a GPU
     "paper": Preset(
         manual_episodes=600,
@@ -227,6 +208,14 @@ PRESETS: dict[str, Preset] = {
         replicated=OURS,
     ),
 }
+
+
+# Table 1's verdict under the choices the paper does not make, at quick's data and budget: BatchNorm in both networks
+# or in neither, CNN² as its authors' code builds it, the baseline fed one eye, and three budgets (4 800, 9 600,
+# 28 800 samples); every model 3 replicas, the same schedule and checkpoint rule; no LHI set
+PRESETS["budget"] = replace(
+    PRESETS["quick"], submodules=False, study=STUDY_NAMES, replicated=("baseline", "proposed", *STUDY_NAMES)
+)
 
 
 @dataclass(frozen=True)
