@@ -159,7 +159,7 @@ CASES = [
     # reproduce
     (
         "reproduce --preset=foo",
-        "--preset: got 'foo'; expected one of micro, quick, standard, full, long, paper",
+        "--preset: got 'foo'; expected one of micro, quick, standard, full, long, paper, budget",
     ),
     ("reproduce --seed=-1", "--seed: got -1"),
     ("reproduce --device=gpu", "--device: got 'gpu'"),

@@ -221,4 +221,3 @@ def record_lhi_episode(
         recorder.set_episode_column(F.RECOVERY_STEPS, recovery_steps(labels).reshape(-1, 1))
         recorder.save_episode()
     return result
-
