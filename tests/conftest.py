@@ -1,4 +1,23 @@
+import contextlib
+import subprocess
+
 import pytest
+
+
+@contextlib.contextmanager
+def tmpfs(folder, size: str):
+    """A tmpfs of ``size`` (``"3m"``) mounted on ``folder`` for the block (needs root and a kernel that lets this
+    process mount one; the test skips otherwise), unmounted after it."""
+    folder.mkdir()
+    r = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(folder)], capture_output=True, text=True
+    )
+    if r.returncode:
+        pytest.skip(f"cannot mount a tmpfs here ({r.stderr.strip() or r.returncode})")
+    try:
+        yield folder
+    finally:
+        subprocess.run(["umount", "-l", str(folder)], check=False)
 
 
 @pytest.fixture(autouse=True, scope="session")

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import tmpfs
 
 from lerobot_lhi.recording.record import DatasetOptions, EnvOptions, RecordConfig, record
 from lerobot_lhi.recording.writer import JOURNAL, repair
@@ -444,18 +445,9 @@ FULL_DISK = textwrap.dedent("""
 
 @pytest.fixture
 def small_disk(tmp_path):
-    """A 64 MiB tmpfs (needs root and a kernel that lets this process mount one)."""
-    mnt = tmp_path / "disk"
-    mnt.mkdir()
-    r = subprocess.run(
-        ["mount", "-t", "tmpfs", "-o", "size=64m", "tmpfs", str(mnt)], capture_output=True, text=True
-    )
-    if r.returncode:
-        pytest.skip(f"cannot mount a tmpfs here ({r.stderr.strip() or r.returncode})")
-    try:
+    """A 64 MiB tmpfs."""
+    with tmpfs(tmp_path / "disk", "64m") as mnt:
         yield mnt
-    finally:
-        subprocess.run(["umount", "-l", str(mnt)], check=False)
 
 
 def _one_error_line(r, *words):

@@ -5,6 +5,7 @@ import json
 from pathlib import Path
 
 import pytest
+from conftest import tmpfs
 
 from lerobot_lhi.cli import main as cli_main
 from lerobot_lhi.recording.record import DatasetOptions, EnvOptions, RecordConfig, record
@@ -155,20 +156,9 @@ def test_an_unfinished_creation_is_started_over_by_name(tmp_path):
 
 @pytest.fixture
 def tiny_disk(tmp_path):
-    """A 3 MiB tmpfs (needs root and a kernel that lets this process mount one)."""
-    import subprocess
-
-    mnt = tmp_path / "disk"
-    mnt.mkdir()
-    r = subprocess.run(
-        ["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(mnt)], capture_output=True, text=True
-    )
-    if r.returncode:
-        pytest.skip(f"cannot mount a tmpfs here ({r.stderr.strip() or r.returncode})")
-    try:
+    """A 3 MiB tmpfs."""
+    with tmpfs(tmp_path / "disk", "3m") as mnt:
         yield mnt
-    finally:
-        subprocess.run(["umount", "-l", str(mnt)], check=False)
 
 
 def test_a_full_disk_under_the_streaming_encoder_is_one_line_naming_the_file(tiny_disk, capsys, monkeypatch):
