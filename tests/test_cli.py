@@ -72,6 +72,7 @@ def test_a_bug_keeps_its_traceback(monkeypatch):
                 "standard",
                 "full",
                 "long",
+                "budget",
                 "paper",
                 "--seed",
                 "--device",

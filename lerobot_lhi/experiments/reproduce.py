@@ -71,8 +71,10 @@ log = logging.getLogger(__name__)
 class ReproduceConfig:
     # micro (the test suite's end-to-end run) | quick (128² per eye, no peers) | standard (the fair comparison:
     # quick + the parallax ablation + LeRobot's ACT, Diffusion, ACT + interventions at the same budget + the size
-    # curve) | full (standard + the room's Table 4) | long (full at 2x the data and 2.7x the budget) | paper (the
-    # paper's scale: 600 + 300 demonstrations, 50 epochs; for a GPU, --device=cuda); times: the README's preset table
+    # curve) | full (standard + the room's Table 4) | long (full at 2x the data and 2.7x the budget) | budget (Table
+    # 1 under the choices the paper does not make: normalisation, CNN² as its authors built it, one eye, 4 800 / 28 800
+    # samples) | paper (the paper's scale: 600 + 300 demonstrations, 50 epochs; for a GPU, --device=cuda); times: the
+    # README's preset table
     preset: str = "quick"
     # where every dataset, checkpoint, log, evaluation and results.md go; rerunning with the same folder resumes
     output_dir: Path = Path("outputs/reproduce")
