@@ -54,8 +54,8 @@ def _tiny_act(**kw):
     )
 
 
-def _eval(tmp_path, policy_dir, n_episodes=1, extra=()):
-    out = tmp_path / "eval"
+def _eval(tmp_path, policy_dir, n_episodes=1, extra=(), batch_size=1, name="eval"):
+    out = tmp_path / name
     cmd = [
         str(BIN / "lerobot-eval"),
         "--env.type=wire_insertion",
@@ -63,7 +63,7 @@ def _eval(tmp_path, policy_dir, n_episodes=1, extra=()):
         "--env.reference_images=false",
         "--env.episode_length=12",
         f"--eval.n_episodes={n_episodes}",
-        "--eval.batch_size=1",
+        f"--eval.batch_size={batch_size}",
         "--policy.device=cpu",
         f"--output_dir={out}",
         *extra,
@@ -94,8 +94,36 @@ def test_lerobot_eval_runs_a_stock_act_checkpoint(tmp_path):
     d = tmp_path / "act"
     for obj in (policy, pre, post):
         obj.save_pretrained(d)
-    info = _eval(tmp_path, d)
-    assert info["overall"]["n_episodes"] == 1 and "pc_success" in info["overall"]
+    # one env, then LeRobot's vector env (two envs in subprocesses): each seed's trajectory, state by state, is the
+    # same, so a user with many cores evaluates many episodes at once and gets the same per-seed outcomes
+    runs = {}
+    for batch, extra in ((1, ()), (2, ("--eval.use_async_envs=true",))):
+        log = tmp_path / f"steps_b{batch}.jsonl"
+        info = _eval(
+            tmp_path,
+            d,
+            n_episodes=4,
+            batch_size=batch,
+            name=f"eval_b{batch}",
+            extra=(f"--env.step_log={log}", *extra),
+        )
+        assert info["overall"]["n_episodes"] == 4 and "pc_success" in info["overall"]
+        per_seed: dict[int, list] = {}
+        for line in log.read_text().splitlines():
+            rec = json.loads(line)
+            if rec["seed"] is not None:  # an autoreset's extra reset carries no seed
+                per_seed.setdefault(rec["seed"], []).append((rec["t"], rec["tip_mm"], rec["inserted"]))
+        runs[batch] = per_seed
+    assert sorted(runs[1]) == sorted(runs[2]) and len(runs[1]) == 4, (sorted(runs[1]), sorted(runs[2]))
+    for seed, states in runs[1].items():
+        other = runs[2][seed]
+        assert [t for t, _, _ in states] == [t for t, _, _ in other], seed
+        assert [i for _, _, i in states] == [i for _, _, i in other], seed
+        np.testing.assert_allclose(
+            [p for _, p, _ in states], [p for _, p, _ in other], atol=1e-3, err_msg=str(seed)
+        )
+    # the policy moved the tip: the comparison is of trajectories, not of four resting starts
+    assert any(np.ptp([p[0] for _, p, _ in states]) > 0.05 for states in runs[1].values())
 
 
 @pytest.mark.slow
