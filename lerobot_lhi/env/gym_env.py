@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -48,7 +47,9 @@ class WireInsertionEnv(gym.Env):
     ``lerobot_lhi/scene/world.py`` lists every range. ``perturbation`` moves one named factor away from the nominal
     scene at ``perturbation_level`` 1 .. 3 (the camera rig, the light, parts on the bench, the bench's and block's
     appearance, or the frames' quality; ``lerobot_lhi/scene/perturbations.py`` lists every range), drawn from a
-    generator of its own so that the rest of the episode is the nominal one of the same seed.
+    generator of its own so that the rest of the episode is the nominal one of the same seed. ``randomize`` draws
+    the named factors per episode at training ranges (levels 0 .. 2, never the top level 3) for demonstrations that
+    train robustness, from generators of their own as well.
 
     ## Action Space
     The robot tip's linear velocity in the world frame (+x = insertion direction, z up), ``Box(-20, 20, (3,),
@@ -100,7 +101,8 @@ class WireInsertionEnv(gym.Env):
     ``is_success``, ``failure`` (a ``Failure`` or None), ``outside_hole`` / ``wire_bent`` (now),
     ``ever_outside_hole`` / ``ever_wire_bent`` (this episode), ``pullbacks`` (runs of steps with an x-velocity
     below -2 mm/s, each counted once) and ``lighting`` (the episode's preset). With a ``perturbation``, ``reset``'s
-    info also has ``perturbation``: ``{"factor", "level", ...}`` and the values drawn for the episode (mm, deg).
+    info also has ``perturbation``: ``{"factor", "level", ...}`` and the values drawn for the episode (mm, deg);
+    with ``randomize``, ``randomized``: one such dict per randomized factor.
 
     ## Arguments
     ```python
@@ -121,12 +123,14 @@ class WireInsertionEnv(gym.Env):
     | `render_mode`      | **str**, None | `"rgb_array"` | `render()`: the side-by-side stereo frame, `render_size`  |
     | `perturbation`     | **str**, None | `None`        | `camera_pose`, `lighting`, `distractors`, `appearance`, `image_corruption` (3) |
     | `perturbation_level` | **int**, None | `None`      | 0 (nominal) .. 3; None with a factor: 1                   |
+    | `randomize`        | **str**, None | `None`        | factors drawn per episode at training ranges, e.g. `"camera_pose,lighting"` (4) |
 
     (1) ``mixed`` draws one of the room's per episode; None takes the condition's (lab: curtain, room: mixed).
     (2) False: at p_home exactly, as Algorithm 3's autonomous runs; the random draws are the same either way.
     (3) One factor per env, at one level. Level 0 is the nominal scene bit for bit; a level without a factor, an
     unknown factor or a level outside 0 .. 3 raises a ``UserError`` naming the argument.
-    ``timeout_steps`` is accepted and ignored (a ``DeprecationWarning``): the ``TimeLimit`` is the one limit.
+    (4) A comma-separated string or a sequence of factor names, each drawn at a level uniform in 0, 1, 2
+    (``perturbations.TRAIN_LEVELS``); a factor may not be both randomized and the ``perturbation``.
 
     ## Reset options
     ``reset(options=...)`` pins an episode's draws (tests, demos), each within the range it is drawn from (the
@@ -153,17 +157,10 @@ class WireInsertionEnv(gym.Env):
         render_images: bool = True,
         start_noise: bool = True,
         condition: str = "lab",
-        timeout_steps: int | None = None,
         perturbation: str | None = None,
         perturbation_level: int | None = None,
+        randomize: str | tuple[str, ...] | None = None,
     ):
-        if timeout_steps is not None:  # lerobot_lhi/recording still passes it beside max_episode_steps
-            warnings.warn(
-                "WireInsertionEnv(timeout_steps=...) is ignored: the TimeLimit wrapper (gym.make's "
-                "max_episode_steps) ends episodes",
-                DeprecationWarning,
-                stacklevel=2,
-            )
         one_of("condition", condition, CONDITION_CHOICES)
         lighting = CONDITIONS[condition].lighting if lighting is None else lighting
         one_of("lighting", lighting, LIGHTING_CHOICES)
@@ -179,6 +176,15 @@ class WireInsertionEnv(gym.Env):
         self.perturbation_level = perturbations.check(perturbation, perturbation_level)
         self.perturbation = perturbation
         self._factor_rng = perturbations.factor_rng(None, perturbation) if perturbation else None
+        self.randomize = perturbations.check_randomize(randomize)
+        if perturbation in self.randomize:
+            raise UserError(
+                "randomize",
+                randomize,
+                f"factors other than perturbation={perturbation!r}",
+                "drop one of the two",
+            )
+        self._training_rngs = {f: perturbations.training_rng(None, f) for f in self.randomize}
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r}: only 'rgb_array' is supported")
         self.image_size, self.render_size = image_size, render_size
@@ -213,6 +219,13 @@ class WireInsertionEnv(gym.Env):
                 self._factor_rng = perturbations.factor_rng(seed, self.perturbation)
             draw = perturbations.sample(self.perturbation, self.perturbation_level, self._factor_rng, params)
             params = dataclasses.replace(params, perturbation=draw)
+        if self.randomize:
+            if seed is not None:
+                self._training_rngs = {f: perturbations.training_rng(seed, f) for f in self.randomize}
+            draws = tuple(
+                perturbations.sample_training(f, self._training_rngs[f], params) for f in self.randomize
+            )
+            params = dataclasses.replace(params, randomized=draws)
         self.world.reset(params)
         self._refs = {}
         if self.camera is not None:
@@ -224,7 +237,9 @@ class WireInsertionEnv(gym.Env):
                 params.noise_std,
                 np.random.default_rng(params.noise_seed),
             )
-            self.camera.corruption = perturbations.FrameCorruption.of(params.perturbation)
+            self.camera.corruption = perturbations.FrameCorruption.of(
+                perturbations.draw_of(params, "image_corruption")
+            )
         if self.camera is not None and self.reference_images:
             left, right = self.camera.render_pair(self.world.data, wire=False)
             self._refs = dict(zip(REF_CAMERAS, (left, right), strict=True))
@@ -235,6 +250,8 @@ class WireInsertionEnv(gym.Env):
         info = self._info(failure=None, success=False)
         if params.perturbation is not None:
             info["perturbation"] = params.perturbation.summary()
+        if params.randomized:
+            info["randomized"] = [p.summary() for p in params.randomized]
         return self._obs(), info
 
     def step(self, action):

@@ -44,6 +44,9 @@ class WireInsertionEnvConfig(EnvConfig):
     # perturbation_level 0 (nominal) .. 3 (1 when a factor is named alone): lerobot_lhi/scene/perturbations.py
     perturbation: str | None = None
     perturbation_level: int | None = None
+    # factors drawn per episode at training ranges (levels 0 .. 2), comma-separated, e.g. camera_pose,lighting: for
+    # demonstrations that train robustness (lerobot-rollout's recordings), never for an evaluation
+    randomize: str | None = None
     # append one JSON line per finished episode (seed, success, failure reason, pull-backs, steps) to this file
     outcome_log: str | None = None
     # append one JSON line per state (reset and every step: action, gripper, wire tip in the block frame) to this file
@@ -75,6 +78,7 @@ class WireInsertionEnvConfig(EnvConfig):
         self.perturbation_level = perturbations.check(
             self.perturbation, self.perturbation_level, "--env.perturbation", "--env.perturbation_level"
         )
+        self.randomize = ",".join(perturbations.check_randomize(self.randomize, "--env.randomize")) or None
         cams = CAMERAS + (REF_CAMERAS if self.reference_images else ())
         img = PolicyFeature(type=FeatureType.VISUAL, shape=(self.image_size, self.image_size, 3))
         self.features = {
@@ -105,6 +109,7 @@ class WireInsertionEnvConfig(EnvConfig):
             "render_mode": self.render_mode,
             "perturbation": self.perturbation,
             "perturbation_level": self.perturbation_level,
+            "randomize": self.randomize,
         }
 
     def make_env(self):

@@ -18,7 +18,8 @@ class EpisodeOutcome(gym.Wrapper, gym.utils.RecordConstructorArgs):
     - A truncation the env did not explain (the ``TimeLimit`` ran out) gets ``info["failure"] = "timeout"``.
     - With ``log_path``, every finished episode appends one JSON line to that file: ``{"seed", "success",
       "failure", "pullbacks", "steps", "lighting", "condition", "ever_outside_hole", "ever_wire_bent"}``, and with a
-      perturbation ``"perturbation"``: its factor, level and the values drawn for the episode.
+      perturbation ``"perturbation"``: its factor, level and the values drawn for the episode (with ``randomize``,
+      ``"randomized"``: one such record per factor).
 
     ``gym.make("lerobot_lhi/WireInsertion-v0")`` applies it, without a log, right after the ``TimeLimit``;
     :func:`outcome_wrapper_spec` makes one that logs (``--env.outcome_log`` of lerobot-eval).
@@ -55,6 +56,8 @@ class EpisodeOutcome(gym.Wrapper, gym.utils.RecordConstructorArgs):
             params = getattr(getattr(self.unwrapped, "world", None), "params", None)
             if getattr(params, "perturbation", None) is not None:
                 record["perturbation"] = params.perturbation.summary()
+            if getattr(params, "randomized", ()):
+                record["randomized"] = [p.summary() for p in params.randomized]
             with open(self.log_path, "a") as f:
                 f.write(json.dumps(record) + "\n")
         return obs, reward, terminated, truncated, info

@@ -99,9 +99,15 @@ class EnvOptions:
     # Extra WireInsertionEnv kwargs as a JSON object: render_size (px rendered before the area-downsample to
     # image_size, image_size..256, default 128), start_noise (bool), render_images (bool), e.g. '{"render_size": 256}'.
     kwargs: dict[str, Any] = field(default_factory=dict)
+    # Perturbation factors drawn per episode at training ranges (levels 0 .. 2 of lerobot_lhi/scene/perturbations.py,
+    # never the evaluation's top level), comma-separated, e.g. camera_pose,lighting: demonstrations for robustness.
+    randomize: str | None = None
 
     def __post_init__(self) -> None:
+        from lerobot_lhi.scene.perturbations import check_randomize
         from lerobot_lhi.scene.world import CONDITION_CHOICES, LIGHTING_CHOICES
+
+        check_randomize(self.randomize, "--env.randomize")
 
         one_of("--env.condition", self.condition, CONDITION_CHOICES)
         if self.lighting is not None:
@@ -230,6 +236,7 @@ def make_env(cfg: RecordConfig):
         condition=cfg.env.condition,
         lighting=cfg.env.lighting,
         reference_images=cfg.env.reference_images,
+        randomize=cfg.env.randomize,
         **cfg.env.kwargs,
     )
     if cfg.env.max_episode_steps:

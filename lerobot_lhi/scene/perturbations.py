@@ -23,6 +23,14 @@ the factor alone. The continuous draws are made once per episode on the unit sca
 range, so one seed's camera moves (light turns, colours shift) in the same direction at every level, further at
 each: the levels of one seed are paired too. The distractors are placed by rejection sampling (their count and
 distance band change with the level, so their places do not carry over between levels).
+
+Training for robustness (``randomize``, Factor World's train / evaluation split): each named factor is drawn per
+episode at a level chosen uniformly from ``TRAIN_LEVELS`` = 0, 1, 2, then at that level's ranges above, so a
+randomized demonstration set spans the ranges of levels 0 .. 2 (a third of its episodes nominal in each factor) and
+never reaches level 3, which stays an evaluation the policy was not trained on. Several factors are drawn at once,
+each on its own. The draws come from a generator per ``(episode seed, "randomize/<factor>")``, never the episode's
+nor the evaluation's per-factor one, so a seed gives the same episode, randomized alike, every time; unseeded
+resets continue the stream.
 """
 
 from __future__ import annotations
@@ -41,6 +49,7 @@ from lerobot_lhi.scene.cameras import in_view
 FACTORS = PERTURBATIONS
 LEVELS = PERTURBATION_LEVELS
 TOP_LEVEL = LEVELS[-1]
+TRAIN_LEVELS = LEVELS[:-1]  # what ``randomize`` draws from: every level below the top one
 
 # --- camera_pose: half-ranges per rig axis, by level
 CAMERA_SHIFT_MM = (0.0, 1.0, 2.0, 3.0)
@@ -111,6 +120,20 @@ def check(
     return int(level)
 
 
+def check_randomize(value, name: str = "randomize") -> tuple[str, ...]:
+    """The factors ``randomize`` names (a comma-separated string or a sequence of names; empty: none), or a
+    UserError naming ``name``."""
+    if value is None:
+        return ()
+    names = value.split(",") if isinstance(value, str) else value
+    if not isinstance(names, (list, tuple)) or not all(isinstance(n, str) for n in names):
+        raise UserError(name, value, "factor names, comma-separated: " + ", ".join(FACTORS))
+    factors = tuple(dict.fromkeys(n.strip() for n in names if n.strip()))
+    for f in factors:
+        one_of(name, f, FACTORS, "name factors comma-separated, e.g. camera_pose,lighting")
+    return factors
+
+
 def factor_rng(seed: int | None, factor: str) -> np.random.Generator:
     """The factor's own generator for an episode seed: independent of the episode's (and of every other factor's);
     ``seed=None`` draws fresh entropy. ``crc32`` names the factor stably across processes (``hash`` does not)."""
@@ -125,6 +148,25 @@ def sample(factor: str, level: int, rng: np.random.Generator, params) -> Perturb
     if level == 0:
         return Perturbation(factor, 0)
     return Perturbation(factor, level, _SAMPLERS[factor](level, rng, params))
+
+
+def sample_training(factor: str, rng: np.random.Generator, params) -> Perturbation:
+    """``randomize``'s draw of ``factor``: a level uniform in ``TRAIN_LEVELS``, then the factor at that level."""
+    return sample(factor, int(TRAIN_LEVELS[rng.integers(len(TRAIN_LEVELS))]), rng, params)
+
+
+def training_rng(seed: int | None, factor: str) -> np.random.Generator:
+    """``randomize``'s generator of ``factor`` for an episode seed: not the evaluation's (``factor_rng``)."""
+    return factor_rng(seed, f"randomize/{factor}")
+
+
+def draw_of(params, factor: str) -> Perturbation | None:
+    """The episode's active draw of ``factor`` (``params``: a ``world.EpisodeParams``): the evaluation's
+    ``perturbation`` or one of the ``randomized`` training draws; None when the factor is nominal."""
+    for p in (params.perturbation, *params.randomized):
+        if p is not None and p.factor == factor and p.active:
+            return p
+    return None
 
 
 def _camera_pose(level: int, rng: np.random.Generator, params) -> dict:
@@ -213,8 +255,8 @@ assert tuple(_SAMPLERS) == FACTORS
 def relight(params):
     """``params`` (``world.EpisodeParams``) with the lighting factor applied to its light gains, tint and key direction (``params`` itself
     when the episode has no lighting perturbation)."""
-    p = params.perturbation
-    if p is None or p.factor != "lighting" or not p.active:
+    p = draw_of(params, "lighting")
+    if p is None:
         return params
     v = p.values
     d = np.asarray(params.key_dir, float)

@@ -36,7 +36,8 @@ Start, light and camera
 
 Perturbation factors (``scene/perturbations.py`` is their spec, with every range): camera rig pose, lighting,
 distractors, appearance and image corruption at levels 0 (nominal) .. 3, each drawn from its own generator (never
-the one above), so a seed's draws here are the same under every factor and level.
+the one above), so a seed's draws here are the same under every factor and level; ``randomized`` holds the
+training draws of the same factors (``randomize``), from generators of their own too.
 
 p_end: the episode ends when the gripper's x reaches P_END_M, where a straight, centred wire's tip is 6.5 mm past
 the nominal hole; at every hole depth and reach above the tip is then 3.2-8.5 mm past the hole, inside the chamber.
@@ -184,6 +185,8 @@ class EpisodeParams:
     clutter: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (k, 3) x, y (m) and yaw (rad)
     # a perturbation factor's draw (scene/perturbations.py), from its own generator: None is the nominal scene
     perturbation: perturbations.Perturbation | None = None
+    # the training draws of ``randomize`` (scene/perturbations.py), one per factor, each from its own generator
+    randomized: tuple[perturbations.Perturbation, ...] = ()
 
     @staticmethod
     def sample(
@@ -353,7 +356,7 @@ class WireWorld:
         d.mocap_pos[self._mocap] = params.start
         self._apply_lighting(perturbations.relight(params))
         self._apply_bench(params)
-        self._apply_perturbation(params.perturbation)
+        self._apply_perturbation(params)
         d.xfrc_applied[self._tip_body, :3] = params.tip_load
         self._settle()
         self.params = params
@@ -398,20 +401,21 @@ class WireWorld:
         h, w, c = int(m.tex_height[tex]), int(m.tex_width[tex]), int(m.tex_nchannel[tex])
         return m.tex_data[m.tex_adr[tex] : m.tex_adr[tex] + h * w * c].reshape(h, w, c)
 
-    def _apply_perturbation(self, p: perturbations.Perturbation | None) -> None:
-        """The rig's pose, the distractors and the textures: nominal unless ``p`` moves them (lighting is applied
-        with the lights, image corruption by the camera). Nominal values are restored from copies, bit for bit."""
+    def _apply_perturbation(self, params: EpisodeParams) -> None:
+        """The rig's pose, the distractors and the textures: nominal unless a draw of the episode (its perturbation
+        or a randomized factor) moves them (lighting is applied with the lights, image corruption by the camera).
+        Nominal values are restored from copies, bit for bit."""
         m = self.model
-        factor = p.factor if p is not None and p.active else None
-        v = p.values if factor else {}
-        if factor == "camera_pose":
+        if p := perturbations.draw_of(params, "camera_pose"):
+            v = p.values
             move_rig(m, self._rig0, np.asarray(v["shift_mm"]) * 1e-3, perturbations.rotation(v["turn_deg"]))
         else:
             for i, name in enumerate(("left", "right")):
                 m.camera(name).pos[:], m.camera(name).quat[:] = self._rig0[i, :3], self._rig0[i, 3:]
         m.geom_pos[self._distractors] = self._distractor_pos0
         m.geom_quat[self._distractors] = self._distractor_quat0
-        for i, (x, y, yaw) in enumerate(v.get("parts_mm_deg", ()) if factor == "distractors" else ()):
+        parts = perturbations.draw_of(params, "distractors")
+        for i, (x, y, yaw) in enumerate(parts.values["parts_mm_deg"] if parts else ()):
             g = self._distractors[i]
             m.geom_pos[g] = [x * 1e-3, y * 1e-3, self._distractor_z[i]]
             a = np.radians(yaw)
@@ -422,7 +426,8 @@ class WireWorld:
             m.geom_quat[g] = q
         self.changed_textures = []
         m.mat_texrepeat[self._materials] = self._texrepeat0
-        if factor == "appearance":
+        if p := perturbations.draw_of(params, "appearance"):
+            v = p.values
             rgb = (v["bench_rgb"], v["block_rgb"])
             contrast = (v["bench_contrast"], 1.0)
             for tex, tex0, c, k in zip(self._textures, self._tex_data0, rgb, contrast, strict=True):
