@@ -29,11 +29,11 @@ def test_failures_are_strings_for_json_and_comparisons():
 
 
 def test_report_columns_are_the_contract_failures():
-    from lerobot_lhi.experiments import report
+    from lerobot_lhi.experiments import stats
 
-    assert tuple(Failure) == report.FAILURES
-    counts = report.breakdown(
-        report.EvalResult("p", "curtain", [False, False], failures=["timeout", "wire_bent"])
+    assert tuple(Failure) == stats.FAILURES
+    counts = stats.breakdown(
+        stats.EvalResult("p", "curtain", [False, False], failures=["timeout", "wire_bent"])
     )
     assert list(counts["failures"]) == list(Failure) and counts["failures"]["timeout"] == 1
 

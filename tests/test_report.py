@@ -4,15 +4,13 @@ import math
 import pytest
 
 from lerobot_lhi.experiments.report import (
-    EvalResult,
-    best_over_thresholds,
     build_tables,
     plot_fig13,
     plot_success,
     render_markdown,
-    wilson_interval,
     write_results,
 )
+from lerobot_lhi.experiments.stats import EvalResult, best_over_thresholds, wilson_interval
 
 
 @pytest.mark.parametrize("k,n,lo,hi", [(8, 10, 0.4902, 0.9433), (0, 10, 0.0, 0.2775), (10, 10, 0.7225, 1.0)])
@@ -114,7 +112,7 @@ def test_fig13_plot(tmp_path):
 
 
 def test_false_triggers_and_saves_are_counted_against_the_base_model_on_the_same_seeds():
-    from lerobot_lhi.experiments.report import breakdown
+    from lerobot_lhi.experiments.stats import breakdown
 
     base = EvalResult(
         "proposed", "curtain", [True, True, False, False], failures=[None, None, "wire_bent", "timeout"]

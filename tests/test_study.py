@@ -4,7 +4,7 @@ curve, from hand-made evaluation results and validation curves."""
 import pytest
 
 from lerobot_lhi.experiments.plan import replica_name
-from lerobot_lhi.experiments.report import EvalResult
+from lerobot_lhi.experiments.stats import EvalResult
 from lerobot_lhi.experiments.study import plot_budget, study_markdown, study_tables
 
 

@@ -33,7 +33,7 @@ import draccus
 from tqdm import tqdm
 
 from lerobot_lhi.errors import UserError, check_device, in_range, one_of, run_main
-from lerobot_lhi.experiments import report, study
+from lerobot_lhi.experiments import report, stats, study
 from lerobot_lhi.experiments.intervention_set import build_hg_set
 from lerobot_lhi.experiments.peers import PEERS, peer_policy_args
 from lerobot_lhi.experiments.plan import (
@@ -793,7 +793,7 @@ class Pipeline:
         per_ep = info["per_task"][0]["metrics"] if info.get("per_task") else None
         return [bool(s) for s in (per_ep["successes"] if per_ep else [])]
 
-    def collect(self) -> list[report.EvalResult]:
+    def collect(self) -> list[stats.EvalResult]:
         results = []
         for ev in self.evaluations():
             out = self.out / "eval" / ev.key
@@ -814,7 +814,7 @@ class Pipeline:
             outcomes = sorted(outcomes, key=lambda o: o["seed"])[-len(successes) :] if successes else outcomes
             threshold = json.loads((out / "threshold.json").read_text())["threshold"]
             results.append(
-                report.EvalResult(
+                stats.EvalResult(
                     ev.variant,
                     ev.lighting,
                     successes,
@@ -895,9 +895,7 @@ class Pipeline:
         return (
             reps
             + "A replicated model's cell is its pooled k/n with the replicas' range; every interval of a "
-            "replicated cell and of every verdict is "
-            + report.BOOTSTRAP_METHOD
-            + "; a one-replica cell's is "
+            "replicated cell and of every verdict is " + stats.BOOTSTRAP_METHOD + "; a one-replica cell's is "
             "its 95 % Wilson interval."
         )
 

@@ -9,15 +9,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from lerobot_lhi.experiments.plan import STUDY, replica_name
-from lerobot_lhi.experiments.report import (
-    BOOTSTRAP_METHOD,
-    EvalResult,
-    _pyplot,
-    _save,
-    difference,
-    fmt_rate,
-    pooled_rate,
-)
+from lerobot_lhi.experiments.report import _pyplot, _save
+from lerobot_lhi.experiments.stats import BOOTSTRAP_METHOD, EvalResult, difference, fmt_rate, pooled_rate
 
 TABLE1 = ("baseline", "proposed")
 # what each study model changes against Table 1's (BatchNorm in both networks, the preset's budget)
