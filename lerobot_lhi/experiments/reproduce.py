@@ -33,7 +33,7 @@ import draccus
 from tqdm import tqdm
 
 from lerobot_lhi.errors import UserError, check_device, in_range, one_of, run_main
-from lerobot_lhi.experiments import report, study
+from lerobot_lhi.experiments import report, stats, study
 from lerobot_lhi.experiments.intervention_set import build_hg_set
 from lerobot_lhi.experiments.peers import PEERS, peer_policy_args
 from lerobot_lhi.experiments.plan import (
@@ -71,8 +71,10 @@ log = logging.getLogger(__name__)
 class ReproduceConfig:
     # micro (the test suite's end-to-end run) | quick (128² per eye, no peers) | standard (the fair comparison:
     # quick + the parallax ablation + LeRobot's ACT, Diffusion, ACT + interventions at the same budget + the size
-    # curve) | full (standard + the room's Table 4) | long (full at 2x the data and 2.7x the budget) | paper (the
-    # paper's scale: 600 + 300 demonstrations, 50 epochs; for a GPU, --device=cuda); times: the README's preset table
+    # curve) | full (standard + the room's Table 4) | long (full at 2x the data and 2.7x the budget) | budget (Table
+    # 1 under the choices the paper does not make: normalisation, CNN² as its authors built it, one eye, 4 800 / 28 800
+    # samples) | paper (the paper's scale: 600 + 300 demonstrations, 50 epochs; for a GPU, --device=cuda); times: the
+    # README's preset table
     preset: str = "quick"
     # where every dataset, checkpoint, log, evaluation and results.md go; rerunning with the same folder resumes
     output_dir: Path = Path("outputs/reproduce")
@@ -793,7 +795,7 @@ class Pipeline:
         per_ep = info["per_task"][0]["metrics"] if info.get("per_task") else None
         return [bool(s) for s in (per_ep["successes"] if per_ep else [])]
 
-    def collect(self) -> list[report.EvalResult]:
+    def collect(self) -> list[stats.EvalResult]:
         results = []
         for ev in self.evaluations():
             out = self.out / "eval" / ev.key
@@ -814,7 +816,7 @@ class Pipeline:
             outcomes = sorted(outcomes, key=lambda o: o["seed"])[-len(successes) :] if successes else outcomes
             threshold = json.loads((out / "threshold.json").read_text())["threshold"]
             results.append(
-                report.EvalResult(
+                stats.EvalResult(
                     ev.variant,
                     ev.lighting,
                     successes,
@@ -895,9 +897,7 @@ class Pipeline:
         return (
             reps
             + "A replicated model's cell is its pooled k/n with the replicas' range; every interval of a "
-            "replicated cell and of every verdict is "
-            + report.BOOTSTRAP_METHOD
-            + "; a one-replica cell's is "
+            "replicated cell and of every verdict is " + stats.BOOTSTRAP_METHOD + "; a one-replica cell's is "
             "its 95 % Wilson interval."
         )
 
