@@ -33,6 +33,10 @@ COMMANDS = {
         "lerobot_lhi.experiments.reproduce",
         "reproduce the paper's Tables 1-4 and Fig. 13 in simulation",
     ),
+    "robustness": (
+        "lerobot_lhi.experiments.robustness",
+        "measure policies under the perturbation factors: paired drops from nominal per factor and level",
+    ),
     "configs": (
         "lerobot_lhi.shipped",
         "print where the lerobot-train and env configs (policies/, envs/) are installed",
