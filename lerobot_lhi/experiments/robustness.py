@@ -37,7 +37,6 @@ import logging
 import math
 import re
 import shutil
-import signal
 import sys
 import time
 from dataclasses import dataclass, field
@@ -49,9 +48,8 @@ from tqdm import tqdm
 from lerobot_lhi.contract import IMAGE_PREFIX, REF_SUFFIX
 from lerobot_lhi.errors import UserError, check_checkpoint, check_device, in_range, read_json, run_main
 from lerobot_lhi.experiments.plan import EVAL_SEED
-from lerobot_lhi.experiments.runner import Runner
+from lerobot_lhi.experiments.runner import Runner, resumable
 from lerobot_lhi.experiments.stats import BOOTSTRAP_DRAWS, EvalResult, breakdown, mcnemar_exact, pooled_rate
-from lerobot_lhi.interrupts import raise_on_sigterm
 from lerobot_lhi.scene.perturbations import FACTORS, LEVELS
 
 log = logging.getLogger(__name__)
@@ -159,7 +157,9 @@ def default_label(path: str | Path) -> str:
 def parse_models(flags: list[str]) -> list[Model]:
     """The models of the ``--policy.path`` flags, each checkpoint checked; a bad one is a UserError naming it."""
     if not flags:
-        raise UserError(f"{PATH_FLAG}: none given", fix="name at least one model: --policy.path=[label=]path[,path...]")
+        raise UserError(
+            f"{PATH_FLAG}: none given", fix="name at least one model: --policy.path=[label=]path[,path...]"
+        )
     specs: list[tuple[str | None, list[str]]] = []
     for flag in flags:
         entries = [e.strip() for e in flag.split(",") if e.strip()]
@@ -525,21 +525,7 @@ def main(argv: list[str] | None = None) -> Path:
             env_flags(ckpt)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     suite = Suite(cfg, models)
-    previous = raise_on_sigterm()  # a kill stops like Ctrl-C
-    try:
-        return suite.run()
-    except KeyboardInterrupt:
-        suite.runner.stop()
-        done = sum(1 for _ in (suite.out / "done").iterdir())
-        print(
-            f"lerobot-lhi robustness: interrupted; {done} evaluations done under {suite.out}/done. The same command "
-            "goes on from there",
-            file=sys.stderr,
-        )
-        sys.exit(130)
-    finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
+    return resumable("lerobot-lhi robustness", suite.run, suite.out / "done", "evaluations")
 
 
 if __name__ == "__main__":

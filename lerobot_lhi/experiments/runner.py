@@ -12,13 +12,36 @@ import logging
 import os
 import signal
 import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from pathlib import Path
+from typing import TypeVar
+
+from lerobot_lhi.interrupts import exit_code, raise_on_sigterm
 
 log = logging.getLogger(__name__)
+T = TypeVar("T")
+
+
+def resumable(prog: str, run: Callable[[], T], done: Path, what: str = "steps") -> T:
+    """``run()``, stopped by Ctrl-C or SIGTERM alike (its runner ends its commands): then one line on what is done
+    under ``done`` (the markers a rerun skips) and exit 130 / 143."""
+    previous = raise_on_sigterm()
+    try:
+        return run()
+    except KeyboardInterrupt as e:
+        n = sum(1 for _ in done.iterdir()) if done.is_dir() else 0
+        print(
+            f"{prog}: interrupted; {n} {what} done under {done}. The same command goes on from there",
+            file=sys.stderr,
+        )
+        sys.exit(exit_code(e))
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 class Runner:
