@@ -38,6 +38,7 @@ from lerobot_lhi.errors import (
     check_device,
     in_range,
     one_of,
+    register_policy_types,
     run_main,
 )
 
@@ -167,15 +168,6 @@ def score_checkpoint(
         "n_frames": n,
         **metrics,
     }
-
-
-def register_policy_types() -> None:
-    """Make every policy type loadable by name in this process, as lerobot-eval does: LeRobot's own (act, diffusion,
-    ...) register when its policies package is imported, other plugins' through LeRobot's plugin discovery."""
-    import lerobot.policies  # noqa: F401
-    from lerobot.utils.import_utils import register_third_party_plugins
-
-    register_third_party_plugins()
 
 
 def load_policy(checkpoint: str | Path, device: str = "cpu"):
