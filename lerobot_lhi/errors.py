@@ -18,12 +18,9 @@ from typing import Any
 _UNSET: Any = object()
 
 
-class UserError(ValueError):
-    """``UserError(what, value, allowed, fix)`` -> "what: got value; expected allowed. fix".
-
-    ``what`` names the flag, option or file (``--env.image_size``, ``meta/info.json of data/x``); ``value`` is what
-    was given (omit it when ``what`` says it all); ``allowed`` what would be accepted; ``fix`` what to do now.
-    """
+class _Shaped(Exception):
+    """The message shape of a user's mistake: ``(what, value, allowed, fix)`` -> "what: got value; expected
+    allowed. fix"."""
 
     def __init__(self, what: str, value: Any = _UNSET, allowed: str | None = None, fix: str | None = None):
         self.what, self.value, self.allowed, self.fix = what, value, allowed, fix
@@ -33,6 +30,29 @@ class UserError(ValueError):
         if fix:
             msg += f". {fix[:1].upper()}{fix[1:]}"
         super().__init__(msg)
+
+
+class UserError(_Shaped, ValueError):
+    """``UserError(what, value, allowed, fix)`` -> "what: got value; expected allowed. fix".
+
+    ``what`` names the flag, option or file (``--env.image_size``, ``meta/info.json of data/x``); ``value`` is what
+    was given (omit it when ``what`` says it all); ``allowed`` what would be accepted; ``fix`` what to do now.
+    """
+
+
+class CheckpointError(_Shaped):
+    """A field of a checkpoint's ``config.json`` is wrong, found while LeRobot's loader parses the file (in
+    ``lerobot-eval`` or ``lerobot-train --policy.path``, whose tracebacks the user sees). The same message as a
+    :class:`UserError`, but not a ``ValueError`` on purpose: draccus replaces a ``ValueError`` raised while it builds
+    a config by its own ``ParsingError: Couldn't instantiate class LHIConfig``, which would be the traceback's last
+    line; this one passes through, so the last line is the checkpoint's problem. :func:`user_error` takes it as a
+    user's mistake, like a UserError."""
+
+
+CHECKPOINT_CONFIG_FIX = (
+    "the checkpoint's config.json was edited or comes from another policy: "
+    "restore it from the run that saved it"
+)
 
 
 def _show(value: Any) -> str:
@@ -109,7 +129,7 @@ def user_error(exc: BaseException) -> BaseException | None:
     its message names the flag). None for anything else: a bug."""
     seen = exc
     while seen is not None:
-        if isinstance(seen, UserError):
+        if isinstance(seen, (UserError, CheckpointError)):
             return seen
         seen = seen.__cause__ or seen.__context__
     if any(
@@ -134,6 +154,11 @@ def run_main(prog: str, main, argv: list[str], debug: bool = False):
             raise
         print(f"{prog}: error: {err}", file=sys.stderr)
         sys.exit(2)
+
+
+# the names an LHI policy's weights start with (LHIPolicy.model's extractor and insertion module): seen beside a
+# config.json of another type, the two files come from different runs
+LHI_WEIGHT_PREFIXES = ("model.extractor.", "model.insertion.")
 
 
 def check_checkpoint(
@@ -161,12 +186,21 @@ def check_checkpoint(
 
     try:
         with safe_open(str(weights), framework="pt") as f:
-            f.keys()
+            keys = list(f.keys())
     except (SafetensorError, OSError) as e:
         raise error(
             f"{what}: {weights} is unreadable ({e}); the file is truncated or not a safetensors file",
             fix="copy it again or use another checkpoint",
         ) from None
+    ours = [p for p in LHI_WEIGHT_PREFIXES if any(k.startswith(p) for k in keys)]
+    if cfg["type"] != "lhi" and len(ours) == len(LHI_WEIGHT_PREFIXES):
+        # checked before LeRobot builds that policy (ACT's would download its backbone first)
+        raise error(
+            f"{what}: {path / 'config.json'} names the policy type {cfg['type']!r}, but {weights} holds an 'lhi' "
+            f"policy's weights ({', '.join(p + '*' for p in ours)})",
+            fix="the two files come from different runs: copy the checkpoint folder again, or restore its "
+            "config.json from the run that saved the weights",
+        )
     check_policy_config(path / "config.json", cfg, what, error)
     return cfg
 
@@ -185,7 +219,7 @@ def check_policy_config(
 
     register_policy_types()
     config_json = Path(config_json)
-    fix = "the checkpoint's config.json was edited or comes from another policy: restore it from the run that saved it"
+    fix = CHECKPOINT_CONFIG_FIX
     kind = cfg["type"]
     try:
         cls = PreTrainedConfig.get_choice_class(kind)
@@ -208,12 +242,13 @@ def check_policy_config(
         PreTrainedConfig.from_pretrained(str(config_json.parent))
     except Exception as e:  # noqa: BLE001  (what LeRobot's loader raises is a checkpoint problem here)
         cause = user_error(e)
+        if isinstance(cause, CheckpointError):  # our config named the file and its field already
+            raise error(f"{what}: {cause}") from None
         if cause is None and not isinstance(e, (ValueError, TypeError)):
             raise
-        text = str(cause if cause is not None else e)
-        # a config's own check names its field as a flag (--policy.extractor): here it is the file's field
-        text = text.replace("--policy.", "")
-        raise error(f"{what}: {config_json} holds an invalid {kind!r} config: {text}", fix=fix) from None
+        raise error(
+            f"{what}: {config_json} holds an invalid {kind!r} config: {cause or e}", fix=fix
+        ) from None
 
 
 def register_policy_types() -> None:

@@ -529,6 +529,36 @@ class SavesSettings:
                 setattr(self, name, value)
 
 
+def config_being_loaded() -> tuple[str, tuple[str, ...]] | None:
+    """The checkpoint whose ``config.json`` LeRobot's ``PreTrainedConfig.from_pretrained`` is parsing on this
+    thread's stack, as ``(its folder or hub id, the fields its CLI overrides set)``; None for a config built from
+    flags alone (``--policy.type=lhi``).
+
+    LeRobot parses a temporary copy of the file with draccus, so a config's ``__post_init__`` cannot tell a value
+    of the checkpoint's from one of a flag's; the loader's own frame holds both (``model_id``, ``cli_overrides``).
+    Only read (on an error path, to name the file), never changed."""
+    import sys
+
+    from lerobot.configs.policies import PreTrainedConfig
+
+    code = PreTrainedConfig.from_pretrained.__func__.__code__
+    if not {"model_id", "cli_overrides"} <= set(code.co_varnames):
+        raise LeRobotChanged(
+            f"lerobot_compat.config_being_loaded: PreTrainedConfig.from_pretrained has no model_id / cli_overrides "
+            f"in lerobot {version('lerobot')} (checked on {', '.join(CHECKED_ON)})"
+        )
+    frame = sys._getframe(1)
+    while frame is not None and frame.f_code is not code:
+        frame = frame.f_back
+    if frame is None:
+        return None
+    local = frame.f_locals
+    overrides = tuple(
+        a.split("=", 1)[0].removeprefix("--") for a in local.get("cli_overrides") or () if isinstance(a, str)
+    )
+    return str(local["model_id"]), overrides
+
+
 class ChecksSafetensors:
     """Mixin for a ``PreTrainedPolicy``: ``from_pretrained`` checks model.safetensors' header first, so a truncated or
     foreign file is a UserError naming it instead of an error inside safetensors.

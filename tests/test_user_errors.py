@@ -113,7 +113,7 @@ CASES = [
     ),
     (
         "record --mode=lhi --policy.path={in}/bad_value",
-        "bad_value/config.json holds an invalid 'lhi' config: extractor:",
+        "bad_value/config.json: extractor: got 'resnet9000'",
     ),
     (
         "record --mode=lhi --policy.path={in}/unknown_type",
@@ -125,7 +125,7 @@ CASES = [
     ),
     (
         "validate --run_dir={in}/bad_value --dataset_root={in}/ds",
-        "config.json holds an invalid 'lhi' config: extractor:",
+        "config.json: extractor: got 'resnet9000'",
     ),
     ("record --dataset.root={in}/ds", "already exists; pass --resume=true"),
     (

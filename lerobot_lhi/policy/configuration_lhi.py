@@ -21,6 +21,7 @@ normalisation the frozen insertion module's outputs would be unnormalised with t
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 
 from lerobot.configs import NormalizationMode, PreTrainedConfig
@@ -37,8 +38,8 @@ from lerobot_lhi.contract import (
     REF_SUFFIX,
     V_MAX_MM_S,
 )
-from lerobot_lhi.errors import UserError, in_range, one_of
-from lerobot_lhi.lerobot_compat import SavesSettings, fast_cpu_bf16  # noqa: F401  (fast_cpu_bf16: re-exported)
+from lerobot_lhi.errors import CHECKPOINT_CONFIG_FIX, CheckpointError, UserError, in_range, one_of
+from lerobot_lhi.lerobot_compat import SavesSettings, config_being_loaded, fast_cpu_bf16  # noqa: F401  (fast_cpu_bf16: re-exported)
 from lerobot_lhi.policy.schedule import CosineToZeroSchedulerConfig
 
 # the recorder's cameras: the policy's image inputs where the features name no others
@@ -66,13 +67,26 @@ def _real(value) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
+def _as_checkpoints(e: UserError) -> UserError | CheckpointError:
+    """A bad field named as the checkpoint's when its value came from a checkpoint's config.json (LeRobot's loader
+    is parsing one: lerobot-eval, ``--policy.path``), with the file's path; as the flag the user passed otherwise."""
+    source = config_being_loaded()
+    fields = re.findall(r"--policy\.(\w+)", e.what)
+    if source is None or not fields or any(name in source[1] for name in fields):
+        return e
+    config_json = f"{source[0].rstrip('/')}/config.json"
+    what = f"{config_json}: {e.what.replace('--policy.', '')}"
+    return CheckpointError(what, e.value, e.allowed, CHECKPOINT_CONFIG_FIX)
+
+
 @PreTrainedConfig.register_subclass("lhi")
 @dataclass
 class LHIConfig(SavesSettings, PreTrainedConfig):
     """Configuration for :class:`~lerobot_lhi.policy.modeling_lhi.LHIPolicy` (docs/MODEL.md describes the model).
 
     Each field is a ``--policy.<field>`` flag; [OURS] marks a choice the paper does not make. A bad value is a
-    :class:`~lerobot_lhi.errors.UserError` naming the flag, raised when the config is built.
+    :class:`~lerobot_lhi.errors.UserError` naming the flag, raised when the config is built; one read from a
+    checkpoint's config.json is a :class:`~lerobot_lhi.errors.CheckpointError` naming that file and the field.
 
     Args:
         stage: "insertion" (stage 1: extractor + insertion module) or "recovery" (stage 2: extractor and insertion
@@ -232,12 +246,15 @@ class LHIConfig(SavesSettings, PreTrainedConfig):
 
     def __post_init__(self):
         self._settings = {"use_amp": self.use_amp}  # saved as given: "auto", not this machine's answer
-        if self.use_amp == "auto":
-            self.use_amp = fast_cpu_bf16()
-        elif not isinstance(self.use_amp, bool):
-            raise UserError("--policy.use_amp", self.use_amp, "true, false or auto")
-        super().__post_init__()
-        self._validate()
+        try:
+            if self.use_amp == "auto":
+                self.use_amp = fast_cpu_bf16()
+            elif not isinstance(self.use_amp, bool):
+                raise UserError("--policy.use_amp", self.use_amp, "true, false or auto")
+            super().__post_init__()
+            self._validate()
+        except UserError as e:
+            raise _as_checkpoints(e) from None
 
     def _validate(self) -> None:
         """Every choice and range of the fields above, so that a bad value fails here, naming its flag, and not

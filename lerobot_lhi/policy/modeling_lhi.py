@@ -15,13 +15,14 @@ step hooks (``register_step_hook``; ``--policy.trace_path`` attaches :class:`~le
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor, nn
 
-from lerobot_lhi.errors import UserError
+from lerobot_lhi.errors import UserError, check_checkpoint
 from lerobot_lhi.lerobot_compat import ChecksSafetensors
 
 from .algorithm3 import Algorithm3
@@ -178,7 +179,13 @@ class LHIPolicy(ChecksSafetensors, PreTrainedPolicy):
     def from_pretrained(cls, pretrained_name_or_path, *, dataset_meta: Any | None = None, **kwargs):
         """LeRobot's loading, then what the training dataset (``dataset_meta``, from ``make_policy``) adds: its
         feature checks and stage 2's feature table, which encodes every frame with the loaded extractor and so is
-        built once the weights are in, not by ``__init__``."""
+        built once the weights are in, not by ``__init__``.
+
+        A local checkpoint is checked first (:func:`~lerobot_lhi.errors.check_checkpoint`): this is the load path of
+        lerobot-eval and lerobot-train, which parsed its config.json already and filled a missing field with its
+        default; the check names the file and the field instead of a size mismatch deep in the weights."""
+        if Path(pretrained_name_or_path).is_dir():
+            check_checkpoint(pretrained_name_or_path)
         policy = super().from_pretrained(pretrained_name_or_path, **kwargs)
         if dataset_meta is not None:
             policy.config.validate_features(dataset_meta.features)
