@@ -559,6 +559,54 @@ def config_being_loaded() -> tuple[str, tuple[str, ...]] | None:
     return str(local["model_id"]), overrides
 
 
+def _lerobot_record_frame(name: str, names: tuple[str, ...]):
+    """The innermost frame of ``lerobot.scripts.lerobot_record.<name>`` on this thread's stack (None where the
+    process is not inside LeRobot's ``lerobot-record``), checked to hold the local ``names``."""
+    import sys
+
+    module = sys.modules.get("lerobot.scripts.lerobot_record")
+    fn = getattr(module, name, None)
+    if fn is None:
+        return None
+    fn = inspect.unwrap(fn)  # record is wrapped by LeRobot's parser (functools.wraps)
+    # record_loop by safe_stop_image_writer, which keeps it in its closure only
+    inner = [
+        c.cell_contents for c in fn.__closure__ or () if getattr(c.cell_contents, "__name__", "") == name
+    ]
+    code = (inner[0] if inner else fn).__code__
+    if not set(names) <= set(code.co_varnames):
+        raise LeRobotChanged(
+            f"lerobot_compat: lerobot_record.{name} has no {' / '.join(names)} in lerobot {version('lerobot')} "
+            f"(checked on {', '.join(CHECKED_ON)})"
+        )
+    frame = sys._getframe(2)
+    while frame is not None and frame.f_code is not code:
+        frame = frame.f_back
+    return frame
+
+
+def lerobot_record_config():
+    """``lerobot-record``'s ``RecordConfig`` while its ``record(cfg)`` runs on this thread's stack (a robot made
+    there, before the dataset is created, can refuse a ``--dataset.*`` it cannot honour), else None. LeRobot hands a
+    robot nothing of the recording: this reads the caller's frame, never changes it."""
+    frame = _lerobot_record_frame("record", ("cfg",))
+    return None if frame is None else frame.f_locals["cfg"]
+
+
+def lerobot_record_loop() -> tuple[dict, bool, float] | None:
+    """Inside ``lerobot-record``'s ``record_loop`` (it calls the robot's ``get_observation`` / ``send_action``):
+    ``(events, recording, episode)``, else None. ``events`` is its keyboard-events dict, the loop's one way to end an
+    episode early (``events["exit_early"] = True``, what the right-arrow key does); ``recording``: the loop writes a
+    dataset episode (False: the reset period between two); ``episode``: the loop's start time, new for each
+    ``record_loop`` call. A robot that knows where its episodes end (a simulation) uses them to make one of its
+    episodes one dataset episode; LeRobot offers a robot no hook for it."""
+    frame = _lerobot_record_frame("record_loop", ("events", "dataset", "start_episode_t"))
+    if frame is None:
+        return None
+    local = frame.f_locals
+    return local["events"], local["dataset"] is not None, local["start_episode_t"]
+
+
 class ChecksSafetensors:
     """Mixin for a ``PreTrainedPolicy``: ``from_pretrained`` checks model.safetensors' header first, so a truncated or
     foreign file is a UserError naming it instead of an error inside safetensors.

@@ -368,3 +368,79 @@ def test_sigterm_stops_the_robot_path_like_the_env_path(tmp_path):
     ds = LeRobotDataset("local/x", root=root)
     assert ds.meta.total_episodes >= 1 and len(ds) == ds.meta.total_frames
     assert not (root / "images").exists()
+
+
+_RECORD_SIM = [
+    "--robot.type=lhi_sim_wire",
+    "--robot.env.image_size=32",
+    "--robot.env.reference_images=false",
+    "--teleop.type=lhi_sim_oracle",
+    "--teleop.watch=false",
+    "--dataset.repo_id=local/x",
+    "--dataset.single_task=insert the wire",
+    "--dataset.video=false",
+    "--dataset.push_to_hub=false",
+    "--display_data=false",
+    "--play_sounds=false",
+]
+
+
+def test_lerobot_record_refuses_a_dataset_fps_the_sim_does_not_run_at(tmp_path):
+    """LeRobot's default --dataset.fps is 30; the scene steps at 20 Hz. Refused with one line when the robot is
+    made, before the dataset is created (exit 2, as a usage error: an exception there would be wrapped by LeRobot
+    in a ValueError printing the robot's whole config first)."""
+    root = tmp_path / "rec"
+    env = dict(os.environ, HF_LEROBOT_HOME=str(tmp_path / "hfl"), HF_HUB_OFFLINE="1")
+    r = subprocess.run(
+        [str(BIN / "lerobot-record"), *_RECORD_SIM, f"--dataset.root={root}", "--dataset.num_episodes=1"],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        env=env,
+        timeout=600,
+    )
+    lines = [line for line in r.stderr.splitlines() if "error" in line.lower()]
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-2000:]
+    assert len(lines) == 1 and lines[0].startswith("lerobot-record: error: --dataset.fps: got 30"), lines
+    assert "--dataset.fps=20" in lines[0] and not root.exists()
+
+
+def test_one_sim_episode_is_one_lerobot_episode(tmp_path):
+    """LeRobot's episode (3 s = 60 frames at 20 Hz) is longer than the sim's (10 steps): each dataset episode
+    holds one sim episode, a fresh one per dataset episode (seeds 0, 1), and the 3 s reset period is skipped; so
+    lerobot-replay of an episode ends where its sim episode ended."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_lhi.robots.config_sim_wire import LHISimWireConfig
+    from lerobot_lhi.robots.sim_wire import LHISimWire
+
+    root = tmp_path / "rec"
+    _lerobot(
+        "lerobot-record",
+        *_RECORD_SIM,
+        "--robot.env.episode_length=10",
+        f"--dataset.root={root}",
+        "--dataset.num_episodes=2",
+        "--dataset.episode_time_s=3",
+        "--dataset.reset_time_s=3",
+        "--dataset.fps=20",
+        tmp_path=tmp_path,
+    )
+    ds = LeRobotDataset("local/x", root=root)
+    lengths = [int(e["length"]) for e in ds.meta.episodes]
+    assert ds.meta.total_episodes == 2 and all(1 <= n <= 10 for n in lengths), lengths
+    # each episode starts on its own seed's scene: the first state is the reset state of seed 0, then seed 1
+    cfg = LHISimWireConfig(seed=0)
+    cfg.env.image_size, cfg.env.reference_images, cfg.env.episode_length = 32, False, 10
+    sim = LHISimWire(cfg)
+    sim.connect()
+    try:
+        starts = []
+        for seed in (0, 1):
+            sim.new_episode(seed)
+            starts.append([sim.get_observation()[k] for k in ("x.pos", "y.pos", "z.pos")])
+    finally:
+        sim.disconnect()
+    states = np.asarray(ds.hf_dataset.with_format("numpy")["observation.state"])
+    first = np.cumsum([0, *lengths[:-1]])
+    np.testing.assert_allclose(states[first], starts, atol=1e-4)

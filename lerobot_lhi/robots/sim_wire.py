@@ -10,17 +10,27 @@ helpers work on this velocity-controlled robot.
 A robot has no episodes; the sim does. ``auto_reset`` starts the next one (seed + 1) the moment one ends, and
 :meth:`new_episode` starts one explicitly (``lerobot-lhi record`` does). ``last_outcome`` keeps how the previous
 episode ended; :meth:`scene_state` gives the privileged state to the scripted oracle teleoperator.
+
+Under LeRobot's ``lerobot-record`` (which tells a robot nothing of the recording; ``lerobot_compat`` reads its
+loop's frame): a ``--dataset.fps`` other than the scene's 20 Hz is refused before the dataset is created, and one
+sim episode is one dataset episode: each recorded episode starts a fresh sim episode (seeds ``seed``, ``seed + 1``,
+...: replay episode k with ``--robot.seed=<seed + k>``), the sim episode's end ends LeRobot's episode on that frame
+(its ``exit_early`` event, the right-arrow key's), and the reset period between two is skipped (the sim holds
+still; it needs no hands to reset). docs/SIM_ROBOT.md says more.
 """
 
 from __future__ import annotations
 
 import logging
+import sys
 import weakref
 
 import numpy as np
 from lerobot.robots.robot import Robot
 
 from lerobot_lhi.contract import CAMERAS, CONTROL_HZ, REF_CAMERAS
+from lerobot_lhi.errors import UserError
+from lerobot_lhi.lerobot_compat import lerobot_record_config, lerobot_record_loop
 from lerobot_lhi.robots.cartesian import (
     VEL_KEYS,
     NoCalibration,
@@ -57,6 +67,18 @@ class LHISimWire(NoCalibration, Robot):
     name = "lhi_sim_wire"
 
     def __init__(self, config: LHISimWireConfig):
+        record = lerobot_record_config()  # made by lerobot-record: before it creates the dataset
+        if record is not None and record.dataset.fps != CONTROL_HZ:
+            err = UserError(
+                "--dataset.fps",
+                record.dataset.fps,
+                f"{CONTROL_HZ}: lhi_sim_wire steps its scene at {CONTROL_HZ} Hz, one step per frame",
+                fix=f"pass --dataset.fps={CONTROL_HZ} (nothing was written)",
+            )
+            # a usage error, as argparse ends one: LeRobot would wrap any exception raised here in a ValueError
+            # that prints the whole robot config before this message
+            print(f"lerobot-record: error: {err}", file=sys.stderr)
+            raise SystemExit(2)
         super().__init__(config)
         self.config = config
         self.env = None
@@ -66,6 +88,8 @@ class LHISimWire(NoCalibration, Robot):
         self.info: dict = {}
         self.done = False
         self.last_outcome: dict | None = None
+        self._steps = 0  # steps of the current episode
+        self._dataset_episode: float | None = None  # lerobot-record's episode the sim episode is recorded in
 
     @property
     def cameras_names(self) -> tuple[str, ...]:
@@ -107,6 +131,7 @@ class LHISimWire(NoCalibration, Robot):
         self._obs, self.info = self.env.reset(seed=self.seed)
         self.episode += 1
         self.done = False
+        self._steps = 0
 
     def scene_state(self):
         """Privileged scene state (for the scripted oracle teleoperator only, never for a policy)."""
@@ -115,6 +140,12 @@ class LHISimWire(NoCalibration, Robot):
 
     def get_observation(self) -> dict:
         self._require_connected()
+        loop = lerobot_record_loop()
+        if loop is not None and loop[1] and loop[2] != self._dataset_episode:
+            # lerobot-record starts a dataset episode: a fresh sim episode for it (the first one already is)
+            self._dataset_episode = loop[2]
+            if self._steps or self.done:
+                self.new_episode()
         pos = self._obs["agent_pos"]
         obs = {k: float(v) for k, v in zip(cartesian_state_features(), pos, strict=True)}
         obs.update({c: self._obs["pixels"][c] for c in self.cameras_names})
@@ -122,11 +153,18 @@ class LHISimWire(NoCalibration, Robot):
 
     def send_action(self, action: dict) -> dict:
         self._require_connected()
+        loop = lerobot_record_loop()
+        if (
+            loop is not None and not loop[1]
+        ):  # lerobot-record's reset period: nothing to reset by hand, end it
+            loop[0]["exit_early"] = True
+            return {k: 0.0 for k in VEL_KEYS}
         if self.done:  # an ended episode without auto_reset: hold still until new_episode()
             return {k: 0.0 for k in VEL_KEYS}
         v = action_to_velocity(action, self._obs["agent_pos"], self.control_hz)
         v = np.clip(v, self.env.action_space.low, self.env.action_space.high)
         self._obs, _, terminated, truncated, self.info = self.env.step(v)
+        self._steps += 1
         if terminated or truncated:
             self.last_outcome = {
                 "seed": self.seed,
@@ -135,7 +173,11 @@ class LHISimWire(NoCalibration, Robot):
                 "steps": self.env.unwrapped.world.n_steps,
             }
             self.done = True
-            if self.config.auto_reset:
+            if (
+                loop is not None
+            ):  # lerobot-record: its episode ends with this frame, the next starts a new one
+                loop[0]["exit_early"] = True
+            elif self.config.auto_reset:
                 logger.info(
                     "lhi_sim_wire episode %d ended (%s); starting the next", self.episode, self.last_outcome
                 )
