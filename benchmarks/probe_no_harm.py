@@ -11,8 +11,9 @@ The cases (one process: the commands run in-process through ``lerobot_lhi.cli.ma
   appends, the user's files stay byte for byte, the temporaries go;
 - ``sigterm_exit_code`` / ``sigint_exit_code``: a recording stopped by the signal exits 143 / 130;
 - ``reproduce_done_marker``: a recording step that saved fewer episodes than asked gets no ``done/`` marker;
-- ``streaming_enospc``: the disk (a 3 MiB tmpfs; skipped where none can be mounted) fills up as the first episode
-  is saved under the default storage (streaming video): one line naming the video file, no ``--resume`` advice on a
+- ``enospc_saving`` / ``enospc_recording``: the disk (a 3 MiB tmpfs; skipped where none can be mounted) fills up
+  as the first episode is saved (the data parquet's write fails first) or while it is recorded (the streaming video
+  encoder's thread fails first), under the default storage: one line naming that file, no ``--resume`` advice on a
   new root, and the same command then works;
 - ``live_recorder_first_episode``: a second recorder beside a live one still in its first episode is told the root
   is in use, never to ``rm -r`` it;
@@ -20,7 +21,12 @@ The cases (one process: the commands run in-process through ``lerobot_lhi.cli.ma
 - ``checkpoint_*``: a checkpoint whose ``config.json`` lacks ``extractor``, has an invalid value, names an unknown
   type, is an ACT config beside our weights, or whose ``model.safetensors`` is truncated: one line naming the file
   under ``record --mode=lhi``;
-- ``sim_robot_fps``: not probed here (``lerobot-record`` on ``lhi_sim_wire``: see issue notes).
+- ``eval_*``: the same checkpoints under LeRobot's ``lerobot-eval`` (its own process): the traceback's last line is
+  our message naming the file and the field (the ACT config beside our weights is LeRobot's ACT path, where no code
+  of ours runs: expected to fall short);
+- ``sim_robot_fps`` / ``sim_robot_episodes``: LeRobot's ``lerobot-record`` on ``lhi_sim_wire``: the default
+  ``--dataset.fps`` (30) is refused with one line before anything is written; one sim episode is one dataset
+  episode.
 """
 
 from __future__ import annotations
@@ -181,7 +187,11 @@ def reproduce_done_marker(tmp: Path) -> str | None:
     return "done/record_manual_lab was written" if pipe._done("record_manual_lab").exists() else None
 
 
-def streaming_enospc(tmp: Path) -> str | None:
+def _enospc(tmp: Path, when: str) -> str | None:
+    """The default storage on a 3 MiB tmpfs that fills up ``when`` the first episode is "saving" (the data
+    parquet's write fails first) or "recording" (the streaming encoder's thread fails first)."""
+    import re
+
     mnt = tmp / "disk"
     mnt.mkdir()
     r = subprocess.run(
@@ -191,30 +201,47 @@ def streaming_enospc(tmp: Path) -> str | None:
         return f"skipped: cannot mount a tmpfs ({r.stderr.strip()})"
     from lerobot_lhi.recording import writer as W
 
-    real, filler, root = W.DatasetRecorder.save_episode, mnt / "filler", mnt / "ds"
+    real_save, real_add = W.DatasetRecorder.save_episode, W.DatasetRecorder.add_frame
+    filler, root = mnt / "filler", mnt / "ds"
 
-    def fill_then_save(self):  # the disk fills up once the journal is written: the encoders' last writes fail
+    def fill() -> None:
+        st = os.statvfs(mnt)
+        filler.write_bytes(b"x" * (st.f_bavail * st.f_frsize - 4096))
+
+    def fill_then_save(self):  # the disk fills up once the journal is written
         lerobots = self.ds.save_episode
 
         def fill_then_finish():
-            st = os.statvfs(mnt)
-            filler.write_bytes(b"x" * (st.f_bavail * st.f_frsize - 4096))
+            fill()
             return lerobots()
 
         self.ds.save_episode = fill_then_finish
-        return real(self)
+        return real_save(self)
 
+    def fill_then_add(self, frame):  # the disk fills up under the encoders, mid-episode
+        buf = self.ds.writer.episode_buffer
+        if buf and buf["size"] == 2:
+            fill()
+        return real_add(self, frame)
+
+    named = {
+        "saving": r"/data/chunk-000/file-000\.parquet\.tmp",
+        "recording": r"/tmp\w+/observation\.images\.\w+\.mp4",
+    }
     argv = ("record", "--mode=manual", "--episodes=1", "--progress=false", "--env.image_size=32",
             "--env.max_episode_steps=12", f"--dataset.root={root}")  # fmt: skip
     try:
-        W.DatasetRecorder.save_episode = fill_then_save
+        if when == "saving":
+            W.DatasetRecorder.save_episode = fill_then_save
+        else:
+            W.DatasetRecorder.add_frame = fill_then_add
         code, err = cli(*argv)
-        W.DatasetRecorder.save_episode = real
+        W.DatasetRecorder.save_episode, W.DatasetRecorder.add_frame = real_save, real_add
         line = error_line(err)
         if code != 2 or line is None:
             return f"exit {code}, not one error line: {err[-400:]!r}"
-        if ".mp4" not in line or "--resume" in line:
-            return f"the line does not name the video file, or suggests --resume on a new root: {line}"
+        if not re.search(re.escape(str(root)) + named[when], line) or "--resume" in line:
+            return f"the line does not name the file, or suggests --resume on a new root: {line}"
         filler.unlink()
         code, err = cli(*argv)
         return (
@@ -223,8 +250,16 @@ def streaming_enospc(tmp: Path) -> str | None:
             else f"the fix did not work (exit {code}): {err[-300:]!r}"
         )
     finally:
-        W.DatasetRecorder.save_episode = real
+        W.DatasetRecorder.save_episode, W.DatasetRecorder.add_frame = real_save, real_add
         subprocess.run(["umount", "-l", str(mnt)], check=False)
+
+
+def enospc_saving(tmp: Path) -> str | None:
+    return _enospc(tmp, "saving")
+
+
+def enospc_recording(tmp: Path) -> str | None:
+    return _enospc(tmp, "recording")
 
 
 def live_recorder_first_episode(tmp: Path) -> str | None:
@@ -275,7 +310,7 @@ def _checkpoint(tmp: Path) -> Path:
     return tmp / "ckpt"
 
 
-def _checkpoint_case(tmp: Path, edit) -> str | None:
+def _checkpoint_case(tmp: Path, edit, must_name: str = "") -> str | None:
     ck = _checkpoint(tmp)
     edit(ck)
     code, err = cli("record", "--mode=lhi", "--episodes=1", "--progress=false", "--env.image_size=48",
@@ -285,7 +320,7 @@ def _checkpoint_case(tmp: Path, edit) -> str | None:
         return f"exit {code}, not one line naming the checkpoint: {line or err[-400:]!r}"
     if "--policy." in line.replace("--policy.path", ""):
         return f"names a flag the user did not pass: {line}"
-    return None
+    return None if must_name in line else f"does not say {must_name!r}: {line}"
 
 
 def _edit_config(**changes):
@@ -313,20 +348,20 @@ def checkpoint_unknown_type(tmp: Path) -> str | None:
     return _checkpoint_case(tmp, _edit_config(type="nosuch"))
 
 
+def _foreign_config(ck: Path) -> None:
+    """An ACT config.json (with our features) beside our weights."""
+    from lerobot.policies.act.configuration_act import ACTConfig
+
+    ours = json.loads((ck / "config.json").read_text())
+    ACTConfig(input_features={}, output_features={})._save_pretrained(ck)
+    cfg = json.loads((ck / "config.json").read_text())
+    cfg.update(input_features=ours["input_features"], output_features=ours["output_features"])
+    (ck / "config.json").write_text(json.dumps(cfg))
+
+
 def checkpoint_foreign_type(tmp: Path) -> str | None:
-    """An ACT config.json beside our weights."""
-
-    def edit(ck: Path) -> None:
-        from lerobot.policies.act.configuration_act import ACTConfig
-
-        ours = json.loads((ck / "config.json").read_text())
-        act = ACTConfig(input_features={}, output_features={})
-        act._save_pretrained(ck)
-        cfg = json.loads((ck / "config.json").read_text())
-        cfg.update(input_features=ours["input_features"], output_features=ours["output_features"])
-        (ck / "config.json").write_text(json.dumps(cfg))
-
-    return _checkpoint_case(tmp, edit)
+    """An ACT config.json beside our weights: named before ACT is built (no backbone download)."""
+    return _checkpoint_case(tmp, _foreign_config, must_name="names the policy type 'act'")
 
 
 def checkpoint_truncated_weights(tmp: Path) -> str | None:
@@ -337,8 +372,87 @@ def checkpoint_truncated_weights(tmp: Path) -> str | None:
     return _checkpoint_case(tmp, edit)
 
 
+BIN = Path(sys.executable).parent
+
+
+def _command(tmp: Path, *argv: str) -> tuple[int, str]:
+    """A LeRobot console script (``lerobot-eval``, ``lerobot-record``) in its own process: (exit status, stderr)."""
+    env = {**os.environ, "HF_LEROBOT_HOME": str(tmp / "hfl"), "OMP_NUM_THREADS": "1"}
+    r = subprocess.run([str(BIN / argv[0]), *argv[1:]], capture_output=True, text=True, env=env, timeout=900)
+    return r.returncode, r.stderr
+
+
+def _under_eval(tmp: Path, edit, field: str) -> str | None:
+    """lerobot-eval on an edited checkpoint: its traceback's last line is our message naming the file and field."""
+    ck = _checkpoint(tmp)
+    edit(ck)
+    code, err = _command(tmp, "lerobot-eval", "--env.type=wire_insertion", f"--policy.path={ck}",
+                         "--env.reference_images=false", "--env.image_size=48", "--env.episode_length=4",
+                         "--eval.n_episodes=1", "--eval.batch_size=1", "--policy.device=cpu",
+                         f"--output_dir={tmp / 'eval'}")  # fmt: skip
+    lines = [x for x in err.splitlines() if x.strip()]
+    last = lines[-1] if lines else ""
+    if code == 0 or not last.startswith("lerobot_lhi.errors.") or str(ck) not in last or field not in last:
+        return f"exit {code}, last line: {last[:300]!r}"
+    return None
+
+
+def eval_missing_field(tmp: Path) -> str | None:
+    return _under_eval(tmp, _edit_config(extractor=None), "without extractor")
+
+
+def eval_invalid_value(tmp: Path) -> str | None:
+    return _under_eval(tmp, _edit_config(extractor="resnet9000"), "config.json: extractor: got 'resnet9000'")
+
+
+def eval_truncated_weights(tmp: Path) -> str | None:
+    def edit(ck: Path) -> None:
+        w = ck / "model.safetensors"
+        w.write_bytes(w.read_bytes()[: w.stat().st_size // 2])
+
+    return _under_eval(tmp, edit, "model.safetensors is unreadable")
+
+
+def eval_foreign_type(tmp: Path) -> str | None:
+    """An ACT config.json beside our weights under lerobot-eval: LeRobot builds its own ACT from it (which downloads
+    its backbone first); no code of ours runs on that path, so this one is expected to fall short."""
+    problem = _under_eval(tmp, _foreign_config, "names the policy type 'act'")
+    return None if problem is None else f"LeRobot's ACT path, no code of ours runs there: {problem}"
+
+
+SIM_RECORD = ["--robot.type=lhi_sim_wire", "--robot.env.image_size=32", "--robot.env.reference_images=false",
+              "--teleop.type=lhi_sim_oracle", "--teleop.watch=false", "--dataset.repo_id=local/probe",
+              "--dataset.single_task=insert the wire", "--dataset.video=false", "--dataset.push_to_hub=false",
+              "--display_data=false", "--play_sounds=false"]  # fmt: skip
+
+
 def sim_robot_fps(tmp: Path) -> str | None:
-    return "not probed: lerobot-record on lhi_sim_wire records at --dataset.fps (default 30) unchecked"
+    """lerobot-record on lhi_sim_wire with LeRobot's default --dataset.fps (30): one line, exit 2, nothing written."""
+    root = tmp / "rec"
+    code, err = _command(
+        tmp, "lerobot-record", *SIM_RECORD, f"--dataset.root={root}", "--dataset.num_episodes=1"
+    )
+    lines = [x for x in err.splitlines() if x.startswith("lerobot-record: error: ")]
+    if code != 2 or len(lines) != 1 or "--dataset.fps" not in lines[0] or "Traceback" in err:
+        return f"exit {code}: {(lines or [err[-300:]])[0]!r}"
+    return f"{root} was created" if root.exists() else None
+
+
+def sim_robot_episodes(tmp: Path) -> str | None:
+    """lerobot-record, 2 episodes of 3 s (60 frames) on a sim whose episodes last 10 steps: each dataset episode
+    holds one sim episode (at most 10 frames), and the 3 s reset period is skipped."""
+    root = tmp / "rec"
+    code, err = _command(tmp, "lerobot-record", *SIM_RECORD, f"--dataset.root={root}", "--dataset.num_episodes=2",
+                         "--robot.env.episode_length=10", "--dataset.episode_time_s=3", "--dataset.reset_time_s=3",
+                         "--dataset.fps=20")  # fmt: skip
+    if code:
+        return f"exit {code}: {err[-300:]!r}"
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    lengths = [int(e["length"]) for e in LeRobotDatasetMetadata("local/probe", root=root).episodes]
+    return (
+        None if len(lengths) == 2 and max(lengths) <= 10 else f"episode lengths {lengths} (the sim's: <= 10)"
+    )
 
 
 CASES = [
@@ -348,7 +462,8 @@ CASES = [
     sigterm_exit_code,
     sigint_exit_code,
     reproduce_done_marker,
-    streaming_enospc,
+    enospc_saving,
+    enospc_recording,
     live_recorder_first_episode,
     dangling_symlink,
     checkpoint_missing_field,
@@ -356,7 +471,12 @@ CASES = [
     checkpoint_unknown_type,
     checkpoint_foreign_type,
     checkpoint_truncated_weights,
+    eval_missing_field,
+    eval_invalid_value,
+    eval_truncated_weights,
+    eval_foreign_type,
     sim_robot_fps,
+    sim_robot_episodes,
 ]
 
 

@@ -336,12 +336,43 @@ def _replace_with(write, obj, root, name: str, just_before=None) -> None:
     from pathlib import Path
 
     tmp = Path(root) / "tmp_lhi_meta"  # repair() and finalize() remove tmp* folders a kill leaves
-    write(obj, tmp)
-    _fsync(tmp / "meta" / name)
+    with os_error_naming(tmp / "meta" / name):
+        write(obj, tmp)
+        _fsync(tmp / "meta" / name)
     if just_before is not None:
         just_before()
     os.replace(tmp / "meta" / name, Path(root) / "meta" / name)
     shutil.rmtree(tmp, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def os_error_naming(path):
+    """An ``OSError`` of the block that names no file names ``path``: a failed write (a full disk) is reported by
+    Python's and pyarrow's writers without the file it was writing."""
+    try:
+        yield
+    except OSError as e:
+        if e.filename is None and e.errno:
+            raise OSError(e.errno, e.strerror or os.strerror(e.errno), os.fspath(path)) from e
+        raise
+
+
+class _NamedParquetWriter:
+    """A ``ParquetWriter`` whose failed writes name its file (pyarrow's ``OSError`` does not)."""
+
+    def __init__(self, writer, path: str):
+        self._writer, self._path = writer, path
+
+    def __getattr__(self, name):
+        attr = getattr(self._writer, name)
+        if not callable(attr):
+            return attr
+
+        def call(*args, **kwargs):
+            with os_error_naming(self._path):
+                return attr(*args, **kwargs)
+
+        return call
 
 
 class _StagedParquet:
@@ -357,11 +388,15 @@ class _StagedParquet:
     def ParquetWriter(self, where, *args, **kwargs):  # noqa: N802  (pyarrow's name)
         final = os.fspath(where)
         self.staged.append(final)
-        return self._pq.ParquetWriter(final + ".tmp", *args, **kwargs)
+        with os_error_naming(final + ".tmp"):
+            return _NamedParquetWriter(
+                self._pq.ParquetWriter(final + ".tmp", *args, **kwargs), final + ".tmp"
+            )
 
     def publish(self) -> None:
         for final in self.staged:
-            _fsync(final + ".tmp")
+            with os_error_naming(final + ".tmp"):
+                _fsync(final + ".tmp")
         for final in self.staged:
             os.replace(final + ".tmp", final)
         self.staged.clear()
@@ -451,6 +486,30 @@ def encoder_os_error(exc: BaseException, ds) -> OSError | None:
     encoder = getattr(getattr(ds, "writer", None), "_streaming_encoder", None)
     path = getattr(encoder, "_video_paths", {}).get(m["key"]) or named
     return OSError(int(m["errno"]), text or os.strerror(int(m["errno"])), None if path is None else str(path))
+
+
+def encoder_failure(ds) -> RuntimeError | None:
+    """The error of a streaming encoder thread of ``ds`` that has died (a full disk under its video file), as
+    LeRobot's ``add_frame`` reports it (``Encoder thread for <key> crashed: ...``), else None.
+
+    LeRobot notices a dead encoder only at the next ``add_frame`` or in ``finish_episode``, late in
+    ``save_episode``; the recorder asks before its own first write of the save, so that the write that failed first
+    (the video's) is the one named. The error stays in the thread's result queue for LeRobot."""
+    import queue
+
+    encoder = getattr(getattr(ds, "writer", None), "_streaming_encoder", None)
+    for key, thread in getattr(encoder, "_threads", {}).items():
+        if thread.is_alive():
+            continue
+        results = encoder._result_queues[key]
+        try:
+            status, msg = results.get_nowait()
+        except queue.Empty:
+            continue
+        results.put((status, msg))
+        if status == "error":
+            return RuntimeError(f"Encoder thread for {key} crashed: {msg}")
+    return None
 
 
 def abandon_writer(ds) -> None:

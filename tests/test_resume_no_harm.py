@@ -2,6 +2,7 @@
 anything, and its repairs remove only what a recording wrote, by the names it writes them under."""
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -161,9 +162,14 @@ def tiny_disk(tmp_path):
         yield mnt
 
 
-def test_a_full_disk_under_the_streaming_encoder_is_one_line_naming_the_file(tiny_disk, capsys, monkeypatch):
-    """The default storage (streaming video): the disk fills up as the first episode is saved, so the encoder
-    threads' last writes fail. That ends in the one line of the other storages (exit 2), naming the video file; on a new
+@pytest.mark.parametrize("when", ["saving", "recording"])
+def test_a_full_disk_under_the_default_storage_is_one_line_naming_the_file(
+    tiny_disk, capsys, monkeypatch, when
+):
+    """The default storage (streaming video) on a disk that fills up ``when`` the first episode is saved (the first
+    write to fail is then the data parquet's: pyarrow's error names no file, the recorder names it) or while it is
+    recorded (the streaming encoder's thread fails first: LeRobot passes its error on as text, the recorder names the
+    video file it was writing). Either ends in the one line of the other storages (exit 2) naming the file; on a new
     root the fix is to run the same command again (the folder that saved nothing is removed: --resume would find
     nothing), and that works."""
     import os
@@ -180,33 +186,62 @@ def test_a_full_disk_under_the_streaming_encoder_is_one_line_naming_the_file(tin
         "--env.max_episode_steps=12",
         f"--dataset.root={root}",
     ]
-    filler, real = tiny_disk / "filler", W.DatasetRecorder.save_episode
+    filler = tiny_disk / "filler"
 
-    def fill_then_save(self):
-        lerobots = self.ds.save_episode
+    def fill():
+        st = os.statvfs(tiny_disk)
+        filler.write_bytes(b"x" * (st.f_bavail * st.f_frsize - 4096))
 
-        def fill_then_finish():  # the journal is written; the encoders' last writes (and moov) will not fit
-            st = os.statvfs(tiny_disk)
-            filler.write_bytes(b"x" * (st.f_bavail * st.f_frsize - 4096))
-            return lerobots()
+    if when == "saving":
+        real = W.DatasetRecorder.save_episode
 
-        self.ds.save_episode = fill_then_finish
-        return real(self)
+        def fill_then_save(self):
+            lerobots = self.ds.save_episode
 
-    monkeypatch.setattr(W.DatasetRecorder, "save_episode", fill_then_save)
+            def fill_then_finish():  # the journal is written; the episode's files will not fit
+                fill()
+                return lerobots()
+
+            self.ds.save_episode = fill_then_finish
+            return real(self)
+
+        monkeypatch.setattr(W.DatasetRecorder, "save_episode", fill_then_save)
+        named = rf"cannot write {root}/data/chunk-000/file-000\.parquet\.tmp \(ENOSPC"
+    else:
+        real = W.DatasetRecorder.add_frame
+
+        def fill_then_add(self, frame):  # the encoders write as frames come: the disk fills up under them
+            if self.ds.writer.episode_buffer and self.ds.writer.episode_buffer["size"] == 2:
+                fill()
+            return real(self, frame)
+
+        real_save = W.DatasetRecorder.save_episode
+
+        def save_once_an_encoder_died(
+            self,
+        ):  # its writes are buffered: it may die a moment after the last frame
+            import time
+
+            threads = self.ds.writer._streaming_encoder._threads.values()
+            deadline = time.monotonic() + 60
+            while all(t.is_alive() for t in threads) and time.monotonic() < deadline:
+                time.sleep(0.05)
+            return real_save(self)
+
+        monkeypatch.setattr(W.DatasetRecorder, "add_frame", fill_then_add)
+        monkeypatch.setattr(W.DatasetRecorder, "save_episode", save_once_an_encoder_died)
+        named = rf"cannot write {root}/tmp\w+/observation\.images\.\w+_streaming\.mp4 \(ENOSPC"
     with pytest.raises(SystemExit) as e:
         cli_main(argv)
     err = capsys.readouterr().err
     assert e.value.code == 2, err
     line = [x for x in err.splitlines() if x.startswith("lerobot-lhi record: error: ")]
     assert len(line) == 1 and "Traceback" not in err, err
-    # measured: with the disk full once the journal is written, the first write to fail is the data parquet's
-    # (pyarrow's error names no file, so the root is named); the encoder's own error is test_an_encoder_disk_error
-    assert f"cannot write {root}" in line[0] and "(ENOSPC" in line[0], line[0]
+    assert re.search(named, line[0]), line[0]
     assert "run the same command again" in line[0] and "--resume" not in line[0], line[0]
     assert not root.exists()  # it saved nothing: removed again
     filler.unlink()
-    monkeypatch.setattr(W.DatasetRecorder, "save_episode", real)
+    monkeypatch.undo()
     cli_main(argv)
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 

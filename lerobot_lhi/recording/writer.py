@@ -419,15 +419,10 @@ def _rel_files(root: Path) -> list[str]:
 
 def _atomic_write(path: Path, text: str) -> None:
     tmp = path.with_name(path.name + ".tmp")
-    try:
-        with open(tmp, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-    except OSError as e:  # a failed write (a full disk) names no file: name it
-        if e.filename is None and e.errno:
-            raise OSError(e.errno, e.strerror, str(tmp)) from e
-        raise
+    with lerobot_compat.os_error_naming(tmp), open(tmp, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
     os.replace(tmp, path)
 
 
@@ -666,6 +661,8 @@ class DatasetRecorder:
             }
             try:
                 with disk_errors(self.root, lambda: committed, self.ds):
+                    if (failed := lerobot_compat.encoder_failure(self.ds)) is not None:
+                        raise failed  # the episode's video could not be written: the first write that failed
                     _atomic_write(self.root / JOURNAL, json.dumps(journal))
                     with lerobot_compat.batched_embed_images(), lerobot_compat.atomic_metadata(committed):
                         self.ds.save_episode()  # each parquet is closed (footer written) as soon as it is written
