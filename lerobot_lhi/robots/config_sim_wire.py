@@ -17,5 +17,6 @@ class LHISimWireConfig(RobotConfig):
     env: WireInsertionEnvConfig = field(default_factory=WireInsertionEnvConfig)
     # Seed of the first episode; each new episode uses the next seed.
     seed: int = 0
-    # Start the next episode by itself when one ends (lerobot-rollout / lerobot-record run without resets).
+    # Start the next episode by itself when one ends (lerobot-rollout / lerobot-teleoperate run without resets;
+    # under lerobot-record each recorded episode starts a fresh one instead: docs/SIM_ROBOT.md).
     auto_reset: bool = True
