@@ -51,7 +51,10 @@ training does not read (``unread_training_cameras``; LeRobot's own have none).
 
 Besides the patches, the private names of LeRobot and torch that the policy needs are reached here only:
 :class:`SavesSettings` and :class:`ChecksSafetensors` (hooks LeRobot's saving and loading call without a public
-way in) and :func:`fast_cpu_bf16`. docs/DESIGN.md lists, for each, the upstream change that would retire it.
+way in), :func:`fast_cpu_bf16`, and the readers of LeRobot's state that change nothing: :func:`encoder_os_error` and
+:func:`encoder_failure` (a streaming encoder's disk error), :func:`config_being_loaded` (which checkpoint's
+config.json is being parsed) and :func:`lerobot_record_config` / :func:`lerobot_record_loop` (``lerobot-record``'s
+rate and episodes, for the sim robot; the one write: its ``exit_early`` event, as the right-arrow key sets it). docs/DESIGN.md lists, for each, the upstream change that would retire it.
 """
 
 from __future__ import annotations
