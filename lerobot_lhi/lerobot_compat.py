@@ -51,7 +51,10 @@ training does not read (``unread_training_cameras``; LeRobot's own have none).
 
 Besides the patches, the private names of LeRobot and torch that the policy needs are reached here only:
 :class:`SavesSettings` and :class:`ChecksSafetensors` (hooks LeRobot's saving and loading call without a public
-way in) and :func:`fast_cpu_bf16`. docs/DESIGN.md lists, for each, the upstream change that would retire it.
+way in), :func:`fast_cpu_bf16`, and the readers of LeRobot's state that change nothing: :func:`encoder_os_error` and
+:func:`encoder_failure` (a streaming encoder's disk error), :func:`config_being_loaded` (which checkpoint's
+config.json is being parsed) and :func:`lerobot_record_config` / :func:`lerobot_record_loop` (``lerobot-record``'s
+rate and episodes, for the sim robot; the one write: its ``exit_early`` event, as the right-arrow key sets it). docs/DESIGN.md lists, for each, the upstream change that would retire it.
 """
 
 from __future__ import annotations
@@ -336,12 +339,43 @@ def _replace_with(write, obj, root, name: str, just_before=None) -> None:
     from pathlib import Path
 
     tmp = Path(root) / "tmp_lhi_meta"  # repair() and finalize() remove tmp* folders a kill leaves
-    write(obj, tmp)
-    _fsync(tmp / "meta" / name)
+    with os_error_naming(tmp / "meta" / name):
+        write(obj, tmp)
+        _fsync(tmp / "meta" / name)
     if just_before is not None:
         just_before()
     os.replace(tmp / "meta" / name, Path(root) / "meta" / name)
     shutil.rmtree(tmp, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def os_error_naming(path):
+    """An ``OSError`` of the block that names no file names ``path``: a failed write (a full disk) is reported by
+    Python's and pyarrow's writers without the file it was writing."""
+    try:
+        yield
+    except OSError as e:
+        if e.filename is None and e.errno:
+            raise OSError(e.errno, e.strerror or os.strerror(e.errno), os.fspath(path)) from e
+        raise
+
+
+class _NamedParquetWriter:
+    """A ``ParquetWriter`` whose failed writes name its file (pyarrow's ``OSError`` does not)."""
+
+    def __init__(self, writer, path: str):
+        self._writer, self._path = writer, path
+
+    def __getattr__(self, name):
+        attr = getattr(self._writer, name)
+        if not callable(attr):
+            return attr
+
+        def call(*args, **kwargs):
+            with os_error_naming(self._path):
+                return attr(*args, **kwargs)
+
+        return call
 
 
 class _StagedParquet:
@@ -357,11 +391,15 @@ class _StagedParquet:
     def ParquetWriter(self, where, *args, **kwargs):  # noqa: N802  (pyarrow's name)
         final = os.fspath(where)
         self.staged.append(final)
-        return self._pq.ParquetWriter(final + ".tmp", *args, **kwargs)
+        with os_error_naming(final + ".tmp"):
+            return _NamedParquetWriter(
+                self._pq.ParquetWriter(final + ".tmp", *args, **kwargs), final + ".tmp"
+            )
 
     def publish(self) -> None:
         for final in self.staged:
-            _fsync(final + ".tmp")
+            with os_error_naming(final + ".tmp"):
+                _fsync(final + ".tmp")
         for final in self.staged:
             os.replace(final + ".tmp", final)
         self.staged.clear()
@@ -453,6 +491,30 @@ def encoder_os_error(exc: BaseException, ds) -> OSError | None:
     return OSError(int(m["errno"]), text or os.strerror(int(m["errno"])), None if path is None else str(path))
 
 
+def encoder_failure(ds) -> RuntimeError | None:
+    """The error of a streaming encoder thread of ``ds`` that has died (a full disk under its video file), as
+    LeRobot's ``add_frame`` reports it (``Encoder thread for <key> crashed: ...``), else None.
+
+    LeRobot notices a dead encoder only at the next ``add_frame`` or in ``finish_episode``, late in
+    ``save_episode``; the recorder asks before its own first write of the save, so that the write that failed first
+    (the video's) is the one named. The error stays in the thread's result queue for LeRobot."""
+    import queue
+
+    encoder = getattr(getattr(ds, "writer", None), "_streaming_encoder", None)
+    for key, thread in getattr(encoder, "_threads", {}).items():
+        if thread.is_alive():
+            continue
+        results = encoder._result_queues[key]
+        try:
+            status, msg = results.get_nowait()
+        except queue.Empty:
+            continue
+        results.put((status, msg))
+        if status == "error":
+            return RuntimeError(f"Encoder thread for {key} crashed: {msg}")
+    return None
+
+
 def abandon_writer(ds) -> None:
     """Release ``ds``'s writer (image-writer threads, streaming encoders, open parquet files) without flushing
     anything: after a failed write its episode buffer is half consumed and its metadata buffer may hold an episode
@@ -527,6 +589,84 @@ class SavesSettings:
         finally:
             for name, value in resolved.items():
                 setattr(self, name, value)
+
+
+def config_being_loaded() -> tuple[str, tuple[str, ...]] | None:
+    """The checkpoint whose ``config.json`` LeRobot's ``PreTrainedConfig.from_pretrained`` is parsing on this
+    thread's stack, as ``(its folder or hub id, the fields its CLI overrides set)``; None for a config built from
+    flags alone (``--policy.type=lhi``).
+
+    LeRobot parses a temporary copy of the file with draccus, so a config's ``__post_init__`` cannot tell a value
+    of the checkpoint's from one of a flag's; the loader's own frame holds both (``model_id``, ``cli_overrides``).
+    Only read (on an error path, to name the file), never changed."""
+    import sys
+
+    from lerobot.configs.policies import PreTrainedConfig
+
+    code = PreTrainedConfig.from_pretrained.__func__.__code__
+    if not {"model_id", "cli_overrides"} <= set(code.co_varnames):
+        raise LeRobotChanged(
+            f"lerobot_compat.config_being_loaded: PreTrainedConfig.from_pretrained has no model_id / cli_overrides "
+            f"in lerobot {version('lerobot')} (checked on {', '.join(CHECKED_ON)})"
+        )
+    frame = sys._getframe(1)
+    while frame is not None and frame.f_code is not code:
+        frame = frame.f_back
+    if frame is None:
+        return None
+    local = frame.f_locals
+    overrides = tuple(
+        a.split("=", 1)[0].removeprefix("--") for a in local.get("cli_overrides") or () if isinstance(a, str)
+    )
+    return str(local["model_id"]), overrides
+
+
+def _lerobot_record_frame(name: str, names: tuple[str, ...]):
+    """The innermost frame of ``lerobot.scripts.lerobot_record.<name>`` on this thread's stack (None where the
+    process is not inside LeRobot's ``lerobot-record``), checked to hold the local ``names``."""
+    import sys
+
+    module = sys.modules.get("lerobot.scripts.lerobot_record")
+    fn = getattr(module, name, None)
+    if fn is None:
+        return None
+    fn = inspect.unwrap(fn)  # record is wrapped by LeRobot's parser (functools.wraps)
+    # record_loop by safe_stop_image_writer, which keeps it in its closure only
+    inner = [
+        c.cell_contents for c in fn.__closure__ or () if getattr(c.cell_contents, "__name__", "") == name
+    ]
+    code = (inner[0] if inner else fn).__code__
+    if not set(names) <= set(code.co_varnames):
+        raise LeRobotChanged(
+            f"lerobot_compat: lerobot_record.{name} has no {' / '.join(names)} in lerobot {version('lerobot')} "
+            f"(checked on {', '.join(CHECKED_ON)})"
+        )
+    frame = sys._getframe(2)
+    while frame is not None and frame.f_code is not code:
+        frame = frame.f_back
+    return frame
+
+
+def lerobot_record_config():
+    """``lerobot-record``'s ``RecordConfig`` while its ``record(cfg)`` runs on this thread's stack (a robot made
+    there, before the dataset is created, can refuse a ``--dataset.*`` it cannot honour), else None. LeRobot hands a
+    robot nothing of the recording: this reads the caller's frame, never changes it."""
+    frame = _lerobot_record_frame("record", ("cfg",))
+    return None if frame is None else frame.f_locals["cfg"]
+
+
+def lerobot_record_loop() -> tuple[dict, bool, float] | None:
+    """Inside ``lerobot-record``'s ``record_loop`` (it calls the robot's ``get_observation`` / ``send_action``):
+    ``(events, recording, episode)``, else None. ``events`` is its keyboard-events dict, the loop's one way to end an
+    episode early (``events["exit_early"] = True``, what the right-arrow key does); ``recording``: the loop writes a
+    dataset episode (False: the reset period between two); ``episode``: the loop's start time, new for each
+    ``record_loop`` call. A robot that knows where its episodes end (a simulation) uses them to make one of its
+    episodes one dataset episode; LeRobot offers a robot no hook for it."""
+    frame = _lerobot_record_frame("record_loop", ("events", "dataset", "start_episode_t"))
+    if frame is None:
+        return None
+    local = frame.f_locals
+    return local["events"], local["dataset"] is not None, local["start_episode_t"]
 
 
 class ChecksSafetensors:
