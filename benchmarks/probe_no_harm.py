@@ -173,12 +173,12 @@ def reproduce_done_marker(tmp: Path) -> str | None:
         meta.mkdir(parents=True, exist_ok=True)
         (meta / "info.json").write_text(json.dumps({"total_episodes": 1}))
 
-    pipe._run = interrupted_recording
+    pipe.execute = interrupted_recording
     with contextlib.suppress(RuntimeError):
         pipe.schedule(
             [("record_manual_lab", dict(pipe.steps())["record_manual_lab"])], on_finish=lambda r: None
         )
-    return "done/record_manual_lab was written" if pipe._done("record_manual_lab").exists() else None
+    return "done/record_manual_lab was written" if pipe.marker("record_manual_lab").exists() else None
 
 
 def streaming_enospc(tmp: Path) -> str | None:

@@ -3,14 +3,10 @@ import math
 
 import pytest
 
-from lerobot_lhi.experiments.report import (
-    build_tables,
-    plot_fig13,
-    plot_success,
-    render_markdown,
-    write_results,
-)
+from lerobot_lhi.experiments.markdown import render_markdown, write_results
+from lerobot_lhi.experiments.plots import plot_fig13, plot_success
 from lerobot_lhi.experiments.stats import EvalResult, best_over_thresholds, wilson_interval
+from lerobot_lhi.experiments.tables import build_tables
 
 
 @pytest.mark.parametrize("k,n,lo,hi", [(8, 10, 0.4902, 0.9433), (0, 10, 0.0, 0.2775), (10, 10, 0.7225, 1.0)])
@@ -160,7 +156,8 @@ def _write_run(train_dir, run, batch, steps_losses, chosen, stage="insertion"):
 
 
 def test_validation_curves_from_the_runs_files(tmp_path):
-    from lerobot_lhi.experiments.report import plot_curves, render_markdown, validation_curves
+    from lerobot_lhi.experiments.plots import plot_curves
+    from lerobot_lhi.experiments.tables import validation_curves
 
     train = tmp_path / "train"
     _write_run(train, "proposed", 32, [(100, 0.2), (200, 0.1), (300, 0.12)], chosen=1)
@@ -188,7 +185,7 @@ def test_validation_curves_from_the_runs_files(tmp_path):
 
 
 def test_size_curve_table_verdict_and_plot(tmp_path):
-    from lerobot_lhi.experiments.report import plot_sizes, render_markdown
+    from lerobot_lhi.experiments.plots import plot_sizes
 
     res = [
         _run("baseline", "curtain", 6, 10),
@@ -295,11 +292,11 @@ def _drawn_success(monkeypatch, tmp_path, tables):
     """plot_success's figure, caught as it is saved: {tick label: what is drawn there}, and the legend's texts."""
     import matplotlib.container as mcontainer
 
-    from lerobot_lhi.experiments import report
+    from lerobot_lhi.experiments import plots
 
     figs = []
-    save = report._save
-    monkeypatch.setattr(report, "_save", lambda plt, fig, path: (figs.append(fig), save(plt, fig, path))[1])
+    save = plots.save
+    monkeypatch.setattr(plots, "save", lambda plt, fig, path: (figs.append(fig), save(plt, fig, path))[1])
     assert plot_success(tables, tmp_path / "success.png").stat().st_size > 1000
     (ax,) = figs[0].axes
     ticks = dict(zip(ax.get_xticks(), (t.get_text() for t in ax.get_xticklabels()), strict=True))

@@ -13,6 +13,7 @@ import pytest
 
 from lerobot_lhi.experiments.plan import EVERY_RUN
 from lerobot_lhi.experiments.reproduce import Pipeline, ReproduceConfig
+from lerobot_lhi.experiments.stages import train as training
 
 
 @pytest.fixture(scope="module")
@@ -189,7 +190,8 @@ def test_a_run_kept_on_the_way_is_the_run_it_would_have_been(micro_run):
     m_train, m_val, _ = pipe.split(p.manual_episodes, 0.1)
     policy = ["--policy.type=lhi", "--policy.stage=insertion", "--policy.extractor=cnn2"]
     steps, at = 6, 2  # save_freq 6 // 2 checkpoints = 3: step 2 is not one of the unbroken run's checkpoints
-    pipe.train(
+    training.run(
+        pipe,
         "k_main",
         "manual_lab",
         m_train,
@@ -198,8 +200,8 @@ def test_a_run_kept_on_the_way_is_the_run_it_would_have_been(micro_run):
         m_val,
         branch=("k_kept", lambda: at),
     )
-    pipe.train("k_unbroken", "manual_lab", m_train, steps, [*policy, *lhi_schedule(steps)], m_val)
-    pipe.train("k_alone", "manual_lab", m_train, at, [*policy, *lhi_schedule(steps)])
+    training.run(pipe, "k_unbroken", "manual_lab", m_train, steps, [*policy, *lhi_schedule(steps)], m_val)
+    training.run(pipe, "k_alone", "manual_lab", m_train, at, [*policy, *lhi_schedule(steps)])
     train = pipe.out / "train"
     names = lambda run: sorted(c.name for c in (train / run / "checkpoints").iterdir())  # noqa: E731
     assert names("k_main") == names("k_unbroken") == ["000003", "000006", "last"]
@@ -225,7 +227,7 @@ def test_the_weak_model_is_the_cnn2_runs_first_epoch(micro_run):
     either way record_lhi reads ``train/weak``."""
     pipe = micro_run
     m_train, _, _ = pipe.split(pipe.p.manual_episodes, 0.1)
-    epoch = pipe._epoch_steps("manual_lab", m_train)
+    epoch = training.epoch_steps(pipe, "manual_lab", m_train)
     step = json.loads((pipe.checkpoint("weak").parent / "training_state" / "training_step.json").read_text())[
         "step"
     ]

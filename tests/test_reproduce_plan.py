@@ -10,6 +10,7 @@ import pytest
 from lerobot_lhi.experiments.peers import peer_policy_args
 from lerobot_lhi.experiments.plan import PRESETS, STAGE2, STUDY, TABLE4, WARMUP_FRACTION, replica_name
 from lerobot_lhi.experiments.reproduce import Pipeline, ReproduceConfig
+from lerobot_lhi.experiments.stages import train as training
 
 
 def test_split_holds_out_the_last_episodes(tmp_path):
@@ -268,9 +269,9 @@ def test_one_budget_and_one_checkpoint_rule_for_every_manual_set_model(tmp_path,
                 parents=True
             )
 
-    monkeypatch.setattr(pipe, "_run", fake_run)
+    monkeypatch.setattr(pipe, "execute", fake_run)
     # the weak model: CNN²'s step 1, kept
-    monkeypatch.setattr(pipe, "_epoch_steps", lambda dataset, episodes: 1)
+    monkeypatch.setattr(training, "epoch_steps", lambda ws, dataset, episodes: 1)
     monkeypatch.setattr(
         validate,
         "select_best",
@@ -337,7 +338,7 @@ def test_every_evaluation_runs_one_env_per_batch(tmp_path, preset, monkeypatch):
     p = PRESETS[preset]
     pipe = Pipeline(ReproduceConfig(preset=preset, output_dir=tmp_path))
     cmds = {}
-    monkeypatch.setattr(pipe, "_run", lambda step, cmd: cmds.__setitem__(step, cmd))
+    monkeypatch.setattr(pipe, "execute", lambda step, cmd: cmds.__setitem__(step, cmd))
     steps = dict(pipe.steps())
     fixed = [ev for ev in pipe.evaluations() if ev.threshold != "selected"]
     assert any(ev.validation for ev in fixed) == p.submodules and any(not ev.validation for ev in fixed)
@@ -363,15 +364,17 @@ def test_a_finished_run_whose_scoring_failed_is_scored_again_not_retrained(tmp_p
 
     pipe = Pipeline(ReproduceConfig(preset="micro", output_dir=tmp_path))
     ran, scored = [], []
-    monkeypatch.setattr(pipe, "_run", lambda step, cmd: ran.append(step))
+    monkeypatch.setattr(pipe, "execute", lambda step, cmd: ran.append(step))
     monkeypatch.setattr(validate, "select_best", lambda run_dir, *a, **kw: scored.append(Path(run_dir).name))
     state = tmp_path / "train" / "k" / "checkpoints" / "000004" / "training_state"
     state.mkdir(parents=True)
-    pipe.train("k", "manual_lab", [0], 4, ["--policy.type=act"], [1])  # no final training state: trains
+    training.run(
+        pipe, "k", "manual_lab", [0], 4, ["--policy.type=act"], [1]
+    )  # no final training state: trains
     assert ran == ["train_k"] and scored == ["k"]
     state.mkdir(parents=True)
     (state / "training_step.json").write_text('{"step": 4}')
-    pipe.train("k", "manual_lab", [0], 4, ["--policy.type=act"], [1])
+    training.run(pipe, "k", "manual_lab", [0], 4, ["--policy.type=act"], [1])
     assert ran == ["train_k"] and scored == ["k", "k"]
 
 
@@ -397,13 +400,15 @@ def test_a_resumed_run_interrupted_resumes_from_the_kept_checkpoint_again(tmp_pa
                 / "train_config.json"
             ).write_text("{}")
 
-    monkeypatch.setattr(pipe, "_run", fake_run)
+    monkeypatch.setattr(pipe, "execute", fake_run)
     policy, branch = ["--policy.type=lhi"], ("k_weak", lambda: 5)
-    pipe.train_branch("k", "manual_lab", [0], 12, policy, branch)  # save_freq 12 // 2 = 6: step 5 is not kept
+    training.run_branch(
+        pipe, "k", "manual_lab", [0], 12, policy, branch
+    )  # save_freq 12 // 2 = 6: step 5 is not kept
     ckpts = tmp_path / "train" / "k" / "checkpoints"
     (ckpts / "000006" / "pretrained_model").mkdir(parents=True)  # what the killed resume left
     cmds.clear()
-    pipe.train("k", "manual_lab", [0], 12, policy, branch=branch)
+    training.run(pipe, "k", "manual_lab", [0], 12, policy, branch=branch)
     assert [s for s, _ in cmds] == ["train_k"]  # the kept checkpoint was there: no second first part
     resume = _flags(cmds[0][1])
     assert resume["resume"] == "true" and resume["config_path"] == str(
@@ -420,12 +425,12 @@ def test_an_interrupted_run_resumes_from_its_last_complete_checkpoint(tmp_path, 
     on from step 6 with LeRobot's resume, the cut-short save removed; one killed before its first save starts over."""
     pipe = Pipeline(ReproduceConfig(preset="micro", output_dir=tmp_path))
     cmds = []
-    monkeypatch.setattr(pipe, "_run", lambda step, cmd: cmds.append((step, cmd)))
+    monkeypatch.setattr(pipe, "execute", lambda step, cmd: cmds.append((step, cmd)))
     ckpts = tmp_path / "train" / "k" / "checkpoints"
     (ckpts / "000006" / "training_state").mkdir(parents=True)
     (ckpts / "000006" / "training_state" / "training_step.json").write_text('{"step": 6}')
     (ckpts / "000012" / "pretrained_model").mkdir(parents=True)
-    pipe.train("k", "manual_lab", [0], 18, ["--policy.type=lhi"])
+    training.run(pipe, "k", "manual_lab", [0], 18, ["--policy.type=lhi"])
     resume = _flags(cmds[0][1])
     assert resume["resume"] == "true" and resume["steps"] == "18"
     assert resume["config_path"] == str(ckpts / "000006" / "pretrained_model" / "train_config.json")
@@ -433,7 +438,7 @@ def test_an_interrupted_run_resumes_from_its_last_complete_checkpoint(tmp_path, 
     cmds.clear()
     # no state yet
     (tmp_path / "train" / "j" / "checkpoints" / "000006" / "pretrained_model").mkdir(parents=True)
-    pipe.train("j", "manual_lab", [0], 18, ["--policy.type=lhi"])
+    training.run(pipe, "j", "manual_lab", [0], 18, ["--policy.type=lhi"])
     fresh = _flags(cmds[0][1])
     assert "resume" not in fresh and fresh["output_dir"] == str(tmp_path / "train" / "j")
     assert not (tmp_path / "train" / "j").exists()  # lerobot-train (faked here) would make it anew
@@ -463,7 +468,7 @@ def test_steps_run_at_once_and_a_failure_waits_for_its_siblings(tmp_path):
 
     def together(name, fail=False):
         def fn():
-            seen.append((name, pipe._lane.threads))
+            seen.append((name, pipe.lane.threads))
             barrier.wait()  # BrokenBarrierError unless both steps are running at the same time
             if fail:
                 raise RuntimeError(f"{name} failed")
@@ -478,10 +483,10 @@ def test_steps_run_at_once_and_a_failure_waits_for_its_siblings(tmp_path):
         ("a", max(1, (os.cpu_count() or 1) // 2)),
         ("b", max(1, (os.cpu_count() or 1) // 2)),
     ]
-    assert seen[2] == ("c", None) and all(pipe._done(n).exists() for n in "abc")
+    assert seen[2] == ("c", None) and all(pipe.marker(n).exists() for n in "abc")
 
     for n in "abc":
-        pipe._done(n).unlink()
+        pipe.marker(n).unlink()
     seen.clear()
     barrier.reset()
     pipe.steps = lambda: [
@@ -491,7 +496,7 @@ def test_steps_run_at_once_and_a_failure_waits_for_its_siblings(tmp_path):
     ]
     with pytest.raises(RuntimeError, match="a failed"):
         pipe.run()
-    assert pipe._done("b").exists() and not pipe._done("a").exists() and ("c", None) not in seen
+    assert pipe.marker("b").exists() and not pipe.marker("a").exists() and ("c", None) not in seen
 
 
 def test_a_step_starts_as_soon_as_what_it_reads_is_done(tmp_path):
@@ -521,7 +526,7 @@ def test_a_recording_keeps_the_no_wire_pair_where_a_model_reads_it(tmp_path, mon
     them, LeRobot's peers included."""
     pipe = Pipeline(ReproduceConfig(preset="full", output_dir=tmp_path))
     cmds = {}
-    monkeypatch.setattr(pipe, "_run", lambda step, cmd: cmds.__setitem__(step, cmd))
+    monkeypatch.setattr(pipe, "execute", lambda step, cmd: cmds.__setitem__(step, cmd))
     monkeypatch.setattr(pipe, "checkpoint", lambda run: tmp_path / run)
     for name, fn in pipe.steps():
         if name.startswith("record_"):
@@ -550,7 +555,7 @@ def test_the_size_curve_rerenders_the_same_episodes_and_keeps_every_rule(tmp_pat
     assert p.sizes and p.image_size not in p.sizes
     pipe = Pipeline(ReproduceConfig(preset=preset, output_dir=tmp_path))
     cmds = {}
-    monkeypatch.setattr(pipe, "_run", lambda step, cmd: cmds.__setitem__(step, cmd))
+    monkeypatch.setattr(pipe, "execute", lambda step, cmd: cmds.__setitem__(step, cmd))
     monkeypatch.setattr(validate, "select_best", lambda *a, **kw: None)
     steps = dict(pipe.steps())
     steps["record_manual_lab"]()
@@ -633,7 +638,7 @@ def test_the_pipelines_commands_opt_in_to_the_reading_patches(tmp_path):
     from lerobot_lhi.lerobot_compat import READING_PATCHES_ENV
 
     pipe = Pipeline(ReproduceConfig(preset="micro", output_dir=tmp_path))
-    pipe._run(
+    pipe.execute(
         "probe",
         [sys.executable, "-c", f"import os; print('patches', os.environ.get({READING_PATCHES_ENV!r}))"],
     )
@@ -666,7 +671,7 @@ def test_the_budget_preset_trains_the_study_beside_table1_and_no_lhi_set(tmp_pat
             parents=True
         )
 
-    monkeypatch.setattr(pipe, "_run", fake_run)
+    monkeypatch.setattr(pipe, "execute", fake_run)
     monkeypatch.setattr(validate, "select_best", lambda *a, **kw: None)
     wanted = {
         "train_baseline",

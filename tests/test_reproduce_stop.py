@@ -78,12 +78,12 @@ def test_a_step_is_marked_done_only_when_its_output_checks_out(tmp_path, monkeyp
         meta.mkdir(parents=True, exist_ok=True)
         (meta / "info.json").write_text(json.dumps({"total_episodes": saved[0]}))
 
-    monkeypatch.setattr(pipe, "_run", fake_run)
+    monkeypatch.setattr(pipe, "execute", fake_run)
     step = ("record_manual_lab", dict(pipe.steps())["record_manual_lab"])
     want = pipe.p.manual_episodes
     with pytest.raises(RuntimeError, match=f"holds 1 of its {want} episodes.*not marked done"):
         pipe.schedule([step], on_finish=lambda running: None)
-    assert not pipe._done("record_manual_lab").exists()
+    assert not pipe.marker("record_manual_lab").exists()
     saved[0] = want
     pipe.schedule([step], on_finish=lambda running: None)
-    assert pipe._done("record_manual_lab").exists()
+    assert pipe.marker("record_manual_lab").exists()

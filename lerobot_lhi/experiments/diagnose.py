@@ -315,9 +315,9 @@ def plot_closed_loop(
 ) -> Path:
     """p_t over every episode, one panel each: threshold, recovery steps shaded, triggers marked, the outcome (and
     the stage-1 model's on the same seed) in the panel's title."""
-    from lerobot_lhi.experiments.report import _pyplot, _save
+    from lerobot_lhi.experiments.plots import pyplot, save
 
-    plt = _pyplot()
+    plt = pyplot()
     cols = min(4, max(1, len(episodes)))
     rows = -(-len(episodes) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 1.9 * rows), squeeze=False, sharey=True)
@@ -340,7 +340,7 @@ def plot_closed_loop(
         f"{title}: p_t (blue), c_th (red dashes), triggers (red), recovery steps (orange)", fontsize=8
     )
     fig.supxlabel("control step (20 Hz)", fontsize=7)
-    return _save(plt, fig, path)
+    return save(plt, fig, path)
 
 
 def _fmt(d: dict | None) -> str:

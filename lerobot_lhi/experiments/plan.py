@@ -282,6 +282,27 @@ STAGE2 = (
 WEAK = {c: Variant("weak", "cnn2", condition=c) for c in CONDITIONS}
 WEAK_FROM = {v.condition: v for v in STAGE1 if v.name == "proposed"}  # the CNN² run whose first epoch it is
 SIZE_CURVE = STAGE1[:2]  # the baseline CNN and CNN² in the lab: does parallax need resolution?
+SIZE_MODELS = tuple(v.name for v in SIZE_CURVE)  # the size curve: Table 1's two models at other per-eye sizes
+# the tables' names of every model (training-run names for the peers)
+NAMES = {
+    "baseline": "Baseline (6-layer CNN)",
+    "proposed": "Proposed (CNN²)",
+    "baseline+sub": "Baseline + sub-modules",
+    "proposed+sub": "Proposed + sub-modules (LSTM)",
+    "proposed+ref": "Proposed + (L⁻¹, R⁻¹)",
+    "proposed+ref+sub": "Proposed + (L⁻¹, R⁻¹) + sub-modules",
+    "proposed-mono": "Ablation: CNN² fed one eye (no parallax)",
+    "act": "LeRobot ACT (manual)",
+    "diffusion": "LeRobot Diffusion (manual)",
+    "act+hg": "LeRobot ACT (manual + interventions, HG-DAgger)",
+    "diffusion+hg": "LeRobot Diffusion (manual + interventions, HG-DAgger)",
+}
+
+
+def run_name(run: str) -> str:
+    """A training run's name in the tables: Table 4's runs are the room's (``room_proposed``)."""
+    model = run.removeprefix("room_")
+    return NAMES.get(model, model) + (", room" if model != run else "")
 
 
 NO_BN = ("--policy.batchnorm=false",)

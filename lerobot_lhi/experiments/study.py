@@ -9,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from lerobot_lhi.experiments.plan import STUDY, replica_name
-from lerobot_lhi.experiments.report import _pyplot, _save
+from lerobot_lhi.experiments.plots import pyplot, save
 from lerobot_lhi.experiments.stats import BOOTSTRAP_METHOD, EvalResult, difference, fmt_rate, pooled_rate
 
 TABLE1 = ("baseline", "proposed")
@@ -164,7 +164,7 @@ def plot_budget(study: dict, path: Path) -> Path | None:
     """Success against samples seen, a line per network through its pooled rates, every replica a point."""
     if not study["budgets"]:
         return None
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 4))
     for net, label in (("baseline", "baseline CNN"), ("proposed", "CNN²")):
         pts = [(n, row[net]) for n, row in study["budgets"].items() if net in row]
@@ -179,4 +179,4 @@ def plot_budget(study: dict, path: Path) -> Path | None:
     ax.set_ylabel("success % (36 evaluation seeds per replica)")
     ax.set_ylim(0, 105)
     ax.legend(fontsize=8)
-    return _save(plt, fig, path)
+    return save(plt, fig, path)
