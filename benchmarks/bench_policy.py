@@ -35,7 +35,7 @@ from lerobot.configs.types import FeatureType, PolicyFeature  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
 
-from lerobot_lhi.lerobot_compat import clear_action_queue  # noqa: E402
+from lerobot_lhi.lerobot_compat.hooks import clear_action_queue  # noqa: E402
 from lerobot_lhi.policy.configuration_lhi import LEFT, LEFT_REF, RIGHT, RIGHT_REF, LHIConfig  # noqa: E402
 from lerobot_lhi.policy.modeling_lhi import LHIPolicy  # noqa: E402
 

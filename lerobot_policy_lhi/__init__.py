@@ -9,16 +9,16 @@ None of it loads MuJoCo (the scene's types load it when an env is made), so a tr
 without it still trains, runs the policy and drives the hardware.
 
 It changes nothing of LeRobot unless asked: with ``LEROBOT_LHI_READING_PATCHES=1`` in the environment (what
-``lerobot-lhi reproduce`` sets for its commands) it installs the two reading patches of ``lerobot_compat``
+``lerobot-lhi reproduce`` sets for its commands) it installs the two reading patches of ``lerobot_compat.reading``
 (``column_delta_queries``: the same samples, read without decoding image columns nobody asked for, for every policy
 of the process, LeRobot's own included; ``unread_training_images``: inside lerobot-train, our stage 2, which reads
 features from its table, gets batches without the cameras).
 """
 
-from lerobot_lhi import lerobot_compat
 from lerobot_lhi.env import lerobot_env  # noqa: F401
+from lerobot_lhi.lerobot_compat import reading
 from lerobot_lhi.policy import configuration_lhi  # noqa: F401
 from lerobot_lhi.robots import cameras, config_sim_wire, config_xarm6, teleoperators  # noqa: F401
 
-if lerobot_compat.reading_patches_requested():
-    lerobot_compat.install_reading_patches()
+if reading.reading_patches_requested():
+    reading.install_reading_patches()

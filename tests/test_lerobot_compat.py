@@ -1,55 +1,29 @@
-"""lerobot_compat.py: each patch does what it is for, against the installed LeRobot, and fails loudly,
+"""lerobot_compat: each patch does what it is for, against the installed LeRobot, and fails loudly,
 naming itself, when LeRobot changes underneath it."""
 
 from __future__ import annotations
 
-import contextlib
 import os
 
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
 import torch
+from compat_fixtures import (
+    add_episode,
+    chunked,
+    counting_decodes,
+    parquets,
+    readable,
+    two_camera_set,
+    writable_dataset,
+    zlib_level_bits,
+)
 
 from lerobot_lhi import lerobot_compat as C
+from lerobot_lhi.lerobot_compat import hooks as H, reading as R, writing as W
 
-FEATURES = {
-    "observation.images.left": {
-        "dtype": "image",
-        "shape": (32, 32, 3),
-        "names": ["height", "width", "channels"],
-    },
-    "observation.recovery_steps": {"dtype": "float32", "shape": (1,), "names": None},
-}
-
-
-@pytest.fixture
-def ds(tmp_path, monkeypatch):
-    monkeypatch.setenv("HF_LEROBOT_HOME", str(tmp_path / "hf_lerobot"))
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-    d = LeRobotDataset.create(
-        "local/compat",
-        fps=20,
-        features=FEATURES,
-        root=tmp_path / "ds",
-        use_videos=False,
-        data_files_size_in_mb=1e-6,
-    )
-    yield d
-    d.finalize()
-
-
-def _add_episode(d, n=4, seed=0):
-    rng = np.random.default_rng(seed)
-    for _ in range(n):
-        d.add_frame(
-            {
-                "observation.images.left": rng.integers(0, 255, (32, 32, 3), dtype=np.uint8),
-                "observation.recovery_steps": np.zeros(1, np.float32),
-                "task": "t",
-            }
-        )
+ds = pytest.fixture(name="ds")(writable_dataset)
 
 
 def test_batched_embed_is_one_call_with_lerobots_result(tmp_path, monkeypatch):
@@ -79,8 +53,8 @@ def test_batched_embed_is_one_call_with_lerobots_result(tmp_path, monkeypatch):
     monkeypatch.setattr(io_utils, "embed_table_storage", counting("lerobot"))
     monkeypatch.setattr(datasets.table, "embed_table_storage", counting("ours"))
     theirs = io_utils.embed_images(table)
-    with C.batched_embed_images():
-        assert dataset_writer.embed_images is C._embed_batched
+    with W.batched_embed_images():
+        assert dataset_writer.embed_images is W._embed_batched
         ours = dataset_writer.embed_images(table)
     assert dataset_writer.embed_images is io_utils.embed_images
     assert calls == {"lerobot": 5, "ours": 1}  # LeRobot: one call per row
@@ -97,41 +71,29 @@ def test_fast_image_stats_subsamples_mid_sized_frames_only_inside():
         128,
         128,
     )
-    with C.fast_image_stats(), C.fast_image_stats():  # re-entrant: two recorders in one process
+    with W.fast_image_stats(), W.fast_image_stats():  # re-entrant: two recorders in one process
         assert compute_stats.auto_downsample_height_width(frame).shape == (3, 64, 64)
         assert compute_stats.auto_downsample_height_width(frame[:, :64, :64]).shape == (3, 64, 64)
     assert compute_stats.auto_downsample_height_width(frame).shape == (3, 128, 128)
 
 
-def _readable(path) -> bool:
-    try:
-        pq.read_table(path)
-        return True
-    except Exception:  # noqa: BLE001  (pyarrow: "Parquet magic bytes not found in footer")
-        return False
-
-
-def _parquets(root):
-    return sorted(root.glob("data/*/*.parquet")) + sorted(root.glob("meta/episodes/*/*.parquet"))
-
-
 def test_files_are_complete_right_after_a_save(ds):
-    _add_episode(ds)
+    add_episode(ds)
     ds.save_episode()  # LeRobot alone: the data parquet stays open (no footer), the episode metadata is buffered
-    first = _parquets(ds.root)
-    assert [f.parent.parent.name for f in first] == ["data"] and not _readable(first[0])
-    C.close_files_as_written(ds)
-    _add_episode(ds, seed=1)
+    first = parquets(ds.root)
+    assert [f.parent.parent.name for f in first] == ["data"] and not readable(first[0])
+    W.close_files_as_written(ds)
+    add_episode(ds, seed=1)
     ds.save_episode()
-    new = [f for f in _parquets(ds.root) if f not in first]
-    assert [f.parent.parent.name for f in new] == ["data", "episodes"] and all(_readable(f) for f in new)
+    new = [f for f in parquets(ds.root) if f not in first]
+    assert [f.parent.parent.name for f in new] == ["data", "episodes"] and all(readable(f) for f in new)
 
 
 def test_set_episode_column_reaches_the_saved_episode(ds):
-    _add_episode(ds, n=3)
-    C.set_episode_column(ds, "observation.recovery_steps", [[3], [2], [1]])
+    add_episode(ds, n=3)
+    W.set_episode_column(ds, "observation.recovery_steps", [[3], [2], [1]])
     with pytest.raises(ValueError, match="2 values for an episode of 3 frames"):
-        C.set_episode_column(ds, "observation.recovery_steps", [[1], [2]])
+        W.set_episode_column(ds, "observation.recovery_steps", [[1], [2]])
     ds.save_episode()
     ds.finalize()
     col = pq.read_table(next(ds.root.glob("data/*/*.parquet")))["observation.recovery_steps"].to_pylist()
@@ -151,7 +113,7 @@ def test_module_patch_guards_name_themselves(monkeypatch, patch, module, attr):
     monkeypatch.setattr(importlib.import_module(module), attr, lambda img, *, new_arg=None: img)
     with (
         pytest.raises(C.LeRobotChanged, match=f"lerobot_compat.{patch}: .*{attr} now takes"),
-        getattr(C, patch)(),
+        getattr(W, patch)(),
     ):
         pass
 
@@ -160,93 +122,30 @@ def test_writer_patch_guards_name_themselves(ds, monkeypatch):
     with monkeypatch.context() as m:
         m.delattr(type(ds.meta), "_close_writer")
         with pytest.raises(C.LeRobotChanged, match="close_files_as_written: .*_close_writer is missing"):
-            C.close_files_as_written(ds)
-    _add_episode(ds, n=1)
+            W.close_files_as_written(ds)
+    add_episode(ds, n=1)
     with monkeypatch.context() as m:
         m.setattr(ds.writer, "episode_buffer", None)
         with pytest.raises(C.LeRobotChanged, match="set_episode_column"):
-            C.set_episode_column(ds, "observation.recovery_steps", [[1]])
-
-
-def _zlib_level_bits(png: bytes) -> int:
-    """FLEVEL of the first IDAT chunk's zlib header (0: fastest, as level 1 writes; 2: default, as level 6)."""
-    i = png.index(b"IDAT") + 4
-    return png[i + 1] >> 6
+            W.set_episode_column(ds, "observation.recovery_steps", [[1]])
 
 
 def test_fast_png_writes_level_1_with_the_same_pixels(ds, tmp_path):
     from PIL import Image
 
-    _add_episode(ds, n=1, seed=3)
+    add_episode(ds, n=1, seed=3)
     slow = sorted((tmp_path / "ds" / "images").rglob("*.png"))[0]
     slow_bytes, slow_pixels = slow.read_bytes(), np.asarray(Image.open(slow))
     ds.clear_episode_buffer()
-    C.fast_png(ds)
-    _add_episode(ds, n=1, seed=3)
+    W.fast_png(ds)
+    add_episode(ds, n=1, seed=3)
     fast = sorted((tmp_path / "ds" / "images").rglob("*.png"))[0]
-    assert _zlib_level_bits(slow_bytes) == 2 and _zlib_level_bits(fast.read_bytes()) == 0
+    assert zlib_level_bits(slow_bytes) == 2 and zlib_level_bits(fast.read_bytes()) == 0
     assert np.array_equal(np.asarray(Image.open(fast)), slow_pixels)
     with pytest.MonkeyPatch.context() as m:
         m.setattr(ds.writer, "_save_image", lambda image, fpath: None)
         with pytest.raises(C.LeRobotChanged, match="fast_png: .*_save_image now takes"):
-            C.fast_png(ds)
-
-
-@contextlib.contextmanager
-def _counting_decodes():
-    """Inside: every image ``datasets`` decodes is counted in the yielded one-item list."""
-    from unittest import mock
-
-    import datasets
-
-    decode, calls = datasets.Image.decode_example, [0]
-
-    def counting(self, *a, **k):
-        calls[0] += 1
-        return decode(self, *a, **k)
-
-    with mock.patch.object(datasets.Image, "decode_example", counting):
-        yield calls
-
-
-def _chunked(root, query):
-    """Every sample of the image dataset at ``root`` with a 3-step action chunk, read with ``query`` as LeRobot's
-    delta query, and how many images were decoded for them."""
-    from unittest import mock
-
-    from lerobot.datasets.dataset_reader import DatasetReader
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-    with mock.patch.object(DatasetReader, "_query_hf_dataset", query), _counting_decodes() as calls:
-        d = LeRobotDataset("local/compat", root=root, delta_timestamps={"action": [0, 0.05, 0.1]})
-        items = [d[i] for i in range(len(d))]
-    return items, calls[0]
-
-
-def _two_camera_set(tmp_path):
-    """A 2-episode image dataset with two PNG cameras, as the recorder writes them."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-    feats = {
-        **FEATURES,
-        "observation.images.right": FEATURES["observation.images.left"],
-        "action": {"dtype": "float32", "shape": (3,), "names": None},
-    }
-    d = LeRobotDataset.create("local/compat", fps=20, features=feats, root=tmp_path / "ds", use_videos=False)
-    rng = np.random.default_rng(0)
-    for n in (5, 4):
-        for _ in range(n):
-            d.add_frame(
-                {k: rng.integers(0, 255, (32, 32, 3), dtype=np.uint8) for k in feats if "images" in k}
-                | {
-                    "observation.recovery_steps": np.zeros(1, np.float32),
-                    "task": "t",
-                    "action": rng.normal(size=3).astype(np.float32),
-                }
-            )
-        d.save_episode()
-    d.finalize()
-    return d.root
+            W.fast_png(ds)
 
 
 def test_importing_the_plugin_leaves_lerobot_alone_unless_asked():
@@ -272,11 +171,11 @@ def test_importing_the_plugin_leaves_lerobot_alone_unless_asked():
         own = lerobots()
         import lerobot_policy_lhi
         print(sum(a is not b for a, b in zip(own, lerobots())))
-        os.environ[{C.READING_PATCHES_ENV!r}] = "1"
+        os.environ[{R.READING_PATCHES_ENV!r}] = "1"
         importlib.reload(lerobot_policy_lhi)
         print([i for i, (a, b) in enumerate(zip(own, lerobots())) if a is not b])
     """)
-    env = {k: v for k, v in os.environ.items() if k != C.READING_PATCHES_ENV}
+    env = {k: v for k, v in os.environ.items() if k != R.READING_PATCHES_ENV}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
     assert out.stdout.split("\n")[:2] == ["0", "[0, 1, 2]"]  # opted in: the delta query, the train datasets
@@ -286,12 +185,12 @@ def test_delta_queries_read_only_their_column_and_return_lerobots_samples(tmp_pa
     from lerobot.datasets.dataset_reader import DatasetReader
 
     monkeypatch.setattr(DatasetReader, "_query_hf_dataset", DatasetReader._query_hf_dataset)  # restored after
-    C.column_delta_queries()
-    assert DatasetReader._query_hf_dataset is C._query_by_column
+    R.column_delta_queries()
+    assert DatasetReader._query_hf_dataset is R._query_by_column
     monkeypatch.setenv("HF_LEROBOT_HOME", str(tmp_path / "hf_lerobot"))
-    root = _two_camera_set(tmp_path)
-    theirs, their_decodes = _chunked(root, C.LEROBOTS_QUERY["fn"])
-    ours, our_decodes = _chunked(root, C._query_by_column)
+    root = two_camera_set(tmp_path)
+    theirs, their_decodes = chunked(root, R.LEROBOTS_QUERY["fn"])
+    ours, our_decodes = chunked(root, R._query_by_column)
     # LeRobot: both cameras of every chunk row too
     assert (their_decodes, our_decodes) == (
         9 * 2 * (1 + 3),
@@ -310,7 +209,7 @@ def test_the_delta_query_patch_guards_itself(monkeypatch):
 
     monkeypatch.setattr(DatasetReader, "_query_hf_dataset", lambda self, query_indices, extra=None: {})
     with pytest.raises(C.LeRobotChanged, match="column_delta_queries: .*_query_hf_dataset now takes"):
-        C.column_delta_queries()
+        R.column_delta_queries()
 
 
 def test_stage2_training_batches_come_without_the_cameras_it_reads_from_its_table(tmp_path, monkeypatch):
@@ -327,13 +226,13 @@ def test_stage2_training_batches_come_without_the_cameras_it_reads_from_its_tabl
 
     for module in (factory, script):  # restored after
         monkeypatch.setattr(module, "make_train_eval_datasets", module.make_train_eval_datasets)
-    C.unread_training_images()  # what the plugin's import does inside lerobot-train, when asked to
-    assert script.make_train_eval_datasets is C._train_eval_datasets is factory.make_train_eval_datasets
+    R.unread_training_images()  # what the plugin's import does inside lerobot-train, when asked to
+    assert script.make_train_eval_datasets is R._train_eval_datasets is factory.make_train_eval_datasets
     monkeypatch.setenv("HF_LEROBOT_HOME", str(tmp_path / "hf_lerobot"))
-    root = _two_camera_set(tmp_path)
+    root = two_camera_set(tmp_path)
     cams = {"observation.images.left", "observation.images.right"}
     monkeypatch.setitem(
-        C.LEROBOTS_TRAIN_EVAL,
+        R.LEROBOTS_TRAIN_EVAL,
         "fn",
         lambda cfg: (
             LeRobotDataset("local/compat", root=root),
@@ -345,8 +244,8 @@ def test_stage2_training_batches_come_without_the_cameras_it_reads_from_its_tabl
         cfg = SimpleNamespace(
             policy=policy, dataset=SimpleNamespace(image_transforms=SimpleNamespace(enable=transforms))
         )
-        with _counting_decodes() as calls:
-            train, held_out = C._train_eval_datasets(cfg)
+        with counting_decodes() as calls:
+            train, held_out = R._train_eval_datasets(cfg)
             return (
                 [train[i] for i in range(len(train))],
                 [held_out[i] for i in range(len(held_out))],
@@ -375,7 +274,7 @@ def test_the_training_dataset_patch_guards_itself(monkeypatch):
     with pytest.raises(
         C.LeRobotChanged, match="unread_training_images: .*make_train_eval_datasets now takes"
     ):
-        C.unread_training_images()
+        R.unread_training_images()
 
 
 def test_the_hook_mixins_guard_themselves(monkeypatch):
@@ -385,17 +284,17 @@ def test_the_hook_mixins_guard_themselves(monkeypatch):
 
     monkeypatch.setattr(PreTrainedConfig, "_save_pretrained", lambda self, save_directory, safe=True: None)
     with pytest.raises(C.LeRobotChanged, match="SavesSettings: .*_save_pretrained now takes"):
-        type("Config", (C.SavesSettings, PreTrainedConfig), {})
+        type("Config", (H.SavesSettings, PreTrainedConfig), {})
     monkeypatch.delattr(PreTrainedPolicy, "_load_as_safetensor")
     with pytest.raises(C.LeRobotChanged, match="ChecksSafetensors: .*_load_as_safetensor is missing"):
         type(
-            "Policy", (C.ChecksSafetensors, PreTrainedPolicy), {"config_class": PreTrainedConfig, "name": "x"}
+            "Policy", (H.ChecksSafetensors, PreTrainedPolicy), {"config_class": PreTrainedConfig, "name": "x"}
         )
     with pytest.raises(C.LeRobotChanged, match="clear_action_queue: SimpleNamespace._queues"):
-        C.clear_action_queue(__import__("types").SimpleNamespace())
+        H.clear_action_queue(__import__("types").SimpleNamespace())
 
 
 def test_fast_cpu_bf16_is_false_without_torchs_private_checks(monkeypatch):
     monkeypatch.delattr(torch.cpu, "_is_avx512_bf16_supported", raising=False)
     monkeypatch.delattr(torch.cpu, "_is_amx_tile_supported", raising=False)
-    assert C.fast_cpu_bf16() is False
+    assert H.fast_cpu_bf16() is False

@@ -17,7 +17,7 @@ from safetensors.torch import load_file
 sys.path.insert(0, str(Path(__file__).parent))
 from policy_fixtures import make_dataset  # noqa: E402
 
-from lerobot_lhi.lerobot_compat import READING_PATCHES_ENV  # noqa: E402
+from lerobot_lhi.lerobot_compat.reading import READING_PATCHES_ENV  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 TRAIN = str(Path(sys.executable).parent / "lerobot-train")

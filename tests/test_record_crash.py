@@ -229,7 +229,7 @@ SIGNAL_IN_SAVE = textwrap.dedent("""
     orig = W.DatasetRecorder.save_episode
     def save(self):
         if self.num_episodes == 2 and moment == "published":  # its parquet files renamed in, info.json not yet
-            from lerobot_lhi import lerobot_compat as C
+            from lerobot_lhi.lerobot_compat import writing as C
             publish = C._StagedParquet.publish
             C._StagedParquet.publish = lambda staged: (publish(staged), os._exit(9))
         elif self.num_episodes == 2:  # inside episode 2's save, right after one of its parquet files is closed

@@ -635,7 +635,7 @@ def test_the_pipelines_commands_opt_in_to_the_reading_patches(tmp_path):
     runs alike) ask for the reading patches, and a command's log holds what it printed."""
     import sys
 
-    from lerobot_lhi.lerobot_compat import READING_PATCHES_ENV
+    from lerobot_lhi.lerobot_compat.reading import READING_PATCHES_ENV
 
     pipe = Pipeline(ReproduceConfig(preset="micro", output_dir=tmp_path))
     pipe.execute(

@@ -38,7 +38,7 @@ from lerobot_lhi.contract import (
     V_MAX_MM_S,
 )
 from lerobot_lhi.errors import UserError, in_range, one_of
-from lerobot_lhi.lerobot_compat import SavesSettings, fast_cpu_bf16  # noqa: F401  (fast_cpu_bf16: re-exported)
+from lerobot_lhi.lerobot_compat.hooks import SavesSettings, fast_cpu_bf16  # noqa: F401  (fast_cpu_bf16: re-exported)
 from lerobot_lhi.policy.schedule import CosineToZeroSchedulerConfig
 
 # the recorder's cameras: the policy's image inputs where the features name no others

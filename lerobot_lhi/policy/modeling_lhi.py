@@ -22,7 +22,7 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor, nn
 
 from lerobot_lhi.errors import UserError
-from lerobot_lhi.lerobot_compat import ChecksSafetensors
+from lerobot_lhi.lerobot_compat.hooks import ChecksSafetensors
 
 from .algorithm3 import Algorithm3
 from .configuration_lhi import ACTION, INTERVENTION, LHIConfig

@@ -41,8 +41,8 @@ import signal
 import threading
 from pathlib import Path
 
-from lerobot_lhi import lerobot_compat
 from lerobot_lhi.errors import UserError, read_json
+from lerobot_lhi.lerobot_compat import writing as lerobot_compat
 from lerobot_lhi.recording.features import TASK, schema_signature
 
 logger = logging.getLogger(__name__)

@@ -25,7 +25,7 @@ from lerobot_lhi.experiments.plan import (
     sized,
 )
 from lerobot_lhi.experiments.runner import Runner
-from lerobot_lhi.lerobot_compat import READING_PATCHES_ENV
+from lerobot_lhi.lerobot_compat.reading import READING_PATCHES_ENV
 
 
 class Workspace:

@@ -1,8 +1,4 @@
-"""Every place this package reaches into LeRobot's internals, in one module (checked on lerobot ``CHECKED_ON``).
-
-Each patch says what it fixes and what it touches; before touching anything it checks that LeRobot still has it in
-the shape the patch was written for, and raises :class:`LeRobotChanged` naming the patch otherwise (a newer LeRobot
-must fail loudly here, never record a subtly broken dataset). tests/test_lerobot_compat.py shows each patch's effect.
+"""The recorder's patches of the LeRobotDataset it writes (applied to that dataset, or for a block only):
 
 =========================  =======================================================  ===============================
 patch                      touches                                                  why
@@ -28,68 +24,25 @@ patch                      touches                                              
                                                                                     image; lossless, same pixels
 ``set_episode_column``     ``DatasetWriter.episode_buffer``                         Algorithm 2's labels, known only
                                                                                     at the episode's end
-``column_delta_queries``   ``DatasetReader._query_hf_dataset``                      speed, reading (opt-in): a
-                                                                                    sample's action chunk / frame
-                                                                                    history decodes only its own
-                                                                                    column (ACT's 10-step chunk, 4
-                                                                                    cameras at 128 px: 93 -> ~11
-                                                                                    ms/sample)
-``unread_training_images`` ``lerobot.datasets.factory.make_train_eval_datasets``    speed, reading (opt-in): stage 2
-                           (and lerobot_train's binding of it)                      (features from its table) gets
-                                                                                    batches without the cameras:
-                                                                                    data time 0.14 -> 0.02 s per
-                                                                                    step of 32, same checkpoints
 =========================  =======================================================  ===============================
 
-The recorder applies the writing patches to its own dataset only. The two reading patches change LeRobot for every
-dataset of a process, so they are opt-in: the plugin's import (``lerobot_policy_lhi``, which every ``lerobot-*``
-command runs) installs them only where the environment says ``LEROBOT_LHI_READING_PATCHES=1``
-(:data:`READING_PATCHES_ENV`; ``lerobot-lhi reproduce`` sets it for its own commands, so that LeRobot's peers read
-our image datasets as fast as our policy does). Elsewhere importing the plugin leaves LeRobot's functions untouched.
-The first returns exactly what LeRobot returns; the second acts only for a policy config that names cameras its
-training does not read (``unread_training_cameras``; LeRobot's own have none).
-
-Besides the patches, the private names of LeRobot and torch that the policy needs are reached here only:
-:class:`SavesSettings` and :class:`ChecksSafetensors` (hooks LeRobot's saving and loading call without a public
-way in) and :func:`fast_cpu_bf16`. docs/DESIGN.md lists, for each, the upstream change that would retire it.
+Besides the patches, two helpers read a failed writer's private state: :func:`encoder_os_error` (the OSError
+behind a streaming encoder's failure) and :func:`abandon_writer` (release a writer without flushing it).
 """
 
 from __future__ import annotations
 
 import contextlib
 import copy
-import inspect
 import os
 import re
 from importlib.metadata import version
 
 import numpy as np
 
-CHECKED_ON = ("0.6.1",)
+from lerobot_lhi.lerobot_compat import CHECKED_ON, LeRobotChanged, require
 
 
-class LeRobotChanged(RuntimeError):
-    """LeRobot no longer has what a patch of this module relies on."""
-
-
-def _require(patch: str, owner, attr: str, params: tuple[str, ...]):
-    """``owner.attr`` as the patch expects it: present, callable, with exactly these parameter names."""
-    fn = getattr(owner, attr, None)
-    where = f"{getattr(owner, '__name__', type(owner).__name__)}.{attr}"
-    if not callable(fn):
-        found = "is missing"
-    else:
-        names = tuple(p for p in inspect.signature(fn).parameters if p != "self")
-        if names == params:
-            return fn
-        found = f"now takes ({', '.join(names)}), the patch was written for ({', '.join(params)})"
-    raise LeRobotChanged(
-        f"lerobot_compat.{patch}: {where} {found} in lerobot {version('lerobot')} (checked on {', '.join(CHECKED_ON)}). "
-        "Re-check the patch against this LeRobot (see lerobot_lhi/lerobot_compat.py) or pin lerobot."
-    )
-
-
-# ---------------------------------------------------------------------------------------------------- speed
 def _embed_batched(dataset):
     """Same table as ``lerobot.datasets.io_utils.embed_images``, in one batched call instead of a per-row ``map``.
 
@@ -107,12 +60,15 @@ def _embed_batched(dataset):
     return dataset.with_format(**fmt)
 
 
+# Retired by: `embed_images` calls `embed_table_storage` once per episode (`batched=True, batch_size=None`) and
+# returns a table without `Image` columns untouched. Still needed while
+# tests/test_compat_upstream.py::test_batched_embed_images_is_still_needed passes.
 @contextlib.contextmanager
 def batched_embed_images():
     """While inside, LeRobot's episode writer embeds images with :func:`_embed_batched`."""
     from lerobot.datasets import dataset_writer
 
-    orig = _require("batched_embed_images", dataset_writer, "embed_images", ("dataset",))
+    orig = require("batched_embed_images", dataset_writer, "embed_images", ("dataset",))
     dataset_writer.embed_images = _embed_batched
     try:
         yield
@@ -137,13 +93,15 @@ def _downsample_for_stats(img, target_size: int = 150, max_size_threshold: int =
     return img[:, ::2, ::2] if max(h, w) >= 96 else img
 
 
+# Retired by: the image-statistics subsampling made a parameter of the stats computation (a size threshold, or a
+# stride). Still needed while tests/test_compat_upstream.py::test_fast_image_stats_is_still_needed passes.
 @contextlib.contextmanager
 def fast_image_stats():
     """While inside (re-entrant), LeRobot's image statistics read :func:`_downsample_for_stats`'s frames."""
     from lerobot.datasets import compute_stats
 
     if _STATS["depth"] == 0:
-        _STATS["orig"] = _require(
+        _STATS["orig"] = require(
             "fast_image_stats",
             compute_stats,
             "auto_downsample_height_width",
@@ -159,6 +117,8 @@ def fast_image_stats():
             compute_stats.auto_downsample_height_width = _STATS["orig"]
 
 
+# Retired by: the PNG compress level of image storage as a `LeRobotDataset.create` argument. Still needed while
+# tests/test_compat_upstream.py::test_fast_png_is_still_needed passes.
 def fast_png(ds) -> None:
     """Make ``ds`` (a LeRobotDataset in write mode) write its PNG frames at zlib level 1.
 
@@ -167,7 +127,7 @@ def fast_png(ds) -> None:
     level: the stored pixels are the same, the files ~20 % larger.
     """
     writer = ds.writer
-    save_image = _require("fast_png", writer, "_save_image", ("image", "fpath", "compress_level"))
+    save_image = require("fast_png", writer, "_save_image", ("image", "fpath", "compress_level"))
 
     def save_image_fast(image, fpath, compress_level=1):
         return save_image(image, fpath, min(compress_level, 1))
@@ -175,125 +135,9 @@ def fast_png(ds) -> None:
     writer._save_image = save_image_fast
 
 
-# ---------------------------------------------------------------------------------------------------- reading
-def _column_view(reader, key: str):
-    """``reader.hf_dataset`` narrowed to the column ``key`` (same transform), built once per loaded table: a
-    ``select_columns`` costs ~6 ms, a row gather on the view ~0.4 ms."""
-    views = reader.__dict__.setdefault("_lhi_column_views", {})
-    source, view = views.get(key, (None, None))
-    if source is not reader.hf_dataset:
-        source, view = views[key] = reader.hf_dataset, reader.hf_dataset.select_columns([key])
-    return view
-
-
-def _query_by_column(self, query_indices: dict[str, list[int]]) -> dict:
-    """LeRobot's ``DatasetReader._query_hf_dataset``, each key read from its own column view.
-
-    LeRobot reads ``hf_dataset[key][rows]``; with the custom transform LeRobot sets (``hf_transform_to_torch``),
-    ``datasets`` >= 4.4 turns that into a gather of whole rows, so every delta key of every sample decodes each image
-    column of each row it touches (ACT's 10-step action chunk over 4 cameras: 40 PNG decodes thrown away). The
-    transform works column by column, so the view gives the same tensors. Upstream's fix (huggingface/lerobot#4314)
-    came after 0.6.1; this is its idea, not its code.
-    """
-    import torch
-
-    to_rel = self._absolute_to_relative_idx
-    return {
-        key: torch.stack(_column_view(self, key)[q if to_rel is None else [to_rel[i] for i in q]][key])
-        for key, q in query_indices.items()
-        if key not in self._meta.video_keys
-    }
-
-
-LEROBOTS_QUERY = {}  # LeRobot's own _query_hf_dataset, once replaced (the tests compare against it)
-
-
-def column_delta_queries() -> None:
-    """Make every LeRobotDataset of this process answer its delta-timestamp queries with :func:`_query_by_column`
-    (idempotent; installed by the plugin's import)."""
-    from lerobot.datasets.dataset_reader import DatasetReader
-
-    if DatasetReader._query_hf_dataset is _query_by_column:
-        return
-    LEROBOTS_QUERY["fn"] = _require(
-        "column_delta_queries", DatasetReader, "_query_hf_dataset", ("query_indices",)
-    )
-    DatasetReader._query_hf_dataset = _query_by_column
-
-
-def _drop_image_columns(dataset, keys: tuple[str, ...]) -> list[str]:
-    """Remove the PNG-stored cameras ``keys`` from the rows ``dataset`` (a LeRobotDataset) reads, keeping LeRobot's
-    transform; the cameras it dropped. A video camera is decoded by timestamp, not from the table: it stays."""
-    reader, feats = getattr(dataset, "reader", None), dataset.meta.features
-    drop = [k for k in keys if k in feats and feats[k]["dtype"] == "image"]
-    if reader is None or getattr(reader, "hf_dataset", None) is None or not drop:
-        return []
-    from lerobot.datasets.io_utils import hf_transform_to_torch
-
-    table = reader.hf_dataset.remove_columns(drop)
-    table.set_transform(hf_transform_to_torch)  # what LeRobot's reader sets on the table it loads
-    reader.hf_dataset = table
-    return drop
-
-
-def _train_eval_datasets(cfg):
-    """LeRobot's ``make_train_eval_datasets``, then the cameras the policy's training never reads
-    (``cfg.policy.unread_training_cameras``: our stage 2, which reads features from its table) dropped from both
-    datasets' rows. Kept when image transforms are on, so that the policy can still refuse them."""
-    import logging
-
-    made = LEROBOTS_TRAIN_EVAL["fn"](cfg)
-    keys = tuple(getattr(cfg.policy, "unread_training_cameras", ()) or ())
-    if keys and not cfg.dataset.image_transforms.enable:
-        for ds in (d for d in made if d is not None):
-            if dropped := _drop_image_columns(ds, keys):
-                logging.info(
-                    "lerobot_compat.unread_training_images: %s not decoded (the policy's training does "
-                    "not read them)",
-                    ", ".join(dropped),
-                )
-    return made
-
-
-LEROBOTS_TRAIN_EVAL = {}  # LeRobot's own make_train_eval_datasets, once replaced
-
-
-def unread_training_images() -> None:
-    """Make lerobot-train build its datasets with :func:`_train_eval_datasets` (idempotent; installed by the
-    plugin's import, which lerobot-train runs after importing its modules: a process that has not loaded LeRobot's
-    dataset factory trains nothing, and is left as it is)."""
-    import sys
-
-    factory = sys.modules.get("lerobot.datasets.factory")
-    if factory is None or factory.make_train_eval_datasets is _train_eval_datasets:
-        return
-    LEROBOTS_TRAIN_EVAL["fn"] = own = _require(
-        "unread_training_images", factory, "make_train_eval_datasets", ("cfg",)
-    )
-    factory.make_train_eval_datasets = _train_eval_datasets
-    for name in ("lerobot.scripts.lerobot_train", "__main__"):  # lerobot_train binds the name at its import
-        script = sys.modules.get(name)
-        if getattr(script, "make_train_eval_datasets", None) is own:
-            script.make_train_eval_datasets = _train_eval_datasets
-
-
-READING_PATCHES_ENV = (
-    "LEROBOT_LHI_READING_PATCHES"  # "1": the plugin's import installs the two reading patches
-)
-
-
-def reading_patches_requested(environ=None) -> bool:
-    """Whether ``environ`` (default ``os.environ``) opts this process in to the reading patches."""
-    return (os.environ if environ is None else environ).get(READING_PATCHES_ENV, "") == "1"
-
-
-def install_reading_patches() -> None:
-    """:func:`column_delta_queries` and :func:`unread_training_images` (idempotent)."""
-    column_delta_queries()
-    unread_training_images()
-
-
-# ---------------------------------------------------------------------------------------------------- crash safety
+# Retired by: a writer option that closes (footers) each parquet file when its episode is saved, before `info.json`
+# counts the episode. Still needed while tests/test_compat_upstream.py::test_close_files_as_written_is_still_needed
+# passes.
 def close_files_as_written(ds) -> None:
     """Close each parquet file of ``ds`` (a LeRobotDataset in write mode) the moment LeRobot has written an
     episode into it.
@@ -306,10 +150,10 @@ def close_files_as_written(ds) -> None:
     ``LeRobotDataset(root)``. The next write opens a new file, as the recorder caps files at one episode each.
     """
     writer, meta = ds.writer, ds.meta
-    save_data = _require("close_files_as_written", writer, "_save_episode_data", ("episode_buffer",))
-    save_meta = _require("close_files_as_written", meta, "_save_episode_metadata", ("episode_dict",))
-    _require("close_files_as_written", writer, "close_writer", ())
-    _require("close_files_as_written", meta, "_close_writer", ())
+    save_data = require("close_files_as_written", writer, "_save_episode_data", ("episode_buffer",))
+    save_meta = require("close_files_as_written", meta, "_save_episode_metadata", ("episode_dict",))
+    require("close_files_as_written", writer, "close_writer", ())
+    require("close_files_as_written", meta, "_close_writer", ())
 
     def save_data_closed(episode_buffer):
         out = save_data(episode_buffer)
@@ -367,6 +211,9 @@ class _StagedParquet:
         self.staged.clear()
 
 
+# Retired by: a transactional `save_episode`: `info.json` / `stats.json` replaced by atomic renames, the episode's
+# parquet files written under temporary names and renamed into place with the `info.json` that counts them. Still
+# needed while tests/test_compat_upstream.py::test_atomic_metadata_is_still_needed passes.
 @contextlib.contextmanager
 def atomic_metadata(committed_episodes: int):
     """While saving one episode: LeRobot's ``meta/info.json`` and ``meta/stats.json`` writes become atomic
@@ -386,8 +233,8 @@ def atomic_metadata(committed_episodes: int):
     import pyarrow.parquet as pq
     from lerobot.datasets import dataset_metadata, dataset_writer
 
-    info_fn = _require("atomic_metadata", dataset_metadata, "write_info", ("info", "local_dir"))
-    stats_fn = _require("atomic_metadata", dataset_metadata, "write_stats", ("stats", "local_dir"))
+    info_fn = require("atomic_metadata", dataset_metadata, "write_info", ("info", "local_dir"))
+    stats_fn = require("atomic_metadata", dataset_metadata, "write_stats", ("stats", "local_dir"))
     for module, name, value in (
         (dataset_writer, "write_info", info_fn),
         (dataset_writer, "pq", pq),
@@ -435,6 +282,9 @@ _ENCODER_FAILED = re.compile(
 )
 
 
+# Retired by: the streaming encoder re-raises its thread's exception (an `OSError` with its `filename`) from
+# `add_frame` / `finish_episode`. Still needed while
+# tests/test_compat_upstream.py::test_encoder_os_error_is_still_needed passes.
 def encoder_os_error(exc: BaseException, ds) -> OSError | None:
     """The ``OSError`` behind a failure of ``ds``'s streaming video encoder (a full disk: ``RuntimeError: Encoder
     thread for observation.images.left failed: [Errno 28] No space left on device``), else None.
@@ -453,6 +303,8 @@ def encoder_os_error(exc: BaseException, ds) -> OSError | None:
     return OSError(int(m["errno"]), text or os.strerror(int(m["errno"])), None if path is None else str(path))
 
 
+# Retired by: a public way to drop a failed writer (its threads, encoders and open parquet files) without flushing it.
+# Still needed while tests/test_compat_upstream.py::test_abandon_writer_is_still_needed passes.
 def abandon_writer(ds) -> None:
     """Release ``ds``'s writer (image-writer threads, streaming encoders, open parquet files) without flushing
     anything: after a failed write its episode buffer is half consumed and its metadata buffer may hold an episode
@@ -479,6 +331,8 @@ def abandon_writer(ds) -> None:
 
 
 # ---------------------------------------------------------------------------------------------------- labels
+# Retired by: a public way to give per-frame values known only at the episode's end, e.g. `save_episode(columns={key:
+# values})`. Still needed while tests/test_compat_upstream.py::test_set_episode_column_is_still_needed passes.
 def set_episode_column(ds, key: str, values) -> None:
     """Overwrite the per-frame column ``key`` of the episode in progress in ``ds`` (labels known only at its end:
     Algorithm 2's recovery steps). LeRobot has no API for this; its writer keeps the episode as
@@ -498,97 +352,3 @@ def set_episode_column(ds, key: str, values) -> None:
         raise ValueError(f"{key}: {len(values)} values for an episode of {buf['size']} frames")
     ft = ds.meta.features[key]
     buf[key] = [np.asarray(v, dtype=np.dtype(ft["dtype"])).reshape(tuple(ft["shape"])) for v in values]
-
-
-# ---------------------------------------------------------------------------------------------------- hooks
-class SavesSettings:
-    """Mixin for a ``PreTrainedConfig`` whose ``__post_init__`` resolves settings for the machine it runs on
-    (``LHIConfig.use_amp="auto"``): config.json gets each setting as it was given (``self._settings``: field ->
-    value), so a checkpoint does not carry one machine's answer to another.
-
-    LeRobot writes config.json in ``PreTrainedConfig._save_pretrained(save_directory)``, which
-    ``PreTrainedPolicy`` calls directly: the one place to do it."""
-
-    _settings: dict
-
-    def __init_subclass__(cls, **kwargs):
-        super().__init_subclass__(**kwargs)
-        from lerobot.configs.policies import PreTrainedConfig
-
-        # checked when the subclass is defined: an override of a renamed hook would never run, silently
-        _require("SavesSettings", PreTrainedConfig, "_save_pretrained", ("save_directory",))
-
-    def _save_pretrained(self, save_directory) -> None:
-        resolved = {name: getattr(self, name) for name in self._settings}
-        for name, value in self._settings.items():
-            setattr(self, name, value)
-        try:
-            super()._save_pretrained(save_directory)
-        finally:
-            for name, value in resolved.items():
-                setattr(self, name, value)
-
-
-class ChecksSafetensors:
-    """Mixin for a ``PreTrainedPolicy``: ``from_pretrained`` checks model.safetensors' header first, so a truncated or
-    foreign file is a UserError naming it instead of an error inside safetensors.
-
-    LeRobot reads the weights in the classmethod ``PreTrainedPolicy._load_as_safetensor(model, model_file,
-    map_location, strict)``, after the config: the one place that sees the file."""
-
-    def __init_subclass__(cls, **kwargs):
-        super().__init_subclass__(**kwargs)
-        from lerobot.policies.pretrained import PreTrainedPolicy
-
-        _require(
-            "ChecksSafetensors",
-            PreTrainedPolicy,
-            "_load_as_safetensor",
-            ("model", "model_file", "map_location", "strict"),
-        )
-
-    @classmethod
-    def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
-        from safetensors import SafetensorError, safe_open
-
-        from lerobot_lhi.errors import UserError
-
-        try:
-            with safe_open(model_file, framework="pt") as f:
-                f.keys()
-        except (SafetensorError, OSError) as e:
-            raise UserError(
-                f"{cls.__name__}: {model_file} is unreadable ({e})",
-                fix="the file is truncated or not a safetensors file: copy the checkpoint again",
-            ) from None
-        return super()._load_as_safetensor(model, model_file, map_location, strict)
-
-
-def fast_cpu_bf16() -> bool:
-    """True where the CPU has bf16 instructions (AVX512-BF16 or AMX). Elsewhere bf16 is emulated and slower than
-    fp32: ~6x for a CNN² training step on an AVX2-only EPYC, 2.6x on an AVX-512 Xeon without AVX512-BF16 (128², one
-    thread). torch says so only through private checks (``torch.cpu._is_avx512_bf16_supported``,
-    ``_is_amx_tile_supported``); oneDNN's ``torch.ops.mkldnn._is_mkldnn_bf16_supported`` also says yes for plain
-    AVX-512, so it cannot be the test. A torch without them: False, fp32 (the safe side)."""
-    import torch
-
-    checks = [
-        getattr(torch.cpu, name, None) for name in ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
-    ]
-    try:
-        return any(bool(check()) for check in checks if callable(check))
-    except Exception:  # noqa: BLE001  (a private check that changed its mind about its arguments: fp32)
-        return False
-
-
-def clear_action_queue(policy) -> None:
-    """Empty a LeRobot chunking policy's queued actions (``policy._queues["action"]``: Diffusion keeps them there),
-    so that the next ``select_action`` predicts a new chunk (the policy benchmark times that)."""
-    queues = getattr(policy, "_queues", None)
-    if not isinstance(queues, dict) or "action" not in queues:
-        raise LeRobotChanged(
-            f"lerobot_compat.clear_action_queue: {type(policy).__name__}._queues is no longer a dict "
-            f"with an 'action' queue in lerobot {version('lerobot')} (checked on "
-            f"{', '.join(CHECKED_ON)})."
-        )
-    queues["action"].clear()
