@@ -109,6 +109,25 @@ OURS = (
     "proposed+ref+sub",
 )
 
+# the fair comparison: quick's lab data and budget + the parallax ablation, LeRobot's ACT, Diffusion and ACT +
+# interventions (HG-DAgger), every model at quick's 9 600 samples and checkpoint rule, and success against image
+# size (64², 96², 128²)
+_STANDARD = Preset(
+    manual_episodes=120,
+    lhi_episodes=40,
+    image_size=128,
+    stage1_steps=300,
+    stage2_steps=300,
+    eval_episodes=36,
+    val_episodes=12,
+    conditions=("lab",),
+    sizes=(64, 96),
+    train_seeds=3,
+    replicated=OURS,
+)
+# every table at quick's scale, in one command: standard + the room (Table 4)
+_FULL = replace(_STANDARD, conditions=CONDITIONS)
+
 PRESETS: dict[str, Preset] = {
     # the default suite's end-to-end run: every step, a handful of everything
     "micro": Preset(
@@ -133,79 +152,25 @@ PRESETS: dict[str, Preset] = {
     # the lab's Tables 1-3 at the paper's 128² per eye and its 36 evaluations per condition (`make reproduce`);
     # what it trades for its time: few demonstrations, ~2.5 epochs per model, no room (Table 4), no parallax
     # ablation and no LeRobot peers (standard, full). Measured times of every preset: the README's preset table.
-    "quick": Preset(
-        manual_episodes=120,
-        lhi_episodes=40,
-        image_size=128,
-        stage1_steps=300,
-        stage2_steps=300,
-        eval_episodes=36,
-        val_episodes=12,
-        thresholds=(0.5, 0.6, 0.7, 0.8),
-        peers=(),
-        ablation=False,
-        conditions=("lab",),
-        train_seeds=3,
-        replicated=("baseline", "proposed"),
-    ),
-    # the fair comparison: quick's lab data and budget + the parallax ablation, LeRobot's ACT, Diffusion and ACT +
-    # interventions (HG-DAgger), every model at quick's 9 600 samples and checkpoint rule, and success against image
-    # size (64², 96², 128²)
-    "standard": Preset(
-        manual_episodes=120,
-        lhi_episodes=40,
-        image_size=128,
-        stage1_steps=300,
-        stage2_steps=300,
-        eval_episodes=36,
-        val_episodes=12,
-        thresholds=(0.5, 0.6, 0.7, 0.8),
-        conditions=("lab",),
-        sizes=(64, 96),
-        train_seeds=3,
-        replicated=OURS,
-    ),
-    # every table at quick's scale, in one command: standard + the room (Table 4)
-    "full": Preset(
-        manual_episodes=120,
-        lhi_episodes=40,
-        image_size=128,
-        stage1_steps=300,
-        stage2_steps=300,
-        eval_episodes=36,
-        val_episodes=12,
-        thresholds=(0.5, 0.6, 0.7, 0.8),
-        sizes=(64, 96),
-        train_seeds=3,
-        replicated=OURS,
-    ),
+    "quick": replace(_STANDARD, peers=(), ablation=False, sizes=(), replicated=("baseline", "proposed")),
+    "standard": _STANDARD,
+    "full": _FULL,
     # full at 2x the demonstrations and 2.7x the budget
-    "long": Preset(
-        manual_episodes=240,
-        lhi_episodes=80,
-        image_size=128,
-        stage1_steps=800,
-        stage2_steps=500,
-        eval_episodes=36,
-        val_episodes=20,
-        sizes=(64, 96),
-        train_seeds=3,
-        replicated=OURS,
+    "long": replace(
+        _FULL, manual_episodes=240, lhi_episodes=80, stage1_steps=800, stage2_steps=500, val_episodes=20
     ),
     # the paper's scale (§4.2-4.6: 600 manual + 300 LHI insertions, 36 trials per condition, 50 epochs), for a GPU
-    "paper": Preset(
+    "paper": replace(
+        _FULL,
         manual_episodes=600,
         lhi_episodes=300,
-        image_size=128,
         stage1_steps=60_000,
         stage2_steps=25_000,
-        eval_episodes=36,
         val_episodes=36,
         peer_batch_size=32,
         checkpoints=10,
         videos=4,
-        train_seeds=3,
-        replicated=OURS,
+        sizes=(),
     ),
 }
 
