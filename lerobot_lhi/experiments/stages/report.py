@@ -17,6 +17,7 @@ from lerobot_lhi.experiments.plan import EVAL_SEED, HG_SET, NAMES, VAL_SEED, WEA
 from lerobot_lhi.experiments.stages import evaluate
 from lerobot_lhi.experiments.stages.workspace import Workspace
 from lerobot_lhi.experiments.stats import BOOTSTRAP_METHOD, EvalResult
+from lerobot_lhi.lerobot_compat.hooks import fast_cpu_bf16
 
 
 def run(ws: Workspace) -> None:
@@ -182,8 +183,6 @@ def _keep_videos(ws: Workspace) -> None:
 def machine() -> str:
     """The CPU the timings were measured on: model, cores, and whether our policy trains in bf16 there (its
     ``use_amp=auto``: only where the CPU runs bf16 natively, several times faster than fp32)."""
-    from lerobot_lhi.policy.configuration_lhi import fast_cpu_bf16
-
     model = platform.processor() or platform.machine()
     with contextlib.suppress(OSError, StopIteration):
         model = next(
