@@ -39,7 +39,11 @@ from lerobot_lhi.contract import (
     V_MAX_MM_S,
 )
 from lerobot_lhi.errors import CHECKPOINT_CONFIG_FIX, CheckpointError, UserError, in_range, one_of
-from lerobot_lhi.lerobot_compat import SavesSettings, config_being_loaded, fast_cpu_bf16  # noqa: F401  (fast_cpu_bf16: re-exported)
+from lerobot_lhi.lerobot_compat.hooks import (  # noqa: F401  (fast_cpu_bf16: re-exported)
+    SavesSettings,
+    config_being_loaded,
+    fast_cpu_bf16,
+)
 from lerobot_lhi.policy.schedule import CosineToZeroSchedulerConfig
 
 # the recorder's cameras: the policy's image inputs where the features name no others

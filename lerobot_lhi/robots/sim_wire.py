@@ -30,7 +30,7 @@ from lerobot.robots.robot import Robot
 
 from lerobot_lhi.contract import CAMERAS, CONTROL_HZ, REF_CAMERAS
 from lerobot_lhi.errors import UserError
-from lerobot_lhi.lerobot_compat import lerobot_record_config, lerobot_record_loop
+from lerobot_lhi.lerobot_compat.hooks import lerobot_record_config, lerobot_record_loop
 from lerobot_lhi.robots.cartesian import (
     VEL_KEYS,
     NoCalibration,
