@@ -56,19 +56,10 @@ def main() -> None:
 
     from act_fixtures import save_untrained_act
 
-    from lerobot_lhi.operators.noise import RotationNoise
-    from lerobot_lhi.operators.oracle import OracleOperator
     from lerobot_lhi.recording import features as F
-    from lerobot_lhi.recording.lhi import WatchOracle, WeakPolicy, record_lhi_episode
-    from lerobot_lhi.recording.manual import record_manual_episode
-    from lerobot_lhi.recording.record import (
-        DatasetOptions,
-        EnvOptions,
-        PolicyOptions,
-        RecordConfig,
-        make_env,
-        record,
-    )
+    from lerobot_lhi.recording.episode import record_episode
+    from lerobot_lhi.recording.record import DatasetOptions, EnvOptions, PolicyOptions, RecordConfig, record
+    from lerobot_lhi.recording.sources import EnvSource
 
     tmp = Path(tempfile.mkdtemp(prefix="bench_record_"))
     size = args.image_size
@@ -102,20 +93,15 @@ def main() -> None:
 
     for mode in args.modes.split(","):
         # ceiling: the same episodes without a writer
-        cfg = RecordConfig(mode=mode, env=env_opts())
-        env = make_env(cfg)
-        if mode == "manual":
-            op, noise = OracleOperator(human_like=True), RotationNoise()
-            run = lambda env=env, op=op, noise=noise: sum(  # noqa: E731
-                record_manual_episode(env, op, noise, None, s, cams).frames for s in range(args.episodes)
-            )
-        else:
-            op, weak = WatchOracle("failure"), WeakPolicy(act, size, cams)
-            run = lambda env=env, op=op, weak=weak: sum(  # noqa: E731
-                record_lhi_episode(env, op, weak, None, s, cams).frames for s in range(args.episodes)
-            )
+        cfg = RecordConfig(mode=mode, env=env_opts(), policy=PolicyOptions(path=str(act)))
+        source, algorithm = EnvSource(cfg), cfg.algorithm(cfg)
+        algorithm.load(source)
+        op = source.open()
+        run = lambda source=source, op=op, algorithm=algorithm: sum(  # noqa: E731
+            record_episode(source, op, algorithm, None, s).frames for s in range(args.episodes)
+        )
         res = [timed(run) for _ in range(args.repeats)]
-        env.close()
+        source.close()
         rows.append((mode, "none (scene+operator only)", res, None))
         for spec in args.storages.split(","):
             storage, *opts = spec.split(":")

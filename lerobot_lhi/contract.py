@@ -21,6 +21,10 @@ GYM_ID = f"{GYM_PACKAGE}/{GYM_TASK}"
 # --- control: the action is the tip velocity in mm/s, each component clipped to +-V_MAX_MM_S
 V_MAX_MM_S = 20.0
 CONTROL_HZ = 20
+# the Cartesian interface of robots and teleoperators (LeRobot feature names): tip position in mm, velocity in mm/s
+AXES = ("x", "y", "z")
+POS_KEYS = tuple(f"{a}.pos" for a in AXES)
+VEL_KEYS = tuple(f"{a}.vel" for a in AXES)
 MAX_EPISODE_STEPS = 200  # 10 s at CONTROL_HZ: the registered TimeLimit, a truncation named Failure.TIMEOUT
 
 # --- cameras: the stereo pair, and the no-wire reference pair (paper §4.6)

@@ -12,8 +12,7 @@ import pytest
 
 from lerobot_lhi.operators.base import Operator
 from lerobot_lhi.operators.oracle import OracleOperator
-from lerobot_lhi.operators.teleop import TeleopOperator
-from lerobot_lhi.recording.robot_record import TeleopCommand
+from lerobot_lhi.operators.teleop import TeleopCommand, TeleopOperator
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_teleop_adapter import ScriptedTeleop, ScriptedTeleopConfig  # noqa: E402
@@ -27,8 +26,9 @@ def _teleop(tmp_path, **kw):
 
 def test_every_shipped_operator_is_an_operator(tmp_path):
     from lerobot_lhi.experiments import render
-    from lerobot_lhi.recording.lhi import LHI_TRIGGERS, WatchOracle
-    from lerobot_lhi.recording.record import RecordConfig, make_operator
+    from lerobot_lhi.operators.watch import LHI_TRIGGERS, WatchOracle
+    from lerobot_lhi.recording.record import RecordConfig
+    from lerobot_lhi.recording.sources import make_operator
 
     ops = [
         OracleOperator(),
@@ -167,7 +167,7 @@ def test_a_teleoperator_is_never_left_connected_when_set_up_fails(tmp_path, monk
     import lerobot.teleoperators as lt
 
     from lerobot_lhi.operators import teleop as T
-    from lerobot_lhi.recording import record as R
+    from lerobot_lhi.recording import record as R, sources
 
     teleops = []
     monkeypatch.setattr(T, "has_display", lambda: True)
@@ -178,7 +178,7 @@ def test_a_teleoperator_is_never_left_connected_when_set_up_fails(tmp_path, monk
     def broken_env(cfg):
         raise RuntimeError("the env failed")
 
-    monkeypatch.setattr(R, "make_env", broken_env)
+    monkeypatch.setattr(sources, "make_env", broken_env)
     cfg = R.RecordConfig(
         mode="manual",
         operator="human",

@@ -173,7 +173,7 @@ def test_a_signal_during_a_save_waits_for_the_commit(tmp_path, monkeypatch):
     """Ctrl-C / SIGTERM landing inside save_episode is delivered after the commit: the episode is kept, no journal
     is left behind, and finalize still works (LeRobot's half-consumed episode buffer is never seen)."""
     from lerobot_lhi.recording import features as F
-    from lerobot_lhi.recording.manual import make_frame
+    from lerobot_lhi.recording.episode import make_frame
     from lerobot_lhi.recording.writer import DatasetRecorder
 
     monkeypatch.setenv("HF_LEROBOT_HOME", str(tmp_path / "hf_lerobot"))

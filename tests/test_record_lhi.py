@@ -163,13 +163,16 @@ def test_labels_survive_lerobot_preprocessor_fresh_and_pretrained(lhi_set, weak_
 
 def test_lhi_same_seed_same_episode(lhi_set, weak_act):
     """Re-running dataset episode 0 (seed 0) gives the same frames, labels and executed actions."""
-    from lerobot_lhi.recording.lhi import WatchOracle, WeakPolicy, record_lhi_episode
-    from lerobot_lhi.recording.record import make_env
+    from lerobot_lhi.recording.episode import record_episode
+    from lerobot_lhi.recording.sources import EnvSource
 
     root, _ = lhi_set
     act, _ = weak_act
-    cfg = RecordConfig(mode="lhi", env=EnvOptions(image_size=SIZE, max_episode_steps=120))
-    env = make_env(cfg)
+    cfg = RecordConfig(
+        mode="lhi",
+        policy=PolicyOptions(path=str(act)),
+        env=EnvOptions(image_size=SIZE, max_episode_steps=120),
+    )
 
     class Tap:  # a recorder stand-in that keeps the frames
         def __init__(self):
@@ -185,15 +188,11 @@ def test_lhi_same_seed_same_episode(lhi_set, weak_act):
             pass
 
     tap = Tap()
-    r = record_lhi_episode(
-        env,
-        WatchOracle("failure"),
-        WeakPolicy(act, SIZE, F.camera_names(True)),
-        tap,
-        seed=0,
-        camera_names=F.camera_names(True),
-    )
-    env.close()
+    source, algorithm = EnvSource(cfg), cfg.algorithm(cfg)
+    algorithm.load(source)
+    operator = source.open()  # the oracle watching with --lhi_trigger=failure
+    r = record_episode(source, operator, algorithm, tap, seed=0)
+    source.close()
     df = _columns(root)
     ep0 = df[df.episode_index == 0]
     assert r.frames == len(ep0)

@@ -196,7 +196,7 @@ def test_fast_image_stats_match_lerobots(tmp_path):
 
 def test_summary_names_failures_by_their_value():
     from lerobot_lhi.contract import Failure
-    from lerobot_lhi.recording.manual import EpisodeResult
+    from lerobot_lhi.recording.episode import EpisodeResult
     from lerobot_lhi.recording.record import Summary
 
     s = Summary(mode="manual", root="x")

@@ -17,7 +17,8 @@ import pytest
 
 from lerobot_lhi import cli
 from lerobot_lhi.errors import UserError
-from lerobot_lhi.recording.record import DatasetOptions, EnvOptions, RecordConfig, make_env, record
+from lerobot_lhi.recording.record import DatasetOptions, EnvOptions, RecordConfig, record
+from lerobot_lhi.recording.sources import make_env
 
 REPO = Path(__file__).resolve().parents[1]
 SIZE = 32  # small, and valid for the AV1 encoder (>= 25 px)
@@ -242,12 +243,12 @@ def test_installed_console_script_exits_0_on_success(tmp_path):
 
 def test_record_removes_what_it_created_when_no_episode_is_saved(tmp_path, monkeypatch):
     """A failure (or Ctrl-C) before the first episode is committed leaves no folder behind, parents included."""
-    from lerobot_lhi.recording import manual
+    from lerobot_lhi.recording import session
 
     def fail(*args, **kwargs):
         raise RuntimeError("simulated failure inside the first episode")
 
-    monkeypatch.setattr(manual, "record_manual_episode", fail)
+    monkeypatch.setattr(session, "record_episode", fail)
     root = tmp_path / "a" / "b" / "ds"
     with pytest.raises(RuntimeError, match="simulated"):
         record(_tiny(root))
@@ -256,7 +257,7 @@ def test_record_removes_what_it_created_when_no_episode_is_saved(tmp_path, monke
     def interrupt(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(manual, "record_manual_episode", interrupt)
+    monkeypatch.setattr(session, "record_episode", interrupt)
     s = record(_tiny(root))
     assert s.interrupted and s.dataset_episodes == 0 and not (tmp_path / "a").exists()
 
@@ -289,7 +290,7 @@ def test_smallest_av1_size_and_render_size_kwarg_record(tmp_path):
 KILL = textwrap.dedent("""
     import os, signal, sys
     from lerobot.datasets import dataset_metadata
-    from lerobot_lhi.recording import manual
+    from lerobot_lhi.recording import session
     from lerobot_lhi.recording.record import DatasetOptions, EnvOptions, RecordConfig, record
 
     def write_info_then_die(info, root):  # LeRobot writes info.json in place: killed right after opening it
@@ -303,7 +304,7 @@ KILL = textwrap.dedent("""
     if sys.argv[2] == "creation":
         dataset_metadata.write_info = write_info_then_die
     else:
-        manual.record_manual_episode = die
+        session.record_episode = die
     record(RecordConfig(episodes=1, progress=False, env=EnvOptions(image_size=32, max_episode_steps=3),
                         dataset=DatasetOptions(repo_id="local/tiny", root=sys.argv[1], storage="video")))
 """)

@@ -19,9 +19,9 @@ import numpy as np
 
 from lerobot_lhi.contract import CAMERAS, CONTROL_HZ, GYM_ID, REF_CAMERAS
 from lerobot_lhi.errors import UserError, in_range, one_of, run_main
-from lerobot_lhi.operators.base import Operator, OperatorCommand
 from lerobot_lhi.operators.oracle import OracleOperator
 from lerobot_lhi.operators.rollout import rollout
+from lerobot_lhi.operators.watch import WatchedStandIn
 
 OPERATORS = ("oracle", "human_like", "blind", "lhi")
 VIEWER_CAMERAS = ("free", "left", "right")
@@ -92,31 +92,6 @@ def write_mp4(frames: list[np.ndarray], path: Path, fps: int) -> None:
             )
             container.mux(packet)
         container.mux(stream.encode())
-
-
-class WatchedStandIn(Operator):
-    """``--operator=lhi``: a weak stand-in policy drives (the oracle misjudging the tip by ~1 mm) while the oracle
-    watches; while the watcher presses, its recovery command moves the robot, and after each release the stand-in
-    re-aims (a fresh misjudgement), as a weak policy would try again."""
-
-    def __init__(self):
-        self.driver = OracleOperator(aim_error_mm=1.0)
-        self.watch = OracleOperator(watch=True)
-
-    def reset(self, seed: int | None = None) -> None:
-        self._seed, self._tries, self._was_pressed = seed or 0, 0, False
-        self.driver.reset(seed)
-        self.watch.reset(seed)
-
-    def act(self, observation, state=None) -> OperatorCommand:
-        cmd = self.driver.act(observation, state)
-        w = self.watch.act(observation, state)
-        if self._was_pressed and not w.intervention:  # released: the weak policy tries again
-            self._tries += 1
-            self.driver.reset(self._seed + 1000 * self._tries)
-            cmd = self.driver.act(observation, state)
-        self._was_pressed = w.intervention
-        return w if w.intervention else cmd
 
 
 def make_operator(name: str):

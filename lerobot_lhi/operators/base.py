@@ -28,7 +28,8 @@ class Operator(Protocol):
     """What drives a recording: ``reset(seed)`` at each episode's start, ``act`` once per control tick, ``close()``
     once when the recording ends, however it ends (normally, on an error, on Ctrl-C / SIGTERM).
 
-    The project's operators subclass it for the defaults below; any object with these methods is one.
+    The project's operators subclass it for the defaults below; any object with these methods is one. The hooks
+    after ``close`` are a person's (a teleoperator to connect, a preview, a wall clock): no-ops for the others.
     """
 
     def reset(self, seed: int | None = None) -> None:
@@ -45,3 +46,13 @@ class Operator(Protocol):
 
     def close(self) -> None:
         """Release what the operator holds (a teleoperator it connected, a preview window)."""
+
+    def connect(self) -> None:
+        """Connect what the operator drives through (a teleoperator); called when the recording starts."""
+
+    def attach_env(self, env) -> None:
+        """The env being recorded (a person's preview shows its render-size crops)."""
+
+    def pacing_report(self) -> dict | None:
+        """How well the operator held the control rate against the wall clock, when it paced itself."""
+        return None

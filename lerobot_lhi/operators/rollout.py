@@ -1,8 +1,9 @@
 """The one episode loop: an operator drives a WireInsertionEnv (``gym.make`` or bare) from reset to the end.
 
-Every rollout of the project goes through :func:`rollout`: the oracle's summaries (:func:`run_episode`), the
-recordings of Algorithms 1 and 2 (``recording/manual.py``) and ``lerobot-lhi render`` (``experiments/render.py``).
-What differs between them is only what moves the robot (``drive``) and what they keep of each :class:`Step`.
+Every rollout of an env goes through :func:`rollout`: the oracle's summaries (:func:`run_episode`), the recordings of
+Algorithms 1 and 2 on the env (``recording/sources.py``; its robot source yields the same :class:`Step` s from a
+LeRobot robot) and ``lerobot-lhi render`` (``experiments/render.py``). What differs between them is only what moves
+the robot (``drive``) and what they keep of each :class:`Step`.
 """
 
 from __future__ import annotations

@@ -10,7 +10,8 @@ held). The delta is scaled to a tip velocity: ``v_t = speed_mm_s · clip(delta, 
 size (sharp; the dataset keeps the policy's downsampled images), the no-wire pair below if asked, and a status
 banner (button pressed / released, recovery steps so far). :class:`ControlClock` holds the control rate against
 the wall clock and counts late frames. Human mode without a display, or without the teleoperator's optional
-package, fails early with one line (:class:`TeleopSetupError`).
+package, fails early with one line (:class:`TeleopSetupError`). :class:`TeleopCommand` is the robot path's operator
+(``--robot.type``): a teleoperator's velocity in mm/s or its delta, without preview or clock.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lerobot_lhi.contract import CAMERAS, CONTROL_HZ, REF_CAMERAS, V_MAX_MM_S
+from lerobot_lhi.contract import CAMERAS, CONTROL_HZ, REF_CAMERAS, V_MAX_MM_S, VEL_KEYS
 from lerobot_lhi.errors import UserError
 from lerobot_lhi.operators.base import Operator, OperatorCommand
 
@@ -423,8 +424,60 @@ class TeleopOperator(Operator):
         c.t_s = self._steps * (self.clock.period if self.clock else 0.05)
         self._steps += 1
 
+    def event(self, name: str) -> bool:
+        """Whether the latest tick's events hold ``TeleopEvents.<name>`` (e.g. ``"RERECORD_EPISODE"``)."""
+        from lerobot.teleoperators.utils import TeleopEvents
+
+        return bool(self.last_events.get(getattr(TeleopEvents, name), False))
+
     def pacing_report(self) -> dict | None:
         return self.clock.report() if self.clock is not None else None
+
+
+class TeleopCommand(TeleopOperator):
+    """The robot path's operator: a LeRobot teleoperator's Cartesian command in mm/s (``{x,y,z}.vel``) or its
+    Cartesian delta (converted as :class:`TeleopOperator` does: axes, scaling), and its intervention button:
+    ``TeleopEvents.IS_INTERVENTION``, or a truthy value of the action key ``intervention_key``."""
+
+    def __init__(
+        self,
+        teleop,
+        speed_mm_s: float = 10.0,
+        axes: str | None = None,
+        intervention_key: str | None = None,
+        v_max: float = V_MAX_MM_S,
+    ):
+        super().__init__(teleop, speed_mm_s=speed_mm_s, v_max=v_max, axes=axes or "x,y,z")
+        self.intervention_key = intervention_key
+
+    def connect(self) -> None:
+        super().connect()
+        self._check_key(self.teleop.action_features)
+
+    def _check_key(self, keys) -> None:
+        if self.intervention_key is not None and self.intervention_key not in keys:
+            raise UserError(
+                f"--robot_loop.intervention_key={self.intervention_key!r} is not in the "
+                f"teleoperator's action {sorted(keys)}"
+            )
+
+    def act(self, observation: dict | None, state=None) -> OperatorCommand:
+        from lerobot.teleoperators.utils import TeleopEvents
+
+        action = self.teleop.get_action()
+        events = self.teleop.get_teleop_events() if hasattr(self.teleop, "get_teleop_events") else {}
+        if all(k in action for k in VEL_KEYS):
+            v = np.clip([float(action[k]) for k in VEL_KEYS], -self.v_max, self.v_max).astype(np.float32)
+            cmd = OperatorCommand(
+                velocity=v, intervention=bool(events.get(TeleopEvents.IS_INTERVENTION, False))
+            )
+            self.last_events = events
+        else:  # delta_{x,y,z} (keyboard_ee, gamepad, ...); raises naming what is missing
+            cmd = self.command(action, events)
+        if self.intervention_key is not None:
+            self._check_key(action)
+            cmd = OperatorCommand(velocity=cmd.velocity, intervention=bool(action[self.intervention_key]))
+        return cmd
 
 
 def make_teleop_operator(

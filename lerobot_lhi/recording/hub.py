@@ -36,6 +36,7 @@ CITATION = (
 )
 URL = "https://github.com/huggingface/lerobot"
 RECORDING_META = "meta/lhi_recording.json"  # our recording runs (commands, configs); LeRobot ignores it
+CARD_MODES = ("manual", "lhi")  # a card template each
 
 
 def check_repo_id(what: str, repo_id: str) -> None:
@@ -110,23 +111,28 @@ def cards_dir() -> Path:
     return shipped_dir("datasets_cards")
 
 
-def _template(name: str) -> str:
-    path = cards_dir() / f"{name}.md"
-    if not path.exists():
-        raise FileNotFoundError(
-            f"dataset-card template {path} is missing: reinstall lerobot-lhi (the wheel ships "
-            "datasets_cards/ as lerobot_lhi/datasets_cards/)"
-        )
-    return path.read_text()
+def card_templates() -> dict[str, str]:
+    """The card templates by name: one per recording mode (``manual``, ``lhi``) and ``common_scene``."""
+    templates = {}
+    for name in ("common_scene", *CARD_MODES):
+        path = cards_dir() / f"{name}.md"
+        if not path.exists():
+            raise FileNotFoundError(
+                f"dataset-card template {path} is missing: reinstall lerobot-lhi (the wheel ships "
+                "datasets_cards/ as lerobot_lhi/datasets_cards/)"
+            )
+        templates[name] = path.read_text()
+    return templates
 
 
 def render_card_description(root: str | Path, repo_id: str, mode: str | None = None) -> str:
     """The Markdown body of our card (LeRobot's template wraps it with the YAML header and info.json)."""
     root = Path(root)
-    info = check_dataset(root, "--root")
     st = dataset_stats(root)
     mode = mode or st["mode"]
-    one_of("--mode", mode, ("manual", "lhi"))
+    templates = card_templates()
+    info = check_dataset(root, "--root")
+    one_of("--mode", mode, CARD_MODES)
     runs = read_json(root / RECORDING_META, RECORDING_META) if (root / RECORDING_META).exists() else []
     cfg = runs[-1]["config"] if runs else {}
     cams = [
@@ -173,8 +179,8 @@ def render_card_description(root: str | Path, repo_id: str, mode: str | None = N
         "features": F.features_markdown(info["features"]),
         "mode": mode,
     }
-    values["scene"] = string.Template(_template("common_scene")).safe_substitute(values)
-    return string.Template(_template(mode)).safe_substitute(values)
+    values["scene"] = string.Template(templates["common_scene"]).safe_substitute(values)
+    return string.Template(templates[mode]).safe_substitute(values)
 
 
 def build_card(
@@ -268,7 +274,7 @@ class PushConfig:
             )
         check_repo_id("--repo_id", self.repo_id)
         if self.mode is not None:
-            one_of("--mode", self.mode, ("manual", "lhi"))
+            one_of("--mode", self.mode, CARD_MODES)
         if self.branch is not None and not self.branch.strip():
             raise UserError("--branch", self.branch, "a branch name (or leave it unset for main)")
 

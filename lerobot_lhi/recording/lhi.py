@@ -22,10 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_lhi.operators.base import Operator, OperatorCommand
+from lerobot_lhi.errors import check_checkpoint
 from lerobot_lhi.recording import features as F
 from lerobot_lhi.recording.labels import intervention_segments, recovery_steps
-from lerobot_lhi.recording.manual import EpisodeResult, _clip, record_episode
 from lerobot_lhi.recording.writer import RecordingError
 
 logger = logging.getLogger(__name__)
@@ -158,66 +157,44 @@ class WeakPolicy:
         return action.to("cpu").numpy().reshape(-1)[:3].astype(np.float32)
 
 
-LHI_TRIGGERS = ("failure", "imminent", "mixed")
-# OracleOperator overrides that make it press only once a failure pattern has happened (paper §3.4: "if the weak
-# model falls into errors like Fig. 5, the operator intervenes"): no early warning by distance, bend or force.
-_FAILURE_ONLY = {"warn_distance": -1e9, "warn_bend_deg": 90.0, "warn_force": 1e9}
+class LHI:
+    """Algorithm 2's tick (:func:`~lerobot_lhi.recording.episode.record_episode` runs it): the weak model's
+    ``o_ins`` drives unless the button is held; then the operator's ``v_t`` does and the frame is labelled
+    ``c_t = 1``; at the episode's end the recovery steps (line 23)."""
 
+    button = True
 
-class WatchOracle(Operator):
-    """The scene's oracle in watch mode with a choice of *when* it presses the intervention button.
+    def __init__(self, cfg):
+        """``cfg``: a :class:`~lerobot_lhi.recording.record.RecordConfig`; its ``--policy.path`` is checked here,
+        before anything is built, and loaded by :meth:`load`."""
+        if not cfg.policy.path:
+            raise RecordingError(
+                "--mode=lhi needs the weak model: --policy.path=<LeRobot policy checkpoint folder>"
+            )
+        check_checkpoint(cfg.policy.path, error=RecordingError)
+        self.options = cfg.policy
+        self.weak: WeakPolicy | None = None
 
-    ``failure``: when a failure pattern has happened (wire outside the hole, or bent on the face); ``imminent``:
-    the oracle's own early warning (near the face and off the hole's line, or early bending / face force);
-    ``mixed``: one of the two per episode, drawn from the episode seed. ``trigger_used`` tells which one the
-    current episode uses (the episode's summary has it as ``trigger``).
-    """
+    @staticmethod
+    def oracle(cfg):
+        """The scripted operator of this mode: the oracle watching, pressing on ``--lhi_trigger``."""
+        from lerobot_lhi.operators.watch import WatchOracle
 
-    def __init__(self, trigger: str = "failure", **oracle_kwargs):
-        from lerobot_lhi.operators.oracle import OracleOperator
+        return WatchOracle(cfg.lhi_trigger)
 
-        if trigger not in LHI_TRIGGERS:
-            raise RecordingError(f"--lhi_trigger must be one of {LHI_TRIGGERS}, got {trigger!r}")
-        self.trigger = trigger
-        self._ops = {
-            "failure": OracleOperator(watch=True, **{**_FAILURE_ONLY, **oracle_kwargs}),
-            "imminent": OracleOperator(watch=True, **oracle_kwargs),
-        }
-        self.trigger_used = "failure" if trigger == "mixed" else trigger
+    def load(self, source) -> None:
+        """The weak model, for what ``source`` gives (its image size and cameras)."""
+        self.weak = WeakPolicy(self.options.path, source.image_size, source.cams, device=self.options.device)
 
-    def reset(self, seed: int | None = None) -> None:
-        if self.trigger == "mixed":
-            rng = np.random.default_rng(np.random.SeedSequence([int(seed or 0), 2]))
-            self.trigger_used = "failure" if rng.random() < 0.5 else "imminent"
-        self._ops[self.trigger_used].reset(seed)
+    def reset(self, seed: int) -> None:
+        self.weak.reset()
 
-    def act(self, observation, state=None) -> OperatorCommand:
-        return self._ops[self.trigger_used].act(observation, state)
-
-    def episode_info(self) -> dict:
-        return {"trigger": self.trigger_used}
-
-
-def record_lhi_episode(
-    env,
-    operator,
-    weak_policy,
-    recorder,
-    seed: int,
-    camera_names: tuple[str, ...] = F.CAMERAS + F.REF_CAMERAS,
-    on_step=None,
-) -> EpisodeResult:
-    """Record one Algorithm-2 episode (``recorder=None`` only runs it) and commit it; same seed → same episode."""
-    weak_policy.reset()
-
-    def switched(obs, v, button):  # Alg. 2 lines 10-17: the button hands the robot to the operator
-        o_ins = _clip(env, weak_policy(obs))
+    def drive(self, clip, obs, v: np.ndarray, button: bool):  # Alg. 2 lines 10-17
+        o_ins = clip(self.weak(obs))
         return (v if button else o_ins), o_ins, (0.0, 0.0), button
 
-    result, labels = record_episode(env, operator, recorder, seed, switched, camera_names, on_step)
-    result.interventions = len(intervention_segments(labels))
-    result.intervention_frames = int(sum(labels))
-    if recorder is not None:
-        recorder.set_episode_column(F.RECOVERY_STEPS, recovery_steps(labels).reshape(-1, 1))
-        recorder.save_episode()
-    return result
+    def finish(self, result, labels, recorder) -> None:
+        result.interventions = len(intervention_segments(labels))
+        result.intervention_frames = int(sum(labels))
+        if recorder is not None:
+            recorder.set_episode_column(F.RECOVERY_STEPS, recovery_steps(labels).reshape(-1, 1))

@@ -16,17 +16,19 @@ import logging
 import os
 import sys
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import draccus
 
-from lerobot_lhi.contract import CONTROL_HZ, GYM_ID
-from lerobot_lhi.errors import UserError, check_checkpoint, check_device, in_range, one_of, run_main
-from lerobot_lhi.operators.noise import NoiseConfig, RotationNoise
-from lerobot_lhi.recording import features as F
-from lerobot_lhi.recording.robot_record import RobotLoopOptions
-from lerobot_lhi.recording.session import Summary, dataset_root, run_session
-from lerobot_lhi.recording.writer import DatasetRecorder, RecordingError, check_root, video_size_problem
+from lerobot_lhi.errors import UserError, check_device, in_range, one_of, run_main
+from lerobot_lhi.operators.noise import NoiseConfig
+from lerobot_lhi.recording.episode import Summary
+from lerobot_lhi.recording.lhi import LHI
+from lerobot_lhi.recording.manual import Manual
+from lerobot_lhi.recording.session import run_session
+from lerobot_lhi.recording.sources import OPERATORS, EnvSource, RobotLoopOptions, RobotSource
+from lerobot_lhi.recording.writer import RecordingError, check_root, video_size_problem
 
 try:  # register LeRobot's Cartesian-delta teleoperators as --teleop.type choices
     from lerobot.robots.config import RobotConfig
@@ -42,6 +44,8 @@ logger = logging.getLogger(__name__)
 ENV_KWARGS = {"render_size": int, "start_noise": bool, "render_images": bool}
 DEFAULT_RENDER_SIZE = 128
 MAX_RENDER_SIZE = 256  # the stereo pair is rendered side by side into the MJCF's 512 px offscreen buffer
+# --mode: the algorithm's tick (Algorithm 1, Algorithm 2)
+ALGORITHMS = {"manual": Manual, "lhi": LHI}
 
 
 @dataclass
@@ -176,7 +180,7 @@ class RecordConfig:
     teleop: TeleoperatorConfig | None = None
     # Record on a LeRobot robot instead of the bundled env (with --teleop.type), e.g. lhi_sim_wire | lhi_xarm6.
     robot: RobotConfig | None = None
-    # The robot loop: rate, episode end, intervention button (recording/robot_record.py).
+    # The robot loop: rate, episode end, intervention button (recording/sources.py).
     robot_loop: RobotLoopOptions = field(default_factory=RobotLoopOptions)
     # Human operator: tip speed in mm/s for a full-scale delta.
     teleop_speed: float = 10.0
@@ -195,14 +199,23 @@ class RecordConfig:
     progress: bool = True
 
     def __post_init__(self) -> None:
+        from lerobot_lhi.operators.watch import LHI_TRIGGERS
         from lerobot_lhi.recording.hub import check_repo_id
-        from lerobot_lhi.recording.lhi import LHI_TRIGGERS
 
         # also the folder name under $HF_LEROBOT_HOME
         check_repo_id("--dataset.repo_id", self.dataset.repo_id)
 
-        one_of("--mode", self.mode, ("manual", "lhi"))
-        one_of("--operator", self.operator, ("oracle", "human"))
+        one_of("--mode", self.mode, ALGORITHMS)
+        one_of("--operator", self.operator, OPERATORS)
+        if self.teleop is None and self.robot is not None:
+            raise RecordingError(
+                "--robot.type needs a teleoperator: --teleop.type=... (e.g. lhi_sim_oracle, "
+                "geomagic_touch, keyboard_ee)"
+            )
+        if self.teleop is None and self.operator == "human":
+            raise RecordingError(
+                "--operator=human needs a teleoperator: --teleop.type=keyboard_ee (or gamepad, ...)"
+            )
         one_of("--lhi_trigger", self.lhi_trigger, LHI_TRIGGERS)
         one_of("--dataset.storage", self.dataset.storage, ("video", "image"))
         in_range("--episodes", self.episodes, 1, integer=True, fix="record at least one episode")
@@ -219,56 +232,19 @@ class RecordConfig:
                     "choose another size, or --dataset.storage=image (PNG frames, any size)",
                 )
 
-
-def make_env(cfg: RecordConfig):
-    import gymnasium as gym
-
-    import lerobot_lhi.env  # noqa: F401  (registers the gym id)
-
-    kwargs = dict(
-        image_size=cfg.env.image_size,
-        condition=cfg.env.condition,
-        lighting=cfg.env.lighting,
-        reference_images=cfg.env.reference_images,
-        **cfg.env.kwargs,
-    )
-    if cfg.env.max_episode_steps:
-        # gym.make's TimeLimit, the env's one time limit
-        kwargs["max_episode_steps"] = cfg.env.max_episode_steps
-    return gym.make(GYM_ID, disable_env_checker=True, **kwargs)
+    @property
+    def algorithm(self) -> type[Manual] | type[LHI]:
+        """The ``--mode``'s tick: :class:`~lerobot_lhi.recording.manual.Manual` or :class:`~.lhi.LHI`."""
+        return ALGORITHMS[self.mode]
 
 
-def env_fps(env) -> int:
-    meta = getattr(env.unwrapped, "metadata", {}) or {}
-    fps = meta.get("render_fps") or getattr(env.unwrapped, "control_hz", None) or CONTROL_HZ
-    return int(round(fps))
+def dataset_root(cfg: RecordConfig) -> Path:
+    """``--dataset.root``, by default ``$HF_LEROBOT_HOME/<repo_id>``."""
+    if cfg.dataset.root:
+        return Path(cfg.dataset.root)
+    from lerobot.utils.constants import HF_LEROBOT_HOME
 
-
-def make_operator(cfg: RecordConfig):
-    if cfg.operator == "human":
-        from lerobot_lhi.operators.teleop import make_teleop_operator, require_display
-
-        require_display()
-        if cfg.teleop is None:
-            raise RecordingError(
-                "--operator=human needs a teleoperator: --teleop.type=keyboard_ee (or gamepad, ...)"
-            )
-        return make_teleop_operator(
-            cfg.teleop,
-            speed_mm_s=cfg.teleop_speed,
-            preview=cfg.preview,
-            realtime_hz=CONTROL_HZ if cfg.realtime else None,
-            axes=cfg.teleop_axes,
-            lhi=cfg.mode == "lhi",
-            preview_reference=cfg.preview_reference,
-        )
-    if cfg.mode == "manual":
-        from lerobot_lhi.operators.oracle import OracleOperator
-
-        return OracleOperator(human_like=cfg.oracle_human_like)
-    from lerobot_lhi.recording.lhi import WatchOracle
-
-    return WatchOracle(cfg.lhi_trigger)
+    return Path(HF_LEROBOT_HOME) / cfg.dataset.repo_id
 
 
 def record(cfg: RecordConfig, command: str | None = None) -> Summary:
@@ -276,89 +252,16 @@ def record(cfg: RecordConfig, command: str | None = None) -> Summary:
 
     ``command`` (the CLI line) is kept with the config in ``meta/lhi_recording.json`` for the dataset card.
     """
-    if cfg.robot is not None:
-        from lerobot_lhi.recording.robot_record import record_on_robot
-
-        return record_on_robot(cfg, command)
+    # what --mode and --robot.type choose: Algorithm 1 or 2, over the bundled env or a LeRobot robot
+    algorithm_type, source_type = cfg.algorithm, (EnvSource if cfg.robot is None else RobotSource)
     root = dataset_root(cfg)
     resume = check_root(root, cfg.resume)  # fails fast; the recorder checks again under the root's lock
-    if cfg.mode == "lhi" and not cfg.policy.path:
-        raise RecordingError(
-            "--mode=lhi needs the weak model: --policy.path=<LeRobot policy checkpoint folder>"
-        )
-    if cfg.mode == "lhi":
-        check_checkpoint(cfg.policy.path, error=RecordingError)
-    if cfg.operator == "human":
-        from lerobot_lhi.operators.teleop import require_display
-
-        require_display()
-    cams = F.camera_names(cfg.env.reference_images)
-    weak = None
-    if cfg.mode == "lhi":
-        from lerobot_lhi.recording.lhi import WeakPolicy
-
-        weak = WeakPolicy(cfg.policy.path, cfg.env.image_size, cams, device=cfg.policy.device)
-    feats = F.dataset_features(cfg.env.image_size, cfg.env.reference_images, cfg.dataset.storage == "video")
-    noise = RotationNoise(cfg.noise)
-    env = make_env(cfg)
-    # the operator last: a teleoperator connects when it is made, and from here on the session closes it
-    try:
-        operator = make_operator(cfg)
-    except BaseException:
-        env.close()
-        raise
-    if cfg.operator == "human":
-        operator.attach_env(env)  # the preview shows the render-size crops
-    import datasets
-
-    datasets.disable_progress_bars()
-
-    def loop(rec: DatasetRecorder, summary: Summary) -> None:
-        first = rec.num_episodes
-        bar = None
-        if cfg.progress:
-            from tqdm import tqdm
-
-            bar = tqdm(total=cfg.episodes, unit="ep", desc=f"record {cfg.mode}", dynamic_ncols=True)
-        try:
-            for i in range(cfg.episodes):
-                seed = cfg.seed + first + i
-                if cfg.mode == "manual":
-                    from lerobot_lhi.recording.manual import record_manual_episode
-
-                    r = record_manual_episode(env, operator, noise, rec, seed, camera_names=cams)
-                else:
-                    from lerobot_lhi.recording.lhi import record_lhi_episode
-
-                    r = record_lhi_episode(env, operator, weak, rec, seed, camera_names=cams)
-                summary.add(r, episode_index=first + i)
-                if bar is not None:
-                    bar.update(1)
-                    post = {"ok": f"{summary.successes}/{summary.episodes}", "frames": summary.frames}
-                    if cfg.mode == "lhi":
-                        post["interv"] = summary.interventions
-                    bar.set_postfix(post)
-        finally:
-            if bar is not None:
-                bar.close()
-
-    def close(summary: Summary) -> None:
-        env.close()
-        operator.close()
-        if cfg.operator == "human":
-            summary.pacing = operator.pacing_report()
-
-    return run_session(
-        cfg,
-        root,
-        resume,
-        feats,
-        env_fps(env),
-        F.ROBOT_TYPE,
-        command or f"lerobot_lhi.recording.record.record({cfg.mode!r} mode)",
-        loop,
-        close,
-    )
+    algorithm = algorithm_type(cfg)  # LHI: the weak model's checkpoint checked
+    source = source_type(cfg)  # cheap checks first: a display, the robot's cameras
+    algorithm.load(source)
+    operator = source.open()
+    command = command or f"lerobot_lhi.recording.record.record({cfg.mode!r} mode)"
+    return run_session(cfg, root, resume, source, algorithm, operator, command)
 
 
 def main(argv: list[str] | None = None) -> Summary:

@@ -1,9 +1,11 @@
 """One recording run, wherever its frames come from (the bundled env or a LeRobot robot).
 
-:func:`run_session` owns what both paths share: the recorder's lifetime (it holds the root's lock, repairs and
-checks the root), the run's own metadata, Ctrl-C / SIGTERM (the episode in progress is dropped, the finished ones
-are kept), the folder it created removed again when no episode was saved, the summary (``--summary_path``) and the
-push. The paths differ only in ``loop``, which records the episodes, and ``close``, which releases their source.
+:func:`run_session` owns the whole run once its frame source, algorithm and operator are made: the recorder's
+lifetime (it holds the root's lock, repairs and checks the root), the run's own metadata, the episodes (one
+:func:`~lerobot_lhi.recording.episode.record_episode` each, seeded ``--seed`` + the dataset's episode index),
+Ctrl-C / SIGTERM (the episode in progress is dropped, the finished ones are kept), closing the source and the
+operator however the run ends, the folder it created removed again when no episode was saved, the summary
+(``--summary_path``) and the push.
 """
 
 from __future__ import annotations
@@ -13,128 +15,30 @@ import logging
 import shutil
 import signal
 import time
-from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 
 from lerobot_lhi.interrupts import exit_code, raise_on_sigterm
+from lerobot_lhi.recording import features as F
+from lerobot_lhi.recording.episode import Summary, record_episodes
 from lerobot_lhi.recording.writer import DatasetRecorder, DiskError, RecordingError, disk_errors
 
 logger = logging.getLogger(__name__)
 
 
-def dataset_root(cfg) -> Path:
-    if cfg.dataset.root:
-        return Path(cfg.dataset.root)
-    from lerobot.utils.constants import HF_LEROBOT_HOME
+def run_session(cfg, root: Path, resume: bool, source, algorithm, operator, command: str) -> Summary:
+    """Record ``cfg.episodes`` episodes of ``algorithm`` from ``source`` driven by ``operator`` into ``root``; the
+    source and the operator are closed after the recorder is finalised, on every exit. ``cfg`` is a
+    :class:`~lerobot_lhi.recording.record.RecordConfig`. Returns the summary."""
+    import datasets
 
-    return Path(HF_LEROBOT_HOME) / cfg.dataset.repo_id
-
-
-@dataclass
-class Summary:
-    mode: str
-    root: str
-    episodes: int = 0
-    frames: int = 0
-    dataset_episodes: int = 0
-    dataset_frames: int = 0
-    successes: int = 0
-    failures: dict = field(default_factory=dict)
-    episodes_outside_hole: int = 0
-    episodes_wire_bent: int = 0
-    interventions: int = 0
-    intervention_frames: int = 0
-    episodes_with_intervention: int = 0
-    noisy_episodes: int = 0
-    noise_events: int = 0
-    wall_s: float = 0.0  # the episode loop incl. the final flush (env / dataset / policy set-up excluded)
-    cpu_s: float = 0.0  # process CPU time over the same span (all threads)
-    frames_per_s: float = 0.0
-    interrupted: bool = False
-    # the exit status an interrupted run ends with (130: Ctrl-C, 143: SIGTERM), None when it was not
-    exit_code: int | None = None
-    # human operator at wall-clock speed: the control loop's rate, late frames, work per frame (ControlClock)
-    pacing: dict | None = None
-    # one dict per recorded episode: dataset episode index, seed, frames, success, failure, patterns seen,
-    # interventions, noise (--summary_path keeps them)
-    per_episode: list = field(default_factory=list)
-
-    def add(self, r, episode_index: int | None = None) -> None:
-        self.per_episode.append(
-            {
-                "episode_index": episode_index,
-                "seed": r.seed,
-                "frames": r.frames,
-                "success": r.success,
-                "failure": r.failure,
-                "outside_hole": r.outside_hole,
-                "wire_bent": r.wire_bent,
-                "interventions": r.interventions,
-                "intervention_frames": r.intervention_frames,
-                "noisy": r.noisy,
-                "noise_events": r.noise_events,
-                **r.extra,
-            }
-        )
-        self.episodes += 1
-        self.frames += r.frames
-        self.successes += int(r.success)
-        self.episodes_outside_hole += int(r.outside_hole)
-        self.episodes_wire_bent += int(r.wire_bent)
-        self.interventions += r.interventions
-        self.intervention_frames += r.intervention_frames
-        self.episodes_with_intervention += int(r.interventions > 0)
-        self.noisy_episodes += int(r.noisy)
-        self.noise_events += r.noise_events
-        if not r.success:
-            key = getattr(r.failure, "value", r.failure) or "none"  # Failure.TIMEOUT -> "timeout"
-            self.failures[key] = self.failures.get(key, 0) + 1
-
-    def text(self) -> str:
-        lines = [
-            f"recorded {self.episodes} {self.mode} episodes, {self.frames} frames in {self.wall_s:.1f} s "
-            f"({self.frames_per_s:.0f} frames/s, {1e3 * self.cpu_s / max(1, self.frames):.1f} CPU ms/frame) -> {self.root} (now {self.dataset_episodes} episodes, "
-            f"{self.dataset_frames} frames)" + ("  [interrupted]" if self.interrupted else ""),
-            f"  success {self.successes}/{self.episodes}; failures {self.failures or '{}'}; "
-            f"episodes with pattern 1 (outside hole) {self.episodes_outside_hole}, pattern 2 (bent) {self.episodes_wire_bent}",
-        ]
-        if self.mode == "lhi":
-            lines.append(
-                f"  interventions {self.interventions} segments, {self.intervention_frames} recovery frames "
-                f"({self.intervention_frames / max(1, self.frames):.1%}), in {self.episodes_with_intervention} episodes"
-            )
-        else:
-            lines.append(
-                f"  noisy episodes {self.noisy_episodes}, triangular noise events {self.noise_events}"
-            )
-        if self.pacing:
-            p = self.pacing
-            lines.append(
-                f"  control loop {p['hz']:.0f} Hz: {p['late_frames']}/{p['frames']} frames late "
-                f"(> {p['late_tolerance_ms']} ms past their tick, worst {p['worst_late_ms']} ms); "
-                f"work per frame median {p['work_ms_median']} ms, max {p['work_ms_max']} ms"
-            )
-        return "\n".join(lines)
-
-
-def run_session(
-    cfg,
-    root: Path,
-    resume: bool,
-    features: dict,
-    fps: int,
-    robot_type: str,
-    command: str,
-    loop: Callable[[DatasetRecorder, Summary], None],
-    close: Callable[[Summary], None],
-) -> Summary:
-    """Record into ``root`` with ``loop(recorder, summary)``; ``close(summary)`` runs after the recorder is
-    finalised, on every exit. ``cfg`` is a :class:`~lerobot_lhi.recording.record.RecordConfig`. Returns the summary."""
     from lerobot_lhi.recording.hub import push_dataset, write_recording_meta
 
     # what this run creates (root, or the first missing folder above it): removed again if no episode gets saved
     created = None if resume else next((p for p in (*reversed(root.parents), root) if not p.exists()), None)
+    datasets.disable_progress_bars()
+    video = cfg.dataset.storage == "video"
+    features = F.dataset_features(source.image_size, F.REF_CAMERAS[0] in source.cams, video)
     summary = Summary(mode=cfg.mode, root=str(root))
     rec = None
     prev_term = None
@@ -144,13 +48,13 @@ def run_session(
                 cfg.dataset.repo_id,
                 root,
                 features,
-                fps,
-                use_videos=cfg.dataset.storage == "video",
+                source.fps,
+                use_videos=video,
                 resume=resume,
                 streaming_encoding=cfg.dataset.streaming_encoding,
                 image_writer_threads=cfg.dataset.image_writer_threads,
                 vcodec=cfg.dataset.vcodec,
-                robot_type=robot_type,
+                robot_type=source.robot_type,
                 fast_image_stats=cfg.dataset.fast_image_stats,
             )
             with disk_errors(root, lambda: rec.num_episodes):
@@ -158,7 +62,7 @@ def run_session(
             t0, c0 = time.perf_counter(), time.process_time()
             prev_term = raise_on_sigterm()  # a kill stops like Ctrl-C: the episode in progress is dropped
             try:
-                loop(rec, summary)
+                record_episodes(cfg, source, algorithm, operator, rec, summary)
             except KeyboardInterrupt as stop:
                 summary.interrupted = True
                 summary.exit_code = exit_code(stop)
@@ -170,7 +74,9 @@ def run_session(
                     signal.signal(signal.SIGTERM, prev_term)
                 rec.finalize()
         finally:
-            close(summary)
+            source.close()
+            operator.close()
+            summary.pacing = operator.pacing_report()
     except BaseException as e:
         # not a root another recorder created meanwhile (refused before this one wrote anything)
         ours = rec is not None or not isinstance(e, RecordingError) or isinstance(e, DiskError)

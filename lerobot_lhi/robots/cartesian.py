@@ -11,9 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-AXES = ("x", "y", "z")
-POS_KEYS = tuple(f"{a}.pos" for a in AXES)
-VEL_KEYS = tuple(f"{a}.vel" for a in AXES)
+from lerobot_lhi.contract import POS_KEYS, VEL_KEYS
 
 
 def cartesian_state_features() -> dict:
