@@ -139,6 +139,9 @@ def record_episode(source, operator, algorithm, recorder, seed: int) -> EpisodeR
 
 @dataclass
 class Summary:
+    """A recording run's end summary (printed, and kept with ``--summary_path``): the run's episodes and their
+    outcomes, labels and noise, and how fast it went."""
+
     mode: str
     root: str
     episodes: int = 0

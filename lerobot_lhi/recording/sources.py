@@ -140,7 +140,7 @@ class EnvSource:
         self.cams = F.camera_names(cfg.env.reference_images)
         self.robot_type = F.ROBOT_TYPE
         self.choice = OPERATORS[cfg.operator](cfg)
-        self.env = None
+        self.env = self.fps = None  # made by open()
 
     def open(self):
         """Make the env, then the operator (a teleoperator connects when it is made: from here on the session
