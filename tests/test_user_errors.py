@@ -243,12 +243,12 @@ def test_installed_console_script_exits_0_on_success(tmp_path):
 
 def test_record_removes_what_it_created_when_no_episode_is_saved(tmp_path, monkeypatch):
     """A failure (or Ctrl-C) before the first episode is committed leaves no folder behind, parents included."""
-    from lerobot_lhi.recording import session
+    from lerobot_lhi.recording import episode
 
     def fail(*args, **kwargs):
         raise RuntimeError("simulated failure inside the first episode")
 
-    monkeypatch.setattr(session, "record_episode", fail)
+    monkeypatch.setattr(episode, "record_episode", fail)
     root = tmp_path / "a" / "b" / "ds"
     with pytest.raises(RuntimeError, match="simulated"):
         record(_tiny(root))
@@ -257,7 +257,7 @@ def test_record_removes_what_it_created_when_no_episode_is_saved(tmp_path, monke
     def interrupt(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(session, "record_episode", interrupt)
+    monkeypatch.setattr(episode, "record_episode", interrupt)
     s = record(_tiny(root))
     assert s.interrupted and s.dataset_episodes == 0 and not (tmp_path / "a").exists()
 
@@ -290,7 +290,7 @@ def test_smallest_av1_size_and_render_size_kwarg_record(tmp_path):
 KILL = textwrap.dedent("""
     import os, signal, sys
     from lerobot.datasets import dataset_metadata
-    from lerobot_lhi.recording import session
+    from lerobot_lhi.recording import episode
     from lerobot_lhi.recording.record import DatasetOptions, EnvOptions, RecordConfig, record
 
     def write_info_then_die(info, root):  # LeRobot writes info.json in place: killed right after opening it
@@ -304,7 +304,7 @@ KILL = textwrap.dedent("""
     if sys.argv[2] == "creation":
         dataset_metadata.write_info = write_info_then_die
     else:
-        session.record_episode = die
+        episode.record_episode = die
     record(RecordConfig(episodes=1, progress=False, env=EnvOptions(image_size=32, max_episode_steps=3),
                         dataset=DatasetOptions(repo_id="local/tiny", root=sys.argv[1], storage="video")))
 """)
