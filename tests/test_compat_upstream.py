@@ -205,7 +205,9 @@ def test_config_being_loaded_is_still_needed():
 
     source = inspect.getsource(PreTrainedConfig.from_pretrained)
     assert "tempfile" in source or "NamedTemporaryFile" in source or "TemporaryDirectory" in source
-    assert {"model_id", "cli_overrides"} <= set(PreTrainedConfig.from_pretrained.__func__.__code__.co_varnames)
+    assert {"model_id", "cli_overrides"} <= set(
+        PreTrainedConfig.from_pretrained.__func__.__code__.co_varnames
+    )
 
 
 def test_lerobot_record_readers_are_still_needed():
