@@ -124,7 +124,8 @@ def test_bad_randomize_is_a_named_error(kwargs, named):
 
 def test_record_and_lerobot_env_flags_pass_randomize_through(tmp_path):
     from lerobot_lhi.env.lerobot_env import WireInsertionEnvConfig
-    from lerobot_lhi.recording.record import EnvOptions, RecordConfig, make_env
+    from lerobot_lhi.recording.record import EnvOptions, RecordConfig
+    from lerobot_lhi.recording.sources import make_env
 
     env = make_env(RecordConfig(env=EnvOptions(image_size=32, randomize="lighting, camera_pose")))
     assert env.unwrapped.randomize == ("lighting", "camera_pose")

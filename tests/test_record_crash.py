@@ -15,7 +15,7 @@ import pytest
 from conftest import tmpfs
 
 from lerobot_lhi.recording.record import DatasetOptions, EnvOptions, RecordConfig, record
-from lerobot_lhi.recording.writer import JOURNAL, repair
+from lerobot_lhi.recording.root import JOURNAL, repair
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -10,7 +10,7 @@ import pytest
 from lerobot_lhi.recording import features as F
 from lerobot_lhi.recording.labels import recovery_steps_per_episode
 from lerobot_lhi.recording.record import DatasetOptions, EnvOptions, PolicyOptions, RecordConfig, record
-from lerobot_lhi.recording.writer import RecordingError
+from lerobot_lhi.recording.root import RecordingError
 
 SIZE = 32
 

@@ -11,7 +11,7 @@ import pytest
 from lerobot_lhi.operators.noise import NoiseConfig, rotation_matrix
 from lerobot_lhi.recording import features as F
 from lerobot_lhi.recording.record import DatasetOptions, EnvOptions, RecordConfig, record
-from lerobot_lhi.recording.writer import RecordingError
+from lerobot_lhi.recording.root import RecordingError
 
 
 def _cfg(root, episodes=3, seed=0, storage="image", resume=False, **kw):

@@ -10,7 +10,7 @@ from conftest import tmpfs
 
 from lerobot_lhi.cli import main as cli_main
 from lerobot_lhi.recording.record import DatasetOptions, EnvOptions, RecordConfig, record
-from lerobot_lhi.recording.writer import JOURNAL, RecordingError, repair
+from lerobot_lhi.recording.root import JOURNAL, RecordingError, repair
 
 # what a user may keep in a folder: names that look like a recorder's temporaries, but are not its
 USER_FILES = {
@@ -266,7 +266,7 @@ def _first_episode_root(root: Path) -> None:
 @pytest.mark.parametrize("resume", [False, True])
 def test_a_live_recorder_in_its_first_episode_is_never_called_dead(tmp_path, resume):
     """The root's lock is consulted before the "left by a killed recording ... rm -r" advice."""
-    from lerobot_lhi.recording.writer import RootBusy, RootLock, check_root
+    from lerobot_lhi.recording.root import RootBusy, RootLock, check_root
 
     root = tmp_path / "ds"
     _first_episode_root(root)
@@ -306,7 +306,7 @@ def test_an_encoder_disk_error_is_a_disk_error_naming_its_video_file(tmp_path):
     errno back and names the video file the thread was writing."""
     from types import SimpleNamespace
 
-    from lerobot_lhi.recording.writer import DiskError, disk_errors
+    from lerobot_lhi.recording.root import DiskError, disk_errors
 
     video = tmp_path / "ds" / "tmpab12cd34" / "observation.images.left_streaming.mp4"
     ds = SimpleNamespace(writer=SimpleNamespace(_streaming_encoder=SimpleNamespace(_video_paths={})))

@@ -13,7 +13,7 @@ from lerobot.teleoperators.utils import TeleopEvents
 from lerobot_lhi.operators import teleop as T
 from lerobot_lhi.recording import features as F
 from lerobot_lhi.recording.record import DatasetOptions, EnvOptions, PolicyOptions, RecordConfig, record
-from lerobot_lhi.recording.writer import RecordingError
+from lerobot_lhi.recording.root import RecordingError
 
 
 @TeleoperatorConfig.register_subclass("lhi_test_scripted")

@@ -25,7 +25,7 @@ import numpy as np
 from lerobot_lhi.errors import check_checkpoint
 from lerobot_lhi.recording import features as F
 from lerobot_lhi.recording.labels import intervention_segments, recovery_steps
-from lerobot_lhi.recording.writer import RecordingError
+from lerobot_lhi.recording.root import RecordingError
 
 logger = logging.getLogger(__name__)
 

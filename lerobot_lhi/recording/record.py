@@ -26,9 +26,10 @@ from lerobot_lhi.operators.noise import NoiseConfig
 from lerobot_lhi.recording.episode import Summary
 from lerobot_lhi.recording.lhi import LHI
 from lerobot_lhi.recording.manual import Manual
+from lerobot_lhi.recording.root import RecordingError, check_root
 from lerobot_lhi.recording.session import run_session
 from lerobot_lhi.recording.sources import OPERATORS, EnvSource, RobotLoopOptions, RobotSource
-from lerobot_lhi.recording.writer import RecordingError, check_root, video_size_problem
+from lerobot_lhi.recording.writer import video_size_problem
 
 try:  # register LeRobot's Cartesian-delta teleoperators as --teleop.type choices
     from lerobot.robots.config import RobotConfig

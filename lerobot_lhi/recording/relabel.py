@@ -44,7 +44,7 @@ from lerobot_lhi.errors import UserError, read_json, run_main
 from lerobot_lhi.interrupts import raise_on_sigterm
 from lerobot_lhi.recording import features as F
 from lerobot_lhi.recording.labels import intervention_segments, recovery_steps_per_episode
-from lerobot_lhi.recording.writer import RootLock
+from lerobot_lhi.recording.root import RootLock
 
 logger = logging.getLogger(__name__)
 

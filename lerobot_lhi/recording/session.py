@@ -21,7 +21,8 @@ from pathlib import Path
 from lerobot_lhi.interrupts import exit_code, raise_on_sigterm
 from lerobot_lhi.recording import features as F
 from lerobot_lhi.recording.episode import Summary, record_episodes
-from lerobot_lhi.recording.writer import DatasetRecorder, DiskError, RecordingError, disk_errors
+from lerobot_lhi.recording.root import DiskError, RecordingError, disk_errors
+from lerobot_lhi.recording.writer import DatasetRecorder
 
 logger = logging.getLogger(__name__)
 

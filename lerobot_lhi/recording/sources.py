@@ -39,7 +39,7 @@ from lerobot_lhi.contract import CONTROL_HZ, GYM_ID, POS_KEYS, V_MAX_MM_S, VEL_K
 from lerobot_lhi.operators.rollout import Step, rollout
 from lerobot_lhi.recording import features as F
 from lerobot_lhi.recording.episode import EpisodeDiscarded
-from lerobot_lhi.recording.writer import RecordingError
+from lerobot_lhi.recording.root import RecordingError
 
 logger = logging.getLogger(__name__)
 
