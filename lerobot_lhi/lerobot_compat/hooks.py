@@ -116,6 +116,22 @@ def clear_action_queue(policy) -> None:
     queues["action"].clear()
 
 
+def _frame_running(code, patch: str, where: str, names: tuple[str, ...]):
+    """The innermost frame on this thread's stack running ``code`` (None where none does), once ``code`` is checked
+    to still have the locals ``names`` that the reader ``patch`` takes from it (``where``: LeRobot's function)."""
+    import sys
+
+    if not set(names) <= set(code.co_varnames):
+        raise LeRobotChanged(
+            f"lerobot_compat.{patch}: {where} has no {' / '.join(names)} in lerobot {version('lerobot')} "
+            f"(checked on {', '.join(CHECKED_ON)})"
+        )
+    frame = sys._getframe(1)
+    while frame is not None and frame.f_code is not code:
+        frame = frame.f_back
+    return frame
+
+
 # Retired by: LeRobot passing the checkpoint path to the config it parses (it parses a temporary copy).
 def config_being_loaded() -> tuple[str, tuple[str, ...]] | None:
     """The checkpoint whose ``config.json`` LeRobot's ``PreTrainedConfig.from_pretrained`` is parsing on this
@@ -125,19 +141,13 @@ def config_being_loaded() -> tuple[str, tuple[str, ...]] | None:
     LeRobot parses a temporary copy of the file with draccus, so a config's ``__post_init__`` cannot tell a value
     of the checkpoint's from one of a flag's; the loader's own frame holds both (``model_id``, ``cli_overrides``).
     Only read (on an error path, to name the file), never changed."""
-    import sys
 
     from lerobot.configs.policies import PreTrainedConfig
 
     code = PreTrainedConfig.from_pretrained.__func__.__code__
-    if not {"model_id", "cli_overrides"} <= set(code.co_varnames):
-        raise LeRobotChanged(
-            f"lerobot_compat.config_being_loaded: PreTrainedConfig.from_pretrained has no model_id / cli_overrides "
-            f"in lerobot {version('lerobot')} (checked on {', '.join(CHECKED_ON)})"
-        )
-    frame = sys._getframe(1)
-    while frame is not None and frame.f_code is not code:
-        frame = frame.f_back
+    frame = _frame_running(
+        code, "config_being_loaded", "PreTrainedConfig.from_pretrained", ("model_id", "cli_overrides")
+    )
     if frame is None:
         return None
     local = frame.f_locals
@@ -163,15 +173,7 @@ def _lerobot_record_frame(name: str, names: tuple[str, ...]):
         c.cell_contents for c in fn.__closure__ or () if getattr(c.cell_contents, "__name__", "") == name
     ]
     code = (inner[0] if inner else fn).__code__
-    if not set(names) <= set(code.co_varnames):
-        raise LeRobotChanged(
-            f"lerobot_compat: lerobot_record.{name} has no {' / '.join(names)} in lerobot {version('lerobot')} "
-            f"(checked on {', '.join(CHECKED_ON)})"
-        )
-    frame = sys._getframe(2)
-    while frame is not None and frame.f_code is not code:
-        frame = frame.f_back
-    return frame
+    return _frame_running(code, f"lerobot_record_{name}", f"lerobot_record.{name}", names)
 
 
 def lerobot_record_config():
