@@ -39,6 +39,7 @@ import re
 import shutil
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -117,6 +118,9 @@ def _names(flag: str, value: str, allowed: tuple[str, ...]) -> tuple[str, ...]:
 class Model:
     label: str
     checkpoints: tuple[Path, ...]  # one per training replica
+    # per replica, lerobot-eval's further --policy flags (the reproduction's: a threshold chosen on validation
+    # seeds and the trigger rule of a model with sub-modules); none from the command line
+    policy_args: tuple[tuple[str, ...], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -128,6 +132,7 @@ class Cell:
     checkpoint: Path
     factor: str | None = None
     level: int = 0
+    policy_args: tuple[str, ...] = ()
 
     @property
     def name(self) -> str:
@@ -259,23 +264,40 @@ def paired_drop(nominal: list[list[bool]], perturbed: list[list[bool]], seed: in
 
 # --- the runs --------------------------------------------------------------------------------------------------
 class Suite:
-    def __init__(self, cfg: RobustnessConfig, models: list[Model]):
+    """The cells of ``models`` and their tables under ``cfg.output_dir``. ``execute(cell, cmd)`` runs a cell's
+    command (the reproduction's: as a step of its own, its log with the pipeline's); unset: on this suite's
+    ``cfg.parallel_runs`` lanes, its log under ``logs/``."""
+
+    def __init__(
+        self,
+        cfg: RobustnessConfig,
+        models: list[Model],
+        execute: Callable[[Cell, list[str]], None] | None = None,
+    ):
         self.cfg, self.models = cfg, models
         self.out = Path(cfg.output_dir).resolve()
         for sub in ("eval", "logs", "done"):
             (self.out / sub).mkdir(parents=True, exist_ok=True)
         self.bin = Path(sys.executable).parent
         self.runner = Runner(cfg.parallel_runs)
+        self.execute = execute or self._run_logged
         self.seeds = list(range(EVAL_SEED, EVAL_SEED + cfg.episodes))
+
+    def _run_logged(self, cell: Cell, cmd: list[str]) -> None:
+        self.runner.run(cell.key, cmd, self.out / "logs" / f"{cell.key.replace('/', '__')}.log")
 
     def cells(self) -> list[Cell]:
         """Every model replica's nominal run first, then each factor × level."""
         out = []
         for m in self.models:
             for r, ckpt in enumerate(m.checkpoints):
-                out.append(Cell(m.label, r, ckpt))
+                args = m.policy_args[r] if m.policy_args else ()
                 out += [
-                    Cell(m.label, r, ckpt, f, lv) for f in self.cfg.factor_list for lv in self.cfg.level_list
+                    Cell(m.label, r, ckpt, f, lv, args)
+                    for f, lv in [
+                        (None, 0),
+                        *((f, lv) for f in self.cfg.factor_list for lv in self.cfg.level_list),
+                    ]
                 ]
         return out
 
@@ -286,7 +308,8 @@ class Suite:
         return self.out / "done" / (cell.key.replace("/", "__") + ".json")
 
     def _stamp(self, cell: Cell) -> dict:
-        return {"checkpoint": str(cell.checkpoint), "episodes": self.cfg.episodes, "seed": EVAL_SEED}
+        stamp = {"checkpoint": str(cell.checkpoint), "episodes": self.cfg.episodes, "seed": EVAL_SEED}
+        return stamp | ({"policy_args": list(cell.policy_args)} if cell.policy_args else {})
 
     def done(self, cell: Cell) -> bool:
         marker = self._marker(cell)
@@ -314,6 +337,7 @@ class Suite:
             f"--seed={EVAL_SEED}",
             f"--output_dir={folder}",
         ]
+        cmd += cell.policy_args
         if cell.factor is not None:
             cmd += [f"--env.perturbation={cell.factor}", f"--env.perturbation_level={cell.level}"]
         if self.cfg.episode_length:
@@ -326,9 +350,7 @@ class Suite:
             shutil.rmtree(folder)
         folder.parent.mkdir(parents=True, exist_ok=True)
         t0 = time.time()
-        self.runner.run(
-            cell.key, self.command(cell), self.out / "logs" / f"{cell.key.replace('/', '__')}.log"
-        )
+        self.execute(cell, self.command(cell))
         self.outcomes(cell)  # every seed there, or no marker
         self._marker(cell).write_text(json.dumps(self._stamp(cell) | {"seconds": round(time.time() - t0, 1)}))
 
@@ -357,9 +379,12 @@ class Suite:
             lambda running: (bar.set_postfix_str(" + ".join(running)), bar.update()),
         )
         bar.close()
-        results = self.results()
-        write_outputs(results, self.out)
-        print(f"results: {self.out / 'robustness.md'}")
+        print(f"results: {self.report()}")
+        return self.out / "robustness.md"
+
+    def report(self) -> Path:
+        """robustness.md, .json and .png from the finished cells' outcome logs."""
+        write_outputs(self.results(), self.out)
         return self.out / "robustness.md"
 
     # --- the tables ------------------------------------------------------------------------------------------
@@ -425,7 +450,8 @@ METHOD = (
 )
 
 
-def _rate(r: dict) -> str:
+def fmt_cell(r: dict) -> str:
+    """A cell's success: pooled k/n, the replicas' range and its 95 % interval."""
     reps = r.get("replicas", ())
     spread = f"; replicas {min(reps):.0f}–{max(reps):.0f} %" if len(reps) > 1 else ""
     return f"{r['pct']:.0f} % ({r['k']}/{r['n']}{spread}; CI {r['ci95'][0]:.0f}–{r['ci95'][1]:.0f})"
@@ -447,13 +473,13 @@ def render_markdown(res: dict) -> str:
     for label, m in res["models"].items():
         n = len(m["checkpoints"])
         name = f"{label} (× {n})" if n > 1 else label
-        lines.append(f"| {name} | nominal | 0 | {_rate(m['nominal'])} | | | | |")
+        lines.append(f"| {name} | nominal | 0 | {fmt_cell(m['nominal'])} | | | | |")
         for f, by in m["factors"].items():
             for lv, c in by.items():
                 d = c["drop"]
                 kept = "–" if c["kept_pct"] is None else f"{c['kept_pct']:.0f} %"
                 lines.append(
-                    f"| {name} | {f} | {lv} | {_rate(c)} | {kept} | {d['points']:+.1f} "
+                    f"| {name} | {f} | {lv} | {fmt_cell(c)} | {kept} | {d['points']:+.1f} "
                     f"({d['ci95'][0]:+.1f} … {d['ci95'][1]:+.1f}) | {d['lost']} / {d['gained']} | {d['p']:.3g} |"
                 )
     return "\n".join(lines) + "\n"
