@@ -37,7 +37,7 @@ def test_user_error_is_one_line_and_debug_shows_the_traceback(monkeypatch, capsy
     err = capsys.readouterr().err
     assert (
         err.strip()
-        == "lerobot-lhi reproduce: error: --preset: got 'foo'; expected one of micro, quick, standard, full, long, paper, budget"
+        == "lerobot-lhi reproduce: error: --preset: got 'foo'; expected one of micro, quick, standard, full, long, paper, budget, robust"
     )
     # --debug: the exception propagates with its traceback (draccus wraps a config's UserError: it is the cause)
     monkeypatch.setenv("LEROBOT_LHI_DEBUG", "")
@@ -73,6 +73,7 @@ def test_a_bug_keeps_its_traceback(monkeypatch):
                 "full",
                 "long",
                 "budget",
+                "robust",
                 "paper",
                 "--seed",
                 "--device",

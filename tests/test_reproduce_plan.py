@@ -2,11 +2,13 @@
 
 import json
 import os
+import re
 from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
+from lerobot_lhi.experiments import reproduce
 from lerobot_lhi.experiments.peers import peer_policy_args
 from lerobot_lhi.experiments.plan import PRESETS, STAGE2, STUDY, TABLE4, WARMUP_FRACTION, replica_name
 from lerobot_lhi.experiments.reproduce import Pipeline, ReproduceConfig
@@ -532,7 +534,8 @@ def test_a_recording_keeps_the_no_wire_pair_where_a_model_reads_it(tmp_path, mon
         if name.startswith("record_"):
             fn()
     refs = {step: _flags(cmd)["env.reference_images"] for step, cmd in cmds.items()}
-    assert len(refs) == 6 and refs == {s: "true" if "room" in s else "false" for s in refs}
+    # manual + LHI in each condition, the size curve's two, the robustness step's randomized lab pair
+    assert len(refs) == 8 and refs == {s: "true" if "room" in s else "false" for s in refs}
     lab = [v for v in pipe.stage1_variants() + STAGE2 if v.condition == "lab"]
     assert lab and not any(
         v.reference_images or "--policy.use_reference_images=true" in v.policy_args() for v in lab
@@ -704,3 +707,205 @@ def test_the_budget_preset_trains_the_study_beside_table1_and_no_lhi_set(tmp_pat
     assert independent("train_baseline", "train_proposed-nobn") and independent(
         "train_baseline@4800", "eval_proposed_curtain_None"
     )
+
+
+def _all_reads(pipe) -> dict[str, set[str]]:
+    """``_reads`` of every step at once (the plan's order has every step after those it reads)."""
+    names, reads = [n for n, _ in pipe.steps()], {}
+    for i, n in enumerate(names):
+        direct = pipe.needs.get(n, names[:i])
+        reads[n] = set(direct).union(*(reads[m] for m in direct))
+    return reads
+
+
+def _plan(pipe, monkeypatch) -> tuple[dict[str, list[list[str]]], dict[str, tuple[str, list[int]]]]:
+    """Every command each step of the plan would run (nothing runs: each command leaves the files a real one would
+    leave: a run's last checkpoint, an evaluation's per-episode outcomes, all successes), and the set and episodes
+    each run's checkpoint was chosen on."""
+    import lerobot_lhi.policy.validate as validate
+    from lerobot_lhi.experiments import classifier
+
+    cmds, chosen = {}, {}
+
+    def fake_run(step, cmd):
+        cmds.setdefault(step, []).append(cmd)
+        f = _flags(cmd)
+        if "config_path" in f:  # LeRobot's resume: into the run that saved the checkpoint
+            f["output_dir"] = str(Path(f["config_path"]).parents[3])
+        if "output_dir" in f and "steps" in f:
+            ckpt = Path(f["output_dir"]) / "checkpoints" / f"{int(f['steps']):06d}" / "pretrained_model"
+            ckpt.mkdir(parents=True, exist_ok=True)
+            (ckpt / "train_config.json").write_text("{}")
+            shape = {"shape": [3, pipe.p.image_size, pipe.p.image_size]}
+            (ckpt / "config.json").write_text(
+                json.dumps({"input_features": {"observation.images.left": shape}})
+            )
+        elif "eval.n_episodes" in f:
+            n, seed, out = int(f["eval.n_episodes"]), int(f["seed"]), Path(f["output_dir"])
+            out.mkdir(parents=True, exist_ok=True)
+            rows = [json.dumps({"seed": seed + i, "success": True}) for i in range(n)]
+            (out / "outcomes.jsonl").write_text("\n".join(rows) + "\n")
+            (out / "eval_info.json").write_text(
+                json.dumps({"per_task": [{"metrics": {"successes": [1] * n}}]})
+            )
+
+    def fake_select(run_dir, root, repo, episodes, **kw):
+        ckpt = sorted(Path(run_dir).glob("checkpoints/[0-9]*/pretrained_model"))[-1]
+        (Path(run_dir) / "selected.json").write_text(json.dumps({"checkpoint": str(ckpt)}))
+        chosen[Path(run_dir).name] = (Path(root).name, episodes)
+
+    monkeypatch.setattr(pipe, "execute", fake_run)
+    monkeypatch.setattr(training, "epoch_steps", lambda ws, dataset, episodes: 1)
+    monkeypatch.setattr(validate, "select_best", fake_select)
+    monkeypatch.setattr(classifier, "evaluate_classifiers", lambda *a, **kw: None)
+
+    def fake_hg_set(*args):  # the HG-DAgger set's index as build_hg_set writes it: no segment
+        args[-2].mkdir(parents=True)
+        (args[-2] / "hg_set.json").write_text(
+            json.dumps({"manual_episodes": pipe.p.manual_episodes, "segments": []})
+        )
+
+    monkeypatch.setattr(reproduce, "build_hg_set", fake_hg_set)
+    for name, fn in pipe.steps():
+        if name not in ("latency", "report"):
+            fn()
+    return cmds, chosen
+
+
+def test_quick_plan_is_robusts_without_the_robustness_step(tmp_path, monkeypatch):
+    """``robust`` is quick, step for step and command for command, plus CNN² + LSTM's other replicas and the
+    robustness step; quick, micro and budget have none of it."""
+    quick, robust = (
+        Pipeline(ReproduceConfig(preset=p, output_dir=tmp_path / p)) for p in ("quick", "robust")
+    )
+    for preset in ("quick", "micro", "budget"):
+        names = [n for n, _ in Pipeline(ReproduceConfig(preset=preset, output_dir=tmp_path / preset)).steps()]
+        assert not [n for n in names if "rand" in n or n.startswith("robust")], preset
+    q_cmds, _ = _plan(quick, monkeypatch)
+    r_cmds, _ = _plan(robust, monkeypatch)
+    strip = lambda cmds: [[a.replace(str(tmp_path / "robust"), "OUT") for a in c] for c in cmds]  # noqa: E731
+    assert {s: strip(c) for s, c in r_cmds.items() if s in q_cmds} == {
+        s: [[a.replace(str(tmp_path / "quick"), "OUT") for a in c] for c in cmds]
+        for s, cmds in q_cmds.items()
+    }
+    names, q_names = [n for n, _ in robust.steps()], [n for n, _ in quick.steps()]
+    assert [n for n in names if n in q_names] == q_names and {
+        k: robust.needs[k] for k in quick.needs
+    } == quick.needs
+    added = {re.sub(r"_seed\d+$", "", n) for n in names if n not in q_names}
+    assert all(
+        "_rand" in n
+        or n.startswith("robust")
+        or n.startswith(("train_proposed+sub", "eval_val_proposed+sub", "eval_proposed+sub"))
+        for n in added
+    ), added
+
+
+@pytest.mark.parametrize("preset", ["robust", "standard"])
+def test_the_robustness_step_trains_each_model_again_on_the_same_seeds_randomized(
+    tmp_path, preset, monkeypatch
+):
+    """The randomized sets: the nominal sets' commands on the same seeds with every factor randomized. Each twin:
+    its nominal twin's command on them (budget, schedule, checkpoints, replica seed), its checkpoint chosen on the
+    randomized set's own validation episodes, a stage-2 twin built on its stage-1 twin, its threshold swept as its
+    nominal twin's is. Then every replica of both through the suite: nominal + each factor at levels 1 and 2."""
+    from lerobot_lhi.contract import PERTURBATIONS
+
+    p = PRESETS[preset]
+    pipe = Pipeline(ReproduceConfig(preset=preset, output_dir=tmp_path))
+    cmds, chosen = _plan(pipe, monkeypatch)
+    assert p.robustness == PERTURBATIONS and p.robustness_levels == (1, 2)
+    assert pipe.robust_models() == {
+        "table1": ("baseline", "baseline_rand", "proposed", "proposed_rand"),
+        "table3": ("proposed+sub", "proposed+sub_rand"),
+    }
+
+    out = str(tmp_path)
+
+    def flags(cmd: list[str]) -> dict[str, str]:
+        return {k: v.replace(out, "OUT") for k, v in _flags(cmd).items()}
+
+    def twin(
+        cmd: list[str],
+    ) -> dict[str, str]:  # a nominal command's flags, every set and run named as its twin
+        named = r"(manual_lab|lhi_lab|weak|proposed\+sub|proposed|baseline)(?=[/_\]]|$)"
+        return {k: re.sub(named, r"\1_rand", v) for k, v in flags(cmd).items()}
+
+    for data in ("manual_lab", "lhi_lab"):
+        rec, nominal = flags(cmds[f"record_{data}_rand"][0]), cmds[f"record_{data}"][0]
+        assert rec.pop("env.randomize") == ",".join(PERTURBATIONS) and rec == twin(nominal), data
+        assert (rec["seed"], rec["episodes"]) == (_flags(nominal)["seed"], _flags(nominal)["episodes"])
+    runs = [
+        replica_name(m, r) for m in ("baseline", "proposed", "proposed+sub") for r in range(p.train_seeds)
+    ]
+    for run in [*runs, "proposed_to_1"]:  # the CNN² run's first epoch: the weak model
+        twin_run = re.sub(r"^([a-z+]+)", r"\1_rand", run)
+        assert [flags(c) for c in cmds[f"train_{twin_run}"]] == [twin(c) for c in cmds[f"train_{run}"]], run
+        if run in chosen:
+            data = "lhi_lab" if "+sub" in run else "manual_lab"
+            assert chosen[twin_run] == (f"{data}_rand", chosen[run][1]), run  # the same held-out episodes
+    assert flags(cmds["train_proposed+sub_rand_seed1"][0])["policy.path"].startswith(
+        "OUT/train/proposed_rand_seed1/"
+    )
+    assert flags(cmds["record_lhi_lab_rand"][0])["policy.path"].startswith("OUT/train/weak_rand/")
+    for r in range(p.train_seeds):
+        for t in p.thresholds:
+            key = replica_name(f"val_proposed+sub_curtain_{t}", r)
+            twin_key = replica_name(f"val_proposed+sub_rand_curtain_{t}", r)
+            assert flags(cmds[f"eval_{twin_key}"][0]) == twin(cmds[f"eval_{key}"][0]), key
+    # the suite: every replica of every model and twin, the nominal scene and each factor × level, on Table 1's seeds
+    cells = pipe.robust_cells()
+    assert len(cells) == 6 * p.train_seeds * (1 + len(PERTURBATIONS) * 2)
+    names, reads = [n for n, _ in pipe.steps()], _all_reads(pipe)
+    for cell in cells:
+        (cmd,) = cmds[cell.step]
+        f = _flags(cmd)
+        assert Path(cmd[0]).name == "lerobot-eval" and f["seed"] == "100000", cell
+        assert f["eval.n_episodes"] == str(p.eval_episodes) and f["eval.batch_size"] == "1", cell
+        assert f.get("env.perturbation") == cell.factor and f.get("env.perturbation_level", "0") == str(
+            cell.level
+        )
+        assert (f["env.condition"], f["env.lighting"], f["env.start_noise"]) == ("lab", "curtain", "false")
+        run = replica_name(cell.label, cell.replica)
+        assert f["policy.path"] == str(pipe.checkpoint(run)) and f"train_{run}" in reads[cell.step]
+        assert f["output_dir"] == str(
+            tmp_path
+            / "robustness"
+            / cell.group
+            / "eval"
+            / cell.label
+            / f"r{cell.replica}"
+            / (cell.factor and f"{cell.factor}_{cell.level}" or "nominal")
+        )
+        if "+sub" in cell.label:  # Table 3's rule: its replica's own threshold, the trigger rule
+            sweep = {f"eval_{e.key}" for e in pipe.sweep(cell.label, cell.replica)}
+            assert len(sweep) == len(p.thresholds) and sweep <= reads[cell.step]
+            assert f["policy.recovery_threshold"] == str(p.thresholds[0])  # every one succeeded: the lowest
+            assert f["policy.trigger_min_frames"] == str(p.trigger_min_frames)
+        else:
+            assert "policy.recovery_threshold" not in f
+        assert cell.step in reads[f"robustness_{cell.group}"]
+    assert names.index("robustness_table3") < names.index("report")
+
+
+@pytest.mark.parametrize("preset", list(PRESETS))
+def test_evaluation_seeds_are_never_recording_or_validation_seeds(tmp_path, preset, monkeypatch):
+    """Every recording (the randomized twins' too) on seeds below the validation seeds, every checkpoint and
+    threshold chosen on recorded held-out episodes or validation seeds, every table and suite cell on the evaluation
+    seeds alone."""
+    from lerobot_lhi.experiments.plan import EVAL_SEED, VAL_SEED
+
+    p = PRESETS[preset]
+    cmds, _ = _plan(Pipeline(ReproduceConfig(preset=preset, output_dir=tmp_path)), monkeypatch)
+    recorded, validation, evaluation = set(), set(), set()
+    for step, runs in cmds.items():
+        for cmd in runs:
+            f = _flags(cmd)
+            if step.startswith("record_"):
+                recorded |= set(range(int(f["seed"]), int(f["seed"]) + int(f["episodes"])))
+            elif "eval.n_episodes" in f:
+                seeds = set(range(int(f["seed"]), int(f["seed"]) + int(f["eval.n_episodes"])))
+                (validation if step.startswith("eval_val_") else evaluation).update(seeds)
+    assert evaluation == set(range(EVAL_SEED, EVAL_SEED + p.eval_episodes))
+    assert validation == (set(range(VAL_SEED, VAL_SEED + p.val_episodes)) if p.submodules else set())
+    assert recorded and max(recorded) < EVAL_SEED and not recorded & (validation | evaluation)

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from lerobot_lhi.contract import CONDITION_NAMES, ROOM_LIGHTING
+from lerobot_lhi.contract import CONDITION_NAMES, PERTURBATIONS, ROOM_LIGHTING
 
 TABLE4 = ROOM_LIGHTING  # Table 4's lightings (§4.6)
 EVAL_SEED = 100_000  # evaluation seeds start here; recording seeds start at the preset's seed (far below)
@@ -23,6 +23,14 @@ WARMUP_FRACTION = 0.05
 def sized(name: str, image_size: int) -> str:
     """The run, table and dataset name of ``name`` at another per-eye size: ``baseline_64px``, ``manual_lab_64px``."""
     return f"{name}_{image_size}px"
+
+
+RAND = "_rand"  # the robustness step's randomized twin of a set, run or model (``Preset.robustness``)
+
+
+def randomized(name: str) -> str:
+    """The name of ``name``'s randomized twin: ``manual_lab_rand``, ``record_lhi_lab_rand``, ``proposed+sub_rand``."""
+    return f"{name}{RAND}"
 
 
 @dataclass
@@ -80,6 +88,14 @@ class Preset:
     # Table 1 under the choices the paper does not make: the names of the ``STUDY`` models to train (each on the lab's
     # manual set, evaluated on Table 1's seeds, replicated like Table 1's models where ``replicated`` names them)
     study: tuple[str, ...] = ()
+    # the robustness step: Table 1's and Table 3's models (``ROBUST``) trained again on sets recorded with these
+    # factors randomized (``--env.randomize``: each drawn per episode at levels 0-2, the training ranges, on the
+    # nominal sets' own recording seeds, so that only the factors differ), under the same budget, checkpoint rule,
+    # threshold sweep and replicas as their nominal twins; then every replica of both twins through the robustness
+    # suite (``experiments.robustness``) on the evaluation seeds: the nominal scene and each of these factors at
+    # each of ``robustness_levels``. Empty: no robustness step
+    robustness: tuple[str, ...] = ()
+    robustness_levels: tuple[int, ...] = (1, 2)
 
     @property
     def peer_steps(self) -> int:
@@ -124,6 +140,7 @@ _STANDARD = Preset(
     sizes=(64, 96),
     train_seeds=3,
     replicated=OURS,
+    robustness=PERTURBATIONS,
 )
 # every table at quick's scale, in one command: standard + the room (Table 4)
 _FULL = replace(_STANDARD, conditions=CONDITIONS)
@@ -152,7 +169,9 @@ PRESETS: dict[str, Preset] = {
     # the lab's Tables 1-3 at the paper's 128² per eye and its 36 evaluations per condition (`make reproduce`);
     # what it trades for its time: few demonstrations, ~2.5 epochs per model, no room (Table 4), no parallax
     # ablation and no LeRobot peers (standard, full). Measured times of every preset: the README's preset table.
-    "quick": replace(_STANDARD, peers=(), ablation=False, sizes=(), replicated=("baseline", "proposed")),
+    "quick": replace(
+        _STANDARD, peers=(), ablation=False, sizes=(), replicated=("baseline", "proposed"), robustness=()
+    ),
     "standard": _STANDARD,
     "full": _FULL,
     # full at 2x the demonstrations and 2.7x the budget
@@ -180,6 +199,11 @@ PRESETS: dict[str, Preset] = {
 # 28 800 samples); every model 3 replicas, the same schedule and checkpoint rule; no LHI set
 PRESETS["budget"] = replace(
     PRESETS["quick"], submodules=False, study=STUDY_NAMES, replicated=("baseline", "proposed", *STUDY_NAMES)
+)
+# the robustness step at quick's data and budget: quick's steps (the same commands), CNN² + LSTM sub-modules
+# replicated like Table 1's models, and the robustness step over every factor; no peers
+PRESETS["robust"] = replace(
+    PRESETS["quick"], replicated=("baseline", "proposed", "proposed+sub"), robustness=PERTURBATIONS
 )
 
 
@@ -248,6 +272,17 @@ WEAK = {c: Variant("weak", "cnn2", condition=c) for c in CONDITIONS}
 WEAK_FROM = {v.condition: v for v in STAGE1 if v.name == "proposed"}  # the CNN² run whose first epoch it is
 SIZE_CURVE = STAGE1[:2]  # the baseline CNN and CNN² in the lab: does parallax need resolution?
 SIZE_MODELS = tuple(v.name for v in SIZE_CURVE)  # the size curve: Table 1's two models at other per-eye sizes
+# the robustness step's model groups (``Preset.robustness``), each a robustness.md of its own: Table 1's two models
+# and Table 3's CNN² + LSTM sub-modules, the paper's proposed system
+ROBUST = {"table1": ("baseline", "proposed"), "table3": ("proposed+sub",)}
+
+
+def randomized_twin(v: Variant) -> Variant:
+    """``v`` trained on the randomized sets: the same model and budget under its twin's name, built on its stage-1
+    model's twin."""
+    return replace(v, name=randomized(v.name), base=v.base and randomized(v.base))
+
+
 # the tables' names of every model (training-run names for the peers)
 NAMES = {
     "baseline": "Baseline (6-layer CNN)",
@@ -265,9 +300,15 @@ NAMES = {
 
 
 def run_name(run: str) -> str:
-    """A training run's name in the tables: Table 4's runs are the room's (``room_proposed``)."""
+    """A training run's name in the tables: Table 4's runs are the room's (``room_proposed``), a randomized twin's
+    are the randomized sets' (``proposed_rand``)."""
     model = run.removeprefix("room_")
-    return NAMES.get(model, model) + (", room" if model != run else "")
+    nominal = model.removesuffix(RAND)
+    return (
+        NAMES.get(nominal, model)
+        + (", room" if model != run else "")
+        + (", randomized demonstrations" if nominal != model and nominal in NAMES else "")
+    )
 
 
 NO_BN = ("--policy.batchnorm=false",)

@@ -37,6 +37,7 @@ from lerobot_lhi.experiments.plan import (
     HG_SET,
     HG_SUFFIX,
     PRESETS,
+    ROBUST,
     SIZE_CURVE,
     STAGE1,
     STAGE2,
@@ -46,10 +47,12 @@ from lerobot_lhi.experiments.plan import (
     Evaluation,
     Variant,
     lhi_schedule,
+    randomized,
+    randomized_twin,
     replica_name,
     sized,
 )
-from lerobot_lhi.experiments.stages import evaluate, record, report, train, validate
+from lerobot_lhi.experiments.stages import evaluate, record, report, robustness, train, validate
 from lerobot_lhi.experiments.stages.workspace import Workspace
 from lerobot_lhi.interrupts import raise_on_sigterm
 
@@ -62,8 +65,10 @@ class ReproduceConfig:
     # quick + the parallax ablation + LeRobot's ACT, Diffusion, ACT + interventions at the same budget + the size
     # curve) | full (standard + the room's Table 4) | long (full at 2x the data and 2.7x the budget) | budget (Table
     # 1 under the choices the paper does not make: normalisation, CNN² as its authors built it, one eye, 4 800 / 28 800
-    # samples) | paper (the paper's scale: 600 + 300 demonstrations, 50 epochs; for a GPU, --device=cuda); times: the
-    # README's preset table
+    # samples) | robust (quick + the robustness step: Table 1's models and CNN² + LSTM sub-modules, 3 replicas each,
+    # trained again on demonstrations with every perturbation factor randomized, both through the robustness suite
+    # at levels 1 and 2; standard and full have it too) | paper (the paper's scale: 600 + 300 demonstrations, 50
+    # epochs; for a GPU, --device=cuda); times: the README's preset table
     preset: str = "quick"
     # where every dataset, checkpoint, log, evaluation and results.md go; rerunning with the same folder resumes
     output_dir: Path = Path("outputs/reproduce")
@@ -136,6 +141,8 @@ class Pipeline(Workspace):
         self._study_steps(add, splits[0], splits[1])
         self._peer_steps(add, splits)
         self._size_steps(add, splits[0], splits[1])
+        if p.robustness:
+            self._condition_steps(add, "lab", splits, twin=True)
         if p.submodules:
             add(
                 "classifier",
@@ -156,6 +163,7 @@ class Pipeline(Workspace):
             if trained is not None and trained.startswith("train_"):
                 steps.remove((name, fn))
                 steps.insert(next(i for i, st in enumerate(steps) if st[0] == trained) + 1, (name, fn))
+        self._robustness_steps(add)
         # both read everything before them and run again every time (latency: only models not measured yet)
         steps += [("latency", lambda: evaluate.measure_latency(self)), ("report", lambda: report.run(self))]
         return steps
@@ -177,28 +185,46 @@ class Pipeline(Workspace):
             *lhi_schedule(self.p.stage2_steps),
         ]
 
-    def _condition_steps(self, add: Callable, cond: str, splits: tuple[list[int], ...]) -> None:
-        """One condition's steps: its manual set, the weak model, stage 1, the LHI set, stage 2."""
+    def _condition_steps(
+        self, add: Callable, cond: str, splits: tuple[list[int], ...], twin: bool = False
+    ) -> None:
+        """One condition's steps: its manual set, the weak model, stage 1, the LHI set, stage 2. ``twin``: their
+        randomized twin for the robustness step (``Preset.robustness``): both sets recorded again on the same seeds
+        with the factors randomized, the weak model and the models ``ROBUST`` names trained on them as their
+        nominal twins are, every name ``randomized``."""
         p, (m_train, m_val, l_train, l_val, _) = self.p, splits
-        seed, manual = self.manual_seed(cond), f"record_manual_{cond}"
-        add(manual, lambda: record.run(self, "manual", cond, p.manual_episodes, seed))
+        robust = {m for models in ROBUST.values() for m in models}
+
+        def chosen(variants) -> list[Variant]:
+            return [randomized_twin(v) for v in variants if v.name in robust] if twin else list(variants)
+
+        def named(name: str) -> str:
+            return randomized(name) if twin else name
+
+        seed, randomize = self.manual_seed(cond), p.robustness if twin else ()
+        manual, manual_set = named(f"record_manual_{cond}"), named(f"manual_{cond}")
+        lhi, lhi_set = named(f"record_lhi_{cond}"), named(f"lhi_{cond}")
+        add(manual, lambda: record.run(self, "manual", cond, p.manual_episodes, seed, randomize=randomize))
         # the weak model: the extractor and insertion module after one epoch on the manual set (§3.4), i.e. the
         # CNN² run's weights after its first epoch: a step of its own, so that the LHI set is recorded while the
         # CNN² run goes on (see `train.run`)
         weak, cnn2 = WEAK[cond], WEAK_FROM[cond]
-        branch = (weak.run, lambda: train.epoch_steps(self, f"manual_{cond}", m_train))
+        weak, cnn2 = (randomized_twin(weak), randomized_twin(cnn2)) if twin else (weak, cnn2)
+        branch = (weak.run, lambda: train.epoch_steps(self, manual_set, m_train))
         if p.submodules:
             add(
                 f"train_{weak.run}",
                 lambda: train.run_branch(
-                    self, cnn2.run, f"manual_{cond}", m_train, p.stage1_steps, self._stage1_args(cnn2), branch
+                    self, cnn2.run, manual_set, m_train, p.stage1_steps, self._stage1_args(cnn2), branch
                 ),
                 (manual,),
             )
         # replica 0 of every model first (its tables are whole early), then the other replicas
         for r in range(p.train_seeds):
             for v in (
-                v for v in self.stage1_variants() if v.condition == cond and r in self.replicas(v.name)
+                v
+                for v in chosen(self.stage1_variants())
+                if v.condition == cond and r in self.replicas(v.name)
             ):
                 b = branch if v == cnn2 and r == 0 and p.submodules else None
                 run = replica_name(v.run, r)
@@ -207,7 +233,7 @@ class Pipeline(Workspace):
                     lambda v=v, b=b, r=r, run=run: train.run(
                         self,
                         run,
-                        f"manual_{cond}",
+                        manual_set,
                         m_train,
                         v.steps(p),
                         self._stage1_args(v),
@@ -219,7 +245,7 @@ class Pipeline(Workspace):
                 )
             if r == 0 and p.submodules:
                 add(
-                    f"record_lhi_{cond}",
+                    lhi,
                     lambda: record.run(
                         self,
                         "lhi",
@@ -227,11 +253,14 @@ class Pipeline(Workspace):
                         p.lhi_episodes,
                         seed + 50_000,
                         policy_path=self.checkpoint(weak.run),
+                        randomize=randomize,
                     ),
                     (f"train_{weak.run}",),
                 )
             for v in (
-                v for v in STAGE2 if p.submodules and v.condition == cond and r in self.replicas(v.name)
+                v
+                for v in chosen(STAGE2)
+                if p.submodules and v.condition == cond and r in self.replicas(v.name)
             ):
                 run, base = replica_name(v.run, r), self.base_run(v, r)
                 add(
@@ -239,14 +268,14 @@ class Pipeline(Workspace):
                     lambda v=v, r=r, run=run, base=base: train.run(
                         self,
                         run,
-                        f"lhi_{cond}",
+                        lhi_set,
                         l_train,
                         p.stage2_steps,
                         self._stage2_args(v, base),
                         l_val,
                         replica=r,
                     ),
-                    (f"record_lhi_{cond}", f"train_{base}"),
+                    (lhi, f"train_{base}"),
                 )
 
     def _study_steps(self, add: Callable, m_train: list[int], m_val: list[int]) -> None:
@@ -341,6 +370,17 @@ class Pipeline(Workspace):
                     ),
                     (f"record_{data}",),
                 )
+
+    def _robustness_steps(self, add: Callable) -> None:
+        """The robustness suite's cells, each a step as soon as its model replica is trained (and its threshold
+        chosen), then each group's robustness.md / .json / .png once its cells are done."""
+        for cell in self.robust_cells():
+            trained = f"train_{replica_name(cell.label, cell.replica)}"
+            sweep = tuple(f"eval_{e.key}" for e in self.sweep(cell.label, cell.replica))
+            add(cell.step, lambda cell=cell: robustness.run_cell(self, cell), (trained, *sweep))
+        for group in self.robust_models():
+            cells = tuple(c.step for c in self.robust_cells() if c.group == group)
+            add(f"robustness_{group}", lambda group=group: robustness.report(self, group), cells)
 
     def _step(self, name: str, fn: Callable) -> Callable[[], None]:
         """``fn`` timed, leaving the step's done marker when it returns and its output checks out."""

@@ -46,15 +46,20 @@ def run(ws: Workspace, ev: Evaluation) -> None:
         f"--seed={VAL_SEED if ev.validation else EVAL_SEED}",
         f"--output_dir={out}",
     ]
-    if threshold is not None:  # a model with sub-modules: Algorithm 3's threshold and trigger rule
-        cmd += [
-            f"--policy.recovery_threshold={threshold}",
-            f"--policy.trigger_min_frames={ws.p.trigger_min_frames}",
-            f"--policy.trigger_refractory_steps={ws.p.trigger_refractory_steps}",
-        ]
+    if threshold is not None:  # a model with sub-modules
+        cmd += recovery_flags(ws, threshold)
     if ws.p.eval_episode_length:
         cmd.append(f"--env.episode_length={ws.p.eval_episode_length}")
     ws.execute(f"eval_{ev.key}", cmd)
+
+
+def recovery_flags(ws: Workspace, threshold: float) -> list[str]:
+    """lerobot-eval's flags for a model with sub-modules: Algorithm 3's threshold and the preset's trigger rule."""
+    return [
+        f"--policy.recovery_threshold={threshold}",
+        f"--policy.trigger_min_frames={ws.p.trigger_min_frames}",
+        f"--policy.trigger_refractory_steps={ws.p.trigger_refractory_steps}",
+    ]
 
 
 def measure_latency(ws: Workspace) -> None:

@@ -6,7 +6,7 @@ import json
 import shutil
 from pathlib import Path
 
-from lerobot_lhi.experiments.plan import reads_references, sized
+from lerobot_lhi.experiments.plan import randomized, reads_references, sized
 from lerobot_lhi.experiments.stages.workspace import Workspace
 
 
@@ -18,8 +18,12 @@ def run(
     seed: int,
     policy_path: Path | None = None,
     image_size: int | None = None,
+    randomize: tuple[str, ...] = (),
 ) -> None:
+    """``randomize``: the factors drawn per episode at their training ranges (the robustness step's twin set,
+    ``randomized``'s name: the same seeds, so the same episodes but for the factors)."""
     name = f"{mode}_{condition}" if image_size is None else sized(f"{mode}_{condition}", image_size)
+    name = randomized(name) if randomize else name
     cmd = [
         str(ws.bin / "lerobot-lhi"),
         "record",
@@ -40,6 +44,8 @@ def run(
         # PNGs written and decoded per frame; the eyes' frames are the same either way
         f"--env.reference_images={str(reads_references(condition)).lower()}",
     ]
+    if randomize:
+        cmd.append(f"--env.randomize={','.join(randomize)}")
     if policy_path is not None:
         cmd += [f"--policy.path={policy_path}", f"--policy.device={ws.cfg.device}"]
     if ws.dataset(name).exists():  # a killed earlier try: record it again from scratch

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from lerobot_lhi.experiments import markdown, plots, study, tables
 from lerobot_lhi.experiments.plan import EVAL_SEED, HG_SET, NAMES, VAL_SEED, WEAK, WEAK_FROM
-from lerobot_lhi.experiments.stages import evaluate
+from lerobot_lhi.experiments.stages import evaluate, robustness
 from lerobot_lhi.experiments.stages.workspace import Workspace
 from lerobot_lhi.experiments.stats import BOOTSTRAP_METHOD, EvalResult
 from lerobot_lhi.lerobot_compat.hooks import fast_cpu_bf16
@@ -38,6 +38,7 @@ def run(ws: Workspace) -> None:
         built["study"] = study.study_tables(results, built["curves"], ws.p.stage1_steps * ws.p.batch_size)
         extra = study.study_markdown(built["study"])
         study.plot_budget(built["study"], ws.out / "budget.png")
+    extra += robustness.section(ws)
     markdown.write_results(built, results, ws.out, header(ws), extra)
     plots.plot_success(built, ws.out / "success.png")
     plots.plot_curves(built["curves"], ws.out / "curves.png")

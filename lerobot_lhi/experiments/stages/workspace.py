@@ -8,24 +8,48 @@ import sys
 import threading
 from dataclasses import replace
 from pathlib import Path
+from typing import NamedTuple
 
 from lerobot_lhi.experiments.plan import (
     ABLATION,
     CONDITIONS,
     HG_SUFFIX,
     PRESETS,
+    RAND,
+    ROBUST,
     SIZE_CURVE,
     STAGE1,
+    STAGE2,
     STUDY,
     TABLE4,
     Evaluation,
     Preset,
     Variant,
+    randomized,
     replica_name,
     sized,
 )
+from lerobot_lhi.experiments.robustness import NOMINAL
 from lerobot_lhi.experiments.runner import Runner
 from lerobot_lhi.lerobot_compat.reading import READING_PATCHES_ENV
+
+STAGE2_NAMES = {v.name for v in STAGE2}  # the models with sub-modules: a threshold chosen on validation seeds
+
+
+class RobustCell(NamedTuple):
+    """One cell of the robustness step (``Preset.robustness``): a model replica (``label``: a model or its randomized
+    twin) on the nominal scene (``factor`` None) or one factor at one level, in the suite of ``group``."""
+
+    group: str
+    label: str
+    replica: int
+    factor: str | None = None
+    level: int = 0
+
+    @property
+    def step(self) -> str:
+        cell = NOMINAL if self.factor is None else f"{self.factor}_{self.level}"
+        return f"robust_{replica_name(f'{self.label}_{cell}', self.replica)}"
 
 
 class Workspace:
@@ -109,8 +133,9 @@ class Workspace:
         return tuple(v for v in STUDY if v.name in self.p.study)
 
     def replicas(self, name: str) -> range:
-        """The training replicas of the table model ``name`` (``Preset.train_seeds`` where it is replicated)."""
-        return range(self.p.train_seeds if name in self.p.replicated else 1)
+        """The training replicas of the table model ``name`` (``Preset.train_seeds`` where it is replicated); a
+        randomized twin has its nominal twin's."""
+        return range(self.p.train_seeds if name.removesuffix(RAND) in self.p.replicated else 1)
 
     def base_run(self, v: Variant, replica: int) -> str:
         """The stage-1 run a stage-2 replica builds on: the stage-1 replica of the same seed, else replica 0."""
@@ -146,12 +171,46 @@ class Workspace:
             for size in p.sizes
             for v in SIZE_CURVE
         ]
+        # the robustness step's randomized models with sub-modules: their threshold is chosen as their nominal
+        # twins' is, on the validation seeds of the nominal scene (the suite then measures them)
+        for v in (randomized(m) for m in self.robust_labels() if m in STAGE2_NAMES):
+            runs += [Evaluation(v, v, "lab", "curtain", t, validation=True) for t in p.thresholds]
         # every replica on the same seeds, replica 0's first
         return [
             replace(ev, run=replica_name(ev.run, r), replica=r)
             for r in range(p.train_seeds)
             for ev in runs
             if r in self.replicas(ev.variant)
+        ]
+
+    def robust_models(self) -> dict[str, tuple[str, ...]]:
+        """The robustness step's groups (``ROBUST``) of the models this preset trains, each model beside its
+        randomized twin: ``{"table1": ("baseline", "baseline_rand", "proposed", "proposed_rand"), ...}``; none
+        without ``Preset.robustness``."""
+        if not self.p.robustness:
+            return {}
+        trained = {v.name for v in self.stage1_variants() if v.condition == "lab"}
+        if self.p.submodules:
+            trained |= {v.name for v in STAGE2 if v.condition == "lab"}
+        groups = {g: [m for m in models if m in trained] for g, models in ROBUST.items()}
+        return {
+            g: tuple(n for m in models for n in (m, randomized(m))) for g, models in groups.items() if models
+        }
+
+    def robust_labels(self) -> list[str]:
+        return [label for labels in self.robust_models().values() for label in labels]
+
+    def robust_cells(self) -> list[RobustCell]:
+        """Every cell of the robustness step: per group, each model replica's nominal cell, then each factor × level
+        (``robustness.Suite.cells``' order), replica 0's first."""
+        p = self.p
+        return [
+            RobustCell(group, label, r, factor, level)
+            for r in range(p.train_seeds)
+            for group, labels in self.robust_models().items()
+            for label in labels
+            if r in self.replicas(label)
+            for factor, level in [(None, 0), *((f, lv) for f in p.robustness for lv in p.robustness_levels)]
         ]
 
     def sweep(self, variant: str, replica: int = 0) -> list[Evaluation]:

@@ -1,0 +1,121 @@
+"""The robustness stage (``Preset.robustness``): the robustness suite (``experiments.robustness``) over the models
+``ROBUST`` names, each beside its twin trained on the randomized sets.
+
+Each cell is a step of the pipeline, run by the suite's own ``Suite.evaluate`` (its command, outcome check and
+done/ marker) as the pipeline runs every command (``Workspace.execute``: its lanes, its stop, its logs/): a cell
+starts as soon as its model replica is trained (and its threshold chosen), a rerun skips it by the pipeline's
+done/ marker, and a replay of the plan (benchmarks/estimate_preset.py) times each. Once a group's cells are
+done, its robustness.md / .json / .png go to ``robustness/<group>/`` (the suite's files, which
+``lerobot-lhi robustness`` reads back too); results.md gets a section comparing each model with its twin.
+"""
+
+from __future__ import annotations
+
+import json
+
+from lerobot_lhi.experiments.plan import EVAL_SEED, RAND, randomized, replica_name, run_name
+from lerobot_lhi.experiments.robustness import (
+    Cell,
+    Model,
+    PolicyOptions,
+    RobustnessConfig,
+    Suite,
+    fmt_cell,
+)
+from lerobot_lhi.experiments.stages import evaluate, validate
+from lerobot_lhi.experiments.stages.workspace import STAGE2_NAMES, RobustCell, Workspace
+from lerobot_lhi.experiments.stats import BOOTSTRAP_METHOD, difference
+
+
+def suite(ws: Workspace, group: str, models: list[Model] | None = None, step: str = "") -> Suite:
+    """The suite of ``group`` as the preset sets it: its factors and levels, the preset's evaluation episodes and
+    episode length, under ``robustness/<group>/``; its commands run as the pipeline's step ``step``."""
+    p = ws.p
+    cfg = RobustnessConfig(
+        policy=PolicyOptions(device=ws.cfg.device),
+        factors=",".join(p.robustness),
+        levels=",".join(map(str, p.robustness_levels)),
+        episodes=p.eval_episodes,
+        output_dir=ws.out / "robustness" / group,
+        episode_length=p.eval_episode_length,
+    )
+    return Suite(cfg, models or [], execute=lambda cell, cmd: ws.execute(step, cmd))
+
+
+def policy_args(ws: Workspace, label: str, replica: int) -> tuple[str, ...]:
+    """A model with sub-modules runs as Table 3 evaluates it: the threshold its replica's validation sweep chose
+    (read when the cell runs) and the preset's trigger rule."""
+    if label.removesuffix(RAND) not in STAGE2_NAMES:
+        return ()
+    return tuple(evaluate.recovery_flags(ws, validate.selected_threshold(ws, label, replica)))
+
+
+def run_cell(ws: Workspace, cell: RobustCell) -> None:
+    checkpoint = ws.checkpoint(replica_name(cell.label, cell.replica)).resolve()
+    args = policy_args(ws, cell.label, cell.replica)
+    suite(ws, cell.group, step=cell.step).evaluate(
+        Cell(cell.label, cell.replica, checkpoint, cell.factor, cell.level, args)
+    )
+
+
+def report(ws: Workspace, group: str) -> None:
+    """The group's robustness.md / .json / .png, from its finished cells."""
+    models = [
+        Model(
+            label,
+            tuple(ws.checkpoint(replica_name(label, r)).resolve() for r in ws.replicas(label)),
+            tuple(policy_args(ws, label, r) for r in ws.replicas(label)),
+        )
+        for label in ws.robust_models()[group]
+    ]
+    suite(ws, group, models).report()
+
+
+def section(ws: Workspace) -> list[str]:
+    """results.md's section on the robustness step: per group (of those whose tables are written), each model
+    beside its randomized twin, cell by cell, and the difference with its 95 % interval (``BOOTSTRAP_METHOD``)."""
+    done = {
+        group: json.loads(path.read_text())
+        for group in ws.robust_models()
+        if (path := ws.out / "robustness" / group / "robustness.json").exists()
+    }
+    if not done:
+        return []
+    p = ws.p
+    L = [
+        "## Robustness: trained on nominal against randomized demonstrations",
+        "",
+        "Each model was trained twice under the same budget, checkpoint rule, threshold sweep and training "
+        "replicas: on the sets above and on sets recorded on the same seeds with "
+        f"{', '.join(f'`{f}`' for f in p.robustness)} randomized (`--env.randomize`: each factor drawn per "
+        "episode at level 0, 1 or 2, level 3 never; its checkpoint chosen on that set's held-out episodes, its "
+        "threshold on the nominal validation seeds). Every replica of both then ran the robustness suite on the "
+        f"evaluation seeds {EVAL_SEED}…{EVAL_SEED + p.eval_episodes - 1} (never used for recording or for any "
+        f"choice): the nominal scene and each factor at level{'s' * (len(p.robustness_levels) > 1)} "
+        f"{', '.join(map(str, p.robustness_levels))}. The "
+        f"difference's interval is {BOOTSTRAP_METHOD}. Each group's paired drops from nominal, failure counts "
+        "and figure: its robustness.md.",
+        "",
+    ]
+    for group, res in done.items():
+        nominal = [label for label in res["models"] if not label.endswith(RAND)]
+        L += [
+            f"### {', '.join(run_name(m) for m in nominal)} "
+            f"([robustness/{group}/robustness.md](robustness/{group}/robustness.md))",
+            "",
+            "| model | factor | level | trained on nominal | trained on randomized | randomized − nominal, "
+            "points (95 % CI) |",
+            "|---|---|---|---|---|---|",
+        ]
+        for label in nominal:
+            a, b = res["models"][label], res["models"][randomized(label)]
+            rows = [("nominal", "0", a["nominal"], b["nominal"])]
+            rows += [
+                (f, lv, c, b["factors"][f][lv]) for f, by in a["factors"].items() for lv, c in by.items()
+            ]
+            for factor, level, x, y in rows:
+                d = difference(y, x)
+                diff = "–" if d is None else f"{d[0]:+.1f} ({d[1]:+.1f} … {d[2]:+.1f})"
+                L.append(f"| {label} | {factor} | {level} | {fmt_cell(x)} | {fmt_cell(y)} | {diff} |")
+        L.append("")
+    return L
