@@ -633,6 +633,29 @@ def test_the_wall_time_estimate_replays_the_pipelines_scheduling_rule():
         est.replay(["x", "y"], {"x": ("y",), "y": ("x",)}, {}, lanes=2)
 
 
+def test_the_wall_time_estimate_times_the_robust_preset_from_a_quick_run(tmp_path):
+    """A quick run's step times time every step of ``robust`` but the suite's two in-process reports: a replica
+    by its replica 0, a randomized twin by its nominal twin, a suite cell by its model replica's table evaluation."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "estimate_preset", Path(__file__).parents[1] / "benchmarks" / "estimate_preset.py"
+    )
+    est = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(est)
+    quick = [n for n, _ in Pipeline(ReproduceConfig(preset="quick", output_dir=tmp_path / "q")).steps()]
+    pipe = Pipeline(ReproduceConfig(preset="robust", output_dir=tmp_path / "r"))
+    seconds, stood_in = est.step_times(pipe, {n: float(i + 1) for i, n in enumerate(quick)})
+    assert [n for n, _ in pipe.steps() if n not in seconds] == ["robustness_table1", "robustness_table3"]
+    assert stood_in["train_proposed+sub_seed2"] == "train_proposed+sub"
+    assert stood_in["train_proposed+sub_rand_seed1"] == "train_proposed+sub"
+    assert stood_in["record_lhi_lab_rand"] == "record_lhi_lab"
+    assert stood_in["eval_val_proposed+sub_rand_curtain_0.7_seed2"] == "eval_val_proposed+sub_curtain_0.7"
+    assert stood_in["robust_baseline_rand_lighting_2_seed1"] == "eval_baseline_curtain_None_seed1"
+    assert stood_in["robust_proposed+sub_image_corruption_1"] == "eval_proposed+sub_curtain_selected"
+    assert stood_in["robust_proposed+sub_rand_nominal_seed2"] == "eval_proposed+sub_curtain_selected"
+
+
 def test_the_pipelines_commands_opt_in_to_the_reading_patches(tmp_path):
     """Installing the plugin leaves LeRobot alone; the pipeline's own commands (ours and the peers' lerobot-train
     runs alike) ask for the reading patches, and a command's log holds what it printed."""
