@@ -4,7 +4,6 @@ server (Xvfb), its keys pressed with xdotool (XTEST events, which pynput receive
 import importlib.util
 import json
 import os
-import shutil
 import subprocess
 import sys
 import time
@@ -16,6 +15,9 @@ import pytest
 
 from lerobot_lhi.recording import features as F
 
+sys.path.insert(0, str(Path(__file__).parent))
+from x11_fixtures import lerobot_lhi, missing_x_tools, start_xvfb, stop_xvfb, xdotool  # noqa: E402
+
 WINDOW = "lerobot-lhi: operator view"
 SPEED = 10.0  # mm/s, --teleop_speed's default
 DT = 0.05  # s per control step (20 Hz)
@@ -25,44 +27,17 @@ PRESSES = (("Up", 0.8, [SPEED, 0, 0]), ("Left", 0.5, [0, SPEED, 0]), ("Down", 0.
 
 @pytest.fixture(scope="module")
 def x_display():
-    missing = [t for t in ("Xvfb", "xdotool") if shutil.which(t) is None]
+    missing = missing_x_tools()
     if missing:
         pytest.skip(
             f"no X server for the keyboard test: {' and '.join(missing)} not found "
             "(Debian: apt-get install xvfb xdotool; .ci/run installs them)"
         )
-    read, write = os.pipe()
-    xvfb = subprocess.Popen(
-        ["Xvfb", "-displayfd", str(write), "-screen", "0", "1280x1024x24", "-nolisten", "tcp"],
-        pass_fds=(write,),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    os.close(write)
-    with os.fdopen(read) as f:
-        number = f.readline().strip()  # Xvfb writes its display number once it accepts clients
-    if not number:
-        xvfb.kill()
+    xvfb, display = start_xvfb()
+    if display is None:
         pytest.skip("Xvfb did not start")
-    yield f":{number}"
-    xvfb.terminate()
-    xvfb.wait(10)
-
-
-def _xdotool(display: str, *args: str) -> str:
-    return subprocess.run(
-        ["xdotool", *args],
-        env={**os.environ, "DISPLAY": display},
-        check=True,
-        timeout=120,
-        capture_output=True,
-        text=True,
-    ).stdout
-
-
-def _lerobot_lhi() -> list[str]:
-    script = Path(sys.executable).with_name("lerobot-lhi")  # the console script of this interpreter's env
-    return [str(script)] if script.exists() else [sys.executable, "-m", "lerobot_lhi.cli"]
+    yield display
+    stop_xvfb(xvfb)
 
 
 def test_keyboard_drives_the_sim_and_labels_interventions(x_display, tmp_path):
@@ -76,7 +51,7 @@ def test_keyboard_drives_the_sim_and_labels_interventions(x_display, tmp_path):
     weak = save_untrained_act(tmp_path / "weak", 64)
     root, summary_path = tmp_path / "ds", tmp_path / "summary.json"
     cmd = [
-        *_lerobot_lhi(),
+        *lerobot_lhi(),
         "record",
         "--mode=lhi",
         "--operator=human",
@@ -100,18 +75,18 @@ def test_keyboard_drives_the_sim_and_labels_interventions(x_display, tmp_path):
     )
     try:
         # opens at the episode start
-        window = _xdotool(x_display, "search", "--sync", "--name", WINDOW).split()[0]
+        window = xdotool(x_display, "search", "--sync", "--name", WINDOW).split()[0]
         time.sleep(0.3)
         for key, hold, _ in PRESSES:
-            _xdotool(x_display, "keydown", key)
+            xdotool(x_display, "keydown", key)
             time.sleep(hold)
             if key == "Down":  # the preview while the button is held
                 shot = np.asarray(ImageGrab.grab(xdisplay=x_display).convert("RGB"))
                 geometry = dict(
                     line.split("=")
-                    for line in _xdotool(x_display, "getwindowgeometry", "--shell", window).split()
+                    for line in xdotool(x_display, "getwindowgeometry", "--shell", window).split()
                 )
-            _xdotool(x_display, "keyup", key)
+            xdotool(x_display, "keyup", key)
             time.sleep(0.8)  # a release the 20 Hz loop sees even when a loaded machine makes it late
         out, _ = proc.communicate(timeout=180)
     finally:
@@ -184,22 +159,21 @@ def test_viewer_opens_framed_on_the_hole_and_wire(x_display):
     from PIL import ImageGrab
 
     proc = subprocess.Popen(
-        [*_lerobot_lhi(), "render", "--viewer=true"],
+        [*lerobot_lhi(), "render", "--viewer=true"],
         env={**os.environ, "DISPLAY": x_display},
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
     )
     try:
-        window = _xdotool(x_display, "search", "--sync", "--name", "MuJoCo").split()[0]
+        window = xdotool(x_display, "search", "--sync", "--name", "MuJoCo").split()[0]
         # wait for drawn frames: a loaded machine can take seconds before the first one
         deadline = time.monotonic() + 60
         while True:
             time.sleep(1.0)
             assert proc.poll() is None, proc.communicate()[0]
             geometry = dict(
-                line.split("=")
-                for line in _xdotool(x_display, "getwindowgeometry", "--shell", window).split()
+                line.split("=") for line in xdotool(x_display, "getwindowgeometry", "--shell", window).split()
             )
             shot = np.asarray(ImageGrab.grab(xdisplay=x_display).convert("RGB")).astype(int)
             x, y, w, h = (int(geometry[k]) for k in ("X", "Y", "WIDTH", "HEIGHT"))
