@@ -240,6 +240,20 @@ def test_realtime_pacing(tmp_path):
     assert time.monotonic() - t0 >= 5 / 50.0 * 0.9  # 6 ticks at 50 Hz: at least 5 periods
 
 
+def test_control_clock_names_its_late_ticks_per_episode():
+    import time
+
+    clock = T.ControlClock(20.0)  # 50 ms a tick, late from 5 ms past its deadline
+    for _ in range(2):  # two episodes: tick 1 of each starts 30 ms late
+        clock.restart()
+        clock.wait()
+        time.sleep(0.08)
+        assert clock.wait()
+    report = clock.report()
+    assert report["frames"] == 4 and report["late_frames"] == 2
+    assert report["late_ticks"] == [1, 1] and report["worst_late_ms"] >= 25
+
+
 def test_axis_remap(tmp_path):
     op = T.TeleopOperator(_teleop(tmp_path), speed_mm_s=10.0, axes="-y,x,z")
     op.connect()

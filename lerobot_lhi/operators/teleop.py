@@ -34,6 +34,7 @@ TELEOP_EXTRAS = {
     "keyboard_ee": ("keyboard", "pynput"),
     "gamepad": ("gamepad", "pygame and hidapi"),
 }
+LATE_TICKS_KEPT = 50  # late ticks a pacing report names
 PREVIEW_EYE_PX = 400  # on-screen width per eye the preview zooms to (integer factor of the render size)
 
 
@@ -94,7 +95,8 @@ class ControlClock:
 
     A tick is late when it starts more than ``tolerance`` of a period after its deadline (the loop's work took
     longer than what was left of the period). One late tick is caught up on the next; a stall longer than a
-    period drops the lost ticks instead of bursting through them.
+    period drops the lost ticks instead of bursting through them. The report names the late ticks by their index
+    in their episode (the first :data:`LATE_TICKS_KEPT`): where in an episode the loop falls behind.
     """
 
     def __init__(self, hz: float, tolerance: float = 0.1):
@@ -104,12 +106,15 @@ class ControlClock:
         self.ticks = self.late = 0
         self.worst_late_s = 0.0
         self.work_s: list[float] = []  # per tick: the loop's own time, from one tick's start to the next wait
+        self.late_ticks: list[int] = []  # index in its episode of each late tick
+        self._episode_tick = 0
         self._next: float | None = None
         self._started: float | None = None
 
     def restart(self) -> None:
         """New episode: the time between episodes (saving, reset) is not a late frame."""
         self._next = self._started = None
+        self._episode_tick = 0
 
     def wait(self) -> bool:
         """Sleep until this tick's deadline; returns True when the tick starts late."""
@@ -125,7 +130,9 @@ class ControlClock:
             late = True
             self.late += 1
             self.worst_late_s = max(self.worst_late_s, now - self._next)
+            self.late_ticks.append(self._episode_tick)
         self.ticks += 1
+        self._episode_tick += 1
         self._next = (now if now - self._next > self.period else self._next) + self.period
         self._started = time.monotonic()
         return late
@@ -140,6 +147,7 @@ class ControlClock:
             "worst_late_ms": round(1e3 * self.worst_late_s, 1),
             "work_ms_median": round(float(np.median(work)), 1),
             "work_ms_max": round(float(work.max()), 1),
+            "late_ticks": self.late_ticks[:LATE_TICKS_KEPT],
         }
 
 
