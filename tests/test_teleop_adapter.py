@@ -254,6 +254,57 @@ def test_control_clock_names_its_late_ticks_per_episode():
     assert report["late_ticks"] == [1, 1] and report["worst_late_ms"] >= 25
 
 
+def test_paced_loop_writes_its_frames_after_its_last_tick_and_the_same_frames(tmp_path, monkeypatch):
+    """A person's loop at wall-clock speed hands its episode to the writer once the episode ends (no encoding or
+    PNG beside the 20 Hz ticks), and the dataset holds exactly what an unpaced run of the same commands writes."""
+    import time
+
+    import lerobot.teleoperators as lt
+    import pyarrow.parquet as pq
+
+    from lerobot_lhi.recording.writer import DatasetRecorder
+
+    monkeypatch.setattr(T, "has_display", lambda: True)
+    monkeypatch.setattr(lt, "make_teleoperator_from_config", lambda c: ScriptedTeleop(c))
+    times = {"tick": [], "frame": []}
+    wait, add_frame = T.ControlClock.wait, DatasetRecorder.add_frame
+    monkeypatch.setattr(T.ControlClock, "wait", lambda c: times["tick"].append(time.monotonic()) or wait(c))
+    monkeypatch.setattr(
+        DatasetRecorder, "add_frame", lambda r, f: times["frame"].append(time.monotonic()) or add_frame(r, f)
+    )
+    frames = {}
+    for realtime in (True, False):
+        root = tmp_path / f"realtime_{realtime}"
+        times["tick"].clear()
+        times["frame"].clear()
+        record(
+            RecordConfig(
+                mode="manual",
+                operator="human",
+                preview=False,
+                realtime=realtime,
+                episodes=2,
+                seed=3,
+                progress=False,
+                teleop=ScriptedTeleopConfig(calibration_dir=tmp_path / "c"),
+                env=EnvOptions(image_size=32, max_episode_steps=8),
+                dataset=DatasetOptions(repo_id="local/p", root=str(root), storage="image"),
+            )
+        )
+        if realtime:
+            assert len(times["tick"]) == len(times["frame"]) == 16
+            for episode in range(2):  # each episode's 8 frames reach the writer after its 8th tick
+                last_tick = times["tick"][8 * episode + 7]
+                assert min(times["frame"][8 * episode : 8 * episode + 8]) > last_tick
+        df = pd.concat([pq.read_table(f).to_pandas() for f in sorted(root.glob("data/*/*.parquet"))])
+        frames[realtime] = (
+            df.drop(columns=[c for c in df.columns if c.startswith(F.IMAGE_PREFIX)]),
+            {k: [img["bytes"] for img in df[k]] for k in F.image_keys(True)},
+        )
+    pd.testing.assert_frame_equal(frames[True][0], frames[False][0])
+    assert frames[True][1] == frames[False][1]
+
+
 def test_axis_remap(tmp_path):
     op = T.TeleopOperator(_teleop(tmp_path), speed_mm_s=10.0, axes="-y,x,z")
     op.connect()

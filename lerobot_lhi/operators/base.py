@@ -53,6 +53,11 @@ class Operator(Protocol):
     def attach_env(self, env) -> None:
         """The env being recorded (a person's preview shows its render-size crops)."""
 
+    def paced(self) -> bool:
+        """Whether ``act`` keeps the control rate against the wall clock (a person's loop runs at wall-clock
+        speed): the recorder then keeps the episode's frames until it ends, its writing off the clock."""
+        return False
+
     def pacing_report(self) -> dict | None:
         """How well the operator held the control rate against the wall clock, when it paced itself."""
         return None

@@ -438,6 +438,9 @@ class TeleopOperator(Operator):
 
         return bool(self.last_events.get(getattr(TeleopEvents, name), False))
 
+    def paced(self) -> bool:
+        return self.clock is not None
+
     def pacing_report(self) -> dict | None:
         return self.clock.report() if self.clock is not None else None
 

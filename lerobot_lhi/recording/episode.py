@@ -93,6 +93,9 @@ def record_episode(source, operator, algorithm, recorder, seed: int) -> EpisodeR
     algorithm.reset(seed)
     result = EpisodeResult(seed=int(seed))
     labels: list[bool] = []
+    # a loop paced to the wall clock (a person's) keeps its frames until the episode ends: the writer's work (the
+    # video encoders' start and ~20 ms of CPU per frame beside the loop, or the PNGs) then runs between episodes
+    held: list[dict] | None = [] if recorder is not None and operator.paced() else None
 
     def drive(obs, cmd):
         v = source.clip(np.asarray(cmd.velocity, dtype=np.float32).reshape(3))
@@ -107,20 +110,22 @@ def record_episode(source, operator, algorithm, recorder, seed: int) -> EpisodeR
             success = bool(info.get("is_success", False)) and step.done
             track_patterns(result, info)
             if recorder is not None:
-                recorder.add_frame(
-                    make_frame(
-                        step.obs,
-                        action=v,
-                        executed=step.action,
-                        policy_action=policy_action,
-                        angles=angles,
-                        c=c,
-                        reward=1.0 if success else 0.0,
-                        done=step.done,
-                        success=success,
-                        camera_names=source.cams,
-                    )
+                frame = make_frame(
+                    step.obs,
+                    action=v,
+                    executed=step.action,
+                    policy_action=policy_action,
+                    angles=angles,
+                    c=c,
+                    reward=1.0 if success else 0.0,
+                    done=step.done,
+                    success=success,
+                    camera_names=source.cams,
                 )
+                if held is None:
+                    recorder.add_frame(frame)
+                else:
+                    held.append(frame)
             labels.append(c)
             result.frames += 1
     except EpisodeDiscarded:
@@ -128,6 +133,8 @@ def record_episode(source, operator, algorithm, recorder, seed: int) -> EpisodeR
         if recorder is not None:
             recorder.discard_episode()
         return None
+    for frame in held or ():
+        recorder.add_frame(frame)
     result.success = bool(info.get("is_success", False))
     result.failure = info.get("failure")
     result.extra.update(operator.episode_info())

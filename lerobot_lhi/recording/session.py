@@ -57,6 +57,8 @@ def run_session(cfg, root: Path, resume: bool, source, algorithm, operator, comm
                 vcodec=cfg.dataset.vcodec,
                 robot_type=source.robot_type,
                 fast_image_stats=cfg.dataset.fast_image_stats,
+                # a paced loop hands its episode over when it ends (record_episode), faster than the encoders go
+                encoder_queue=0 if operator.paced() else None,
             )
             with disk_errors(root, lambda: rec.num_episodes):
                 write_recording_meta(root, command, cfg)

@@ -117,13 +117,18 @@ class DatasetRecorder:
         vcodec: str | None = None,
         robot_type: str = "wire_insertion_sim",
         fast_image_stats: bool = False,
+        encoder_queue: int | None = None,
     ):
+        """``encoder_queue``: frames the streaming video encoders buffer per camera (LeRobot's default when None;
+        0: no bound, for an episode handed over in one go, which a bounded queue would drop frames of)."""
         self.root = Path(root)
         self.repo_id = repo_id
         self.features = features
         self.lock: RootLock | None = None
         self.repair_report = None
         enc_kw = {"streaming_encoding": streaming_encoding, "image_writer_threads": image_writer_threads}
+        if encoder_queue is not None:
+            enc_kw["encoder_queue_maxsize"] = encoder_queue
         if vcodec:
             from lerobot.configs.video import RGBEncoderConfig
 
