@@ -305,6 +305,15 @@ def test_paced_loop_writes_its_frames_after_its_last_tick_and_the_same_frames(tm
     assert frames[True][1] == frames[False][1]
 
 
+def test_a_person_at_wall_clock_speed_gets_one_torch_thread_by_default(tmp_path):
+    teleop = ScriptedTeleopConfig(calibration_dir=tmp_path / "c")
+    person = RecordConfig(operator="human", teleop=teleop)
+    assert person.policy.threads == 1
+    assert RecordConfig(operator="human", teleop=teleop, realtime=False).policy.threads is None
+    assert RecordConfig(operator="oracle").policy.threads is None
+    assert RecordConfig(operator="human", teleop=teleop, policy=PolicyOptions(threads=4)).policy.threads == 4
+
+
 def test_axis_remap(tmp_path):
     op = T.TeleopOperator(_teleop(tmp_path), speed_mm_s=10.0, axes="-y,x,z")
     op.connect()

@@ -107,6 +107,7 @@ CASES = [
     ("record --mode=lhi --policy.path={in}/garbage_config", "garbage_config/config.json) is not valid JSON"),
     ("record --mode=lhi --policy.path={in}/truncated", "truncated/model.safetensors is unreadable"),
     ("record --mode=lhi --policy.path={in}/ckpt --policy.device=gpu", "--policy.device: got 'gpu'"),
+    ("record --mode=lhi --policy.path={in}/ckpt --policy.threads=0", "--policy.threads: got 0"),
     # a checkpoint's own config.json is named, not a --policy.* flag nobody passed
     (
         "record --mode=lhi --policy.path={in}/no_extractor",

@@ -93,12 +93,23 @@ def check_policy_inputs(
 class WeakPolicy:
     """``o_ins = π_weak(obs)`` for one env: a LeRobot checkpoint plus its pre/post-processors."""
 
-    def __init__(self, path: str | Path, image_size: int, camera_names: tuple[str, ...], device: str = "cpu"):
+    def __init__(
+        self,
+        path: str | Path,
+        image_size: int,
+        camera_names: tuple[str, ...],
+        device: str = "cpu",
+        threads: int | None = None,
+    ):
+        """``threads``: torch's intra-op threads for this process (None: torch's default)."""
+        import torch
         from lerobot.configs.policies import PreTrainedConfig
         from lerobot.policies import make_policy, make_pre_post_processors
         from lerobot.utils.import_utils import register_third_party_plugins
 
         register_third_party_plugins()  # as lerobot-eval does: --policy.type=lhi and other plugins' policies
+        if threads is not None:
+            torch.set_num_threads(threads)
 
         path = str(path)
         if not (Path(path) / "config.json").exists():
@@ -134,7 +145,23 @@ class WeakPolicy:
 
             self.env_preprocessor, self.env_postprocessor = make_env_pre_post_processors(env_cfg, cfg)
         self.input_keys = set(cfg.input_features)
-        self.path = path
+        self.path, self.device = path, device
+        self._warm_up(image_size, camera_names)
+
+    def _warm_up(self, image_size: int, camera_names: tuple[str, ...]) -> None:
+        """One forward on a blank observation before any episode: a process's first forward costs more than the
+        others (torch's allocations and kernel choices), and a person's loop must not pay it on its clock. Torch's
+        random state is kept and the policy reset, so the episodes' actions are those without it."""
+        import torch
+
+        blank = np.zeros((image_size, image_size, 3), np.uint8)
+        obs = {"pixels": {c: blank for c in camera_names}, "agent_pos": np.zeros(3, np.float32)}
+        kind = torch.device(self.device).type
+        # the CPU's generator, and the accelerator's where the policy runs on one
+        fork = {"devices": []} if kind == "cpu" else {"device_type": kind}
+        with torch.random.fork_rng(**fork):
+            self(obs)
+        self.reset()
 
     def reset(self) -> None:
         self.policy.reset()
@@ -184,7 +211,13 @@ class LHI:
 
     def load(self, source) -> None:
         """The weak model, for what ``source`` gives (its image size and cameras)."""
-        self.weak = WeakPolicy(self.options.path, source.image_size, source.cams, device=self.options.device)
+        self.weak = WeakPolicy(
+            self.options.path,
+            source.image_size,
+            source.cams,
+            device=self.options.device,
+            threads=self.options.threads,
+        )
 
     def reset(self, seed: int) -> None:
         self.weak.reset()

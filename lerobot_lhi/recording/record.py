@@ -155,10 +155,16 @@ class PolicyOptions:
     path: str | None = None
     # Device the weak model runs on: cpu | cuda | cuda:<index> | mps.
     device: str = "cpu"
+    # Torch threads for the weak model. Default: torch's own (one per core), but 1 for a person at wall-clock speed
+    # (--operator=human, --realtime=true): torch's threads wait for each other at every operation, and a core busy
+    # with something else (a training run) then stalls the 20 Hz loop (docs/RECORDING.md).
+    threads: int | None = None
 
     def __post_init__(self) -> None:
         if self.path is not None:
             check_device("--policy.device", self.device)
+        if self.threads is not None:
+            in_range("--policy.threads", self.threads, 1, integer=True)
 
 
 @dataclass
@@ -223,6 +229,8 @@ class RecordConfig:
             raise RecordingError(
                 "--operator=human needs a teleoperator: --teleop.type=keyboard_ee (or gamepad, ...)"
             )
+        if self.policy.threads is None and self.operator == "human" and self.realtime:
+            self.policy.threads = 1
         one_of("--lhi_trigger", self.lhi_trigger, LHI_TRIGGERS)
         one_of("--dataset.storage", self.dataset.storage, ("video", "image"))
         in_range("--episodes", self.episodes, 1, integer=True, fix="record at least one episode")
