@@ -240,6 +240,80 @@ def test_realtime_pacing(tmp_path):
     assert time.monotonic() - t0 >= 5 / 50.0 * 0.9  # 6 ticks at 50 Hz: at least 5 periods
 
 
+def test_control_clock_names_its_late_ticks_per_episode():
+    import time
+
+    clock = T.ControlClock(20.0)  # 50 ms a tick, late from 5 ms past its deadline
+    for _ in range(2):  # two episodes: tick 1 of each starts 30 ms late
+        clock.restart()
+        clock.wait()
+        time.sleep(0.08)
+        assert clock.wait()
+    report = clock.report()
+    assert report["frames"] == 4 and report["late_frames"] == 2
+    assert report["late_ticks"] == [1, 1] and report["worst_late_ms"] >= 25
+
+
+def test_paced_loop_writes_its_frames_after_its_last_tick_and_the_same_frames(tmp_path, monkeypatch):
+    """A person's loop at wall-clock speed hands its episode to the writer once the episode ends (no encoding or
+    PNG beside the 20 Hz ticks), and the dataset holds exactly what an unpaced run of the same commands writes."""
+    import time
+
+    import lerobot.teleoperators as lt
+    import pyarrow.parquet as pq
+
+    from lerobot_lhi.recording.writer import DatasetRecorder
+
+    monkeypatch.setattr(T, "has_display", lambda: True)
+    monkeypatch.setattr(lt, "make_teleoperator_from_config", lambda c: ScriptedTeleop(c))
+    times = {"tick": [], "frame": []}
+    wait, add_frame = T.ControlClock.wait, DatasetRecorder.add_frame
+    monkeypatch.setattr(T.ControlClock, "wait", lambda c: times["tick"].append(time.monotonic()) or wait(c))
+    monkeypatch.setattr(
+        DatasetRecorder, "add_frame", lambda r, f: times["frame"].append(time.monotonic()) or add_frame(r, f)
+    )
+    frames = {}
+    for realtime in (True, False):
+        root = tmp_path / f"realtime_{realtime}"
+        times["tick"].clear()
+        times["frame"].clear()
+        record(
+            RecordConfig(
+                mode="manual",
+                operator="human",
+                preview=False,
+                realtime=realtime,
+                episodes=2,
+                seed=3,
+                progress=False,
+                teleop=ScriptedTeleopConfig(calibration_dir=tmp_path / "c"),
+                env=EnvOptions(image_size=32, max_episode_steps=8),
+                dataset=DatasetOptions(repo_id="local/p", root=str(root), storage="image"),
+            )
+        )
+        if realtime:
+            assert len(times["tick"]) == len(times["frame"]) == 16
+            for episode in range(2):  # each episode's 8 frames reach the writer after its 8th tick
+                last_tick = times["tick"][8 * episode + 7]
+                assert min(times["frame"][8 * episode : 8 * episode + 8]) > last_tick
+        df = pd.concat([pq.read_table(f).to_pandas() for f in sorted(root.glob("data/*/*.parquet"))])
+        frames[realtime] = (
+            df.drop(columns=[c for c in df.columns if c.startswith(F.IMAGE_PREFIX)]),
+            {k: [img["bytes"] for img in df[k]] for k in F.image_keys(True)},
+        )
+    pd.testing.assert_frame_equal(frames[True][0], frames[False][0])
+    assert frames[True][1] == frames[False][1]
+
+
+def test_a_person_at_wall_clock_speed_gets_one_torch_thread_by_default(tmp_path):
+    teleop = ScriptedTeleopConfig(calibration_dir=tmp_path / "c")
+    person = RecordConfig(operator="human", teleop=teleop)
+    assert person.policy.threads == 1
+    assert RecordConfig(operator="human", teleop=teleop, realtime=False).policy.threads is None
+    assert RecordConfig(operator="oracle").policy.threads is None
+    assert RecordConfig(operator="human", teleop=teleop, policy=PolicyOptions(threads=4)).policy.threads == 4
+
+
 def test_axis_remap(tmp_path):
     op = T.TeleopOperator(_teleop(tmp_path), speed_mm_s=10.0, axes="-y,x,z")
     op.connect()
