@@ -187,14 +187,32 @@ def test_the_peers_read_the_two_eyes_and_the_gripper_position_only(peer):
         peer_policy_args("pi0", 64)
 
 
-def test_quick_runs_the_lab_tables_only(tmp_path):
+def test_quick_runs_every_table_with_table1_replicated_and_the_room_once(tmp_path):
+    """`make reproduce`: Tables 1-3 in the lab, Table 1's two models in 3 replicas, and Table 4 in the room (CNN²
+    with and without the no-wire images, the LSTM10 + no-wire sub-modules at §4.6's threshold, under the three
+    lightings), the room's models trained once: full's room steps without their replicas."""
     pipe = Pipeline(ReproduceConfig(preset="quick", output_dir=tmp_path))
     evals = pipe.evaluations()
-    assert {e.condition for e in evals} == {"lab"} and all(e.lighting == "curtain" for e in evals)
-    assert {e.variant for e in evals} == {"baseline", "proposed", "baseline+sub", "proposed+sub"}
-    assert all(e.validation for e in evals if isinstance(e.threshold, float))
+    lab = [e for e in evals if e.condition == "lab"]
+    room = [e for e in evals if e.condition == "room"]
+    assert all(e.lighting == "curtain" for e in lab)
+    assert {e.variant for e in lab} == {"baseline", "proposed", "baseline+sub", "proposed+sub"}
+    assert all(e.validation for e in lab if isinstance(e.threshold, float))
+    assert {(e.variant, e.replica) for e in lab if not e.validation and e.threshold is None} == {
+        (v, r) for v in ("baseline", "proposed") for r in range(3)
+    }
+    assert sorted((e.variant, e.run, e.lighting, e.threshold, e.replica) for e in room) == sorted(
+        (v, f"room_{v}", light, 0.5 if v.endswith("+sub") else None, 0)
+        for v in ("proposed", "proposed+ref", "proposed+ref+sub")
+        for light in TABLE4
+    )
+    assert not any(e.validation for e in room)
     names = [n for n, _ in pipe.steps()]
-    assert "record_manual_room" not in names and "record_lhi_lab" in names
+    room_steps = [n for n in names if "room" in n or any(f"_{light}_" in n for light in TABLE4)]
+    full = [n for n, _ in Pipeline(ReproduceConfig(preset="full", output_dir=tmp_path / "f")).steps()]
+    assert room_steps == [n for n in full if n in room_steps] and "train_room_proposed_seed1" in full
+    assert {"record_manual_room", "record_lhi_room", "train_room_proposed+ref+sub"} <= set(room_steps)
+    assert not [n for n in room_steps if "_seed" in n]
 
 
 @pytest.mark.parametrize("preset", ["standard", "full", "long", "paper", "micro"])

@@ -77,6 +77,9 @@ class Preset:
     # on the validation seeds, and the tables pool them. The rest train once.
     train_seeds: int = 1
     replicated: tuple[str, ...] = ()
+    # the conditions whose models ``replicated`` replicates: quick replicates the lab's Table 1 and trains the room's
+    # Table 4 models once (one set of the room's demonstrations, one weak model, one LHI set either way)
+    replicated_conditions: tuple[str, ...] = CONDITIONS
     videos: int = 2  # rollout videos kept per evaluated variant
     eval_episode_length: int | None = None  # control steps before a timeout (None: the env's 200 = 10 s)
     # success against image size: the lab's manual set recorded again at each of these per-eye sizes (the same seeds,
@@ -166,11 +169,18 @@ PRESETS: dict[str, Preset] = {
         replicated=("baseline",),
         study=("baseline-nobn",),
     ),
-    # the lab's Tables 1-3 at the paper's 128² per eye and its 36 evaluations per condition (`make reproduce`);
-    # what it trades for its time: few demonstrations, ~2.5 epochs per model, no room (Table 4), no parallax
+    # every table of the paper at its 128² per eye and its 36 evaluations per condition (`make reproduce`): the lab's
+    # Tables 1-3, Table 1's two models in 3 replicas, and the room's Table 4 (its models once); what it trades for
+    # its time: few demonstrations, ~2.5 epochs per model, one replica of everything but Table 1, no parallax
     # ablation and no LeRobot peers (standard, full). Measured times of every preset: the README's preset table.
     "quick": replace(
-        _STANDARD, peers=(), ablation=False, sizes=(), replicated=("baseline", "proposed"), robustness=()
+        _FULL,
+        peers=(),
+        ablation=False,
+        sizes=(),
+        replicated=("baseline", "proposed"),
+        replicated_conditions=("lab",),
+        robustness=(),
     ),
     "standard": _STANDARD,
     "full": _FULL,
@@ -198,7 +208,11 @@ PRESETS: dict[str, Preset] = {
 # or in neither, CNN² as its authors' code builds it, the baseline fed one eye, and three budgets (4 800, 9 600,
 # 28 800 samples); every model 3 replicas, the same schedule and checkpoint rule; no LHI set
 PRESETS["budget"] = replace(
-    PRESETS["quick"], submodules=False, study=STUDY_NAMES, replicated=("baseline", "proposed", *STUDY_NAMES)
+    PRESETS["quick"],
+    conditions=("lab",),
+    submodules=False,
+    study=STUDY_NAMES,
+    replicated=("baseline", "proposed", *STUDY_NAMES),
 )
 # the robustness step at quick's data and budget: quick's steps (the same commands), CNN² + LSTM sub-modules
 # replicated like Table 1's models, and the robustness step over every factor; no peers

@@ -224,7 +224,7 @@ class Pipeline(Workspace):
             for v in (
                 v
                 for v in chosen(self.stage1_variants())
-                if v.condition == cond and r in self.replicas(v.name)
+                if v.condition == cond and r in self.replicas(v.name, cond)
             ):
                 b = branch if v == cnn2 and r == 0 and p.submodules else None
                 run = replica_name(v.run, r)
@@ -260,7 +260,7 @@ class Pipeline(Workspace):
             for v in (
                 v
                 for v in chosen(STAGE2)
-                if p.submodules and v.condition == cond and r in self.replicas(v.name)
+                if p.submodules and v.condition == cond and r in self.replicas(v.name, cond)
             ):
                 run, base = replica_name(v.run, r), self.base_run(v, r)
                 add(

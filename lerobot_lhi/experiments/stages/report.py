@@ -13,7 +13,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from lerobot_lhi.experiments import markdown, plots, study, tables
-from lerobot_lhi.experiments.plan import EVAL_SEED, HG_SET, NAMES, VAL_SEED, WEAK, WEAK_FROM
+from lerobot_lhi.experiments.plan import EVAL_SEED, HG_SET, VAL_SEED, WEAK, WEAK_FROM, run_name
 from lerobot_lhi.experiments.stages import evaluate, robustness
 from lerobot_lhi.experiments.stages.workspace import Workspace
 from lerobot_lhi.experiments.stats import BOOTSTRAP_METHOD, EvalResult
@@ -152,9 +152,12 @@ def _hg_note(ws: Workspace) -> str:
 
 def _replica_note(ws: Workspace) -> str:
     """The header's sentences on training replicas and on how every interval and verdict is computed."""
-    runs = [ev.variant for ev in ws.evaluations() if not ev.validation and ev.replica == 0]
-    counts = {v: len(ws.replicas(v)) for v in dict.fromkeys(runs)}
-    many = [f"{NAMES.get(v, v)} × {n}" for v, n in counts.items() if n > 1]
+    first = {}  # each evaluated run's first evaluation: the room's CNN² is not the lab's
+    for ev in ws.evaluations():
+        if not ev.validation and ev.replica == 0:
+            first.setdefault(ev.run, ev)
+    counts = {run: len(ws.replicas(ev.variant, ev.condition)) for run, ev in first.items()}
+    many = [f"{run_name(run)} × {n}" for run, n in counts.items() if n > 1]
     reps = (
         f"Training replicas (the same command and data, training seeds {ws.cfg.seed}…"
         f"{ws.cfg.seed + ws.p.train_seeds - 1}, every replica on the same evaluation seeds): "

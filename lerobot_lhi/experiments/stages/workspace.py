@@ -132,14 +132,18 @@ class Workspace:
     def study_variants(self) -> tuple[Variant, ...]:
         return tuple(v for v in STUDY if v.name in self.p.study)
 
-    def replicas(self, name: str) -> range:
-        """The training replicas of the table model ``name`` (``Preset.train_seeds`` where it is replicated); a
-        randomized twin has its nominal twin's."""
-        return range(self.p.train_seeds if name.removesuffix(RAND) in self.p.replicated else 1)
+    def replicas(self, name: str, condition: str = "lab") -> range:
+        """The training replicas of the table model ``name`` in ``condition`` (``Preset.train_seeds`` where it is
+        replicated there); a randomized twin has its nominal twin's."""
+        replicated = (
+            name.removesuffix(RAND) in self.p.replicated and condition in self.p.replicated_conditions
+        )
+        return range(self.p.train_seeds if replicated else 1)
 
     def base_run(self, v: Variant, replica: int) -> str:
         """The stage-1 run a stage-2 replica builds on: the stage-1 replica of the same seed, else replica 0."""
-        return replica_name(v.base, replica if replica in self.replicas(v.base.removeprefix("room_")) else 0)
+        base = v.base.removeprefix("room_")
+        return replica_name(v.base, replica if replica in self.replicas(base, v.condition) else 0)
 
     def hg_peers(self) -> tuple[str, ...]:
         """The HG-DAgger peers' run and table names (``act+hg``): ``hg_peers`` that this preset trains at all."""
@@ -180,7 +184,7 @@ class Workspace:
             replace(ev, run=replica_name(ev.run, r), replica=r)
             for r in range(p.train_seeds)
             for ev in runs
-            if r in self.replicas(ev.variant)
+            if r in self.replicas(ev.variant, ev.condition)
         ]
 
     def robust_models(self) -> dict[str, tuple[str, ...]]:
