@@ -213,6 +213,8 @@ def test_quick_runs_every_table_with_table1_replicated_and_the_room_once(tmp_pat
     assert room_steps == [n for n in full if n in room_steps] and "train_room_proposed_seed1" in full
     assert {"record_manual_room", "record_lhi_room", "train_room_proposed+ref+sub"} <= set(room_steps)
     assert not [n for n in room_steps if "_seed" in n]
+    # the room's chain is planned before Table 1's other replicas, which fill the second lane beside it
+    assert names.index("train_room_proposed+ref+sub") < names.index("train_baseline_seed1")
 
 
 @pytest.mark.parametrize("preset", ["standard", "full", "long", "paper", "micro"])

@@ -136,13 +136,17 @@ class Pipeline(Workspace):
             steps.append((name, fn))
             self.needs[name] = needs
 
-        for cond in (c for c in CONDITIONS if c in p.conditions):
-            self._condition_steps(add, cond, splits)
+        # every condition's first replica before the lab's other replicas: the room's steps are one long chain
+        # (its sets, the weak model, the no-wire models, Table 4's sub-modules), started beside the lab's, not after
+        conditions = [c for c in CONDITIONS if c in p.conditions]
+        for replicas in (range(1), range(1, p.train_seeds)):
+            for cond in conditions:
+                self._condition_steps(add, cond, splits, replicas=replicas)
         self._study_steps(add, splits[0], splits[1])
         self._peer_steps(add, splits)
         self._size_steps(add, splits[0], splits[1])
         if p.robustness:
-            self._condition_steps(add, "lab", splits, twin=True)
+            self._condition_steps(add, "lab", splits, range(p.train_seeds), twin=True)
         if p.submodules:
             add(
                 "classifier",
@@ -186,12 +190,18 @@ class Pipeline(Workspace):
         ]
 
     def _condition_steps(
-        self, add: Callable, cond: str, splits: tuple[list[int], ...], twin: bool = False
+        self,
+        add: Callable,
+        cond: str,
+        splits: tuple[list[int], ...],
+        replicas: range,
+        twin: bool = False,
     ) -> None:
-        """One condition's steps: its manual set, the weak model, stage 1, the LHI set, stage 2. ``twin``: their
-        randomized twin for the robustness step (``Preset.robustness``): both sets recorded again on the same seeds
-        with the factors randomized, the weak model and the models ``ROBUST`` names trained on them as their
-        nominal twins are, every name ``randomized``."""
+        """One condition's steps of the training replicas ``replicas``: its manual set, the weak model and the LHI
+        set (with replica 0), stage 1, stage 2. ``twin``: their randomized twin for the robustness step
+        (``Preset.robustness``): both sets recorded again on the same seeds with the factors randomized, the weak
+        model and the models ``ROBUST`` names trained on them as their nominal twins are, every name
+        ``randomized``."""
         p, (m_train, m_val, l_train, l_val, _) = self.p, splits
         robust = {m for models in ROBUST.values() for m in models}
 
@@ -204,14 +214,18 @@ class Pipeline(Workspace):
         seed, randomize = self.manual_seed(cond), p.robustness if twin else ()
         manual, manual_set = named(f"record_manual_{cond}"), named(f"manual_{cond}")
         lhi, lhi_set = named(f"record_lhi_{cond}"), named(f"lhi_{cond}")
-        add(manual, lambda: record.run(self, "manual", cond, p.manual_episodes, seed, randomize=randomize))
+        first = 0 in replicas
+        if first:
+            add(
+                manual, lambda: record.run(self, "manual", cond, p.manual_episodes, seed, randomize=randomize)
+            )
         # the weak model: the extractor and insertion module after one epoch on the manual set (§3.4), i.e. the
         # CNN² run's weights after its first epoch: a step of its own, so that the LHI set is recorded while the
         # CNN² run goes on (see `train.run`)
         weak, cnn2 = WEAK[cond], WEAK_FROM[cond]
         weak, cnn2 = (randomized_twin(weak), randomized_twin(cnn2)) if twin else (weak, cnn2)
         branch = (weak.run, lambda: train.epoch_steps(self, manual_set, m_train))
-        if p.submodules:
+        if p.submodules and first:
             add(
                 f"train_{weak.run}",
                 lambda: train.run_branch(
@@ -220,7 +234,7 @@ class Pipeline(Workspace):
                 (manual,),
             )
         # replica 0 of every model first (its tables are whole early), then the other replicas
-        for r in range(p.train_seeds):
+        for r in replicas:
             for v in (
                 v
                 for v in chosen(self.stage1_variants())
