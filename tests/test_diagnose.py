@@ -121,7 +121,7 @@ def test_passive_sweep_counts_rules_that_would_fire(tmp_path):
 
 
 def test_passive_sweep_refuses_a_run_that_fired(run):
-    with pytest.raises(UserError, match="recovery_threshold=2"):
+    with pytest.raises(UserError, match="trigger_min_frames=100000"):
         dg.passive_sweep(dg.load_episodes(run[0]))
 
 

@@ -13,8 +13,8 @@ the same seeds' run of the stage-1 model (its ``outcomes.jsonl``: which episodes
   the hole centre), bend and face force;
 * where a recovery leaves the wire against where the manual demonstrations start (``--manual_seeds``: their starts,
   recomputed from the recording seeds), and how each retry ends;
-* a passive sweep: a run with the trigger disabled (``--policy.recovery_threshold=2``: p_t is traced, Algorithm 3
-  never fires, so the episodes are the stage-1 model's) tells for every threshold and minimum run of frames how
+* a passive sweep: a run with the trigger disabled (``--policy.trigger_min_frames=100000``, longer than any episode:
+  p_t is traced, Algorithm 3 never fires, so the episodes are the stage-1 model's) tells for every threshold and minimum run of frames how
   often the rule would fire first in an episode the stage-1 model inserts and in one it fails;
 * a closed-loop figure per model (p_t over every episode, the trigger and recovery steps, the outcome).
 
@@ -282,7 +282,7 @@ def passive_sweep(
             "passive sweep",
             "a run whose trigger fired",
             "a run evaluated with the trigger disabled",
-            "evaluate with --policy.recovery_threshold=2 (p_t is traced, Algorithm 3 never fires)",
+            "evaluate with --policy.trigger_min_frames=100000 (p_t is traced, Algorithm 3 never fires)",
         )
     good = [ep for ep in episodes if ep.success]
     bad = [ep for ep in episodes if not ep.success]
