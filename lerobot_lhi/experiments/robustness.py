@@ -3,12 +3,19 @@
     lerobot-lhi robustness --policy.path=baseline=outputs/train/baseline,outputs/train/baseline_seed1 \\
         --policy.path=proposed=outputs/train/proposed,outputs/train/proposed_seed1 \\
         --factors=camera_pose,lighting --levels=1,2 --episodes=36 --output_dir=outputs/robustness
+    lerobot-lhi robustness --policy.path=proposed=outputs/train/proposed --policy.recovery_threshold=0.6 \\
+        --policy.trigger_min_frames=3 --policy.trigger_refractory_steps=10
 
 ``--policy.path`` is LeRobot's flag, given once per model (repeat it for a side-by-side): ``[label=]path[,path...]``,
 each path a lerobot-train ``--output_dir`` (its checkpoint is the one ``lerobot-lhi validate`` selected,
 ``selected.json``, as the reproduction evaluates it; else ``checkpoints/last``) or a ``pretrained_model`` folder.
 Several paths are the training replicas of one model, pooled as the reproduction pools them; inside one flag a
 ``label=`` entry starts the next model (``--policy.path=a=x,y,b=z``). The label defaults to the run's folder name.
+
+``--policy.recovery_threshold``, ``--policy.trigger_min_frames`` and ``--policy.trigger_refractory_steps`` are
+lerobot-eval's flags of Algorithm 3 (``LHIConfig``): given, they go to every replica whose checkpoint has sub-modules
+(an LHI stage-2 checkpoint, by its config.json); a model without them gets none. Unset, each checkpoint runs with its
+own config's value (the reproduction passes the threshold its validation sweep chose and the preset's trigger rule).
 
 Every model replica runs ``lerobot-eval`` (one process per cell, as a user would) on the nominal scene and on each
 factor × level (``--env.perturbation``, ``--env.perturbation_level``), always on the reproduction's evaluation seeds
@@ -26,8 +33,9 @@ hierarchical bootstrap for several) and the paired drop from nominal in points w
 
 Output: ``robustness.md``, ``robustness.json``, ``robustness.png`` (success against level, a panel per factor, a line
 per model, each replica a dot), the evaluations under ``eval/<label>/r<replica>/<cell>`` and their logs under
-``logs/``. Every finished cell leaves a marker under ``done/`` (with its checkpoint and episode count): the same
-command goes on from there; a cell whose checkpoint or episode count changed runs again.
+``logs/``; both say which ``--policy`` flags each model ran with. Every finished cell leaves a marker under ``done/``
+(with its checkpoint, episode count and flags): the same command goes on from there; a cell whose checkpoint, episode
+count or flags changed runs again.
 """
 
 from __future__ import annotations
@@ -58,6 +66,8 @@ log = logging.getLogger(__name__)
 NOMINAL = "nominal"
 LABEL = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]*")
 PATH_FLAG = "--policy.path"
+# Algorithm 3's settings a user may pass for every model with sub-modules: lerobot-eval's --policy.<name> of LHIConfig
+RECOVERY_OPTIONS = ("recovery_threshold", "trigger_min_frames", "trigger_refractory_steps")
 
 
 @dataclass
@@ -67,9 +77,32 @@ class PolicyOptions:
     path: list[str] = field(default_factory=list)
     # torch device of every evaluation: cpu | cuda | cuda:<index> | mps
     device: str = "cpu"
+    # Algorithm 3, for every model replica with sub-modules (an LHI stage-2 checkpoint); unset: each checkpoint's
+    # own. c_th: a recovery starts when the classifier's p exceeds it, in (0, 1)
+    recovery_threshold: float | None = None
+    # consecutive frames with p > c_th before a recovery starts (>= 1; the paper's rule: 1)
+    trigger_min_frames: int | None = None
+    # steps after a recovery ends during which none starts (>= 0; the paper's rule: 0)
+    trigger_refractory_steps: int | None = None
 
     def __post_init__(self):
         check_device("--policy.device", self.device)
+        c_th = self.recovery_threshold
+        if c_th is not None and not (isinstance(c_th, (int, float)) and 0 < c_th < 1):
+            # LHIConfig's own bounds: lerobot-eval would refuse the value in every cell
+            raise UserError("--policy.recovery_threshold", c_th, "a probability strictly between 0 and 1")
+        for name, lo in (("trigger_min_frames", 1), ("trigger_refractory_steps", 0)):
+            if getattr(self, name) is not None:
+                in_range(f"--policy.{name}", getattr(self, name), lo, integer=True)
+                setattr(self, name, int(getattr(self, name)))
+
+    def recovery_flags(self) -> tuple[str, ...]:
+        """lerobot-eval's flags of the Algorithm 3 settings given (none unset)."""
+        return tuple(
+            f"--policy.{name}={value}"
+            for name in RECOVERY_OPTIONS
+            if (value := getattr(self, name)) is not None
+        )
 
 
 @dataclass
@@ -118,8 +151,8 @@ def _names(flag: str, value: str, allowed: tuple[str, ...]) -> tuple[str, ...]:
 class Model:
     label: str
     checkpoints: tuple[Path, ...]  # one per training replica
-    # per replica, lerobot-eval's further --policy flags (the reproduction's: a threshold chosen on validation
-    # seeds and the trigger rule of a model with sub-modules); none from the command line
+    # per replica, lerobot-eval's further --policy flags of a replica with sub-modules: the reproduction's (a
+    # threshold chosen on validation seeds and the preset's trigger rule) or the command line's recovery flags
     policy_args: tuple[tuple[str, ...], ...] = ()
 
 
@@ -159,8 +192,9 @@ def default_label(path: str | Path) -> str:
     return parts[parts.index("checkpoints") - 1] if "checkpoints" in parts[1:] else parts[-1]
 
 
-def parse_models(flags: list[str]) -> list[Model]:
-    """The models of the ``--policy.path`` flags, each checkpoint checked; a bad one is a UserError naming it."""
+def parse_models(flags: list[str], recovery_flags: tuple[str, ...] = ()) -> list[Model]:
+    """The models of the ``--policy.path`` flags, each checkpoint checked; a bad one is a UserError naming it. Each
+    replica with sub-modules gets ``recovery_flags`` (``PolicyOptions.recovery_flags``)."""
     if not flags:
         raise UserError(
             f"{PATH_FLAG}: none given", fix="name at least one model: --policy.path=[label=]path[,path...]"
@@ -188,7 +222,8 @@ def parse_models(flags: list[str]) -> list[Model]:
             ckpt = checkpoint_of(p)
             check_checkpoint(ckpt, f"{PATH_FLAG} ({p})")
             ckpts.append(ckpt.resolve())
-        models.append(Model(label or default_label(paths[0]), tuple(ckpts)))
+        args = tuple(tuple(recovery_flags) if has_submodules(c) else () for c in ckpts)
+        models.append(Model(label or default_label(paths[0]), tuple(ckpts), args))
     labels = [m.label for m in models]
     if len(set(labels)) < len(labels):
         raise UserError(
@@ -197,9 +232,23 @@ def parse_models(flags: list[str]) -> list[Model]:
     return models
 
 
+def checkpoint_config(checkpoint: Path) -> dict:
+    """A checkpoint's config.json, parsed (``check_checkpoint`` has checked it)."""
+    return json.loads((Path(checkpoint) / "config.json").read_text())
+
+
+def has_submodules(checkpoint: Path) -> bool:
+    """Whether lerobot-eval runs the checkpoint's sub-modules (Algorithm 3's recovery): an LHI stage-2 one, unless
+    its config turns them off."""
+    from lerobot_lhi.policy.configuration_lhi import uses_submodules
+
+    cfg = checkpoint_config(checkpoint)
+    return cfg.get("type") == "lhi" and uses_submodules(cfg.get("stage"), cfg.get("use_submodules"))
+
+
 def env_flags(checkpoint: Path) -> list[str]:
     """The env flags a checkpoint needs: its image size and whether it reads the no-wire pair."""
-    cfg = json.loads((checkpoint / "config.json").read_text())
+    cfg = checkpoint_config(checkpoint)
     images = {k: v for k, v in cfg.get("input_features", {}).items() if k.startswith(IMAGE_PREFIX)}
     if not images:
         raise UserError(
@@ -315,8 +364,9 @@ class Suite:
         marker = self._marker(cell)
         if not marker.exists():
             return False
-        stamp = json.loads(marker.read_text())
-        return all(stamp.get(k) == v for k, v in self._stamp(cell).items())
+        stamp = {"policy_args": []} | json.loads(marker.read_text())  # a cell without flags stamps none
+        want = self._stamp(cell) | {"policy_args": list(cell.policy_args)}
+        return all(stamp.get(k) == v for k, v in want.items())
 
     def command(self, cell: Cell) -> list[str]:
         folder = self._folder(cell)
@@ -419,6 +469,8 @@ class Suite:
                     factors[f][lv] = cell
             models[m.label] = {
                 "checkpoints": [str(c) for c in m.checkpoints],
+                # per replica, lerobot-eval's --policy flags beyond the checkpoint's own config
+                "policy_args": [list(m.policy_args[r]) if m.policy_args else [] for r in reps],
                 "nominal": pooled_rate(nominal) | {"failures": _failures(nominal)},
                 "factors": factors,
             }
@@ -465,6 +517,8 @@ def render_markdown(res: dict) -> str:
         "for recording or any choice), the lab set-up (curtain light, start at p_home), device "
         f"{res['device']}. Factors and levels: `lerobot_lhi/scene/perturbations.py`.",
         "",
+        flags_line(res),
+        "",
         METHOD,
         "",
         "| model | factor | level | success | kept | drop (points, 95 % CI) | lost / gained | p |",
@@ -483,6 +537,23 @@ def render_markdown(res: dict) -> str:
                     f"({d['ci95'][0]:+.1f} … {d['ci95'][1]:+.1f}) | {d['lost']} / {d['gained']} | {d['p']:.3g} |"
                 )
     return "\n".join(lines) + "\n"
+
+
+def flags_line(res: dict) -> str:
+    """Which --policy flags each model ran with beyond its checkpoints' config.json (per replica where they
+    differ, as the reproduction's chosen thresholds do)."""
+    parts = []
+    for label, m in res["models"].items():
+        args = [" ".join(a) for a in m.get("policy_args", ())]
+        if not any(args):
+            parts.append(f"{label}: none")
+        elif len(set(args)) == 1:
+            parts.append(f"{label}: `{args[0]}`")
+        else:
+            parts.append(
+                f"{label}: " + ", ".join(f"r{r} `{a}`" if a else f"r{r} none" for r, a in enumerate(args))
+            )
+    return "lerobot-eval's `--policy` flags beyond each checkpoint's config.json: " + "; ".join(parts) + "."
 
 
 def plot(res: dict, path: Path) -> Path:
@@ -540,17 +611,25 @@ def split_paths(argv: list[str]) -> tuple[list[str], list[str]]:
     return paths, rest
 
 
-def main(argv: list[str] | None = None) -> Path:
-    """``lerobot-lhi robustness``: parse ``argv`` (default: ``sys.argv[1:]``), check every input, run the cells."""
-    paths, rest = split_paths(sys.argv[1:] if argv is None else list(argv))
+def suite_of(argv: list[str]) -> Suite:
+    """The suite a command line means, every input checked before anything runs (a bad one: a UserError)."""
+    paths, rest = split_paths(argv)
     cfg = draccus.parse(RobustnessConfig, args=rest, prog="lerobot-lhi robustness")
     cfg.policy.path = paths
-    models = parse_models(paths)  # every checkpoint checked before anything runs
+    flags = cfg.policy.recovery_flags()
+    models = parse_models(paths, flags)
     for m in models:
         for ckpt in m.checkpoints:
             env_flags(ckpt)
+    if flags and not any(a for m in models for a in m.policy_args):
+        log.warning("%s: no model has sub-modules, none runs with them", " ".join(flags))
+    return Suite(cfg, models)
+
+
+def main(argv: list[str] | None = None) -> Path:
+    """``lerobot-lhi robustness``: parse ``argv`` (default: ``sys.argv[1:]``), check every input, run the cells."""
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    suite = Suite(cfg, models)
+    suite = suite_of(sys.argv[1:] if argv is None else list(argv))
     return resumable("lerobot-lhi robustness", suite.run, suite.out / "done", "evaluations")
 
 

@@ -67,6 +67,12 @@ def stereo_cameras(cameras: tuple[str, ...]) -> tuple[str, ...]:
     return (LEFT, RIGHT) if LEFT in eyes and RIGHT in eyes else eyes
 
 
+def uses_submodules(stage: str, use_submodules: bool | None) -> bool:
+    """Algorithm 3 runs the sub-modules: as ``use_submodules`` says, or (None) iff the checkpoint is stage 2's;
+    ``LHIConfig.submodules_enabled``, for a caller holding a config.json's fields."""
+    return stage == "recovery" if use_submodules is None else bool(use_submodules)
+
+
 def _real(value) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
@@ -348,7 +354,7 @@ class LHIConfig(SavesSettings, PreTrainedConfig):
 
     @property
     def submodules_enabled(self) -> bool:
-        return self.stage == "recovery" if self.use_submodules is None else bool(self.use_submodules)
+        return uses_submodules(self.stage, self.use_submodules)
 
     @property
     def image_keys(self) -> tuple[str, ...]:
