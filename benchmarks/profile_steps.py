@@ -804,14 +804,14 @@ def extrapolate(r: dict, args) -> str:
 
 
 def savings(r: dict, args) -> str:
-    """Each thing that computes nothing: its unit cost measured here, times how often quick's plan and the plan's
-    Table 4 steps (quick with the room) pay for it."""
-    from lerobot_lhi.experiments.plan import CONDITIONS, EVAL_SEED, PRESETS, VAL_SEED
+    """Each thing that computes nothing: its unit cost measured here, times how often quick's lab steps (Tables
+    1-3) and its room steps (Table 4) pay for it."""
+    from lerobot_lhi.experiments.plan import EVAL_SEED, PRESETS, VAL_SEED
     from lerobot_lhi.experiments.stages.workspace import Workspace
 
-    q = PRESETS["quick"]
+    q = replace(PRESETS["quick"], conditions=("lab",))
     q_steps, q_evs = plan(q)
-    f_steps, f_evs = plan(replace(q, conditions=CONDITIONS))
+    f_steps, f_evs = plan(PRESETS["quick"])
     t4_steps = [s for s in f_steps if s not in q_steps]
     t4_evs = [ev for ev in f_evs if ev not in q_evs]
     lines = [
