@@ -10,7 +10,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import pytest
 
 from lerobot_lhi.recording import features as F
@@ -217,34 +216,29 @@ def test_preview_leaves_the_recorded_frames_unchanged(x_display, tmp_path, monke
     if importlib.util.find_spec("tkinter") is None:
         pytest.skip("the operator preview needs Tk (Debian: apt-get install python3-tk)")
     import lerobot.teleoperators as lt
-    import pyarrow.parquet as pq
-
-    from lerobot_lhi.recording.record import DatasetOptions, EnvOptions, RecordConfig, record
 
     sys.path.insert(0, str(Path(__file__).parent))
-    from test_teleop_adapter import ScriptedTeleop, ScriptedTeleopConfig
+    from test_teleop_adapter import ScriptedTeleop, record_scripted, recorded_frames
 
     monkeypatch.setenv("DISPLAY", x_display)
     monkeypatch.setattr(lt, "make_teleoperator_from_config", lambda c: ScriptedTeleop(c))
     images = {}
     for preview in (True, False):
         root = tmp_path / f"preview_{preview}"
-        record(
-            RecordConfig(
-                mode="manual",
-                operator="human",
-                preview=preview,
-                preview_reference=True,
-                realtime=False,
-                episodes=1,
-                seed=5,
-                progress=False,
-                teleop=ScriptedTeleopConfig(calibration_dir=tmp_path / "c"),
-                env=EnvOptions(image_size=64, max_episode_steps=15),
-                dataset=DatasetOptions(repo_id="local/p", root=str(root), storage="image"),
-            )
+        record_scripted(
+            tmp_path,
+            root,
+            "local/p",
+            64,
+            15,
+            mode="manual",
+            preview=preview,
+            preview_reference=True,
+            realtime=False,
+            episodes=1,
+            seed=5,
         )
-        df = pd.concat([pq.read_table(f).to_pandas() for f in sorted(root.glob("data/*/*.parquet"))])
+        df = recorded_frames(root)
         images[preview] = {k: [img["bytes"] for img in df[k]] for k in F.image_keys(True)}
     assert len(images[True][F.IMAGE_PREFIX + "left"]) == 15
     assert images[True] == images[False]

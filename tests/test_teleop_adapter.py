@@ -65,6 +65,27 @@ class ScriptedTeleop(Teleoperator):
         self._connected = False
 
 
+def recorded_frames(root) -> pd.DataFrame:
+    """Every frame a recording wrote under ``root``, from its parquet files."""
+    import pyarrow.parquet as pq
+
+    return pd.concat([pq.read_table(f).to_pandas() for f in sorted(Path(root, "data").glob("*/*.parquet"))])
+
+
+def record_scripted(tmp_path, root, repo_id, image_size, max_steps, teleop=None, **cfg):
+    """record() with a person's operator at the scripted teleoperator into ``root`` (image storage)."""
+    return record(
+        RecordConfig(
+            operator="human",
+            progress=False,
+            teleop=teleop or ScriptedTeleopConfig(calibration_dir=tmp_path / "c"),
+            env=EnvOptions(image_size=image_size, max_episode_steps=max_steps),
+            dataset=DatasetOptions(repo_id=repo_id, root=str(root), storage="image"),
+            **cfg,
+        )
+    )
+
+
 def _teleop(tmp_path, **kw):
     return ScriptedTeleop(ScriptedTeleopConfig(calibration_dir=tmp_path / "calib", **kw))
 
@@ -182,23 +203,11 @@ def test_record_manual_and_lhi_with_scripted_teleop(tmp_path, monkeypatch):
     monkeypatch.setattr(T, "has_display", lambda: True)
     monkeypatch.setattr(lt, "make_teleoperator_from_config", lambda c: ScriptedTeleop(c))
     root = tmp_path / "manual"
-    s = record(
-        RecordConfig(
-            mode="manual",
-            operator="human",
-            preview=False,
-            realtime=False,
-            episodes=1,
-            progress=False,
-            teleop=ScriptedTeleopConfig(calibration_dir=tmp_path / "c"),
-            env=EnvOptions(image_size=32, max_episode_steps=60),
-            dataset=DatasetOptions(repo_id="local/t", root=str(root), storage="image"),
-        )
+    s = record_scripted(
+        tmp_path, root, "local/t", 32, 60, mode="manual", preview=False, realtime=False, episodes=1
     )
     assert s.dataset_episodes == 1
-    import pyarrow.parquet as pq
-
-    df = pd.concat([pq.read_table(f).to_pandas() for f in sorted(Path(root, "data").glob("*/*.parquet"))])
+    df = recorded_frames(root)
     act = np.stack(df[F.ACTION].to_numpy())
     np.testing.assert_allclose(act[0], [10.0, -1.0, 0.0], atol=1e-5)  # teleop_speed 10 mm/s x delta
     # LHI: the teleop's button decides c_t; the weak policy drives otherwise
@@ -209,21 +218,20 @@ def test_record_manual_and_lhi_with_scripted_teleop(tmp_path, monkeypatch):
         tmp_path / "act", 32, stats=LeRobotDatasetMetadata("local/t", root=root).stats
     )
     root2 = tmp_path / "lhi"
-    s2 = record(
-        RecordConfig(
-            mode="lhi",
-            operator="human",
-            preview=False,
-            realtime=False,
-            episodes=1,
-            progress=False,
-            teleop=ScriptedTeleopConfig(calibration_dir=tmp_path / "c", press_from=5, press_to=12),
-            policy=PolicyOptions(path=str(act_dir)),
-            env=EnvOptions(image_size=32, max_episode_steps=40),
-            dataset=DatasetOptions(repo_id="local/t2", root=str(root2), storage="image"),
-        )
+    s2 = record_scripted(
+        tmp_path,
+        root2,
+        "local/t2",
+        32,
+        40,
+        teleop=ScriptedTeleopConfig(calibration_dir=tmp_path / "c", press_from=5, press_to=12),
+        mode="lhi",
+        preview=False,
+        realtime=False,
+        episodes=1,
+        policy=PolicyOptions(path=str(act_dir)),
     )
-    df2 = pd.concat([pq.read_table(f).to_pandas() for f in sorted(Path(root2, "data").glob("*/*.parquet"))])
+    df2 = recorded_frames(root2)
     c = df2[F.INTERVENTION].to_numpy()
     assert c[5:12].all() and not c[:5].any() and s2.interventions == 1
     np.testing.assert_array_equal(df2[F.RECOVERY_STEPS].to_numpy()[4:13], [0, 7, 6, 5, 4, 3, 2, 1, 0])
@@ -260,7 +268,6 @@ def test_paced_loop_writes_its_frames_after_its_last_tick_and_the_same_frames(tm
     import time
 
     import lerobot.teleoperators as lt
-    import pyarrow.parquet as pq
 
     from lerobot_lhi.recording.writer import DatasetRecorder
 
@@ -277,26 +284,24 @@ def test_paced_loop_writes_its_frames_after_its_last_tick_and_the_same_frames(tm
         root = tmp_path / f"realtime_{realtime}"
         times["tick"].clear()
         times["frame"].clear()
-        record(
-            RecordConfig(
-                mode="manual",
-                operator="human",
-                preview=False,
-                realtime=realtime,
-                episodes=2,
-                seed=3,
-                progress=False,
-                teleop=ScriptedTeleopConfig(calibration_dir=tmp_path / "c"),
-                env=EnvOptions(image_size=32, max_episode_steps=8),
-                dataset=DatasetOptions(repo_id="local/p", root=str(root), storage="image"),
-            )
+        record_scripted(
+            tmp_path,
+            root,
+            "local/p",
+            32,
+            8,
+            mode="manual",
+            preview=False,
+            realtime=realtime,
+            episodes=2,
+            seed=3,
         )
         if realtime:
             assert len(times["tick"]) == len(times["frame"]) == 16
             for episode in range(2):  # each episode's 8 frames reach the writer after its 8th tick
                 last_tick = times["tick"][8 * episode + 7]
                 assert min(times["frame"][8 * episode : 8 * episode + 8]) > last_tick
-        df = pd.concat([pq.read_table(f).to_pandas() for f in sorted(root.glob("data/*/*.parquet"))])
+        df = recorded_frames(root)
         frames[realtime] = (
             df.drop(columns=[c for c in df.columns if c.startswith(F.IMAGE_PREFIX)]),
             {k: [img["bytes"] for img in df[k]] for k in F.image_keys(True)},
