@@ -110,3 +110,47 @@ def test_a_finished_robustness_step_is_not_redone(robust_run):
     before = {n: robust_run.marker(n).stat().st_mtime_ns for n in steps}
     Pipeline(robust_run.cfg, TINY).run()
     assert {n: robust_run.marker(n).stat().st_mtime_ns for n in steps} == before
+
+
+def _model(nominal_runs, camera_runs):
+    def cell(runs):
+        k = sum(map(sum, runs))
+        n = sum(map(len, runs))
+        return {"k": k, "n": n, "pct": 100.0 * k / n, "ci95": [0.0, 100.0], "runs": runs}
+
+    return {"nominal": cell(nominal_runs), "factors": {"camera_pose": {"1": cell(camera_runs)}}}
+
+
+def test_rescues_pair_each_submodule_replica_with_the_stage1_replica_it_was_built_on():
+    """Replica r of proposed+sub against replica r of proposed (another group's file), seed by seed; the twin
+    against the twin; a model whose stage-1 model was not measured is left out."""
+    from lerobot_lhi.experiments.stages.robustness import rescues
+
+    T, F = True, False
+    done = {
+        "table1": {
+            "models": {
+                "proposed": _model([[T, T, F], [T, F, F]], [[F, F, F], [T, T, F]]),
+                "proposed_rand": _model([[T, T, T], [T, T, T]], [[T, T, T], [T, T, T]]),
+            }
+        },
+        "table3": {
+            "models": {
+                # nominal: r0 rescues seed 2, r1 ruins seed 0 and rescues seeds 1-2; camera_pose: r0 rescues 0-1
+                "proposed+sub": _model([[T, T, T], [F, T, T]], [[T, T, F], [T, T, F]]),
+                "proposed+sub_rand": _model([[T, F, T], [T, T, T]], [[T, T, T], [T, T, F]]),
+                "baseline+sub": _model([[T]], [[T]]),  # its baseline is not in the suite
+            }
+        },
+    }
+    rows = [r for r in rescues(done) if r.startswith("| proposed")]
+    cols = [[c.strip() for c in r.strip("|").split("|")] for r in rows]
+    by = {(c[0], c[2]): (c[1], int(c[6]), int(c[7])) for c in cols}
+    assert by == {
+        ("proposed+sub", "nominal"): ("proposed", 3, 1),
+        ("proposed+sub", "camera_pose"): ("proposed", 2, 0),
+        ("proposed+sub_rand", "nominal"): ("proposed_rand", 0, 1),
+        ("proposed+sub_rand", "camera_pose"): ("proposed_rand", 0, 1),
+    }
+    assert not any(r.startswith("| baseline+sub") for r in rescues(done))
+    assert rescues({"table1": done["table1"]}) == []

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import json
 
-from lerobot_lhi.experiments.plan import EVAL_SEED, RAND, randomized, replica_name, run_name
+from lerobot_lhi.experiments.plan import EVAL_SEED, RAND, STAGE2, randomized, replica_name, run_name
 from lerobot_lhi.experiments.robustness import (
     Cell,
     Model,
@@ -24,7 +24,7 @@ from lerobot_lhi.experiments.robustness import (
 )
 from lerobot_lhi.experiments.stages import evaluate, validate
 from lerobot_lhi.experiments.stages.workspace import STAGE2_NAMES, RobustCell, Workspace
-from lerobot_lhi.experiments.stats import BOOTSTRAP_METHOD, difference
+from lerobot_lhi.experiments.stats import BOOTSTRAP_METHOD, difference, mcnemar_exact
 
 
 def suite(ws: Workspace, group: str, models: list[Model] | None = None, step: str = "") -> Suite:
@@ -118,4 +118,51 @@ def section(ws: Workspace) -> list[str]:
                 diff = "–" if d is None else f"{d[0]:+.1f} ({d[1]:+.1f} … {d[2]:+.1f})"
                 L.append(f"| {label} | {factor} | {level} | {fmt_cell(x)} | {fmt_cell(y)} | {diff} |")
         L.append("")
+    return L + rescues(done)
+
+
+def _cells(model: dict) -> list[tuple[str, str, dict]]:
+    """A model's suite cells of robustness.json: (factor, level, cell), the nominal scene first."""
+    return [("nominal", "0", model["nominal"])] + [
+        (f, lv, c) for f, by in model["factors"].items() for lv, c in by.items()
+    ]
+
+
+def rescues(done: dict[str, dict]) -> list[str]:
+    """What the recovery sub-modules did under each factor: every model with sub-modules against the stage-1
+    model it was built on (replica r on replica r), episode by episode on the same seeds, in every suite cell."""
+    models = {label: m for res in done.values() for label, m in res["models"].items()}
+    bases = {v.name: v.base for v in STAGE2}
+    pairs = [
+        (label, base)
+        for label in models
+        if (base := bases.get(label.removesuffix(RAND))) is not None
+        and (base := base + RAND * label.endswith(RAND)) in models
+    ]
+    if not pairs:
+        return []
+    L = [
+        "### What the recovery sub-modules rescue and ruin under each factor",
+        "",
+        "Each model with sub-modules against the stage-1 model it was built on (replica r on replica r), episode by "
+        "episode on the same evaluation seeds: *rescued*, the stage-1 model failed and the sub-modules' run "
+        "succeeded; *ruined*, the reverse; McNemar's exact test on those pairs, over every replica.",
+        "",
+        "| model | stage 1 | factor | level | with sub-modules | stage 1 alone | rescued | ruined | McNemar exact p |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for label, base in pairs:
+        stage1 = {(f, lv): c for f, lv, c in _cells(models[base])}
+        for factor, level, cell in _cells(models[label]):
+            if (b := stage1.get((factor, level))) is None or len(b["runs"]) != len(cell["runs"]):
+                continue
+            runs = zip(b["runs"], cell["runs"], strict=True)
+            pairs_ = [(x, y) for bs, ss in runs for x, y in zip(bs, ss, strict=True)]
+            rescued = sum(1 for x, y in pairs_ if y and not x)
+            ruined = sum(1 for x, y in pairs_ if x and not y)
+            L.append(
+                f"| {label} | {base} | {factor} | {level} | {fmt_cell(cell)} | {fmt_cell(b)} | {rescued} | "
+                f"{ruined} | {mcnemar_exact(rescued, ruined):.2g} |"
+            )
+    L.append("")
     return L
