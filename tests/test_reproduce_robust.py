@@ -154,3 +154,24 @@ def test_rescues_pair_each_submodule_replica_with_the_stage1_replica_it_was_buil
     }
     assert not any(r.startswith("| baseline+sub") for r in rescues(done))
     assert rescues({"table1": done["table1"]}) == []
+
+
+def test_drops_compared_is_each_models_paired_drop_and_their_difference():
+    """The baseline loses seeds 0-1 under camera_pose (-50 points), CNN² seed 3 (-25): +25 in CNN²'s favour, its
+    interval around it; the same drops in both models: zero, and nothing to resample."""
+    from lerobot_lhi.experiments.stages.robustness import drops_compared
+    from lerobot_lhi.experiments.stats import drop_difference
+
+    T, F = True, False
+    base, cnn2 = _model([[T, T, T, T]], [[F, F, T, T]]), _model([[T, T, T, T]], [[T, T, T, F]])
+    for m in (base, cnn2):
+        cell = m["factors"]["camera_pose"]["1"]
+        cell["drop"] = {"points": 100.0 * (m["nominal"]["k"] - cell["k"]) / cell["n"]}
+    rows = drops_compared({"table1": {"models": {"baseline": base, "proposed": cnn2}}})
+    cols = [c.strip() for c in rows[-2].strip("|").split("|")]
+    assert cols[:5] == ["baseline / proposed", "camera_pose", "1", "+50.0", "+25.0"]
+    assert cols[5].startswith("+25.0 (")
+    point, lo, hi = drop_difference(([[T, T, T, T]], [[F, F, T, T]]), ([[T, T, T, T]], [[T, T, T, F]]))
+    assert point == 25.0 and lo < 0 < point < hi  # four seeds: not told apart
+    assert drop_difference(([[T, T]], [[F, T]]), ([[T, T]], [[F, T]])) == (0.0, 0.0, 0.0)
+    assert drops_compared({"table1": {"models": {"baseline": base}}}) == []

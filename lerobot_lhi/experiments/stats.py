@@ -137,6 +137,18 @@ def difference(hi: dict, lo: dict) -> tuple[float, float, float] | None:
     return hi["pct"] - lo["pct"], 100.0 * a, 100.0 * b
 
 
+def drop_difference(a: tuple[list, list], b: tuple[list, list]) -> tuple[float, float, float]:
+    """Model a's paired drop from nominal minus model b's, in points, with its 95 % interval: ``a`` and ``b`` each
+    (nominal, perturbed) per-replica outcomes on the same seeds; the bootstrap (``BOOTSTRAP_METHOD``) resamples each
+    model's replicas and the seeds, every episode's drop (nominal − perturbed, -1 … 1) kept with its seed."""
+    import numpy as np
+
+    drops = [np.asarray(nom, float) - np.asarray(pert, float) for nom, pert in (a, b)]
+    draws = _bootstrap(drops)
+    lo, hi = _quantiles(draws[0] - draws[1])
+    return 100.0 * float(drops[0].mean() - drops[1].mean()), 100.0 * lo, 100.0 * hi
+
+
 def best_over_thresholds(results: list[EvalResult], variant: str, lighting: str) -> EvalResult | None:
     """The paper reports the best of its threshold sweep (§4.5); ties go to the lower threshold."""
     runs = [r for r in results if r.variant == variant and r.lighting == lighting and not r.validation]

@@ -24,7 +24,7 @@ from lerobot_lhi.experiments.robustness import (
 )
 from lerobot_lhi.experiments.stages import evaluate, validate
 from lerobot_lhi.experiments.stages.workspace import STAGE2_NAMES, RobustCell, Workspace
-from lerobot_lhi.experiments.stats import BOOTSTRAP_METHOD, difference, mcnemar_exact
+from lerobot_lhi.experiments.stats import BOOTSTRAP_METHOD, difference, drop_difference, mcnemar_exact
 
 
 def suite(ws: Workspace, group: str, models: list[Model] | None = None, step: str = "") -> Suite:
@@ -118,7 +118,7 @@ def section(ws: Workspace) -> list[str]:
                 diff = "–" if d is None else f"{d[0]:+.1f} ({d[1]:+.1f} … {d[2]:+.1f})"
                 L.append(f"| {label} | {factor} | {level} | {fmt_cell(x)} | {fmt_cell(y)} | {diff} |")
         L.append("")
-    return L + rescues(done)
+    return L + drops_compared(done) + rescues(done)
 
 
 def _cells(model: dict) -> list[tuple[str, str, dict]]:
@@ -126,6 +126,37 @@ def _cells(model: dict) -> list[tuple[str, str, dict]]:
     return [("nominal", "0", model["nominal"])] + [
         (f, lv, c) for f, by in model["factors"].items() for lv, c in by.items()
     ]
+
+
+def drops_compared(done: dict[str, dict], a: str = "baseline", b: str = "proposed") -> list[str]:
+    """Whether CNN²'s parallax pathways lose less than the baseline's stacked eyes: each model's paired drop from
+    nominal in every cell, and the baseline's minus CNN²'s with its interval; the randomized twins likewise."""
+    models = {label: m for res in done.values() for label, m in res["models"].items()}
+    pairs = [(x, y) for x, y in ((a, b), (a + RAND, b + RAND)) if x in models and y in models]
+    if not pairs:
+        return []
+    L = [
+        f"### Does {run_name(b)} lose less than {run_name(a)}?",
+        "",
+        "Each model's drop from its own nominal success (points, paired on the seeds), and the first model's drop "
+        f"minus the second's: positive, {run_name(b)} kept more. Interval: {BOOTSTRAP_METHOD}, each episode's drop "
+        "kept with its seed.",
+        "",
+        "| models | factor | level | drop, first | drop, second | first − second, points (95 % CI) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for x, y in pairs:
+        mx, my = models[x], models[y]
+        for f, by in mx["factors"].items():
+            for lv, cx in by.items():
+                cy = my["factors"][f][lv]
+                d = drop_difference((mx["nominal"]["runs"], cx["runs"]), (my["nominal"]["runs"], cy["runs"]))
+                L.append(
+                    f"| {x} / {y} | {f} | {lv} | {cx['drop']['points']:+.1f} | {cy['drop']['points']:+.1f} | "
+                    f"{d[0]:+.1f} ({d[1]:+.1f} … {d[2]:+.1f}) |"
+                )
+    L.append("")
+    return L
 
 
 def rescues(done: dict[str, dict]) -> list[str]:
