@@ -8,6 +8,18 @@ from dataclasses import dataclass, replace
 
 from lerobot_lhi.contract import CONDITION_NAMES, PERTURBATIONS, ROOM_LIGHTING
 
+# Algorithm 3's settings an evaluation may set for a model with sub-modules: lerobot-eval's --policy.<name> of
+# LHIConfig, in the order every command writes them (a done/ marker stamps the flags as written)
+RECOVERY_OPTIONS = ("recovery_threshold", "trigger_min_frames", "trigger_refractory_steps")
+
+
+def recovery_flags(**values) -> tuple[str, ...]:
+    """lerobot-eval's flags of the Algorithm 3 settings given (``RECOVERY_OPTIONS``; a None value is left unset)."""
+    if unknown := set(values) - set(RECOVERY_OPTIONS):
+        raise TypeError(f"not an Algorithm 3 setting: {sorted(unknown)}")
+    return tuple(f"--policy.{n}={values[n]}" for n in RECOVERY_OPTIONS if values.get(n) is not None)
+
+
 TABLE4 = ROOM_LIGHTING  # Table 4's lightings (§4.6)
 EVAL_SEED = 100_000  # evaluation seeds start here; recording seeds start at the preset's seed (far below)
 VAL_SEED = 200_000  # validation seeds: every threshold is chosen on these, never on the evaluation seeds

@@ -56,7 +56,7 @@ from tqdm import tqdm
 
 from lerobot_lhi.contract import IMAGE_PREFIX, REF_SUFFIX
 from lerobot_lhi.errors import UserError, check_checkpoint, check_device, in_range, read_json, run_main
-from lerobot_lhi.experiments.plan import EVAL_SEED
+from lerobot_lhi.experiments.plan import EVAL_SEED, RECOVERY_OPTIONS, recovery_flags
 from lerobot_lhi.experiments.runner import Runner, resumable
 from lerobot_lhi.experiments.stats import BOOTSTRAP_DRAWS, EvalResult, breakdown, mcnemar_exact, pooled_rate
 from lerobot_lhi.scene.perturbations import FACTORS, LEVELS
@@ -66,8 +66,6 @@ log = logging.getLogger(__name__)
 NOMINAL = "nominal"
 LABEL = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]*")
 PATH_FLAG = "--policy.path"
-# Algorithm 3's settings a user may pass for every model with sub-modules: lerobot-eval's --policy.<name> of LHIConfig
-RECOVERY_OPTIONS = ("recovery_threshold", "trigger_min_frames", "trigger_refractory_steps")
 
 
 @dataclass
@@ -98,11 +96,7 @@ class PolicyOptions:
 
     def recovery_flags(self) -> tuple[str, ...]:
         """lerobot-eval's flags of the Algorithm 3 settings given (none unset)."""
-        return tuple(
-            f"--policy.{name}={value}"
-            for name in RECOVERY_OPTIONS
-            if (value := getattr(self, name)) is not None
-        )
+        return recovery_flags(**{name: getattr(self, name) for name in RECOVERY_OPTIONS})
 
 
 @dataclass

@@ -7,6 +7,7 @@ import json
 import shutil
 import sys
 
+from lerobot_lhi.experiments import plan
 from lerobot_lhi.experiments.plan import EVAL_SEED, VAL_SEED, Evaluation
 from lerobot_lhi.experiments.stages import validate
 from lerobot_lhi.experiments.stages.workspace import Workspace
@@ -55,11 +56,13 @@ def run(ws: Workspace, ev: Evaluation) -> None:
 
 def recovery_flags(ws: Workspace, threshold: float) -> list[str]:
     """lerobot-eval's flags for a model with sub-modules: Algorithm 3's threshold and the preset's trigger rule."""
-    return [
-        f"--policy.recovery_threshold={threshold}",
-        f"--policy.trigger_min_frames={ws.p.trigger_min_frames}",
-        f"--policy.trigger_refractory_steps={ws.p.trigger_refractory_steps}",
-    ]
+    return list(
+        plan.recovery_flags(
+            recovery_threshold=threshold,
+            trigger_min_frames=ws.p.trigger_min_frames,
+            trigger_refractory_steps=ws.p.trigger_refractory_steps,
+        )
+    )
 
 
 def measure_latency(ws: Workspace) -> None:
