@@ -143,7 +143,8 @@ def test_rescues_pair_each_submodule_replica_with_the_stage1_replica_it_was_buil
             }
         },
     }
-    rows = [r for r in rescues(done) if r.startswith("| proposed")]
+    models = {label: m for res in done.values() for label, m in res["models"].items()}
+    rows = [r for r in rescues(models) if r.startswith("| proposed")]
     cols = [[c.strip() for c in r.strip("|").split("|")] for r in rows]
     by = {(c[0], c[2]): (c[1], int(c[6]), int(c[7])) for c in cols}
     assert by == {
@@ -152,8 +153,8 @@ def test_rescues_pair_each_submodule_replica_with_the_stage1_replica_it_was_buil
         ("proposed+sub_rand", "nominal"): ("proposed_rand", 0, 1),
         ("proposed+sub_rand", "camera_pose"): ("proposed_rand", 0, 1),
     }
-    assert not any(r.startswith("| baseline+sub") for r in rescues(done))
-    assert rescues({"table1": done["table1"]}) == []
+    assert not any(r.startswith("| baseline+sub") for r in rescues(models))
+    assert rescues(done["table1"]["models"]) == []
 
 
 def test_drops_compared_is_each_models_paired_drop_and_their_difference():
@@ -167,11 +168,11 @@ def test_drops_compared_is_each_models_paired_drop_and_their_difference():
     for m in (base, cnn2):
         cell = m["factors"]["camera_pose"]["1"]
         cell["drop"] = {"points": 100.0 * (m["nominal"]["k"] - cell["k"]) / cell["n"]}
-    rows = drops_compared({"table1": {"models": {"baseline": base, "proposed": cnn2}}})
+    rows = drops_compared({"baseline": base, "proposed": cnn2})
     cols = [c.strip() for c in rows[-2].strip("|").split("|")]
     assert cols[:5] == ["baseline / proposed", "camera_pose", "1", "+50.0", "+25.0"]
     assert cols[5].startswith("+25.0 (")
     point, lo, hi = drop_difference(([[T, T, T, T]], [[F, F, T, T]]), ([[T, T, T, T]], [[T, T, T, F]]))
     assert point == 25.0 and lo < 0 < point < hi  # four seeds: not told apart
     assert drop_difference(([[T, T]], [[F, T]]), ([[T, T]], [[F, T]])) == (0.0, 0.0, 0.0)
-    assert drops_compared({"table1": {"models": {"baseline": base}}}) == []
+    assert drops_compared({"baseline": base}) == []

@@ -21,10 +21,11 @@ from lerobot_lhi.experiments.robustness import (
     RobustnessConfig,
     Suite,
     fmt_cell,
+    paired_drop,
 )
 from lerobot_lhi.experiments.stages import evaluate, validate
 from lerobot_lhi.experiments.stages.workspace import STAGE2_NAMES, RobustCell, Workspace
-from lerobot_lhi.experiments.stats import BOOTSTRAP_METHOD, difference, drop_difference, mcnemar_exact
+from lerobot_lhi.experiments.stats import BOOTSTRAP_METHOD, difference, drop_difference
 
 
 def suite(ws: Workspace, group: str, models: list[Model] | None = None, step: str = "") -> Suite:
@@ -108,17 +109,14 @@ def section(ws: Workspace) -> list[str]:
             "|---|---|---|---|---|---|",
         ]
         for label in nominal:
-            a, b = res["models"][label], res["models"][randomized(label)]
-            rows = [("nominal", "0", a["nominal"], b["nominal"])]
-            rows += [
-                (f, lv, c, b["factors"][f][lv]) for f, by in a["factors"].items() for lv, c in by.items()
-            ]
-            for factor, level, x, y in rows:
+            twin = _cells(res["models"][randomized(label)])
+            for (factor, level, x), (_, _, y) in zip(_cells(res["models"][label]), twin, strict=True):
                 d = difference(y, x)
                 diff = "–" if d is None else f"{d[0]:+.1f} ({d[1]:+.1f} … {d[2]:+.1f})"
                 L.append(f"| {label} | {factor} | {level} | {fmt_cell(x)} | {fmt_cell(y)} | {diff} |")
         L.append("")
-    return L + drops_compared(done) + rescues(done)
+    models = {label: m for res in done.values() for label, m in res["models"].items()}
+    return L + drops_compared(models) + rescues(models)
 
 
 def _cells(model: dict) -> list[tuple[str, str, dict]]:
@@ -128,10 +126,10 @@ def _cells(model: dict) -> list[tuple[str, str, dict]]:
     ]
 
 
-def drops_compared(done: dict[str, dict], a: str = "baseline", b: str = "proposed") -> list[str]:
+def drops_compared(models: dict[str, dict], a: str = "baseline", b: str = "proposed") -> list[str]:
     """Whether CNN²'s parallax pathways lose less than the baseline's stacked eyes: each model's paired drop from
-    nominal in every cell, and the baseline's minus CNN²'s with its interval; the randomized twins likewise."""
-    models = {label: m for res in done.values() for label, m in res["models"].items()}
+    nominal in every cell, and the baseline's minus CNN²'s with its interval; the randomized twins likewise.
+    ``models``: robustness.json's models of every group, by label."""
     pairs = [(x, y) for x, y in ((a, b), (a + RAND, b + RAND)) if x in models and y in models]
     if not pairs:
         return []
@@ -146,23 +144,21 @@ def drops_compared(done: dict[str, dict], a: str = "baseline", b: str = "propose
         "|---|---|---|---|---|---|",
     ]
     for x, y in pairs:
-        mx, my = models[x], models[y]
-        for f, by in mx["factors"].items():
-            for lv, cx in by.items():
-                cy = my["factors"][f][lv]
-                d = drop_difference((mx["nominal"]["runs"], cx["runs"]), (my["nominal"]["runs"], cy["runs"]))
-                L.append(
-                    f"| {x} / {y} | {f} | {lv} | {cx['drop']['points']:+.1f} | {cy['drop']['points']:+.1f} | "
-                    f"{d[0]:+.1f} ({d[1]:+.1f} … {d[2]:+.1f}) |"
-                )
+        nx, ny = models[x]["nominal"]["runs"], models[y]["nominal"]["runs"]
+        for (f, lv, cx), (_, _, cy) in zip(_cells(models[x])[1:], _cells(models[y])[1:], strict=True):
+            d = drop_difference((nx, cx["runs"]), (ny, cy["runs"]))
+            L.append(
+                f"| {x} / {y} | {f} | {lv} | {cx['drop']['points']:+.1f} | {cy['drop']['points']:+.1f} | "
+                f"{d[0]:+.1f} ({d[1]:+.1f} … {d[2]:+.1f}) |"
+            )
     L.append("")
     return L
 
 
-def rescues(done: dict[str, dict]) -> list[str]:
+def rescues(models: dict[str, dict]) -> list[str]:
     """What the recovery sub-modules did under each factor: every model with sub-modules against the stage-1
-    model it was built on (replica r on replica r), episode by episode on the same seeds, in every suite cell."""
-    models = {label: m for res in done.values() for label, m in res["models"].items()}
+    model it was built on (replica r on replica r), episode by episode on the same seeds, in every suite cell
+    (``paired_drop`` with the stage-1 run as the reference: its gained pairs are rescues, its lost ones ruins)."""
     bases = {v.name: v.base for v in STAGE2}
     pairs = [
         (label, base)
@@ -187,13 +183,10 @@ def rescues(done: dict[str, dict]) -> list[str]:
         for factor, level, cell in _cells(models[label]):
             if (b := stage1.get((factor, level))) is None or len(b["runs"]) != len(cell["runs"]):
                 continue
-            runs = zip(b["runs"], cell["runs"], strict=True)
-            pairs_ = [(x, y) for bs, ss in runs for x, y in zip(bs, ss, strict=True)]
-            rescued = sum(1 for x, y in pairs_ if y and not x)
-            ruined = sum(1 for x, y in pairs_ if x and not y)
+            d = paired_drop(b["runs"], cell["runs"])
             L.append(
-                f"| {label} | {base} | {factor} | {level} | {fmt_cell(cell)} | {fmt_cell(b)} | {rescued} | "
-                f"{ruined} | {mcnemar_exact(rescued, ruined):.2g} |"
+                f"| {label} | {base} | {factor} | {level} | {fmt_cell(cell)} | {fmt_cell(b)} | {d['gained']} | "
+                f"{d['lost']} | {d['p']:.2g} |"
             )
     L.append("")
     return L
